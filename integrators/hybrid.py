@@ -1,0 +1,457 @@
+"""The hybrid integrator: flow, locate, jump, restart.
+
+The event loop is ours because CasADi's experimental integrator events lose
+events on this system (a second crossing in one output interval and
+simultaneous triggers).  Each accepted Runge-Kutta step returns its dense
+output and the indicators sampled on it; the earliest sign change is refined by
+a bracketing root finder to ``root_tol`` seconds, the integration stops there,
+and the jump map (guards) or the mode (switching functions) is updated before
+restarting.  Phase starts and ``t_final`` are stepped onto exactly.
+"""
+
+from __future__ import annotations
+
+import collections
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Callable
+
+import numpy as np
+
+from ..model.system import HybridSystem
+from .compiled import CompiledSystem, compile_system
+from .rootfind import bracket_sign_change
+from .solution import HybridSolution, JumpRecord, SolverStats, StopKind, Termination
+from .tableau import DOP853, ButcherTableau, ErrorNorm
+
+_SAFETY, _MIN_FACTOR, _MAX_FACTOR = 0.9, 0.2, 10.0
+
+
+@dataclass(frozen=True)
+class SolverSettings:
+    """Settings of :func:`simulate`.
+
+    Attributes
+    ----------
+    tableau : ButcherTableau
+        Embedded Runge-Kutta pair (default DOP853).
+    rtol, atol : float
+        Local error tolerances of the step-size control.
+    root_tol : float
+        Width, in seconds, of the final root bracket of every event and mode
+        switch (at most 1e-12 s).  The event time reported is the bracket's
+        right end, so every firing guard is non-positive there.
+    simultaneity : float
+        Guards that reach zero within this many seconds after the first one
+        fire in the same jump, applied in ascending guard (agent) order.
+    switch_tol : float
+        A switching function within this distance of zero takes its mode from
+        the sign of its time derivative; a mode switch is located where the
+        locked sign is violated by more than this.
+    n_samples : int
+        Indicator samples per step used to detect sign changes.
+    max_step : float
+        Largest step in seconds.
+    first_step : float or None
+        Initial step; chosen automatically when None.
+    max_steps : int
+        Hard cap on accepted plus rejected steps.
+    storm_window, storm_events : float, int or None
+        More than ``storm_events`` jumps within ``storm_window`` seconds end the
+        run with ``Termination.EVENT_STORM`` (None: twice the number of guards
+        plus eight).
+    progress_every : int
+        Call the progress callback every this many steps.
+    """
+
+    tableau: ButcherTableau = DOP853
+    rtol: float = 1e-12
+    atol: float = 1e-12
+    root_tol: float = 1e-13
+    simultaneity: float = 1e-12
+    switch_tol: float = 1e-11
+    n_samples: int = 8
+    max_step: float = math.inf
+    first_step: float | None = None
+    max_steps: int = 50_000_000
+    storm_window: float = 1e-9
+    storm_events: int | None = None
+    progress_every: int = 2000
+
+    def __post_init__(self) -> None:
+        for name in ("rtol", "atol", "root_tol", "simultaneity", "switch_tol", "max_step", "storm_window"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and v > 0 and not math.isnan(v)):
+                raise ValueError(f"solver setting {name} must be a positive number, got {v!r}")
+        if self.root_tol > 1e-12:
+            raise ValueError("solver setting root_tol must be at most 1e-12 s (the documented event accuracy)")
+        if not (isinstance(self.n_samples, int) and self.n_samples >= 1):
+            raise ValueError("solver setting n_samples must be a positive integer")
+        if self.first_step is not None and not self.first_step > 0:
+            raise ValueError("solver setting first_step must be positive")
+        if self.storm_events is not None and self.storm_events < 1:
+            raise ValueError("solver setting storm_events must be a positive integer")
+
+    def as_dict(self) -> dict:
+        d = {k: getattr(self, k) for k in self.__dataclass_fields__ if k != "tableau"}
+        d["tableau"] = self.tableau.name
+        d["max_step"] = None if math.isinf(self.max_step) else self.max_step
+        return d
+
+
+class _Run:
+    """State of one simulation; split out of :func:`simulate` to keep functions short."""
+
+    def __init__(self, system: HybridSystem, settings: SolverSettings,
+                 progress: Callable[[float], None] | None) -> None:
+        self.sys, self.set = system, settings
+        self.cs: CompiledSystem = compile_system(system, settings.tableau, settings.n_samples)
+        self.progress = progress
+        self.stats = SolverStats()
+        self.t = system.t0
+        self.x = system.x0.copy()
+        self.j = 0
+        self.phase = system.phase_at(self.t)
+        self.mode = np.ones(system.n_modes)
+        self.jumps: list[JumpRecord] = []
+        self.recent = collections.deque()
+        self.storm_events = settings.storm_events or 2 * system.n_guards + 8
+        self.rec: dict[str, list] = {k: [] for k in ("t0", "h", "y0", "G", "j", "phase", "mode")}
+        tev = {p.start for p in system.phases[1:]} | set(system.time_events) | {system.t_final}
+        self.time_events = sorted(te for te in tev if system.t0 < te <= system.t_final)
+        exponent = -1.0 / (settings.tableau.error_order + 1)
+        self.exponent = exponent
+        self.tev_idx = 0
+        self.last_step = None  # (h, G) of the last full step, for the window at t_final
+        self.last_x0 = None
+        self.ng = system.n_guards
+
+    # -- modes ------------------------------------------------------------
+    def determine_modes(self) -> None:
+        """Lock each switching function's mode to its sign (its slope's when on zero)."""
+        if self.sys.n_modes == 0:
+            return
+        tol = self.set.switch_tol
+        m = self.mode.copy()
+        for _ in range(4):  # switching functions may depend on the mode itself
+            ind = np.asarray(self.cs.indicators[self.phase](self.t, self.x, m)).reshape(-1)[self.ng:]
+            rate = np.asarray(self.cs.switch_rates[self.phase](self.t, self.x, m)).reshape(-1)
+            self.stats.function_calls += 2
+            new = np.where(np.abs(ind) > tol, np.sign(ind), np.sign(rate))
+            new = np.where(new == 0, m, new)
+            if np.array_equal(new, m):
+                break
+            m = new
+        self.mode = m
+
+    # -- jumps ------------------------------------------------------------
+    def apply_jump(self, fired: list[int], bracket: float) -> bool:
+        """Apply the jump maps of ``fired`` (ascending); False if an event storm began."""
+        before = self.x.copy()
+        x = self.x
+        for k in sorted(fired):
+            x = np.asarray(self.cs.jump(k)(self.t, x)).reshape(-1)
+            self.stats.function_calls += 1
+        self.x = x
+        self.j += 1
+        self.jumps.append(JumpRecord(self.t, self.j, tuple(sorted(fired)), before, x.copy(), bracket))
+        self.stats.jumps += 1
+        self.stats.guard_firings += len(fired)
+        self.recent.append(self.t)
+        while self.recent and self.recent[0] < self.t - self.set.storm_window:
+            self.recent.popleft()
+        return len(self.recent) <= self.storm_events
+
+    def guards_now(self) -> np.ndarray:
+        self.stats.function_calls += 1
+        return np.asarray(self.cs.guard_fn(self.t, self.x)).reshape(-1)
+
+    # -- steps ------------------------------------------------------------
+    def error_norm(self, y1: np.ndarray, err: np.ndarray) -> float:
+        scale = self.set.atol + self.set.rtol * np.maximum(np.abs(self.x), np.abs(y1))
+        n = y1.size
+        if self.set.tableau.error_norm is ErrorNorm.RMS:
+            return float(np.linalg.norm(err[:, 0] / scale) / math.sqrt(n))
+        e5 = np.linalg.norm(err[:, 0] / scale) ** 2
+        e3 = np.linalg.norm(err[:, 1] / scale) ** 2
+        if e5 == 0.0 and e3 == 0.0:
+            return 0.0
+        return float(e5 / math.sqrt((e5 + 0.01 * e3) * n))
+
+    def initial_step(self) -> float:
+        """Hairer-Norsett-Wanner starting step (as in scipy's select_initial_step)."""
+        if self.set.first_step is not None:
+            return self.set.first_step
+        f = self.cs.rhs[self.phase]
+        f0 = np.asarray(f(self.t, self.x, self.mode)).reshape(-1)
+        scale = self.set.atol + self.set.rtol * np.abs(self.x)
+        d0 = np.linalg.norm(self.x / scale) / math.sqrt(self.x.size)
+        d1 = np.linalg.norm(f0 / scale) / math.sqrt(self.x.size)
+        h0 = 1e-6 if d0 < 1e-5 or d1 < 1e-5 else 0.01 * d0 / d1
+        h0 = min(h0, self.sys.t_final - self.t)
+        f1 = np.asarray(f(self.t + h0, self.x + h0 * f0, self.mode)).reshape(-1)
+        d2 = np.linalg.norm((f1 - f0) / scale) / math.sqrt(self.x.size) / h0
+        self.stats.function_calls += 2
+        if d1 <= 1e-15 and d2 <= 1e-15:
+            h1 = max(1e-6, h0 * 1e-3)
+        else:
+            h1 = (0.01 / max(d1, d2)) ** (1.0 / (self.set.tableau.order + 1))
+        return min(100 * h0, h1, self.set.max_step)
+
+    def next_time_event(self) -> float:
+        """The next time event not yet processed (``t_final`` last)."""
+        return self.time_events[self.tev_idx]
+
+    def record(self, h: float, G: np.ndarray) -> None:
+        r = self.rec
+        r["t0"].append(self.t)
+        r["h"].append(h)
+        r["y0"].append(self.x.copy())
+        r["G"].append(G.copy())
+        r["j"].append(self.j)
+        r["phase"].append(self.phase)
+        r["mode"].append(self.mode.astype(np.int8))
+
+
+def _dense(y0: np.ndarray, G: np.ndarray, theta: float) -> np.ndarray:
+    return y0 + G @ (theta ** np.arange(1, G.shape[1] + 1))
+
+
+class _Locator:
+    """Finds the earliest stop inside an accepted step."""
+
+    def __init__(self, run: _Run, t: float, h: float, y0: np.ndarray, G: np.ndarray, S: np.ndarray) -> None:
+        self.run, self.t, self.h, self.y0, self.G, self.S = run, t, h, y0, G, S
+
+    def crossed_mask(self, values: np.ndarray) -> np.ndarray:
+        ng, run = self.run.ng, self.run
+        guard = values[:ng] <= 0.0
+        sw = run.mode[:, None] * values[ng:] < -run.set.switch_tol if values.ndim == 2 else \
+            run.mode * values[ng:] < -run.set.switch_tol
+        return np.concatenate([guard, sw])
+
+    def indicator(self, idx: int) -> Callable[[float], float]:
+        """Scalar function of theta whose sign change (to <= 0) is the crossing.
+
+        For a switching function ``s_k`` locked to sign ``m_k`` this is
+        ``m_k s_k + switch_tol``, so that regula falsi aims at the crossing
+        itself and not at the zero of ``s_k`` just before it.
+        """
+        run = self.run
+        lg = run.cs.linear_guards
+        if idx < run.ng and lg is not None:
+            c0 = float(lg.C[idx] @ self.y0 + lg.d[idx])
+            coeffs = lg.C[idx] @ self.G  # theta**1 .. theta**d
+            poly = np.concatenate([coeffs[::-1], [c0]])
+            return lambda th: float(np.polyval(poly, th))
+        sign, shift = self._shift(idx)
+
+        def value(th: float) -> float:
+            run.stats.function_calls += 1
+            y = _dense(self.y0, self.G, th)
+            v = float(np.asarray(run.cs.indicators[run.phase](self.t + th * self.h, y, run.mode))[idx, 0])
+            return sign * v + shift
+        return value
+
+    def _shift(self, idx: int) -> tuple[float, float]:
+        if idx < self.run.ng:
+            return 1.0, 0.0
+        return float(self.run.mode[idx - self.run.ng]), self.run.set.switch_tol
+
+    def sampled(self, idx: int, m: int) -> float:
+        sign, shift = self._shift(idx)
+        return sign * float(self.S[idx, m]) + shift
+
+    def earliest(self) -> tuple[float, float] | None:
+        """``(theta_stop, bracket_seconds)`` of the earliest crossing, or None."""
+        crossed = self.crossed_mask(self.S)  # (n_ind, M)
+        any_c = crossed.any(axis=1)
+        if not any_c.any():
+            return None
+        first = np.where(any_c, crossed.argmax(axis=1), crossed.shape[1])
+        mstar = int(first.min())
+        thetas = self.run.cs.thetas
+        lo0 = 0.0 if mstar == 0 else float(thetas[mstar - 1])
+        hi0 = float(thetas[mstar])
+        xtol = self.run.set.root_tol / self.h
+        best = None
+        for idx in np.nonzero(first == mstar)[0]:
+            idx = int(idx)
+            fun = self.indicator(idx)
+            pred = _at_or_below_zero if idx < self.run.ng else _below_zero
+            if best is not None and not pred(fun(best[0])):
+                continue  # not crossed yet where the current best stops: it comes later
+            f_lo = self.sampled(idx, mstar - 1) if mstar > 0 else fun(0.0)
+            lo, hi, it = bracket_sign_change(fun, lo0, hi0, f_lo, self.sampled(idx, mstar), xtol, pred)
+            self.run.stats.root_iterations += it
+            if best is None or hi < best[0]:
+                best = (hi, (hi - lo) * self.h)
+        return best
+
+
+def _at_or_below_zero(v: float) -> bool:
+    return v <= 0.0
+
+
+def _below_zero(v: float) -> bool:
+    return v < 0.0
+
+
+def simulate(system: HybridSystem, settings: SolverSettings | None = None, *,
+             progress: Callable[[float], None] | None = None) -> HybridSolution:
+    """Simulate a hybrid system from its initial state to ``t_final``.
+
+    Parameters
+    ----------
+    system : HybridSystem
+    settings : SolverSettings, optional
+    progress : callable, optional
+        Called with the current time every ``settings.progress_every`` steps.
+
+    Returns
+    -------
+    HybridSolution
+        Dense output of every accepted step, jump records, stats and the
+        termination cause (a storm or an underflow ends the run early instead
+        of hanging).
+    """
+    settings = settings or SolverSettings()
+    run = _Run(system, settings, progress)
+    wall0 = time.perf_counter()
+    run.determine_modes()
+    h = run.initial_step()
+    termination = _loop(run, h)
+    run.stats.wall_time = time.perf_counter() - wall0
+    return _solution(run, termination)
+
+
+def _loop(run: _Run, h: float) -> Termination:
+    s, sysm = run.set, run.sys
+    prev_rejected = False
+    n_attempts = 0
+    while True:
+        while run.tev_idx < len(run.time_events) and run.t >= run.next_time_event():
+            _reach_time_event(run, run.next_time_event())
+        if run.t >= sysm.t_final:
+            return _finish(run)
+        g = run.guards_now()
+        if np.any(g <= 0.0):  # already on (or past) a guard: jump without flowing
+            if not run.apply_jump(list(np.nonzero(g <= 0.0)[0]), 0.0):
+                return Termination.EVENT_STORM
+            run.determine_modes()
+            continue
+        t_ev = run.next_time_event()
+        h = min(h, s.max_step, t_ev - run.t)
+        if h <= 16 * np.spacing(max(abs(run.t), 1.0)):
+            if t_ev - run.t <= 16 * np.spacing(max(abs(run.t), 1.0)):
+                run.t = t_ev  # within round-off of a time event: land on it
+                continue
+            return Termination.STEP_SIZE_UNDERFLOW
+        n_attempts += 1
+        if n_attempts > s.max_steps:
+            return Termination.MAX_STEPS
+        out = run.cs.steps[run.phase](run.t, run.x, run.mode, h)
+        run.stats.function_calls += 1
+        run.stats.flow_evaluations += s.tableau.n_all_stages
+        y1 = np.asarray(out[0]).reshape(-1)
+        err = np.asarray(out[1])
+        if not np.all(np.isfinite(y1)):
+            err_norm = math.inf
+        else:
+            err_norm = run.error_norm(y1, err)
+        if err_norm > 1.0:
+            run.stats.rejected_steps += 1
+            h *= max(_MIN_FACTOR, _SAFETY * err_norm ** run.exponent) if math.isfinite(err_norm) else _MIN_FACTOR
+            prev_rejected = True
+            continue
+        factor = _MAX_FACTOR if err_norm == 0 else min(_MAX_FACTOR, _SAFETY * err_norm ** run.exponent)
+        if prev_rejected:
+            factor = min(1.0, factor)
+        prev_rejected = False
+        run.stats.steps += 1
+        G = np.asarray(out[2])
+        S = np.asarray(out[3])
+        stop = _Locator(run, run.t, h, run.x, G, S).earliest()
+        run.last_step, run.last_x0 = None, run.x
+        if stop is None:
+            run.record(h, G)
+            # Land bit-exactly on a time event the step was clipped to.
+            run.t, run.x = (t_ev if run.t + h >= t_ev else run.t + h), y1
+            run.last_step = (h, G)
+        else:
+            theta, bracket = stop
+            if not _stop_inside(run, h, G, theta, bracket):
+                return Termination.EVENT_STORM
+        if run.progress is not None and run.stats.steps % s.progress_every == 0:
+            run.progress(run.t)
+        h *= factor
+
+
+def _finish(run: _Run) -> Termination:
+    """At ``t_final``: fire the guards that reach zero there (within the simultaneity window)."""
+    g = run.guards_now()
+    fired = g <= 0.0
+    if run.last_step is not None:
+        h, G = run.last_step
+        x_w = _dense(run.last_x0, G, 1.0 + run.set.simultaneity / h)
+        run.stats.function_calls += 1
+        fired |= np.asarray(run.cs.guard_fn(run.t + run.set.simultaneity, x_w)).reshape(-1) <= 0.0
+    if np.any(fired):
+        run.apply_jump(list(np.nonzero(fired)[0]), 0.0)
+    return Termination.REACHED_T_FINAL
+
+
+def _reach_time_event(run: _Run, t_ev: float) -> None:
+    """Process a time event reached exactly: a phase switch re-locks the modes."""
+    run.t = t_ev
+    run.tev_idx += 1
+    run.stats.time_event_stops += 1
+    new_phase = run.sys.phase_at(t_ev)
+    if t_ev < run.sys.t_final:
+        run.phase = new_phase
+        run.determine_modes()
+
+
+def _stop_inside(run: _Run, h: float, G: np.ndarray, theta: float, bracket: float) -> bool:
+    """Truncate the step at ``theta``, then fire guards or flip modes there."""
+    hs = theta * h
+    Gs = G * theta ** np.arange(1, G.shape[1] + 1)
+    run.record(hs, Gs)
+    x_s = _dense(run.x, G, theta)
+    t_s = min(run.t + hs, run.next_time_event())
+    # Guards crossing within the simultaneity window fire together.
+    th_w = min(1.0, theta + run.set.simultaneity / h)
+    x_w = _dense(run.x, G, th_w)
+    run.t, run.x = t_s, x_s
+    g_s = run.guards_now()
+    run.stats.function_calls += 1
+    g_w = np.asarray(run.cs.guard_fn(t_s + (th_w - theta) * h, x_w)).reshape(-1)
+    fired = list(np.nonzero((g_s <= 0.0) | (g_w <= 0.0))[0])
+    run.stats.max_root_bracket = max(run.stats.max_root_bracket, bracket)
+    if fired:
+        if not run.apply_jump(fired, bracket):
+            return False
+    else:
+        run.stats.switch_stops += 1
+    run.determine_modes()
+    return True
+
+
+def _solution(run: _Run, termination: Termination) -> HybridSolution:
+    r = run.rec
+    nx = run.sys.n_state
+    d = run.set.tableau.dense.shape[1]
+    as_arr = {
+        "t0": np.array(r["t0"], dtype=float),
+        "h": np.array(r["h"], dtype=float),
+        "y0": np.array(r["y0"], dtype=float).reshape(-1, nx),
+        "G": np.array(r["G"], dtype=float).reshape(-1, nx, d),
+        "j": np.array(r["j"], dtype=np.int64),
+        "phase": np.array(r["phase"], dtype=np.int64),
+        "mode": np.array(r["mode"], dtype=np.int8).reshape(len(r["t0"]), run.sys.n_modes),
+    }
+    return HybridSolution(
+        **as_arr, jumps=tuple(run.jumps), t_start=run.sys.t0, t_end=float(run.t),
+        x_start=run.sys.x0.copy(), x_end=run.x.copy(), termination=termination, stats=run.stats,
+        settings=run.set.as_dict(), state_names=run.sys.state_names, guard_names=run.sys.guard_names)

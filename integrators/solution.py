@@ -1,0 +1,172 @@
+"""Typed results of a hybrid simulation on hybrid time ``(t, j)``."""
+
+from __future__ import annotations
+
+import enum
+from dataclasses import dataclass, field
+
+import numpy as np
+
+
+class Termination(enum.Enum):
+    """Why a run ended.  Only ``REACHED_T_FINAL`` is a complete run."""
+
+    REACHED_T_FINAL = "reached t_final"
+    EVENT_STORM = "event storm: too many jumps in a short time window (Zeno-like behaviour)"
+    STEP_SIZE_UNDERFLOW = "step size underflow: the error control asked for a step below round-off"
+    MAX_STEPS = "maximum number of steps reached"
+    NON_FINITE = "the state became non-finite"
+
+    @property
+    def success(self) -> bool:
+        return self is Termination.REACHED_T_FINAL
+
+
+class StopKind(enum.Enum):
+    """What ended an integration step early."""
+
+    GUARD = "guard"
+    SWITCH = "switch"
+    TIME_EVENT = "time event"
+
+
+@dataclass(frozen=True, eq=False)
+class JumpRecord:
+    """One jump: the guards that fired together at time ``t``.
+
+    Attributes
+    ----------
+    t : float
+        Event time (right end of the root bracket, so every firing guard is <= 0).
+    j : int
+        Hybrid time index *after* the jump (the first jump has ``j = 1``).
+    guards : tuple of int
+        Firing guards (0-based), ascending: the order the jump maps were applied.
+    x_before, x_after : ndarray
+        State just before and just after the jump.
+    bracket : float
+        Width in seconds of the root bracket that located ``t`` (0 for a guard
+        that was already non-positive at the start of a flow).
+    """
+
+    t: float
+    j: int
+    guards: tuple
+    x_before: np.ndarray
+    x_after: np.ndarray
+    bracket: float
+
+
+@dataclass
+class SolverStats:
+    """Counters of one run (mutable while the solver runs, then frozen by copy)."""
+
+    steps: int = 0
+    rejected_steps: int = 0
+    flow_evaluations: int = 0
+    function_calls: int = 0
+    jumps: int = 0
+    guard_firings: int = 0
+    switch_stops: int = 0
+    time_event_stops: int = 0
+    root_iterations: int = 0
+    max_root_bracket: float = 0.0
+    wall_time: float = 0.0
+
+    def as_dict(self) -> dict:
+        return dict(self.__dict__)
+
+
+@dataclass(frozen=True, eq=False)
+class HybridSolution:
+    """A solution on hybrid time with dense output of every accepted step.
+
+    The flow is stored step by step: step ``s`` covers ``[t0[s], t0[s] + h[s]]``
+    at hybrid index ``j[s]`` in phase ``phase[s]`` and mode ``mode[s]``, with
+    ``y(t0 + theta h) = y0[s] + sum_k G[s, :, k] theta**(k+1)``.
+
+    Attributes
+    ----------
+    t0, h : ndarray, shape (N,)
+    y0 : ndarray, shape (N, n_state)
+    G : ndarray, shape (N, n_state, d)
+    j, phase : ndarray of int, shape (N,)
+    mode : ndarray of int8, shape (N, n_modes)
+    jumps : tuple of JumpRecord
+    t_start, t_end : float
+        Where the run started and where it stopped.
+    x_start, x_end : ndarray
+    termination : Termination
+    stats : SolverStats
+    settings : dict
+        The solver settings used, for provenance.
+    state_names, guard_names : tuple of str
+    """
+
+    t0: np.ndarray
+    h: np.ndarray
+    y0: np.ndarray
+    G: np.ndarray
+    j: np.ndarray
+    phase: np.ndarray
+    mode: np.ndarray
+    jumps: tuple
+    t_start: float
+    t_end: float
+    x_start: np.ndarray
+    x_end: np.ndarray
+    termination: Termination
+    stats: SolverStats
+    settings: dict = field(default_factory=dict)
+    state_names: tuple = ()
+    guard_names: tuple = ()
+
+    @property
+    def n_steps(self) -> int:
+        return int(self.t0.shape[0])
+
+    def event_times(self, guard: int) -> np.ndarray:
+        """Times at which ``guard`` fired (excluding any initial condition)."""
+        return np.array([r.t for r in self.jumps if guard in r.guards])
+
+    def evaluate_step(self, s: int, theta) -> np.ndarray:
+        """State on step ``s`` at fractions ``theta`` (scalar or array) of the step."""
+        theta = np.asarray(theta, dtype=float)
+        powers = theta[..., None] ** np.arange(1, self.G.shape[2] + 1)
+        return self.y0[s] + powers @ self.G[s].T
+
+    def evaluate(self, t: float, j: int | None = None, *, left: bool = False) -> np.ndarray:
+        """State at time ``t``.
+
+        At a jump time the state is two-valued; ``j`` selects the hybrid index,
+        or ``left=True`` the left limit (before the jump) and the default the
+        right limit (after it).
+        """
+        cand = np.nonzero((self.t0 <= t) & (t <= self.t0 + self.h))[0]
+        if j is not None:
+            cand = cand[self.j[cand] == j]
+        if cand.size == 0:
+            if t == self.t_end and (j is None or j == self.final_j):
+                return self.x_end.copy()
+            raise ValueError(f"t = {t!r} (j = {j}) is not covered by the solution")
+        s = int(cand[0] if left else cand[-1])
+        theta = (t - self.t0[s]) / self.h[s] if self.h[s] > 0 else 0.0
+        return self.evaluate_step(s, min(max(theta, 0.0), 1.0))
+
+    @property
+    def final_j(self) -> int:
+        return len(self.jumps)
+
+    def sample(self, per_step: int = 1) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Samples on every step: ``per_step`` points inside each step plus its start.
+
+        Returns ``(t, j, x)`` ordered in hybrid time; jump instants appear twice
+        (before and after), which is what plots and verification need.
+        """
+        theta = np.arange(per_step + 1) / (per_step + 1) if per_step > 0 else np.zeros(1)
+        theta = np.append(theta, 1.0)
+        ts = self.t0[:, None] + self.h[:, None] * theta[None, :]
+        powers = theta[:, None] ** np.arange(1, self.G.shape[2] + 1)[None, :]
+        xs = self.y0[:, None, :] + np.einsum("pk,snk->spn", powers, self.G)
+        js = np.repeat(self.j[:, None], theta.size, axis=1)
+        return ts.reshape(-1), js.reshape(-1), xs.reshape(-1, self.y0.shape[1])

@@ -1,0 +1,148 @@
+"""Undirected communication graphs (Section II-B of the paper).
+
+Agents are numbered from 0 here; scenario files number them from 1.  An edge
+is a pair ``(i, j)`` of distinct agents, in either order; the graph is
+undirected, so ``a_ij = a_ji`` (Assumption 1, apart from connectivity, which
+the paper's own Section IV breaks after 6 s).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Sequence
+
+import networkx as nx
+import numpy as np
+
+__all__ = ["laplacian", "components", "algebraic_connectivity", "component_edges"]
+
+Edge = tuple[int, int]
+
+
+def _check(n: int, edges: Iterable[Sequence[int]]) -> list[Edge]:
+    """Validate ``n`` and ``edges``; return the edges as sorted pairs.
+
+    Raises ``ValueError``: these helpers take already-validated data, so a bad
+    argument is a programming error, not a user error.
+    """
+    if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 1:
+        raise ValueError(f"n must be a positive integer, got {n!r}")
+    pairs: list[Edge] = []
+    seen: set[Edge] = set()
+    for edge in edges:
+        i, j = (int(v) for v in edge)
+        if not (0 <= i < n and 0 <= j < n) or i == j:
+            raise ValueError(f"edge {tuple(edge)!r} must join two distinct agents in 0..{n - 1}")
+        pair = (min(i, j), max(i, j))
+        if pair in seen:
+            raise ValueError(f"edge {pair!r} is given twice")
+        seen.add(pair)
+        pairs.append(pair)
+    return pairs
+
+
+def _graph(n: int, edges: Iterable[Sequence[int]]) -> nx.Graph:
+    graph = nx.Graph()
+    graph.add_nodes_from(range(n))
+    graph.add_edges_from(_check(n, edges))
+    return graph
+
+
+def laplacian(n: int, edges: Iterable[Sequence[int]]) -> np.ndarray:
+    """Graph Laplacian :math:`\\mathcal{L}` of an undirected, unweighted graph.
+
+    Parameters
+    ----------
+    n : int
+        Number of agents.
+    edges : iterable of pairs of int
+        Undirected edges between agents ``0..n-1``, each given once.
+
+    Returns
+    -------
+    numpy.ndarray
+        ``(n, n)`` float array with :math:`l_{ii}=\\sum_j a_{ij}`,
+        :math:`l_{ij}=-a_{ij}`.
+
+    Notes
+    -----
+    Section II-B; the adjacency :math:`a_{ij}` enters eqs. (3), (6) and (8).
+    """
+    pairs = _check(n, edges)
+    lap = np.zeros((n, n))
+    for i, j in pairs:
+        lap[i, j] = lap[j, i] = -1.0
+        lap[i, i] += 1.0
+        lap[j, j] += 1.0
+    return lap
+
+
+def components(n: int, edges: Iterable[Sequence[int]]) -> tuple[tuple[int, ...], ...]:
+    """Connected components.
+
+    Parameters
+    ----------
+    n : int
+        Number of agents.
+    edges : iterable of pairs of int
+        Undirected edges.
+
+    Returns
+    -------
+    tuple of tuple of int
+        Each component sorted, components ordered by their smallest agent;
+        an isolated agent is a singleton component.
+
+    Notes
+    -----
+    With a disconnected graph Assumption 1 fails and each component tracks
+    its own average (Section IV after 6 s: :math:`\\bar r_1`, :math:`\\bar r_2`).
+    """
+    parts = (tuple(sorted(c)) for c in nx.connected_components(_graph(n, edges)))
+    return tuple(sorted(parts))
+
+
+def algebraic_connectivity(n: int, edges: Iterable[Sequence[int]]) -> float:
+    """Second-smallest Laplacian eigenvalue :math:`\\lambda_2`.
+
+    Parameters
+    ----------
+    n : int
+        Number of agents.
+    edges : iterable of pairs of int
+        Undirected edges.
+
+    Returns
+    -------
+    float
+        :math:`\\lambda_2(\\mathcal{L})`; exactly ``0.0`` for a disconnected
+        graph and for a single agent (which has no second eigenvalue).
+
+    Notes
+    -----
+    :math:`\\lambda_2 > 0` iff the graph is connected (Assumption 1).
+    """
+    pairs = _check(n, edges)
+    if n == 1 or len(components(n, pairs)) > 1:
+        return 0.0
+    eigenvalues = np.linalg.eigvalsh(laplacian(n, pairs))
+    return float(eigenvalues[1])
+
+
+def component_edges(component: Iterable[int], edges: Iterable[Sequence[int]]) -> tuple[Edge, ...]:
+    """Edges with both ends in ``component``, in the order given.
+
+    Parameters
+    ----------
+    component : iterable of int
+        Agents of one component.
+    edges : iterable of pairs of int
+        Undirected edges.
+
+    Returns
+    -------
+    tuple of (int, int)
+        Each as ``(min, max)``.
+    """
+    members = set(int(a) for a in component)
+    kept = ((int(i), int(j)) for i, j in edges)
+    return tuple((min(i, j), max(i, j)) for i, j in kept if i in members and j in members)

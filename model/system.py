@@ -1,0 +1,142 @@
+"""A hybrid system as CasADi expressions: flow map, guards, jump maps, modes.
+
+This is the contract between the model layer (which builds it) and the
+integrator layer (which solves it).  Vocabulary follows the hybrid-equations
+literature: flow map, jump map, guards (the jump set is where a guard is
+non-positive), hybrid time ``(t, j)``.
+
+Non-smooth flows are handled by *mode locking*: every point where the flow is
+not smooth is the zero of a *switching function* ``s_k(t, x, m)``.  The flow is
+written with the mode vector ``m`` in ``{-1, +1}^n_m`` standing for
+``sign(s_k)``, so that inside one mode it is analytic; the integrator stops on
+every zero of ``s_k``, flips ``m_k`` and restarts.  (For ``|e|`` the locked form
+is ``m * e``; for ``min(eta, 0)`` it is ``(1 - m) / 2 * eta``.)
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import casadi as ca
+import numpy as np
+
+
+@dataclass(frozen=True, eq=False)
+class FlowPhase:
+    """One piece of a time-piecewise flow map.
+
+    Parameters
+    ----------
+    start : float
+        Time from which this phase is active (until the next phase starts).
+    rhs : casadi.SX
+        ``dx/dt = rhs(t, x, m)`` in mode-locked form.
+    switches : casadi.SX or None
+        Column of switching functions ``s_k(t, x, m)`` of this phase, one per
+        mode entry (None when the system has no modes).
+    label : str
+        Human-readable name (``"phase 1 (t >= 0)"``).
+    """
+
+    start: float
+    rhs: ca.SX
+    switches: ca.SX | None = None
+    label: str = ""
+
+
+@dataclass(frozen=True, eq=False)
+class HybridSystem:
+    """A hybrid system ``(flow map, guards, jump maps)`` in CasADi.
+
+    Parameters
+    ----------
+    t, x, m : casadi.SX
+        Symbols for time (scalar), state (column) and mode (column, may be empty).
+    phases : tuple of FlowPhase
+        Flow map, piecewise constant in time; ``phases[0].start`` is the initial time.
+    guards : casadi.SX
+        Column of guard expressions ``g_k(t, x)``; guard ``k`` fires when it
+        reaches ``g_k <= 0`` from above.
+    jumps : tuple of casadi.SX
+        ``jumps[k]`` is the state after guard ``k`` fires, as an expression of
+        ``(t, x)``.  Simultaneous firings are applied in ascending ``k``.
+    x0 : ndarray
+        Initial state at ``phases[0].start``.
+    t_final : float
+        End of the horizon.
+    state_names, guard_names, switch_names : tuple of str
+        Labels for records and reports.
+    time_events : tuple of float
+        Extra times to step onto exactly (phase starts and ``t_final`` are added
+        automatically).
+    """
+
+    name: str
+    t: ca.SX
+    x: ca.SX
+    m: ca.SX
+    phases: tuple
+    guards: ca.SX
+    jumps: tuple
+    x0: np.ndarray
+    t_final: float
+    state_names: tuple = ()
+    guard_names: tuple = ()
+    switch_names: tuple = ()
+    time_events: tuple = field(default_factory=tuple)
+
+    def __post_init__(self) -> None:
+        nx, ng, nm = self.x.numel(), self.guards.numel(), self.m.numel()
+        if not self.phases:
+            raise ValueError("a hybrid system needs at least one flow phase")
+        starts = [p.start for p in self.phases]
+        if any(b <= a for a, b in zip(starts, starts[1:])):
+            raise ValueError("flow phases must start at strictly increasing times")
+        if not self.t_final > starts[0]:
+            raise ValueError("t_final must lie after the initial time")
+        for p in self.phases:
+            if p.rhs.shape != (nx, 1):
+                raise ValueError(f"flow map of {p.label or p.start} has shape {p.rhs.shape}, expected ({nx}, 1)")
+        if len(self.jumps) != ng or any(J.shape != (nx, 1) for J in self.jumps):
+            raise ValueError("one jump map of the state's shape is needed per guard")
+        for p in self.phases:
+            n_sw = 0 if p.switches is None else p.switches.numel()
+            if n_sw != nm:
+                raise ValueError(f"{p.label or p.start}: one switching function is needed per mode entry")
+        x0 = np.asarray(self.x0, dtype=float).reshape(-1)
+        if x0.shape != (nx,) or not np.all(np.isfinite(x0)):
+            raise ValueError("x0 must be a finite vector of the state's length")
+        object.__setattr__(self, "x0", x0)
+        for names, n, what in ((self.state_names, nx, "state"), (self.guard_names, ng, "guard"),
+                               (self.switch_names, nm, "switch")):
+            if names and len(names) != n:
+                raise ValueError(f"{what}_names has {len(names)} entries, expected {n}")
+
+    @property
+    def t0(self) -> float:
+        """Initial time."""
+        return float(self.phases[0].start)
+
+    @property
+    def n_state(self) -> int:
+        return int(self.x.numel())
+
+    @property
+    def n_guards(self) -> int:
+        return int(self.guards.numel())
+
+    @property
+    def n_modes(self) -> int:
+        return int(self.m.numel())
+
+    def phase_at(self, t: float) -> int:
+        """Index of the phase active at ``t`` (phases are right-continuous)."""
+        k = 0
+        for i, p in enumerate(self.phases):
+            if t >= p.start:
+                k = i
+        return k
+
+    def phase_end(self, k: int) -> float:
+        """End of phase ``k``: the next phase's start, or ``t_final``."""
+        return float(self.phases[k + 1].start) if k + 1 < len(self.phases) else float(self.t_final)

@@ -23,7 +23,7 @@ from ..model.system import HybridSystem
 from .compiled import CompiledSystem, compile_system
 from .rootfind import bracket_sign_change
 from .solution import HybridSolution, JumpRecord, SolverStats, StopKind, Termination
-from .tableau import DOP853, ButcherTableau, ErrorNorm
+from .tableau import DOP853, TABLEAUS, ButcherTableau, ErrorNorm
 
 _SAFETY, _MIN_FACTOR, _MAX_FACTOR = 0.9, 0.2, 10.0
 
@@ -92,6 +92,20 @@ class SolverSettings:
             raise ValueError("solver setting first_step must be positive")
         if self.storm_events is not None and self.storm_events < 1:
             raise ValueError("solver setting storm_events must be a positive integer")
+
+    @classmethod
+    def from_dict(cls, data: dict) -> "SolverSettings":
+        """Inverse of :meth:`as_dict` (the form stored in summary.json)."""
+        d = dict(data)
+        name = d.pop("tableau", DOP853.name)
+        if name not in TABLEAUS:
+            raise ValueError(f"unknown tableau {name!r}; known: {', '.join(TABLEAUS)}")
+        unknown = set(d) - set(cls.__dataclass_fields__)
+        if unknown:
+            raise ValueError(f"unknown solver settings: {', '.join(sorted(unknown))}")
+        if d.get("max_step", math.inf) is None:
+            d["max_step"] = math.inf
+        return cls(tableau=TABLEAUS[name], **d)
 
     def as_dict(self) -> dict:
         d = {k: getattr(self, k) for k in self.__dataclass_fields__ if k != "tableau"}

@@ -1,0 +1,111 @@
+"""Paper scenario: our simulator against the baselines, side by side in one process.
+
+Runs, on the paper's Section IV scenario over ``--t-final`` seconds:
+
+* ours: ``etdac.integrators.hybrid.simulate`` (DOP853, rtol = atol = 1e-12);
+* scipy: ``solve_ivp(DOP853)`` restarted at each event, same tolerances;
+* euler: forward Euler, dt = 1e-4 s, trigger checked at samples (the paper's method);
+* reference: scipy at rtol = atol = 1e-13 (the tight-tolerance reference).
+
+Prints wall times, the ratios, and for each run the agreement of its event
+sequence with the reference: the length of the identical prefix (same agents
+in the same order), the largest event-time difference on it, and the first
+time a difference exceeds 1e-8 s.  The closed loop amplifies event-time
+perturbations (see README), so agreement is reported as a function of time
+rather than as one number.
+
+Usage::
+
+    python benchmarks/bench_paper.py [--t-final 2] [--skip-reference]
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+
+from etdac.integrators.baselines import euler_fixed_step, scipy_event_restart
+from etdac.integrators.hybrid import SolverSettings, simulate
+from etdac.model.closed_loop import build_closed_loop
+from etdac.model.scenario import paper_scenario
+
+
+def _sequence(jumps) -> list[tuple[float, tuple[int, ...]]]:
+    return [(float(t), tuple(int(a) for a in ag)) for t, ag in jumps]
+
+
+def agreement(run: list, ref: list) -> dict:
+    """Identical prefix, largest time difference on it, first time above 1e-8 s."""
+    n = 0
+    diffs = []
+    for (ta, aa), (tb, ab) in zip(run, ref):
+        if aa != ab:
+            break
+        n += 1
+        diffs.append(abs(ta - tb))
+    d = np.array(diffs)
+    over = np.nonzero(d > 1e-8)[0]
+    return {
+        "prefix": n, "events_run": len(run), "events_ref": len(ref),
+        "max_dt": float(d.max()) if d.size else float("nan"),
+        "max_dt_below_1e-8_until": float(run[over[0]][0]) if over.size else float(run[n - 1][0]) if n else 0.0,
+    }
+
+
+def first_events(run: list, ref: list, n_agents: int, k: int = 5) -> float:
+    """Largest difference of each agent's first ``k`` event times (robust to reordering)."""
+    worst = 0.0
+    for i in range(n_agents):
+        a = [t for t, ag in run if i in ag][:k]
+        b = [t for t, ag in ref if i in ag][:k]
+        m = min(len(a), len(b))
+        if m:
+            worst = max(worst, float(np.max(np.abs(np.array(a[:m]) - np.array(b[:m])))))
+    return worst
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--t-final", type=float, default=2.0)
+    ap.add_argument("--skip-reference", action="store_true", help="skip the rtol=1e-13 scipy reference")
+    ap.add_argument("--skip-scipy", action="store_true", help="skip the rtol=1e-12 scipy baseline")
+    args = ap.parse_args()
+    sc = paper_scenario().with_t_final(args.t_final)
+
+    w0 = time.perf_counter()
+    cl = build_closed_loop(sc)
+    sol = simulate(cl.system, SolverSettings(rtol=1e-12, atol=1e-12))
+    ours_wall = time.perf_counter() - w0
+    runs = {"ours": (ours_wall, _sequence((r.t, r.guards) for r in sol.jumps))}
+    if not args.skip_scipy:
+        b = scipy_event_restart(sc, rtol=1e-12, atol=1e-12)
+        runs["scipy"] = (b.wall_time, _sequence(b.jumps))
+    e = euler_fixed_step(sc, dt=1e-4)
+    runs["euler"] = (e.wall_time, _sequence(e.jumps))
+    ref = None
+    if not args.skip_reference:
+        r = scipy_event_restart(sc, rtol=1e-13, atol=1e-13)
+        ref = _sequence(r.jumps)
+        runs["reference"] = (r.wall_time, ref)
+
+    print(f"paper scenario, t_final = {args.t_final:g} s; ours: {sol.n_steps} steps, "
+          f"{len(sol.jumps)} jumps, {sol.stats.function_calls} CasADi calls")
+    print(f"{'run':10s} {'wall [s]':>10s} {'x ours':>8s} {'jumps':>7s} {'prefix':>7s} {'max|dt| [s]':>12s} "
+          f"{'<=1e-8 until [s]':>17s} {'first-5 |dt| [s]':>17s}")
+    for name, (wall, seq) in runs.items():
+        row = f"{name:10s} {wall:10.3f} {wall / ours_wall:8.2f} {len(seq):7d}"
+        if ref is not None and name != "reference":
+            a = agreement(seq, ref)
+            row += (f" {a['prefix']:7d} {a['max_dt']:12.3e} {a['max_dt_below_1e-8_until']:17.4f}"
+                    f" {first_events(seq, ref, sc.n_agents):17.3e}")
+        print(row)
+    if "scipy" in runs:
+        print(f"ratio scipy/ours = {runs['scipy'][0] / ours_wall:.2f}, euler/ours = {runs['euler'][0] / ours_wall:.2f}")
+    else:
+        print(f"ratio euler/ours = {runs['euler'][0] / ours_wall:.2f}")
+
+
+if __name__ == "__main__":
+    main()

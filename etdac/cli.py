@@ -1,0 +1,152 @@
+"""Command line: ``etdac simulate | verify | report | paper``.
+
+Thin by design: parse arguments, load the scenario, call the layers, map
+errors to exit codes (0 success, 2 bad input, 1 internal failure; ``verify``
+adds 3 for a required check that fails).
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import sys
+import time
+from pathlib import Path
+
+from .model.errors import InputError
+
+EXIT_OK, EXIT_INTERNAL, EXIT_INPUT = 0, 1, 2
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse that reports a usage error as one line and exit code 2."""
+
+    def error(self, message: str) -> None:  # type: ignore[override]
+        self.exit(EXIT_INPUT, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
+class Progress:
+    """A one-line progress bar on a terminal; silent in CI or when piped."""
+
+    def __init__(self, t_final: float, enabled: bool) -> None:
+        self.t_final, self.enabled = t_final, enabled
+        self.t0 = time.perf_counter()
+
+    def __call__(self, t: float) -> None:
+        if not self.enabled:
+            return
+        frac = min(max(t / self.t_final, 0.0), 1.0)
+        bar = "#" * int(30 * frac)
+        sys.stderr.write(f"\r  [{bar:<30}] t = {t:8.3f} s / {self.t_final:g} s  "
+                         f"({time.perf_counter() - self.t0:5.1f} s)")
+        sys.stderr.flush()
+
+    def close(self) -> None:
+        if self.enabled:
+            sys.stderr.write("\n")
+
+
+def _progress_wanted(quiet: bool) -> bool:
+    return not quiet and sys.stderr.isatty() and not os.environ.get("CI")
+
+
+def _positive(name: str):
+    def parse(text: str) -> float:
+        try:
+            v = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{name} must be a number, got {text!r}") from None
+        if not (v > 0 and math.isfinite(v)):
+            raise argparse.ArgumentTypeError(f"{name} must be a positive finite number, got {text!r}")
+        return v
+    return parse
+
+
+def load_target_scenario(path: str | None, t_final: float | None):
+    """The scenario of a file, or the embedded paper scenario when ``path`` is None."""
+    from .model.scenario import load_scenario, paper_scenario
+    sc = paper_scenario() if path is None else load_scenario(path)
+    if t_final is not None:
+        sc = sc.with_t_final(t_final)
+    return sc
+
+
+def print_table2(agents: list[dict], out=sys.stdout) -> None:
+    """The paper's Table 2 columns observed in this run: total_i and min_i."""
+    out.write("agent  total_i  min_i [1e-4 s]  mean interval [1e-4 s]\n")
+    for a in agents:
+        mn = "-" if a["min_interval"] is None else f"{a['min_interval'] * 1e4:.4f}"
+        me = "-" if a["mean_interval"] is None else f"{a['mean_interval'] * 1e4:.2f}"
+        out.write(f"{a['agent']:5d}  {a['events']:7d}  {mn:>14}  {me:>22}\n")
+
+
+def cmd_simulate(args: argparse.Namespace) -> int:
+    from .integrators.hybrid import SolverSettings
+    from .run import prepare_out_dir, run_scenario, write_outputs
+    sc = load_target_scenario(args.scenario, args.t_final)
+    out = prepare_out_dir(args.out)
+    settings = SolverSettings(rtol=args.rtol, atol=args.atol)
+    prog = Progress(sc.t_final, _progress_wanted(args.quiet))
+    w0 = time.perf_counter()
+    run = run_scenario(sc, settings, progress=prog)
+    wall = time.perf_counter() - w0
+    prog.close()
+    summ = write_outputs(run, out, wall, sample_dt=args.sample_dt)
+    sol = run.solution
+    print(f"{sc.name}: t in [0, {sol.t_end:g}] s, {len(sol.jumps)} jumps, {sol.n_steps} steps, "
+          f"{wall:.1f} s wall; {sol.termination.value}")
+    print_table2(summ["agents"])
+    print(f"wrote {out}/events.csv, summary.json, trajectory.npz")
+    if not sol.termination.success:
+        print(f"etdac: error: run ended early at t = {sol.t_end!r}: {sol.termination.value}", file=sys.stderr)
+        return EXIT_INTERNAL
+    return EXIT_OK
+
+
+def build_parser() -> argparse.ArgumentParser:
+    from . import __version__
+    p = _Parser(prog="etdac", description="Event-triggered dynamic average consensus: "
+                "simulate, verify and report the scheme of Xu, Duan, Wen and Sun.")
+    p.add_argument("--version", action="version", version=f"etdac {__version__}")
+    sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
+    s = sub.add_parser("simulate", help="simulate a scenario (default: the paper's Section IV)")
+    s.add_argument("scenario", nargs="?", help="scenario TOML file (default: the embedded paper scenario)")
+    s.add_argument("--out", required=True, help="output folder")
+    s.add_argument("--t-final", type=_positive("--t-final"), help="override the horizon [s]")
+    s.add_argument("--rtol", type=_positive("--rtol"), default=1e-12, help="relative tolerance (default 1e-12)")
+    s.add_argument("--atol", type=_positive("--atol"), default=1e-12, help="absolute tolerance (default 1e-12)")
+    s.add_argument("--sample-dt", type=_positive("--sample-dt"), default=1e-3,
+                   help="grid of trajectory.npz samples in addition to every step boundary [s]")
+    s.add_argument("--quiet", action="store_true", help="no progress bar")
+    s.set_defaults(func=cmd_simulate)
+    for mod in ("cli_verify", "cli_report"):
+        try:
+            module = __import__(f"etdac.{mod}", fromlist=["add_parser"])
+        except ImportError:
+            continue
+        module.add_parser(sub)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args.func(args))
+    except InputError as err:
+        print(f"etdac: error: {err}", file=sys.stderr)
+        return EXIT_INPUT
+    except KeyboardInterrupt:
+        print("etdac: interrupted", file=sys.stderr)
+        return 130
+    except Exception as err:  # noqa: BLE001 - the CLI's last line of defence
+        if os.environ.get("ETDAC_DEBUG"):
+            raise
+        print(f"etdac: internal error: {type(err).__name__}: {err} (set ETDAC_DEBUG=1 for a traceback)",
+              file=sys.stderr)
+        return EXIT_INTERNAL
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,223 @@
+"""One simulation run of a scenario and what it leaves on disk.
+
+This is the application layer the CLI calls: scenario -> closed loop ->
+HybridSolution -> files.  Writing is atomic: every file goes to a temporary
+name in the target folder and is renamed into place only once complete.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import math
+import os
+import platform
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from . import __version__
+from .integrators.hybrid import SolverSettings, simulate
+from .integrators.solution import HybridSolution
+from .model.closed_loop import ClosedLoop, build_closed_loop
+from .model.errors import InputError
+from .model.scenario import Scenario
+
+
+@dataclass(frozen=True, eq=False)
+class Run:
+    """A finished simulation: the closed loop it solved and its solution."""
+
+    scenario: Scenario
+    closed_loop: ClosedLoop
+    solution: HybridSolution
+    settings: SolverSettings
+
+
+def run_scenario(scenario: Scenario, settings: SolverSettings | None = None, progress=None) -> Run:
+    """Build the closed loop of ``scenario`` and simulate it to ``t_final``."""
+    settings = settings or SolverSettings()
+    cl = build_closed_loop(scenario)
+    sol = simulate(cl.system, settings, progress=progress)
+    return Run(scenario, cl, sol, settings)
+
+
+def broadcasts(sol: HybridSolution, n_agents: int) -> list[tuple[int, float]]:
+    """All broadcasts ``(agent, time)``, 0-based agents, the initial ones at t = 0 first.
+
+    Notes
+    -----
+    Every agent broadcasts at ``t_i^0 = 0`` (Section III-B: ``x_hat_i(t) =
+    x_i(t_i^k)`` from ``t_i^0 = 0``); later rows are the jumps of eq. (7) in
+    time order, simultaneous ones by ascending agent.
+    """
+    rows = [(i, sol.t_start) for i in range(n_agents)]
+    for rec in sol.jumps:
+        rows += [(int(g), float(rec.t)) for g in rec.guards]
+    return rows
+
+
+def agent_summary(sol: HybridSolution, n_agents: int) -> list[dict]:
+    """Per agent (numbered from 1): events after t = 0, min and mean inter-event interval."""
+    out = []
+    for i in range(n_agents):
+        times = np.concatenate([[sol.t_start], sol.event_times(i)])
+        gaps = np.diff(times)
+        out.append({
+            "agent": i + 1,
+            "events": int(gaps.size),
+            "min_interval": float(gaps.min()) if gaps.size else None,
+            "mean_interval": float(gaps.mean()) if gaps.size else None,
+        })
+    return out
+
+
+def _sample_points(sol: HybridSolution, sample_dt: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Sample times: every step start, the end of a step before a jump or the end, and a grid."""
+    N = sol.n_steps
+    ends = sol.t0 + sol.h
+    last_of_j = np.ones(N, dtype=bool)
+    last_of_j[:-1] = sol.j[1:] != sol.j[:-1]
+    step_idx = [np.arange(N), np.nonzero(last_of_j)[0]]
+    theta = [np.zeros(N), np.ones(int(last_of_j.sum()))]
+    if sample_dt > 0:
+        grid = np.arange(sol.t_start, sol.t_end, sample_dt)
+        s = np.clip(np.searchsorted(sol.t0, grid, side="right") - 1, 0, N - 1)
+        th = np.where(sol.h[s] > 0, (grid - sol.t0[s]) / np.where(sol.h[s] > 0, sol.h[s], 1), 0.0)
+        keep = (th > 0) & (th < 1)
+        step_idx.append(s[keep])
+        theta.append(th[keep])
+    s_all = np.concatenate(step_idx)
+    th_all = np.concatenate(theta)
+    t_all = sol.t0[s_all] + th_all * sol.h[s_all]
+    t_all = np.where(th_all == 1.0, ends[s_all], t_all)
+    order = np.lexsort((th_all, s_all))
+    return s_all[order], th_all[order], t_all[order], sol.j[s_all[order]]
+
+
+def trajectory(run: Run, sample_dt: float = 1e-3) -> dict[str, np.ndarray]:
+    """Dense samples of the run for plots and verification without re-simulating.
+
+    Samples are every step boundary (both sides of each jump) plus a uniform
+    grid of ``sample_dt``; named outputs come from the closed loop's Functions.
+    """
+    sol, cl = run.solution, run.closed_loop
+    s, th, t, j = _sample_points(sol, sample_dt)
+    powers = th[:, None] ** np.arange(1, sol.G.shape[2] + 1)[None, :]
+    X = sol.y0[s] + np.einsum("pk,pnk->pn", powers, sol.G[s])
+    phase = sol.phase[s]
+    outs: dict[str, np.ndarray] = {}
+    for k in np.unique(phase):
+        sel = phase == k
+        vals = cl.evaluate_outputs(int(k), t[sel], X[sel])
+        for name, v in vals.items():
+            if name not in outs:
+                outs[name] = np.zeros((t.size, v.shape[1]))
+            outs[name][sel] = v
+    lay = cl.layout
+    parts = lay.unpack(X)
+    events = broadcasts(sol, run.scenario.n_agents)
+    return {
+        "t": t, "j": j, "phase": phase, "state": X,
+        "x": outs["x"], "xtilde": outs["xtilde"], "rbar": outs["rbar"], "r": outs["r"],
+        "z": parts["z"], "c": parts["c"], "c_hat": parts["c_hat"], "f": parts["f"],
+        "x_hat": parts["x_hat"], "eta": outs["eta"], "e": outs["e"], "u": outs["u"],
+        "pairs": np.array(lay.pairs, dtype=np.int64).reshape(-1, 2) + 1,
+        "event_agent": np.array([a + 1 for a, _ in events], dtype=np.int64),
+        "event_time": np.array([tt for _, tt in events], dtype=float),
+    }
+
+
+def versions() -> dict:
+    import casadi
+    import scipy
+    return {"etdac": __version__, "casadi": casadi.__version__, "numpy": np.__version__,
+            "scipy": scipy.__version__, "python": platform.python_version()}
+
+
+def summary(run: Run, wall_time: float) -> dict:
+    sol, sc = run.solution, run.scenario
+    return {
+        "scenario_name": sc.name,
+        "agents": agent_summary(sol, sc.n_agents),
+        "termination": sol.termination.name,
+        "termination_message": sol.termination.value,
+        "t_end": sol.t_end,
+        "components": [[[i + 1 for i in comp] for comp in comps] for comps in run.closed_loop.components],
+        "scenario": sc.to_dict(),
+        "scenario_hash": sc.content_hash(),
+        "solver": run.settings.as_dict(),
+        "stats": {k: (float(v) if isinstance(v, (np.floating, float)) else v)
+                  for k, v in sol.stats.as_dict().items()},
+        "versions": versions(),
+        "wall_time": wall_time,
+        "notes": list(sc.notes),
+    }
+
+
+def _events_csv(rows: list[tuple[int, float]]) -> str:
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(["agent", "time"])
+    for agent, t in rows:
+        w.writerow([agent + 1, repr(float(t))])
+    return buf.getvalue()
+
+
+def _atomic_write(path: Path, data: bytes) -> None:
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            fh.write(data)
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(tmp, 0o666 & ~umask)  # mkstemp creates 0600; results are meant to be shared
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def prepare_out_dir(out: str | os.PathLike) -> Path:
+    """Check (before any work is done) that ``out`` can be a run folder."""
+    p = Path(out)
+    if p.exists() and not p.is_dir():
+        raise InputError("--out", f"{str(p)!r} exists and is not a folder", "give a folder path")
+    parent = p.parent if str(p.parent) else Path(".")
+    probe = p if p.exists() else parent
+    while not probe.exists():
+        probe = probe.parent
+    if not os.access(probe, os.W_OK):
+        raise InputError("--out", f"{str(probe)!r} is not writable", "choose a writable folder")
+    return p
+
+
+def write_outputs(run: Run, out: Path, wall_time: float, sample_dt: float = 1e-3) -> dict:
+    """Write events.csv, summary.json and trajectory.npz into ``out`` atomically."""
+    sc = run.scenario
+    events = _events_csv(broadcasts(run.solution, sc.n_agents)).encode()
+    summ = summary(run, wall_time)
+    summary_bytes = (json.dumps(summ, indent=2, allow_nan=False, default=_json_default) + "\n").encode()
+    buf = io.BytesIO()
+    np.savez_compressed(buf, **trajectory(run, sample_dt))
+    out.mkdir(parents=True, exist_ok=True)
+    _atomic_write(out / "trajectory.npz", buf.getvalue())
+    _atomic_write(out / "events.csv", events)
+    _atomic_write(out / "summary.json", summary_bytes)
+    return summ
+
+
+def _json_default(o):
+    if isinstance(o, np.integer):
+        return int(o)
+    if isinstance(o, np.floating):
+        return float(o)
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    if isinstance(o, float) and math.isinf(o):
+        return None
+    raise TypeError(f"not JSON serialisable: {type(o).__name__}")

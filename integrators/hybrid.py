@@ -12,6 +12,7 @@ restarting.  Phase starts and ``t_final`` are stepped onto exactly.
 from __future__ import annotations
 
 import collections
+import enum
 import math
 import time
 from dataclasses import dataclass, field
@@ -26,6 +27,17 @@ from .solution import HybridSolution, JumpRecord, SolverStats, StopKind, Termina
 from .tableau import DOP853, TABLEAUS, ButcherTableau, ErrorNorm
 
 _SAFETY, _MIN_FACTOR, _MAX_FACTOR = 0.9, 0.2, 10.0
+
+
+class Backend(enum.Enum):
+    """Which implementation of the event loop runs."""
+
+    #: this module's loop, calling CasADi Functions from Python.
+    PYTHON = "python"
+    #: the same algorithm in C (CasADi-generated model code + native_loop.c).
+    NATIVE = "native"
+    #: native when a C compiler is available, else Python.
+    AUTO = "auto"
 
 
 @dataclass(frozen=True)
@@ -63,6 +75,8 @@ class SolverSettings:
         plus eight).
     progress_every : int
         Call the progress callback every this many steps.
+    backend : Backend
+        Python or compiled event loop (same algorithm, same events).
     """
 
     tableau: ButcherTableau = DOP853
@@ -78,6 +92,7 @@ class SolverSettings:
     storm_window: float = 1e-9
     storm_events: int | None = None
     progress_every: int = 2000
+    backend: Backend = Backend.AUTO
 
     def __post_init__(self) -> None:
         for name in ("rtol", "atol", "root_tol", "simultaneity", "switch_tol", "max_step", "storm_window"):
@@ -92,6 +107,8 @@ class SolverSettings:
             raise ValueError("solver setting first_step must be positive")
         if self.storm_events is not None and self.storm_events < 1:
             raise ValueError("solver setting storm_events must be a positive integer")
+        if not isinstance(self.backend, Backend):
+            raise ValueError(f"solver setting backend must be a Backend, got {self.backend!r}")
 
     @classmethod
     def from_dict(cls, data: dict) -> "SolverSettings":
@@ -105,11 +122,14 @@ class SolverSettings:
             raise ValueError(f"unknown solver settings: {', '.join(sorted(unknown))}")
         if d.get("max_step", math.inf) is None:
             d["max_step"] = math.inf
+        if "backend" in d:
+            d["backend"] = Backend(d["backend"])
         return cls(tableau=TABLEAUS[name], **d)
 
     def as_dict(self) -> dict:
         d = {k: getattr(self, k) for k in self.__dataclass_fields__ if k != "tableau"}
         d["tableau"] = self.tableau.name
+        d["backend"] = self.backend.value
         d["max_step"] = None if math.isinf(self.max_step) else self.max_step
         return d
 
@@ -132,8 +152,7 @@ class _Run:
         self.recent = collections.deque()
         self.storm_events = settings.storm_events or 2 * system.n_guards + 8
         self.rec: dict[str, list] = {k: [] for k in ("t0", "h", "y0", "G", "j", "phase", "mode")}
-        tev = {p.start for p in system.phases[1:]} | set(system.time_events) | {system.t_final}
-        self.time_events = sorted(te for te in tev if system.t0 < te <= system.t_final)
+        self.time_events = time_events(system)
         exponent = -1.0 / (settings.tableau.error_order + 1)
         self.exponent = exponent
         self.tev_idx = 0
@@ -226,6 +245,20 @@ class _Run:
         r["j"].append(self.j)
         r["phase"].append(self.phase)
         r["mode"].append(self.mode.astype(np.int8))
+
+
+def time_events(system: HybridSystem) -> list[float]:
+    """Phase starts, extra time events and ``t_final``, in order (``t_final`` last)."""
+    tev = {p.start for p in system.phases[1:]} | set(system.time_events) | {system.t_final}
+    return sorted(te for te in tev if system.t0 < te <= system.t_final)
+
+
+def resolve_backend(backend: Backend) -> Backend:
+    """AUTO becomes NATIVE when a C compiler is on the machine, else PYTHON."""
+    if backend is Backend.AUTO:
+        from .native import compiler
+        return Backend.NATIVE if compiler() else Backend.PYTHON
+    return backend
 
 
 def _dense(y0: np.ndarray, G: np.ndarray, theta: float) -> np.ndarray:
@@ -331,6 +364,10 @@ def simulate(system: HybridSystem, settings: SolverSettings | None = None, *,
         of hanging).
     """
     settings = settings or SolverSettings()
+    if resolve_backend(settings.backend) is Backend.NATIVE:
+        from .native import native_model
+        cs = compile_system(system, settings.tableau, settings.n_samples)
+        return native_model(cs).run(settings, np.array(time_events(system)), progress)
     run = _Run(system, settings, progress)
     wall0 = time.perf_counter()
     run.determine_modes()

@@ -1,0 +1,231 @@
+"""The event loop in compiled code: CasADi-generated C plus ``native_loop.c``.
+
+The Python loop in :mod:`.hybrid` makes several CasADi calls per stop, each
+costing tens of microseconds.  Here the same functions are generated as C by
+``casadi.CodeGenerator`` and driven by a C transcription of the same
+algorithm, compiled once with the machine's C compiler and cached by a content
+hash of the source, so a second run of the same model loads in milliseconds.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import hashlib
+import os
+import shutil
+import subprocess
+import tempfile
+import time
+from importlib import resources
+from pathlib import Path
+
+import casadi as ca
+import numpy as np
+
+from .compiled import CompiledSystem
+from .solution import HybridSolution, JumpRecord, SolverStats, Termination
+from .tableau import ErrorNorm
+
+_TERMINATION = {0: Termination.REACHED_T_FINAL, 1: Termination.EVENT_STORM,
+                2: Termination.STEP_SIZE_UNDERFLOW, 3: Termination.MAX_STEPS}
+
+
+def compiler() -> str | None:
+    """The C compiler to use (``$CC`` or gcc/cc on PATH), or None."""
+    for cand in (os.environ.get("CC"), "gcc", "cc"):
+        if cand and shutil.which(cand):
+            return shutil.which(cand)
+    return None
+
+
+def cache_dir() -> Path:
+    """``$ETDAC_CACHE``, else ``$XDG_CACHE_HOME/etdac``, else ``~/.cache/etdac``."""
+    if os.environ.get("ETDAC_CACHE"):
+        return Path(os.environ["ETDAC_CACHE"])
+    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return Path(base) / "etdac"
+
+
+class _Settings(ctypes.Structure):
+    _fields_ = [(n, ctypes.c_double) for n in ("rtol", "atol", "root_tol", "simultaneity", "switch_tol",
+                                                 "max_step", "first_step")] + [
+        ("max_steps", ctypes.c_longlong), ("storm_window", ctypes.c_double),
+        ("storm_events", ctypes.c_longlong), ("store_dense", ctypes.c_int),
+        ("progress_every", ctypes.c_longlong)]
+
+
+class _Stats(ctypes.Structure):
+    _fields_ = [(n, ctypes.c_longlong) for n in ("steps", "rejected_steps", "flow_evaluations",
+                                                   "function_calls", "jumps", "guard_firings",
+                                                   "switch_stops", "time_event_stops", "root_iterations")] + [
+        ("max_root_bracket", ctypes.c_double)]
+
+
+def _result_type(nx: int) -> type:
+    D, L = ctypes.POINTER(ctypes.c_double), ctypes.POINTER(ctypes.c_longlong)
+
+    class _Result(ctypes.Structure):
+        _fields_ = [("n_steps", ctypes.c_longlong), ("cap_steps", ctypes.c_longlong),
+                    ("t0", D), ("h", D), ("y0", D), ("G", D), ("j", L), ("phase", L),
+                    ("mode", ctypes.POINTER(ctypes.c_byte)),
+                    ("n_jumps", ctypes.c_longlong), ("cap_jumps", ctypes.c_longlong),
+                    ("n_fired", ctypes.c_longlong), ("cap_fired", ctypes.c_longlong),
+                    ("jt", D), ("jbracket", D), ("jx_before", D), ("jx_after", D),
+                    ("jstart", L), ("jcount", L), ("fired", L),
+                    ("t_end", ctypes.c_double), ("x_end", ctypes.c_double * max(nx, 1)),
+                    ("termination", ctypes.c_int), ("stats", _Stats)]
+    return _Result
+
+
+_PROGRESS = ctypes.CFUNCTYPE(None, ctypes.c_double)
+
+
+class NativeModel:
+    """A compiled event loop for one :class:`CompiledSystem`."""
+
+    def __init__(self, cs: CompiledSystem) -> None:
+        self.cs = cs
+        source = _source(cs)
+        digest = hashlib.sha256((source + " ".join(_cflags())).encode()).hexdigest()[:20]
+        self.so_path = _build(source, digest)
+        self.lib = ctypes.CDLL(str(self.so_path))
+        nx = cs.system.n_state
+        self.Result = _result_type(nx)
+        self.lib.etdac_result_size.restype = ctypes.c_longlong
+        if self.lib.etdac_result_size() != ctypes.sizeof(self.Result):
+            raise RuntimeError("native result layout mismatch (rebuild the cache)")
+        self.lib.etdac_simulate.restype = ctypes.c_int
+        self.lib.etdac_free.restype = None
+
+    def run(self, settings, time_events: np.ndarray, progress=None) -> HybridSolution:
+        """Simulate with ``settings`` (a SolverSettings); see :func:`.hybrid.simulate`."""
+        sysm = self.cs.system
+        s = _Settings(settings.rtol, settings.atol, settings.root_tol, settings.simultaneity,
+                      settings.switch_tol, settings.max_step, settings.first_step or 0.0,
+                      settings.max_steps, settings.storm_window,
+                      settings.storm_events or 2 * sysm.n_guards + 8, 1, settings.progress_every)
+        res = self.Result()
+        x0 = np.ascontiguousarray(sysm.x0, dtype=float)
+        starts = np.ascontiguousarray([p.start for p in sysm.phases], dtype=float)
+        tev = np.ascontiguousarray(time_events, dtype=float)
+        cb = _PROGRESS(progress) if progress is not None else _PROGRESS()
+        dptr = lambda a: a.ctypes.data_as(ctypes.POINTER(ctypes.c_double))  # noqa: E731
+        w0 = time.perf_counter()
+        self.lib.etdac_simulate(dptr(x0), dptr(starts), ctypes.c_longlong(starts.size), dptr(tev),
+                                ctypes.c_longlong(tev.size), ctypes.byref(s), ctypes.byref(res), cb)
+        wall = time.perf_counter() - w0
+        try:
+            return self._solution(res, settings, wall)
+        finally:
+            self.lib.etdac_free(ctypes.byref(res))
+
+    def _solution(self, res, settings, wall: float) -> HybridSolution:
+        if res.termination not in _TERMINATION:
+            raise MemoryError("the native event loop could not allocate its result buffers")
+        sysm = self.cs.system
+        nx, nm, d = sysm.n_state, sysm.n_modes, settings.tableau.dense.shape[1]
+        N, K = res.n_steps, res.n_jumps
+
+        def arr(ptr, shape, dtype=float):
+            n = int(np.prod(shape))
+            if n == 0:
+                return np.zeros(shape, dtype=dtype)
+            return np.ctypeslib.as_array(ptr, shape=(n,)).astype(dtype, copy=True).reshape(shape)
+        fired = arr(res.fired, (res.n_fired,), np.int64)
+        jstart, jcount = arr(res.jstart, (K,), np.int64), arr(res.jcount, (K,), np.int64)
+        jt, jbr = arr(res.jt, (K,)), arr(res.jbracket, (K,))
+        xb, xa = arr(res.jx_before, (K, nx)), arr(res.jx_after, (K, nx))
+        jumps = tuple(JumpRecord(float(jt[k]), k + 1, tuple(int(g) for g in fired[jstart[k]:jstart[k] + jcount[k]]),
+                                 xb[k], xa[k], float(jbr[k])) for k in range(K))
+        st = res.stats
+        stats = SolverStats(**{f: getattr(st, f) for f, _ in _Stats._fields_})
+        stats.max_root_bracket = float(st.max_root_bracket)
+        stats.wall_time = wall
+        return HybridSolution(
+            t0=arr(res.t0, (N,)), h=arr(res.h, (N,)), y0=arr(res.y0, (N, nx)), G=arr(res.G, (N, nx, d)),
+            j=arr(res.j, (N,), np.int64), phase=arr(res.phase, (N,), np.int64),
+            mode=arr(res.mode, (N, nm), np.int8), jumps=jumps, t_start=sysm.t0, t_end=float(res.t_end),
+            x_start=sysm.x0.copy(), x_end=np.array(res.x_end[:nx]), termination=_TERMINATION[res.termination],
+            stats=stats, settings=settings.as_dict(), state_names=sysm.state_names, guard_names=sysm.guard_names)
+
+
+_MODELS: dict = {}
+
+
+def native_model(cs: CompiledSystem) -> NativeModel:
+    """The compiled loop of ``cs``, built on first use and kept for the process."""
+    key = id(cs)
+    if key not in _MODELS or _MODELS[key].cs is not cs:
+        _MODELS[key] = NativeModel(cs)
+    return _MODELS[key]
+
+
+def _dense_fn(f: ca.Function, name: str) -> ca.Function:
+    """The same Function with every output densified (generated C writes nonzeros only)."""
+    ins = f.sx_in()
+    outs = [ca.densify(o) for o in f.call(ins)]
+    return ca.Function(name, ins, outs)
+
+
+def _source(cs: CompiledSystem) -> str:
+    sysm, tab = cs.system, cs.tableau
+    nph = len(sysm.phases)
+    fns = []
+    for k in range(nph):
+        fns += [_dense_fn(cs.steps[k], f"m_step_{k}"), _dense_fn(cs.indicators[k], f"m_ind_{k}"),
+                _dense_fn(cs.switch_rates[k], f"m_rate_{k}"), _dense_fn(cs.rhs[k], f"m_rhs_{k}")]
+    fns.append(_dense_fn(cs.guard_fn, "m_guards"))
+    J = ca.horzcat(*sysm.jumps) if sysm.jumps else ca.SX(sysm.n_state, 0)
+    fns.append(ca.Function("m_jumps", [sysm.t, sysm.x], [ca.densify(J)]))
+    with tempfile.TemporaryDirectory() as tmp:
+        cg = ca.CodeGenerator("model.c", {"with_header": False, "casadi_real": "double",
+                                          "casadi_int": "long long"})
+        for f in fns:
+            cg.add(f)
+        cg.generate(tmp + os.sep)
+        gen = Path(tmp, "model.c").read_text()
+    defs = {
+        "NX": sysm.n_state, "NG": sysm.n_guards, "NM": sysm.n_modes, "NPH": nph,
+        "ND": tab.dense.shape[1], "NS": cs.n_samples, "NERR": len(tab.errors),
+        "ERRNORM_DOP853": int(tab.error_norm is ErrorNorm.DOP853), "ORDER": tab.order,
+        "ERROR_ORDER": tab.error_order, "N_ALL_STAGES": tab.n_all_stages,
+    }
+    head = "".join(f"#define {k} {v}\n" for k, v in defs.items())
+
+    def table(kind: str, prefix: str) -> str:
+        names = ", ".join(f"{prefix}_{k}" for k in range(nph))
+        works = ", ".join(f"{prefix}_{k}_work" for k in range(nph))
+        return (f"static int (*{kind}[])(const double**, double**, long long*, double*, int) = {{{names}}};\n"
+                f"static int (*{kind}_WORK[])(long long*, long long*, long long*, long long*) = {{{works}}};\n")
+    tables = (table("STEP", "m_step") + table("IND", "m_ind") + table("RATE", "m_rate") + table("RHS", "m_rhs")
+              + "#define GUARD m_guards\n#define GUARD_WORK m_guards_work\n"
+                "#define JUMPS m_jumps\n#define JUMPS_WORK m_jumps_work\n")
+    loop = resources.files("etdac.integrators").joinpath("native_loop.c").read_text()
+    return head + gen + "\n" + tables + "\n" + loop
+
+
+def _cflags() -> list[str]:
+    """``$ETDAC_CFLAGS`` or ``-O1``: on this generated code -O2 doubles the build
+    time (16 s against 8 s for the paper model) for little run-time gain."""
+    return (os.environ.get("ETDAC_CFLAGS") or "-O1").split()
+
+
+def _build(source: str, digest: str) -> Path:
+    out_dir = cache_dir()
+    out_dir.mkdir(parents=True, exist_ok=True)
+    so = out_dir / f"etdac_{digest}.so"
+    if so.exists():
+        return so
+    cc = compiler()
+    if cc is None:
+        raise RuntimeError("no C compiler found (set CC or install gcc)")
+    with tempfile.TemporaryDirectory(dir=out_dir) as tmp:
+        src = Path(tmp, "model.c")
+        src.write_text(source)
+        tmp_so = Path(tmp, "model.so")
+        cmd = [cc, *_cflags(), "-fPIC", "-shared", str(src), "-o", str(tmp_so), "-lm"]
+        proc = subprocess.run(cmd, capture_output=True, text=True)
+        if proc.returncode != 0:
+            raise RuntimeError(f"C compilation failed: {proc.stderr.strip()[:2000]}")
+        os.replace(tmp_so, so)  # atomic: concurrent builds of the same model are harmless
+    return so

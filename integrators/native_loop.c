@@ -1,0 +1,523 @@
+/* The hybrid event loop of etdac.integrators.hybrid, in C.
+ *
+ * This file is compiled together with CasADi-generated code for one
+ * HybridSystem (see native.py), which defines before this point:
+ *   NX NG NM NPH ND NS NERR ERRNORM_DOP853 ORDER ERROR_ORDER N_ALL_STAGES
+ *   and the tables STEP[], IND[], RATE[], RHS[] (one per phase), GUARD, JUMPS
+ *   with their *_WORK counterparts.
+ * The algorithm mirrors hybrid.py step for step (same detection, the same
+ * Anderson-Bjorck bracketing, the same mode rule and jump order), so both
+ * paths locate the same events; it exists because a Python call into CasADi
+ * costs tens of microseconds and a run makes hundreds of thousands of them.
+ */
+#include <math.h>
+#include <stdlib.h>
+#include <string.h>
+
+typedef int (*ca_fun)(const double **, double **, long long *, double *, int);
+typedef int (*ca_work)(long long *, long long *, long long *, long long *);
+
+typedef struct {
+  double rtol, atol, root_tol, simultaneity, switch_tol, max_step, first_step;
+  long long max_steps;
+  double storm_window;
+  long long storm_events;
+  int store_dense;
+  long long progress_every;
+} Settings;
+
+typedef struct {
+  long long steps, rejected_steps, flow_evaluations, function_calls, jumps, guard_firings,
+      switch_stops, time_event_stops, root_iterations;
+  double max_root_bracket;
+} Stats;
+
+typedef struct {
+  /* steps */
+  long long n_steps, cap_steps;
+  double *t0, *h, *y0, *G;
+  long long *j, *phase;
+  signed char *mode;
+  /* jumps */
+  long long n_jumps, cap_jumps, n_fired, cap_fired;
+  double *jt, *jbracket, *jx_before, *jx_after;
+  long long *jstart, *jcount, *fired;
+  /* end */
+  double t_end;
+  double x_end[NX > 0 ? NX : 1];
+  int termination; /* 0 t_final, 1 storm, 2 underflow, 3 max steps, 4 non-finite */
+  Stats stats;
+} Result;
+
+typedef void (*progress_cb)(double);
+
+/* ---- work memory for generated functions ------------------------------ */
+typedef struct {
+  long long sz_arg, sz_res, sz_iw, sz_w;
+} Work;
+
+static const double *g_arg[64];
+static double *g_res[64];
+static long long *g_iw = NULL;
+static double *g_w = NULL;
+static long long g_iw_size = 0, g_w_size = 0;
+
+static void ensure_work(ca_work wf) {
+  long long a, r, iw, w;
+  wf(&a, &r, &iw, &w);
+  if (iw > g_iw_size) { g_iw = realloc(g_iw, sizeof(long long) * (iw + 1)); g_iw_size = iw; }
+  if (w > g_w_size) { g_w = realloc(g_w, sizeof(double) * (w + 1)); g_w_size = w; }
+}
+
+/* arg and res are NULL-terminated lists of dense buffers. */
+static int call(ca_fun f, const double **arg, double **res) {
+  int i;
+  for (i = 0; arg[i] != NULL; i++) g_arg[i] = arg[i];
+  for (i = 0; res[i] != NULL; i++) g_res[i] = res[i];
+  return f(g_arg, g_res, g_iw, g_w, 0);
+}
+
+/* ---- the run ------------------------------------------------------------ */
+typedef struct {
+  const Settings *s;
+  Result *r;
+  double t, x[NX > 0 ? NX : 1], mode[NM > 0 ? NM : 1];
+  long long j, phase;
+  const double *tev; long long n_tev, tev_idx;
+  const double *phase_starts; long long n_phases;
+  double *recent; long long recent_head, recent_n, recent_cap;
+  double thetas[NS];
+  int have_last; double last_h, last_G[NX * ND > 0 ? NX * ND : 1], last_x0[NX > 0 ? NX : 1];
+  double exponent;
+  long long storm_events;
+} Run;
+
+static void dense(const double *y0, const double *G, double th, double *out) {
+  /* G is column-major (NX x ND), as CasADi writes dense matrices. */
+  int i, k;
+  double p = th;
+  for (i = 0; i < NX; i++) out[i] = y0[i];
+  for (k = 0; k < ND; k++) {
+    for (i = 0; i < NX; i++) out[i] += G[k * NX + i] * p;
+    p *= th;
+  }
+}
+
+static long long phase_at(Run *run, double t) {
+  long long k = 0, i;
+  for (i = 0; i < run->n_phases; i++) if (t >= run->phase_starts[i]) k = i;
+  return k;
+}
+
+static void indicators(Run *run, double t, const double *x, const double *m, double *out) {
+  const double *arg[4] = {&t, x, m, NULL};
+  double *res[2] = {out, NULL};
+  call(IND[run->phase], arg, res);
+  run->r->stats.function_calls++;
+}
+
+static void guards(Run *run, double t, const double *x, double *out) {
+  const double *arg[3] = {&t, x, NULL};
+  double *res[2] = {out, NULL};
+  call(GUARD, arg, res);
+  run->r->stats.function_calls++;
+}
+
+static double sgn(double v) { return (v > 0) - (v < 0); }
+
+static void determine_modes(Run *run) {
+  double ind[NG + NM + 1], rate[NM + 1], m[NM + 1], nw[NM + 1];
+  int it, k, same;
+  if (NM == 0) return;
+  memcpy(m, run->mode, sizeof(double) * NM);
+  for (it = 0; it < 4; it++) {
+    const double *arg[4] = {&run->t, run->x, m, NULL};
+    double *res[2] = {rate, NULL};
+    indicators(run, run->t, run->x, m, ind);
+    call(RATE[run->phase], arg, res);
+    run->r->stats.function_calls++;
+    same = 1;
+    for (k = 0; k < NM; k++) {
+      double v = ind[NG + k];
+      nw[k] = fabs(v) > run->s->switch_tol ? sgn(v) : sgn(rate[k]);
+      if (nw[k] == 0) nw[k] = m[k];
+      if (nw[k] != m[k]) same = 0;
+    }
+    if (same) break;
+    memcpy(m, nw, sizeof(double) * NM);
+  }
+  memcpy(run->mode, m, sizeof(double) * NM);
+}
+
+/* Resize every array of a table to ``cap`` rows of their row sizes. */
+static int resize(void **arrs[], const size_t rowbytes[], int n, long long cap) {
+  for (int i = 0; i < n; i++) {
+    void *q = realloc(*arrs[i], rowbytes[i] * (size_t)cap + 1);
+    if (!q) return -1;
+    *arrs[i] = q;
+  }
+  return 0;
+}
+
+static long long next_cap(long long cap, long long need) {
+  long long nc = cap ? cap : 1024;
+  while (nc < need) nc *= 2;
+  return nc;
+}
+
+static int record(Run *run, double h, const double *G) {
+  Result *r = run->r;
+  long long n = r->n_steps;
+  if (n + 1 > r->cap_steps) {
+    long long nc = next_cap(r->cap_steps, n + 1);
+    void **arrs[] = {(void **)&r->t0, (void **)&r->h, (void **)&r->j, (void **)&r->phase, (void **)&r->mode,
+                     (void **)&r->y0, (void **)&r->G};
+    size_t rows[] = {sizeof(double), sizeof(double), sizeof(long long), sizeof(long long), NM > 0 ? NM : 1,
+                     sizeof(double) * NX, sizeof(double) * NX * ND};
+    if (resize(arrs, rows, run->s->store_dense ? 7 : 5, nc)) return -1;
+    r->cap_steps = nc;
+  }
+  r->t0[n] = run->t;
+  r->h[n] = h;
+  r->j[n] = run->j;
+  r->phase[n] = run->phase;
+  for (int k = 0; k < NM; k++) r->mode[n * NM + k] = (signed char)run->mode[k];
+  if (run->s->store_dense) {
+    memcpy(r->y0 + n * NX, run->x, sizeof(double) * NX);
+    /* stored row-major (NX x ND), like the Python path */
+    for (int i = 0; i < NX; i++)
+      for (int k = 0; k < ND; k++) r->G[(n * NX + i) * ND + k] = G[k * NX + i];
+  }
+  r->n_steps = n + 1;
+  return 0;
+}
+
+static int apply_jump(Run *run, const int *fired, int nf, double bracket) {
+  Result *r = run->r;
+  double before[NX > 0 ? NX : 1], J[NX * NG > 0 ? NX * NG : 1];
+  int q;
+  memcpy(before, run->x, sizeof(double) * NX);
+  for (q = 0; q < nf; q++) {
+    const double *arg[3] = {&run->t, run->x, NULL};
+    double *res[2] = {J, NULL};
+    call(JUMPS, arg, res);
+    r->stats.function_calls++;
+    memcpy(run->x, J + (long long)fired[q] * NX, sizeof(double) * NX);
+  }
+  long long n = r->n_jumps;
+  if (n + 1 > r->cap_jumps) {
+    long long nc = next_cap(r->cap_jumps, n + 1);
+    void **arrs[] = {(void **)&r->jt, (void **)&r->jbracket, (void **)&r->jstart, (void **)&r->jcount,
+                     (void **)&r->jx_before, (void **)&r->jx_after};
+    size_t rows[] = {sizeof(double), sizeof(double), sizeof(long long), sizeof(long long),
+                     sizeof(double) * NX, sizeof(double) * NX};
+    if (resize(arrs, rows, 6, nc)) return -1;
+    r->cap_jumps = nc;
+  }
+  if (r->n_fired + nf > r->cap_fired) {
+    long long nc = next_cap(r->cap_fired, r->n_fired + nf);
+    void **arrs[] = {(void **)&r->fired};
+    size_t rows[] = {sizeof(long long)};
+    if (resize(arrs, rows, 1, nc)) return -1;
+    r->cap_fired = nc;
+  }
+  run->j += 1;
+  r->jt[n] = run->t;
+  r->jbracket[n] = bracket;
+  r->jstart[n] = r->n_fired;
+  r->jcount[n] = nf;
+  for (q = 0; q < nf; q++) r->fired[r->n_fired + q] = fired[q];
+  r->n_fired += nf;
+  memcpy(r->jx_before + n * NX, before, sizeof(double) * NX);
+  memcpy(r->jx_after + n * NX, run->x, sizeof(double) * NX);
+  r->n_jumps = n + 1;
+  r->stats.jumps++;
+  r->stats.guard_firings += nf;
+  /* storm window: a ring of recent jump times */
+  if (run->recent_n == run->recent_cap) { run->recent_head = (run->recent_head + 1) % run->recent_cap; run->recent_n--; }
+  run->recent[(run->recent_head + run->recent_n) % run->recent_cap] = run->t;
+  run->recent_n++;
+  while (run->recent_n && run->recent[run->recent_head] < run->t - run->s->storm_window) {
+    run->recent_head = (run->recent_head + 1) % run->recent_cap;
+    run->recent_n--;
+  }
+  return run->recent_n <= run->storm_events ? 1 : 0;
+}
+
+static double error_norm(Run *run, const double *y1, const double *err) {
+  double e5 = 0, e3 = 0, sc;
+  int i;
+  for (i = 0; i < NX; i++) {
+    double a = fabs(run->x[i]), b = fabs(y1[i]);
+    sc = run->s->atol + run->s->rtol * (a > b ? a : b);
+    e5 += (err[i] / sc) * (err[i] / sc);
+    if (NERR > 1) e3 += (err[NX + i] / sc) * (err[NX + i] / sc);
+  }
+  if (!ERRNORM_DOP853) return sqrt(e5) / sqrt((double)NX);
+  if (e5 == 0.0 && e3 == 0.0) return 0.0;
+  return e5 / sqrt((e5 + 0.01 * e3) * NX);
+}
+
+static double initial_step(Run *run) {
+  double f0[NX > 0 ? NX : 1], f1[NX > 0 ? NX : 1], y[NX > 0 ? NX : 1];
+  double d0 = 0, d1 = 0, d2 = 0, h0, h1, sc, tt;
+  int i;
+  if (run->s->first_step > 0) return run->s->first_step;
+  const double *arg[4] = {&run->t, run->x, run->mode, NULL};
+  double *res[2] = {f0, NULL};
+  call(RHS[run->phase], arg, res);
+  for (i = 0; i < NX; i++) {
+    sc = run->s->atol + run->s->rtol * fabs(run->x[i]);
+    d0 += (run->x[i] / sc) * (run->x[i] / sc);
+    d1 += (f0[i] / sc) * (f0[i] / sc);
+  }
+  d0 = sqrt(d0 / NX); d1 = sqrt(d1 / NX);
+  h0 = (d0 < 1e-5 || d1 < 1e-5) ? 1e-6 : 0.01 * d0 / d1;
+  if (h0 > run->tev[run->n_tev - 1] - run->t) h0 = run->tev[run->n_tev - 1] - run->t;
+  for (i = 0; i < NX; i++) y[i] = run->x[i] + h0 * f0[i];
+  tt = run->t + h0;
+  const double *arg2[4] = {&tt, y, run->mode, NULL};
+  double *res2[2] = {f1, NULL};
+  call(RHS[run->phase], arg2, res2);
+  for (i = 0; i < NX; i++) {
+    sc = run->s->atol + run->s->rtol * fabs(run->x[i]);
+    d2 += ((f1[i] - f0[i]) / sc) * ((f1[i] - f0[i]) / sc);
+  }
+  d2 = sqrt(d2 / NX) / h0;
+  run->r->stats.function_calls += 2;
+  if (d1 <= 1e-15 && d2 <= 1e-15) h1 = fmax(1e-6, h0 * 1e-3);
+  else h1 = pow(0.01 / fmax(d1, d2), 1.0 / (ORDER + 1));
+  return fmin(fmin(100 * h0, h1), run->s->max_step);
+}
+
+/* Indicator idx along the dense output, shifted so that "crossed" is "<= 0" for
+ * guards and "< 0" for switching functions (m s + switch_tol). */
+typedef struct { Run *run; double t, h; const double *y0, *G; int idx; double sign, shift; } Ind;
+
+static double ind_value(Ind *I, double th) {
+  double y[NX > 0 ? NX : 1], v[NG + NM + 1];
+  dense(I->y0, I->G, th, y);
+  indicators(I->run, I->t + th * I->h, y, I->run->mode, v);
+  return I->sign * v[I->idx] + I->shift;
+}
+
+static int crossed(Ind *I, double v) { return I->idx < NG ? v <= 0.0 : v < 0.0; }
+
+static void bracket(Ind *I, double a, double b, double fa, double fb, double xtol,
+                    double *lo, double *hi, long long *iters) {
+  int last = 0, force = 0, slow = 0;
+  long long it = 0;
+  while (b - a > xtol && it < 200) {
+    it++;
+    double width = b - a, x, fx, w;
+    if (force || fb == fa) x = 0.5 * (a + b);
+    else x = b - fb * (b - a) / (fb - fa);
+    double margin = fmin(0.5 * xtol, 0.25 * width);
+    if (x < a + margin) x = a + margin;
+    if (x > b - margin) x = b - margin;
+    fx = ind_value(I, x);
+    if (crossed(I, fx)) {
+      if (last == -1) { w = fb != 0 ? 1.0 - fx / fb : 0.5; fa *= w > 0 ? w : 0.5; }
+      b = x; fb = fx; last = -1;
+    } else {
+      if (last == 1) { w = fa != 0 ? 1.0 - fx / fa : 0.5; fb *= w > 0 ? w : 0.5; }
+      a = x; fa = fx; last = 1;
+    }
+    slow = (b - a) > 0.5 * width ? slow + 1 : 0;
+    force = slow >= 3;
+    if (force) slow = 0;
+  }
+  *lo = a; *hi = b; *iters = it;
+}
+
+/* Earliest crossing in the step: returns 1 and sets theta/width if any. */
+static int earliest(Run *run, double h, const double *G, const double *S, double *theta, double *width) {
+  int first[NG + NM + 1], idx, m, mstar = NS;
+  const int NI = NG + NM;
+  for (idx = 0; idx < NI; idx++) {
+    first[idx] = NS;
+    for (m = 0; m < NS; m++) {
+      double v = S[m * NI + idx]; /* S is (NI x NS), column-major */
+      int c = idx < NG ? v <= 0.0 : run->mode[idx - NG] * v < -run->s->switch_tol;
+      if (c) { first[idx] = m; break; }
+    }
+    if (first[idx] < mstar) mstar = first[idx];
+  }
+  if (mstar == NS) return 0;
+  double lo0 = mstar == 0 ? 0.0 : run->thetas[mstar - 1], hi0 = run->thetas[mstar];
+  double xtol = run->s->root_tol / h, best = 2.0, bw = 0.0;
+  int have = 0;
+  for (idx = 0; idx < NI; idx++) {
+    if (first[idx] != mstar) continue;
+    Ind I = {run, run->t, h, run->x, G, idx, 1.0, 0.0};
+    if (idx >= NG) { I.sign = run->mode[idx - NG]; I.shift = run->s->switch_tol; }
+    if (have && !crossed(&I, ind_value(&I, best))) continue;
+    double flo = mstar > 0 ? I.sign * S[(mstar - 1) * NI + idx] + I.shift : ind_value(&I, 0.0);
+    double fhi = I.sign * S[mstar * NI + idx] + I.shift;
+    double lo, hi; long long it;
+    bracket(&I, lo0, hi0, flo, fhi, xtol, &lo, &hi, &it);
+    run->r->stats.root_iterations += it;
+    if (!have || hi < best) { best = hi; bw = (hi - lo) * h; have = 1; }
+  }
+  *theta = best; *width = bw;
+  return 1;
+}
+
+static double next_tev(Run *run) { return run->tev[run->tev_idx]; }
+
+static void reach_time_event(Run *run, double tev) {
+  run->t = tev;
+  run->tev_idx++;
+  run->r->stats.time_event_stops++;
+  if (tev < run->tev[run->n_tev - 1]) {
+    run->phase = phase_at(run, tev);
+    determine_modes(run);
+  }
+}
+
+static int fire_at_end(Run *run) {
+  double g[NG + 1], gw[NG + 1], xw[NX > 0 ? NX : 1];
+  int fired[NG + 1], nf = 0, k;
+  guards(run, run->t, run->x, g);
+  if (run->have_last) {
+    dense(run->last_x0, run->last_G, 1.0 + run->s->simultaneity / run->last_h, xw);
+    guards(run, run->t + run->s->simultaneity, xw, gw);
+  }
+  for (k = 0; k < NG; k++)
+    if (g[k] <= 0.0 || (run->have_last && gw[k] <= 0.0)) fired[nf++] = k;
+  if (nf) apply_jump(run, fired, nf, 0.0);
+  return 0;
+}
+
+static int stop_inside(Run *run, double h, const double *G, double theta, double width) {
+  double Gs[NX * ND > 0 ? NX * ND : 1], xs[NX > 0 ? NX : 1], xw[NX > 0 ? NX : 1];
+  double g[NG + 1], gw[NG + 1], p = theta;
+  int i, k, fired[NG + 1], nf = 0;
+  for (k = 0; k < ND; k++) { for (i = 0; i < NX; i++) Gs[k * NX + i] = G[k * NX + i] * p; p *= theta; }
+  if (record(run, theta * h, Gs)) return -1;
+  dense(run->x, G, theta, xs);
+  double ts = run->t + theta * h, te = next_tev(run);
+  if (ts > te) ts = te;
+  double thw = fmin(1.0, theta + run->s->simultaneity / h);
+  dense(run->x, G, thw, xw);
+  run->t = ts;
+  memcpy(run->x, xs, sizeof(double) * NX);
+  guards(run, ts, xs, g);
+  guards(run, ts + (thw - theta) * h, xw, gw);
+  for (k = 0; k < NG; k++) if (g[k] <= 0.0 || gw[k] <= 0.0) fired[nf++] = k;
+  if (width > run->r->stats.max_root_bracket) run->r->stats.max_root_bracket = width;
+  if (nf) {
+    if (!apply_jump(run, fired, nf, width)) return 0;
+  } else {
+    run->r->stats.switch_stops++;
+  }
+  determine_modes(run);
+  return 1;
+}
+
+static int all_finite(const double *v, int n) {
+  for (int i = 0; i < n; i++) if (!isfinite(v[i])) return 0;
+  return 1;
+}
+
+int etdac_simulate(const double *x0, const double *phase_starts, long long n_phases,
+                   const double *tev, long long n_tev, const Settings *s, Result *r,
+                   progress_cb progress) {
+  Run run;
+  double y1[NX > 0 ? NX : 1], err[NX * NERR > 0 ? NX * NERR : 1], G[NX * ND > 0 ? NX * ND : 1];
+  double S[(NG + NM) * NS > 0 ? (NG + NM) * NS : 1], g[NG + 1];
+  int prev_rejected = 0, k;
+  long long attempts = 0;
+  const double SAFETY = 0.9, MIN_F = 0.2, MAX_F = 10.0;
+  memset(&run, 0, sizeof(run));
+  run.s = s; run.r = r;
+  run.t = phase_starts[0];
+  memcpy(run.x, x0, sizeof(double) * NX);
+  for (k = 0; k < NM; k++) run.mode[k] = 1.0;
+  run.tev = tev; run.n_tev = n_tev;
+  run.phase_starts = phase_starts; run.n_phases = n_phases;
+  run.phase = phase_at(&run, run.t);
+  run.recent_cap = s->storm_events + 2;
+  run.recent = malloc(sizeof(double) * run.recent_cap);
+  run.storm_events = s->storm_events;
+  for (k = 0; k < NS; k++) run.thetas[k] = (double)(k + 1) / NS;
+  run.exponent = -1.0 / (ERROR_ORDER + 1);
+  for (k = 0; k < NPH; k++) { ensure_work(STEP_WORK[k]); ensure_work(IND_WORK[k]); ensure_work(RATE_WORK[k]); ensure_work(RHS_WORK[k]); }
+  ensure_work(GUARD_WORK); ensure_work(JUMPS_WORK);
+
+  determine_modes(&run);
+  double h = initial_step(&run);
+  int term = -1;
+  while (term < 0) {
+    while (run.tev_idx < run.n_tev && run.t >= next_tev(&run)) reach_time_event(&run, next_tev(&run));
+    if (run.t >= tev[n_tev - 1]) { fire_at_end(&run); term = 0; break; }
+    guards(&run, run.t, run.x, g);
+    int fired[NG + 1], nf = 0;
+    for (k = 0; k < NG; k++) if (g[k] <= 0.0) fired[nf++] = k;
+    if (nf) {
+      int ok = apply_jump(&run, fired, nf, 0.0);
+      if (ok < 0) { term = 4; break; }
+      if (!ok) { term = 1; break; }
+      determine_modes(&run);
+      continue;
+    }
+    double te = next_tev(&run);
+    h = fmin(fmin(h, s->max_step), te - run.t);
+    double big = fmax(fabs(run.t), 1.0), tiny = 16 * (nextafter(big, INFINITY) - big);
+    if (h <= tiny) {
+      if (te - run.t <= tiny) { run.t = te; continue; }
+      term = 2; break;
+    }
+    if (++attempts > s->max_steps) { term = 3; break; }
+    {
+      const double *arg[5] = {&run.t, run.x, run.mode, &h, NULL};
+      double *res[5] = {y1, err, G, S, NULL};
+      call(STEP[run.phase], arg, res);
+    }
+    r->stats.function_calls++;
+    r->stats.flow_evaluations += N_ALL_STAGES;
+    double en = all_finite(y1, NX) ? error_norm(&run, y1, err) : INFINITY;
+    if (en > 1.0) {
+      r->stats.rejected_steps++;
+      h *= isfinite(en) ? fmax(MIN_F, SAFETY * pow(en, run.exponent)) : MIN_F;
+      prev_rejected = 1;
+      continue;
+    }
+    double factor = en == 0 ? MAX_F : fmin(MAX_F, SAFETY * pow(en, run.exponent));
+    if (prev_rejected) factor = fmin(1.0, factor);
+    prev_rejected = 0;
+    r->stats.steps++;
+    double theta, width;
+    int stop = earliest(&run, h, G, S, &theta, &width);
+    run.have_last = 0;
+    memcpy(run.last_x0, run.x, sizeof(double) * NX);
+    if (!stop) {
+      if (record(&run, h, G)) { term = 4; break; }
+      run.t = run.t + h >= te ? te : run.t + h;
+      memcpy(run.x, y1, sizeof(double) * NX);
+      run.have_last = 1; run.last_h = h; memcpy(run.last_G, G, sizeof(double) * NX * ND);
+    } else {
+      int ok = stop_inside(&run, h, G, theta, width);
+      if (ok < 0) { term = 4; break; }
+      if (!ok) { term = 1; break; }
+    }
+    if (progress && s->progress_every > 0 && r->stats.steps % s->progress_every == 0) progress(run.t);
+    h *= factor;
+  }
+  r->termination = term;
+  r->t_end = run.t;
+  memcpy(r->x_end, run.x, sizeof(double) * NX);
+  free(run.recent);
+  return 0;
+}
+
+void etdac_free(Result *r) {
+  free(r->t0); free(r->h); free(r->y0); free(r->G); free(r->j); free(r->phase); free(r->mode);
+  free(r->jt); free(r->jbracket); free(r->jx_before); free(r->jx_after);
+  free(r->jstart); free(r->jcount); free(r->fired);
+  memset(r, 0, sizeof(*r));
+}
+
+long long etdac_nx(void) { return NX; }
+long long etdac_result_size(void) { return (long long)sizeof(Result); }
+long long etdac_settings_size(void) { return (long long)sizeof(Settings); }

@@ -24,7 +24,7 @@ from ..model.system import HybridSystem
 from .compiled import CompiledSystem, compile_system
 from .rootfind import bracket_sign_change
 from .solution import HybridSolution, JumpRecord, SolverStats, StopKind, Termination
-from .tableau import DOP853, TABLEAUS, ButcherTableau, ErrorNorm
+from .tableau import DOP853, DP5, TABLEAUS, ButcherTableau, ErrorNorm
 
 _SAFETY, _MIN_FACTOR, _MAX_FACTOR = 0.9, 0.2, 10.0
 
@@ -47,7 +47,8 @@ class SolverSettings:
     Attributes
     ----------
     tableau : ButcherTableau
-        Embedded Runge-Kutta pair (default DOP853).
+        Embedded Runge-Kutta pair (default DP5: on the paper model as accurate as
+        DOP853 at rtol 1e-12 and faster, since most steps end at an event).
     rtol, atol : float
         Local error tolerances of the step-size control.
     root_tol : float
@@ -63,8 +64,11 @@ class SolverSettings:
         locked sign is violated by more than this.
     n_samples : int
         Indicator samples per step used to detect sign changes.
-    max_step : float
-        Largest step in seconds.
+    max_step : float or None
+        Largest step in seconds; None means a tenth of the horizon (as
+        MATLAB's ode45).  Two crossings of one indicator closer together than
+        ``max_step / n_samples`` inside one step can be missed (the samples
+        see no sign change), so bound it when a guard oscillates.
     first_step : float or None
         Initial step; chosen automatically when None.
     max_steps : int
@@ -79,14 +83,14 @@ class SolverSettings:
         Python or compiled event loop (same algorithm, same events).
     """
 
-    tableau: ButcherTableau = DOP853
+    tableau: ButcherTableau = DP5
     rtol: float = 1e-12
     atol: float = 1e-12
     root_tol: float = 1e-13
     simultaneity: float = 1e-12
     switch_tol: float = 1e-11
     n_samples: int = 8
-    max_step: float = math.inf
+    max_step: float | None = None
     first_step: float | None = None
     max_steps: int = 50_000_000
     storm_window: float = 1e-9
@@ -97,6 +101,8 @@ class SolverSettings:
     def __post_init__(self) -> None:
         for name in ("rtol", "atol", "root_tol", "simultaneity", "switch_tol", "max_step", "storm_window"):
             v = getattr(self, name)
+            if name == "max_step" and v is None:
+                continue
             if not (isinstance(v, (int, float)) and v > 0 and not math.isnan(v)):
                 raise ValueError(f"solver setting {name} must be a positive number, got {v!r}")
         if self.root_tol > 1e-12:
@@ -120,17 +126,18 @@ class SolverSettings:
         unknown = set(d) - set(cls.__dataclass_fields__)
         if unknown:
             raise ValueError(f"unknown solver settings: {', '.join(sorted(unknown))}")
-        if d.get("max_step", math.inf) is None:
-            d["max_step"] = math.inf
         if "backend" in d:
             d["backend"] = Backend(d["backend"])
         return cls(tableau=TABLEAUS[name], **d)
+
+    def step_limit(self, system: HybridSystem) -> float:
+        """The largest step for ``system``: ``max_step`` or a tenth of its horizon."""
+        return self.max_step if self.max_step is not None else (system.t_final - system.t0) / 10.0
 
     def as_dict(self) -> dict:
         d = {k: getattr(self, k) for k in self.__dataclass_fields__ if k != "tableau"}
         d["tableau"] = self.tableau.name
         d["backend"] = self.backend.value
-        d["max_step"] = None if math.isinf(self.max_step) else self.max_step
         return d
 
 
@@ -156,6 +163,7 @@ class _Run:
         exponent = -1.0 / (settings.tableau.error_order + 1)
         self.exponent = exponent
         self.tev_idx = 0
+        self.max_step = settings.step_limit(system)
         self.last_step = None  # (h, G) of the last full step, for the window at t_final
         self.last_x0 = None
         self.ng = system.n_guards
@@ -230,7 +238,7 @@ class _Run:
             h1 = max(1e-6, h0 * 1e-3)
         else:
             h1 = (0.01 / max(d1, d2)) ** (1.0 / (self.set.tableau.order + 1))
-        return min(100 * h0, h1, self.set.max_step)
+        return min(100 * h0, h1, self.max_step)
 
     def next_time_event(self) -> float:
         """The next time event not yet processed (``t_final`` last)."""
@@ -288,10 +296,10 @@ class _Locator:
         run = self.run
         lg = run.cs.linear_guards
         if idx < run.ng and lg is not None:
-            c0 = float(lg.C[idx] @ self.y0 + lg.d[idx])
-            coeffs = lg.C[idx] @ self.G  # theta**1 .. theta**d
-            poly = np.concatenate([coeffs[::-1], [c0]])
-            return lambda th: float(np.polyval(poly, th))
+            # Evaluated on the same dense state the stop will use, so a guard is
+            # <= 0 at the reported event exactly as the root finder saw it.
+            row, d = lg.C[idx], float(lg.d[idx])
+            return lambda th: float(row @ _dense(self.y0, self.G, th) + d)
         sign, shift = self._shift(idx)
 
         def value(th: float) -> float:
@@ -318,23 +326,47 @@ class _Locator:
             return None
         first = np.where(any_c, crossed.argmax(axis=1), crossed.shape[1])
         mstar = int(first.min())
-        thetas = self.run.cs.thetas
-        lo0 = 0.0 if mstar == 0 else float(thetas[mstar - 1])
-        hi0 = float(thetas[mstar])
-        xtol = self.run.set.root_tol / self.h
+        lo0 = 0.0 if mstar == 0 else float(self.run.cs.thetas[mstar - 1])
         best = None
         for idx in np.nonzero(first == mstar)[0]:
-            idx = int(idx)
-            fun = self.indicator(idx)
-            pred = _at_or_below_zero if idx < self.run.ng else _below_zero
-            if best is not None and not pred(fun(best[0])):
-                continue  # not crossed yet where the current best stops: it comes later
-            f_lo = self.sampled(idx, mstar - 1) if mstar > 0 else fun(0.0)
-            lo, hi, it = bracket_sign_change(fun, lo0, hi0, f_lo, self.sampled(idx, mstar), xtol, pred)
-            self.run.stats.root_iterations += it
-            if best is None or hi < best[0]:
-                best = (hi, (hi - lo) * self.h)
+            best = self._refine(int(idx), lo0, mstar, float(self.run.cs.thetas[mstar]),
+                                self.sampled(int(idx), mstar), best)
+        # The interpolant need not be monotone between samples: an indicator can
+        # pass zero before the stop and turn back before the next sample.  Any
+        # indicator already past zero at the stop crossed earlier: refine it too.
+        for _ in range(self.S.shape[0]):
+            values = self._shifted_all(best[0])
+            late = [i for i in range(values.size) if i != best[2] and _PRED[i < self.run.ng](values[i])]
+            if not late:
+                break
+            for idx in late:
+                best = self._refine(idx, lo0, mstar, best[0], float(values[idx]), best)
+        return best[0], best[1]
+
+    def _refine(self, idx: int, lo: float, mstar: int, hi: float, f_hi: float, best):
+        """Bracket indicator ``idx`` on ``[lo, hi]``; keep the earlier of it and ``best``."""
+        fun = self.indicator(idx)
+        pred = _PRED[idx < self.run.ng]
+        if best is not None and hi > best[0] and not pred(fun(best[0])):
+            return best  # not crossed yet where the current best stops: it comes later
+        f_lo = self.sampled(idx, mstar - 1) if mstar > 0 else fun(0.0)
+        lo, hi, it = bracket_sign_change(fun, lo, hi, f_lo, f_hi, self.run.set.root_tol / self.h, pred)
+        self.run.stats.root_iterations += it
+        if best is None or hi < best[0]:
+            return hi, (hi - lo) * self.h, idx
         return best
+
+    def _shifted_all(self, th: float) -> np.ndarray:
+        """All indicators at ``th`` in the shifted form ``crossed`` is tested on."""
+        run = self.run
+        run.stats.function_calls += 1
+        y = _dense(self.y0, self.G, th)
+        v = np.asarray(run.cs.indicators[run.phase](self.t + th * self.h, y, run.mode)).reshape(-1)
+        lg = run.cs.linear_guards
+        if lg is not None:  # the same arithmetic the guards' refinement uses
+            v[: run.ng] = lg.C @ y + lg.d
+        v[run.ng:] = run.mode * v[run.ng:] + run.set.switch_tol
+        return v
 
 
 def _at_or_below_zero(v: float) -> bool:
@@ -343,6 +375,10 @@ def _at_or_below_zero(v: float) -> bool:
 
 def _below_zero(v: float) -> bool:
     return v < 0.0
+
+
+#: "crossed" for a switching function (False) and for a guard (True).
+_PRED = {True: _at_or_below_zero, False: _below_zero}
 
 
 def simulate(system: HybridSystem, settings: SolverSettings | None = None, *,
@@ -393,7 +429,7 @@ def _loop(run: _Run, h: float) -> Termination:
             run.determine_modes()
             continue
         t_ev = run.next_time_event()
-        h = min(h, s.max_step, t_ev - run.t)
+        h = min(h, run.max_step, t_ev - run.t)
         if h <= 16 * np.spacing(max(abs(run.t), 1.0)):
             if t_ev - run.t <= 16 * np.spacing(max(abs(run.t), 1.0)):
                 run.t = t_ev  # within round-off of a time event: land on it
@@ -472,7 +508,7 @@ def _stop_inside(run: _Run, h: float, G: np.ndarray, theta: float, bracket: floa
     x_s = _dense(run.x, G, theta)
     t_s = min(run.t + hs, run.next_time_event())
     # Guards crossing within the simultaneity window fire together.
-    th_w = min(1.0, theta + run.set.simultaneity / h)
+    th_w = theta + run.set.simultaneity / h  # may extrapolate past the step by <= the window
     x_w = _dense(run.x, G, th_w)
     run.t, run.x = t_s, x_s
     g_s = run.guards_now()

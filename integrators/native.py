@@ -101,7 +101,7 @@ class NativeModel:
         """Simulate with ``settings`` (a SolverSettings); see :func:`.hybrid.simulate`."""
         sysm = self.cs.system
         s = _Settings(settings.rtol, settings.atol, settings.root_tol, settings.simultaneity,
-                      settings.switch_tol, settings.max_step, settings.first_step or 0.0,
+                      settings.switch_tol, settings.step_limit(sysm), settings.first_step or 0.0,
                       settings.max_steps, settings.storm_window,
                       settings.storm_events or 2 * sysm.n_guards + 8, 1, settings.progress_every)
         res = self.Result()

@@ -330,9 +330,23 @@ static void bracket(Ind *I, double a, double b, double fa, double fb, double xto
   *lo = a; *hi = b; *iters = it;
 }
 
+/* Bracket indicator idx on [lo, hi]; keep the earlier of it and the current best. */
+static void refine(Run *run, double h, const double *G, const double *S, int idx, double lo0, int mstar,
+                   double hi0, double fhi, double xtol, int *have, double *best, double *bw, int *bidx) {
+  const int NI = NG + NM;
+  Ind I = {run, run->t, h, run->x, G, idx, 1.0, 0.0};
+  if (idx >= NG) { I.sign = run->mode[idx - NG]; I.shift = run->s->switch_tol; }
+  if (*have && hi0 > *best && !crossed(&I, ind_value(&I, *best))) return; /* comes later */
+  double flo = mstar > 0 ? I.sign * S[(mstar - 1) * NI + idx] + I.shift : ind_value(&I, 0.0);
+  double lo, hi; long long it;
+  bracket(&I, lo0, hi0, flo, fhi, xtol, &lo, &hi, &it);
+  run->r->stats.root_iterations += it;
+  if (!*have || hi < *best) { *best = hi; *bw = (hi - lo) * h; *bidx = idx; *have = 1; }
+}
+
 /* Earliest crossing in the step: returns 1 and sets theta/width if any. */
 static int earliest(Run *run, double h, const double *G, const double *S, double *theta, double *width) {
-  int first[NG + NM + 1], idx, m, mstar = NS;
+  int first[NG + NM + 1], idx, m, mstar = NS, rep;
   const int NI = NG + NM;
   for (idx = 0; idx < NI; idx++) {
     first[idx] = NS;
@@ -346,18 +360,31 @@ static int earliest(Run *run, double h, const double *G, const double *S, double
   if (mstar == NS) return 0;
   double lo0 = mstar == 0 ? 0.0 : run->thetas[mstar - 1], hi0 = run->thetas[mstar];
   double xtol = run->s->root_tol / h, best = 2.0, bw = 0.0;
-  int have = 0;
+  int have = 0, bidx = -1;
   for (idx = 0; idx < NI; idx++) {
     if (first[idx] != mstar) continue;
     Ind I = {run, run->t, h, run->x, G, idx, 1.0, 0.0};
     if (idx >= NG) { I.sign = run->mode[idx - NG]; I.shift = run->s->switch_tol; }
-    if (have && !crossed(&I, ind_value(&I, best))) continue;
-    double flo = mstar > 0 ? I.sign * S[(mstar - 1) * NI + idx] + I.shift : ind_value(&I, 0.0);
-    double fhi = I.sign * S[mstar * NI + idx] + I.shift;
-    double lo, hi; long long it;
-    bracket(&I, lo0, hi0, flo, fhi, xtol, &lo, &hi, &it);
-    run->r->stats.root_iterations += it;
-    if (!have || hi < best) { best = hi; bw = (hi - lo) * h; have = 1; }
+    refine(run, h, G, S, idx, lo0, mstar, hi0, I.sign * S[mstar * NI + idx] + I.shift, xtol,
+           &have, &best, &bw, &bidx);
+  }
+  /* The interpolant need not be monotone between samples: an indicator can
+   * pass zero before the stop and turn back before the next sample.  Any
+   * indicator already past zero at the stop crossed earlier: refine it too. */
+  for (rep = 0; rep < NI; rep++) {
+    double y[NX > 0 ? NX : 1], v[NG + NM + 1];
+    int late = 0;
+    dense(run->x, G, best, y);
+    indicators(run, run->t + best * h, y, run->mode, v);
+    for (idx = 0; idx < NI; idx++) {
+      if (idx == bidx) continue;
+      double sv = idx < NG ? v[idx] : run->mode[idx - NG] * v[idx] + run->s->switch_tol;
+      if (idx < NG ? sv <= 0.0 : sv < 0.0) {
+        late = 1;
+        refine(run, h, G, S, idx, lo0, mstar, best, sv, xtol, &have, &best, &bw, &bidx);
+      }
+    }
+    if (!late) break;
   }
   *theta = best; *width = bw;
   return 1;
@@ -398,7 +425,7 @@ static int stop_inside(Run *run, double h, const double *G, double theta, double
   dense(run->x, G, theta, xs);
   double ts = run->t + theta * h, te = next_tev(run);
   if (ts > te) ts = te;
-  double thw = fmin(1.0, theta + run->s->simultaneity / h);
+  double thw = theta + run->s->simultaneity / h; /* may extrapolate by <= the window */
   dense(run->x, G, thw, xw);
   run->t = ts;
   memcpy(run->x, xs, sizeof(double) * NX);

@@ -1,1 +1,13 @@
-"""etdac.verification."""
+"""etdac.verification: check Theorems 1 and 2 of the paper, and every step of their proofs, on a run.
+
+>>> report = verify(solution, closed_loop)          # doctest: +SKIP
+>>> report.require("thm2.min_interval_bound")       # doctest: +SKIP
+"""
+
+from .api import verify
+from .context import VerifySettings
+from .report import DEFAULT_REQUIRED, VerificationReport
+from .result import CheckResult, Location, Status, Tolerance
+
+__all__ = ["verify", "VerifySettings", "VerificationReport", "CheckResult", "Location", "Status", "Tolerance",
+           "DEFAULT_REQUIRED"]

@@ -1,0 +1,204 @@
+"""``etdac verify TARGET``: check Theorems 1-2 on a run folder or a scenario file.
+
+TARGET is a ``simulate`` output folder (its ``summary.json`` holds the
+resolved scenario and the solver settings; the run is re-simulated, which is
+deterministic, and must reproduce ``events.csv`` exactly) or a ``.toml``
+scenario, which is simulated first.  Writes ``verification.json`` (and
+optionally JUnit XML) atomically and prints a table.
+
+Exit codes: 0 every required check passed, 3 a required check did not pass,
+2 bad input (one line on stderr, nothing written), 1 internal failure.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import math
+import os
+import sys
+import tempfile
+import traceback
+from dataclasses import dataclass
+from pathlib import Path
+
+from .model.errors import InputError
+
+EXIT_OK, EXIT_INTERNAL, EXIT_INPUT, EXIT_REQUIRED = 0, 1, 2, 3
+
+#: Every check id a report can contain (``--require`` is validated against it).
+CHECK_IDS = ("thm1.flow_inequality", "thm1.jump_nonincrease", "thm1.integrated_bound",
+             *(f"proof.eq{k}" for k in range(17, 26)), "thm1.convergence", "thm1.gain_convergence",
+             "thm1.invariants", "thm2.min_interval_bound", "user.min_interval")
+
+
+def add_parser(subparsers) -> argparse.ArgumentParser:
+    """Register ``verify`` on an ``argparse`` subparsers object; returns the parser."""
+    p = subparsers.add_parser(
+        "verify", help="check Theorems 1 and 2 (and each proof step) on a run",
+        description=__doc__.split("\n\n")[1], formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("target", metavar="TARGET", help="a simulate output folder, or a SCENARIO.toml to simulate")
+    p.add_argument("--require-min-interval", metavar="SECONDS", type=float, default=None,
+                   help="fail (exit 3) if any agent's observed minimum inter-event interval is below SECONDS")
+    p.add_argument("--require", metavar="CHECK_ID", action="append", default=None,
+                   help="fail unless this check passes (repeatable; default: thm2.min_interval_bound, "
+                        "thm1.invariants)")
+    p.add_argument("--junit", metavar="FILE", default=None, help="also write JUnit XML, one test case per check")
+    p.add_argument("--out", metavar="DIR", default=None,
+                   help="where verification.json goes (default: the folder itself; for a .toml: ./out/<name>)")
+    p.set_defaults(func=run)
+    return p
+
+
+@dataclass(frozen=True)
+class _Job:
+    """A validated request: what to simulate, where to write, what to require."""
+
+    scenario: object
+    settings: object
+    events_csv: Path | None
+    out: Path
+    junit: Path | None
+    required: tuple
+    min_interval: float | None
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run ``etdac verify``; returns the exit code."""
+    try:
+        job = _job(args)
+        report = _verify(job)
+        _write(job, report)
+    except InputError as err:
+        print(str(err), file=sys.stderr)
+        return EXIT_INPUT
+    except Exception as err:  # noqa: BLE001 - mapped to exit code 1 with a one-line reason
+        print(f"etdac verify: internal error: {type(err).__name__}: {err}", file=sys.stderr)
+        if os.environ.get("ETDAC_DEBUG"):
+            traceback.print_exc()
+        return EXIT_INTERNAL
+    print(report.table())
+    failed = report.failed(job.required)
+    if failed:
+        print(f"required checks not passed: {', '.join(failed)}", file=sys.stderr)
+        return EXIT_REQUIRED
+    print(f"required checks passed: {', '.join(job.required)}")
+    return EXIT_OK
+
+
+def _job(args) -> _Job:
+    from .verification import DEFAULT_REQUIRED
+    required = tuple(args.require) if args.require else DEFAULT_REQUIRED
+    for cid in required:
+        if cid not in CHECK_IDS:
+            raise InputError("--require", f"unknown check id {cid!r}", f"use one of {', '.join(CHECK_IDS)}")
+    mi = args.require_min_interval
+    if mi is not None and not (math.isfinite(mi) and mi >= 0):
+        raise InputError("--require-min-interval", f"must be a finite number of seconds >= 0, got {mi!r}")
+    if mi is not None and "user.min_interval" not in required:
+        required += ("user.min_interval",)
+    if "user.min_interval" in required and mi is None:
+        raise InputError("--require", "user.min_interval needs --require-min-interval SECONDS")
+    target = Path(args.target)
+    if target.is_dir():
+        scenario, settings = _from_folder(target)
+        events, default_out = target / "events.csv", target
+    elif target.suffix == ".toml" or target.is_file():
+        scenario, settings = _from_toml(target)
+        events, default_out = None, Path("out") / scenario.name
+    else:
+        raise InputError("TARGET", f"{str(target)!r} is neither a run folder nor a scenario file",
+                         "give a simulate output folder or a .toml scenario")
+    out = Path(args.out) if args.out else default_out
+    if out.exists() and not out.is_dir():
+        raise InputError("--out", f"{str(out)!r} exists and is not a folder")
+    return _Job(scenario, settings, events, out, Path(args.junit) if args.junit else None, required, mi)
+
+
+def _from_toml(path: Path):
+    from .integrators.hybrid import SolverSettings
+    from .model.scenario import load_scenario
+    return load_scenario(path), SolverSettings()
+
+
+def _from_folder(folder: Path):
+    from .integrators.hybrid import SolverSettings
+    from .model.scenario import scenario_from_dict
+    where = folder / "summary.json"
+    try:
+        data = json.loads(where.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise InputError(str(where), "not found; the folder is not a simulate output",
+                         "run `etdac simulate --out DIR` first") from None
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
+        raise InputError(str(where), f"cannot be read as JSON: {err}") from None
+    for key in ("scenario", "solver"):
+        if not isinstance(data, dict) or not isinstance(data.get(key), dict):
+            raise InputError(f"{where}: {key}", "missing or not a table")
+    scenario = scenario_from_dict(data["scenario"], source=f"{where}: scenario")
+    try:
+        settings = SolverSettings.from_dict(data["solver"])
+    except (TypeError, ValueError) as err:
+        raise InputError(f"{where}: solver", str(err)) from None
+    return scenario, settings
+
+
+def _verify(job: _Job):
+    from .integrators.hybrid import simulate
+    from .model.closed_loop import build_closed_loop
+    from .verification import verify
+    cl = build_closed_loop(job.scenario)
+    sol = simulate(cl.system, job.settings)
+    if job.events_csv is not None:
+        _compare_events(job.events_csv, sol, job.scenario.n_agents)
+    return verify(sol, cl, min_interval=job.min_interval)
+
+
+def _read_events(path: Path) -> list:
+    try:
+        with path.open(newline="", encoding="utf-8") as fh:
+            rows = list(csv.DictReader(fh))
+    except FileNotFoundError:
+        raise InputError(str(path), "not found", "the run folder must contain events.csv") from None
+    out = []
+    for k, row in enumerate(rows, 2):
+        try:
+            out.append((int(row["agent"]) - 1, float(row["time"])))
+        except (KeyError, TypeError, ValueError):
+            raise InputError(f"{path}: line {k}", "needs integer `agent` and number `time` columns") from None
+    return out
+
+
+def _compare_events(path: Path, sol, n_agents: int) -> None:
+    """The re-simulation must reproduce every broadcast of ``events.csv`` bit for bit."""
+    stored = _read_events(path)
+    fresh = [(i, sol.t_start) for i in range(n_agents)] + [(int(g), float(r.t)) for r in sol.jumps for g in r.guards]
+    for k, (a, b) in enumerate(zip(stored, fresh)):
+        if a != b:
+            raise InputError(str(path), f"row {k + 2} is agent {a[0] + 1} at t = {a[1]!r} but re-simulating "
+                             f"summary.json gives agent {b[0] + 1} at t = {b[1]!r}",
+                             "the folder does not come from this scenario and solver; re-run simulate")
+    if len(stored) != len(fresh):
+        raise InputError(str(path), f"has {len(stored)} broadcasts, re-simulating summary.json gives {len(fresh)}",
+                         "re-run simulate")
+
+
+def _write(job: _Job, report) -> None:
+    job.out.mkdir(parents=True, exist_ok=True)
+    _atomic(job.out / "verification.json", report.to_json() + "\n")
+    if job.junit is not None:
+        job.junit.parent.mkdir(parents=True, exist_ok=True)
+        _atomic(job.junit, report.to_junit() + "\n")
+
+
+def _atomic(path: Path, text: str) -> None:
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8") as fh:
+            fh.write(text)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise

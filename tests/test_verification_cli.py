@@ -1,0 +1,110 @@
+"""``etdac verify``: JSON schema, exit codes 0/3/2, JUnit, run folders and events.csv."""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import xml.etree.ElementTree as ET
+from pathlib import Path
+
+import pytest
+
+from etdac import cli_verify
+from etdac.integrators.hybrid import SolverSettings, simulate
+from etdac.model.closed_loop import build_closed_loop
+from etdac.model.scenario import paper_scenario
+
+T_FINAL = 0.3
+
+
+def main(argv: list[str]) -> int:
+    parser = argparse.ArgumentParser(prog="etdac")
+    cli_verify.add_parser(parser.add_subparsers(dest="command", required=True))
+    return cli_verify.run(parser.parse_args(argv))
+
+
+@pytest.fixture(scope="module")
+def toml(tmp_path_factory) -> Path:
+    path = tmp_path_factory.mktemp("scenario") / "paper_short.toml"
+    path.write_text(paper_scenario().with_t_final(T_FINAL).to_toml(), encoding="utf-8")
+    return path
+
+
+@pytest.fixture()
+def folder(tmp_path) -> Path:
+    """A run folder as `etdac simulate` leaves it (summary.json + events.csv)."""
+    sc = paper_scenario().with_t_final(T_FINAL)
+    settings = SolverSettings()
+    sol = simulate(build_closed_loop(sc).system, settings)
+    out = tmp_path / "run"
+    out.mkdir()
+    (out / "summary.json").write_text(json.dumps({"scenario": sc.to_dict(), "solver": settings.as_dict()}))
+    with (out / "events.csv").open("w", newline="") as fh:
+        w = csv.writer(fh, lineterminator="\n")
+        w.writerow(["agent", "time"])
+        w.writerows([(i + 1, repr(0.0)) for i in range(sc.n_agents)])
+        w.writerows([(g + 1, repr(float(r.t))) for r in sol.jumps for g in r.guards])
+    return out
+
+
+def test_toml_target_writes_json_and_junit(toml, tmp_path, capsys):
+    out, junit = tmp_path / "v", tmp_path / "j" / "verify.xml"
+    assert main(["verify", str(toml), "--out", str(out), "--junit", str(junit)]) == 0
+    data = json.loads((out / "verification.json").read_text())
+    assert set(data) >= {"checks", "constants", "table2", "scenario"}
+    ids = [c["id"] for c in data["checks"]]
+    assert {"thm1.flow_inequality", "thm2.min_interval_bound", "thm1.invariants", "proof.eq25"} <= set(ids)
+    for c in data["checks"]:
+        assert set(c) >= {"id", "claim", "equation", "status", "margin", "where", "points"}
+        assert c["status"] in ("pass", "fail", "inconclusive")
+    assert len(data["table2"]) == 8 and {"low", "min", "total"} <= set(data["table2"][0])
+    assert "connected" in data["constants"]["note"]
+    assert data["scenario"]["t_final"] == T_FINAL
+    root = ET.parse(junit).getroot()
+    assert [c.get("name") for c in root.findall("testcase")] == ids
+    printed = capsys.readouterr().out
+    assert "thm2.min_interval_bound" in printed and "Table 2" in printed
+    assert not list(out.glob(".*.tmp"))
+
+
+def test_required_check_failing_gives_3(toml, tmp_path, capsys):
+    assert main(["verify", str(toml), "--out", str(tmp_path), "--require", "thm1.jump_nonincrease"]) == 3
+    assert "thm1.jump_nonincrease" in capsys.readouterr().err
+    assert (tmp_path / "verification.json").exists()
+    assert main(["verify", str(toml), "--out", str(tmp_path), "--require-min-interval", "1.0"]) == 3
+    assert main(["verify", str(toml), "--out", str(tmp_path), "--require-min-interval", "1e-4"]) == 0
+
+
+@pytest.mark.parametrize("argv, field", [
+    (["verify", "nowhere.toml"], "nowhere.toml"),
+    (["verify", "{toml}", "--require", "thm9.bogus"], "--require"),
+    (["verify", "{toml}", "--require-min-interval", "-1"], "--require-min-interval"),
+])
+def test_bad_input_gives_2_and_writes_nothing(toml, tmp_path, capsys, argv, field):
+    argv = [a.replace("{toml}", str(toml)) for a in argv] + ["--out", str(tmp_path / "v")]
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and field in err and "Traceback" not in err
+    assert not (tmp_path / "v").exists()
+
+
+def test_folder_target_resimulates_and_checks_events(folder, capsys):
+    assert main(["verify", str(folder)]) == 0
+    assert json.loads((folder / "verification.json").read_text())["checks"]
+
+
+def test_folder_with_edited_events_is_bad_input(folder, capsys):
+    lines = (folder / "events.csv").read_text().splitlines()
+    agent, t = lines[12].split(",")
+    lines[12] = f"{agent},{float(t) + 1e-15!r}"
+    (folder / "events.csv").write_text("\n".join(lines) + "\n")
+    assert main(["verify", str(folder)]) == 2
+    err = capsys.readouterr().err
+    assert "events.csv" in err and "row 13" in err
+    assert not (folder / "verification.json").exists()
+
+
+def test_folder_without_summary_is_bad_input(tmp_path, capsys):
+    assert main(["verify", str(tmp_path)]) == 2
+    assert "summary.json" in capsys.readouterr().err

@@ -1,0 +1,130 @@
+"""Everything the checks read: samples, proof terms, V at the jumps, settings."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .constants import proof_constants
+from .result import Tolerance
+from .samples import evaluate_derivatives, sample_phases
+from .terms import component_terms
+
+
+@dataclass(frozen=True)
+class VerifySettings:
+    """Options of :func:`etdac.verification.verify`.
+
+    Parameters
+    ----------
+    tolerance : Tolerance
+        Relative/absolute tolerance of every pointwise comparison.
+    nodes : int
+        Gauss-Lobatto nodes per integration step (both ends included).
+    theta1, theta2 : float or None
+        Override the smallest admissible ``theta1 = 1 + 2 eps_bar``, ``theta2 = 2 + 6 eps_bar``.
+    convergence_band : float
+        ``|x_tilde_i|`` below this counts as converged (units of the references).
+    gain_band : float
+        ``|c_ij - c_hat_ij|`` below ``gain_band * max c_hat`` counts as converged.
+    window : float
+        Fraction of the last topology phase used to judge trends.
+    min_interval : float or None
+        If given, the check ``user.min_interval`` requires every agent's
+        observed minimum inter-event interval to be at least this (seconds).
+    """
+
+    tolerance: Tolerance = field(default_factory=Tolerance)
+    nodes: int = 5
+    theta1: float | None = None
+    theta2: float | None = None
+    convergence_band: float = 1e-2
+    gain_band: float = 1e-3
+    window: float = 0.2
+    min_interval: float | None = None
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.tolerance, Tolerance):
+            raise TypeError("tolerance must be a Tolerance")
+        if not (isinstance(self.nodes, int) and 3 <= self.nodes <= 12):
+            raise ValueError(f"nodes must be an integer in 3..12, got {self.nodes!r}")
+        for name in ("convergence_band", "gain_band"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0):
+                raise ValueError(f"{name} must be a finite number > 0, got {v!r}")
+        if not 0 < self.window <= 0.5:
+            raise ValueError(f"window must be in (0, 0.5], got {self.window!r}")
+        if self.min_interval is not None and not (math.isfinite(self.min_interval) and self.min_interval >= 0):
+            raise ValueError(f"min_interval must be a finite number >= 0 seconds, got {self.min_interval!r}")
+
+
+@dataclass(frozen=True, eq=False)
+class JumpRows:
+    """V of the firing agents' component just before and after each jump.
+
+    One row per (jump, component containing a firing agent).
+    """
+
+    t: np.ndarray
+    j: np.ndarray
+    phase: np.ndarray
+    comp: np.ndarray          # component index within the phase
+    agents: tuple             # per row, the 0-based firing agents of that component
+    V_before: np.ndarray
+    V_after: np.ndarray
+    predicted: np.ndarray     # theta1 * sum (fbar_i - f_i(t-)) over the firing agents
+
+    @property
+    def size(self) -> int:
+        return int(self.t.size)
+
+
+@dataclass(frozen=True, eq=False)
+class Context:
+    """Inputs shared by all checks."""
+
+    sol: object
+    cl: object
+    settings: VerifySettings
+    constants: tuple          # [phase][component] ComponentConstants
+    samples: tuple            # [phase] PhaseSamples
+    terms: tuple              # [phase][component] ComponentTerms
+    jumps: JumpRows
+
+
+def build_context(sol, cl, settings: VerifySettings) -> Context:
+    """Sample the solution and evaluate everything the checks need."""
+    sc = cl.scenario
+    consts = proof_constants(sc, cl.components, theta1=settings.theta1, theta2=settings.theta2)
+    samples = sample_phases(sol, cl, consts, settings.nodes)
+    terms = tuple(tuple(component_terms(cl, ps, k, c) for k, c in enumerate(consts[ps.phase])) for ps in samples)
+    return Context(sol, cl, settings, consts, samples, terms, _jump_rows(sol, cl, consts))
+
+
+def _jump_rows(sol, cl, consts) -> JumpRows:
+    rows = {k: [] for k in ("t", "j", "phase", "comp", "agents", "Vb", "Va", "pred")}
+    fbar = np.asarray(cl.scenario.parameters.fbar)
+    f_slice = cl.layout.f
+    by_phase: dict = {}
+    for r in sol.jumps:
+        by_phase.setdefault(cl.system.phase_at(r.t), []).append(r)
+    for k, recs in sorted(by_phase.items()):
+        t = np.array([r.t for r in recs])
+        th1 = np.array([c.theta1 for c in consts[k]])
+        th2 = np.array([c.theta2 for c in consts[k]])
+        Vb = evaluate_derivatives(cl, k, t, np.array([r.x_before for r in recs]), th1, th2)["V"]
+        Va = evaluate_derivatives(cl, k, t, np.array([r.x_after for r in recs]), th1, th2)["V"]
+        for m, r in enumerate(recs):
+            for ci, comp in enumerate(cl.components[k]):
+                fired = tuple(g for g in r.guards if g in comp)
+                if not fired:
+                    continue
+                f_before = r.x_before[f_slice][list(fired)]
+                rows["t"].append(r.t), rows["j"].append(r.j), rows["phase"].append(k), rows["comp"].append(ci)
+                rows["agents"].append(fired), rows["Vb"].append(Vb[m, ci]), rows["Va"].append(Va[m, ci])
+                rows["pred"].append(consts[k][ci].theta1 * float((fbar[list(fired)] - f_before).sum()))
+    arr = {k: np.asarray(v, dtype=float) for k, v in rows.items() if k != "agents"}
+    return JumpRows(arr["t"], arr["j"].astype(int), arr["phase"].astype(int), arr["comp"].astype(int),
+                    tuple(rows["agents"]), arr["Vb"], arr["Va"], arr["pred"])

@@ -1,0 +1,93 @@
+"""``thm1.invariants``: the properties Section III-C states hold at all times.
+
+``c_ij = c_ji``, ``c_hat_ij = c_hat_ji`` (gains are stored per directed pair,
+so this is a real check), ``c_ij >= c_hat_ij >= 1``, ``0 <= f_i <= fbar_i``,
+``df_i/dt <= 0`` and ``sum_i u_i = 0`` on each component, at every sample
+point and at both sides of every jump.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .context import Context
+from .result import CheckResult, Link, LinkKind, Status, Tolerance, per_label, reduce_links
+
+
+def _flat(label, slack, scale, t, j, tol, phase=None, comp=None, agent=None, edge=None, pairs=(),
+          kind=LinkKind.INEQUALITY):
+    """A link from per-point-per-index arrays (N x m) with index arrays of length m."""
+    n, m = slack.shape
+    tile = lambda idx: None if idx is None else np.tile(np.asarray(idx), n)
+    return Link(label, slack.reshape(-1), scale.reshape(-1), np.repeat(t, m), np.repeat(j, m), comp, phase,
+                tile(agent), tile(edge), pairs, tol, kind)
+
+
+def _states(ctx: Context):
+    """(t, j, X, phase) blocks: every phase's samples, then the states before and after each jump."""
+    for ps in ctx.samples:
+        yield ps.t, ps.j, ps.x, ps.phase
+    recs = ctx.sol.jumps
+    if recs:
+        t = np.array([r.t for r in recs])
+        yield t, np.array([r.j - 1 for r in recs]), np.array([r.x_before for r in recs]), None
+        yield t, np.array([r.j for r in recs]), np.array([r.x_after for r in recs]), None
+
+
+def _f_tolerance(ctx: Context) -> Tolerance:
+    """``f_i >= 0`` up to the event location error: f at the reported event time is in ``[-|fdot| bracket, 0]``."""
+    rate = max((float(np.abs(ps.der["fdot"]).max()) for ps in ctx.samples if ps.size), default=0.0)
+    bracket = max((r.bracket for r in ctx.sol.jumps), default=0.0)
+    return Tolerance(ctx.settings.tolerance.rtol, rate * bracket)
+
+
+def _state_links(ctx: Context) -> list:
+    lay, par = ctx.cl.layout, ctx.cl.scenario.parameters
+    tol, ftol = ctx.settings.tolerance, _f_tolerance(ctx)
+    E = lay.n_edges
+    fbar = np.asarray(par.fbar)
+    agents, edges = np.arange(lay.n_agents), np.arange(0, 2 * E, 2)
+    links = []
+    for t, j, X, phase in _states(ctx):
+        c, ch, f = X[:, lay.c], X[:, lay.c_hat], X[:, lay.f]
+        kw = dict(phase=phase, pairs=lay.pairs)
+        for name, g in (("c", c), ("c_hat", ch)):
+            a, b = g[:, 0::2], g[:, 1::2]
+            links.append(_flat(f"{name}_ij = {name}_ji", -np.abs(a - b), np.abs(a) + np.abs(b), t, j, tol,
+                               edge=edges, kind=LinkKind.EQUALITY, **kw))
+        allp = np.arange(2 * E)
+        links.append(_flat("c_ij >= c_hat_ij", c - ch, np.abs(c) + np.abs(ch), t, j, tol, edge=allp, **kw))
+        links.append(_flat("c_hat_ij >= 1", ch - 1.0, np.abs(ch) + 1.0, t, j, tol, edge=allp, **kw))
+        links.append(_flat("f_i >= 0", f, np.abs(f), t, j, ftol, phase=phase, agent=agents))
+        links.append(_flat("f_i <= fbar_i", fbar - f, np.abs(f) + fbar, t, j, tol, phase=phase, agent=agents))
+    return links
+
+
+def _flow_links(ctx: Context) -> list:
+    tol, links = ctx.settings.tolerance, []
+    for ps in ctx.samples:
+        fd = ps.der["fdot"]
+        links.append(_flat("df_i/dt <= 0", -fd, np.abs(fd), ps.t, ps.j, tol, phase=ps.phase,
+                           agent=np.arange(fd.shape[1])))
+        u = ps.out["u"]
+        for comp in ctx.cl.components[ps.phase]:
+            uc = u[:, list(comp)]
+            links.append(Link("sum_i u_i = 0 on the component", -np.abs(uc.sum(1)), np.abs(uc).sum(1), ps.t, ps.j,
+                              tuple(comp), ps.phase, tolerance=tol, kind=LinkKind.EQUALITY))
+    return links
+
+
+def invariants(ctx: Context) -> CheckResult:
+    """``thm1.invariants`` (Section III-C, eqs. (3), (5), (8), (9))."""
+    links = _state_links(ctx) + _flow_links(ctx)
+    points = sum(ps.size for ps in ctx.samples) + 2 * len(ctx.sol.jumps)
+    status, margin, where, summaries = reduce_links(links, points)
+    reason = {Status.FAIL: f"an invariant is violated: {where.step if where else ''}",
+              Status.INCONCLUSIVE: "nothing to check"}.get(status, "")
+    tolerance = {**ctx.settings.tolerance.to_dict(), "f_atol": _f_tolerance(ctx).atol,
+                 "f_atol_rule": "max |df/dt| x widest event root bracket (f at the reported event time may be "
+                                "that far below 0)"}
+    return CheckResult("thm1.invariants", "c_ij = c_ji, c_hat_ij = c_hat_ji, c_ij >= c_hat_ij >= 1, "
+                       "0 <= f_i <= fbar_i, df_i/dt <= 0, sum_i u_i = 0 on each component",
+                       "Section III-C, (3), (5), (8), (9)", status, margin, where, points, tolerance,
+                       {"links": per_label(summaries)}, reason)

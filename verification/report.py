@@ -1,0 +1,135 @@
+"""The verification report: checks, constants, Table 2; JSON, JUnit and a text table."""
+
+from __future__ import annotations
+
+import json
+import math
+import xml.etree.ElementTree as ET
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .result import CheckResult, Status
+
+#: Checks a CLI run requires by default.
+DEFAULT_REQUIRED = ("thm2.min_interval_bound", "thm1.invariants")
+
+
+def _plain(obj):
+    """JSON-safe copy: numpy scalars to Python, non-finite floats to None, tuples to lists."""
+    if isinstance(obj, dict):
+        return {str(k): _plain(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_plain(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return _plain(obj.tolist())
+    if isinstance(obj, (np.integer,)):
+        return int(obj)
+    if isinstance(obj, (float, np.floating)):
+        v = float(obj)
+        return v if math.isfinite(v) else None
+    return obj
+
+
+@dataclass(frozen=True)
+class VerificationReport:
+    """Outcome of :func:`etdac.verification.verify`.
+
+    Attributes
+    ----------
+    checks : tuple of CheckResult
+    constants : tuple of tuple of ComponentConstants
+        ``[phase][component]``.
+    table2 : tuple of Table2Row
+    scenario : dict
+        The resolved scenario (``Scenario.to_dict()``).
+    run : dict
+        Horizon, termination, steps, jumps of the verified solution.
+    notes : tuple of str
+    settings : dict
+    """
+
+    checks: tuple
+    constants: tuple
+    table2: tuple
+    scenario: dict
+    run: dict = field(default_factory=dict)
+    notes: tuple = ()
+    settings: dict = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        ids = [c.id for c in self.checks]
+        if len(set(ids)) != len(ids):
+            raise ValueError(f"duplicate check ids in a report: {ids}")
+
+    @property
+    def ids(self) -> tuple:
+        return tuple(c.id for c in self.checks)
+
+    def get(self, cid: str) -> CheckResult:
+        """The result of check ``cid`` (KeyError naming the known ids otherwise)."""
+        for c in self.checks:
+            if c.id == cid:
+                return c
+        raise KeyError(f"no check {cid!r}; known: {', '.join(self.ids)}")
+
+    def require(self, *cids: str) -> None:
+        """Raise ``AssertionError`` unless every check in ``cids`` passed.
+
+        The message gives each failing check's status, margin, where and reason.
+        """
+        bad = [self.get(c) for c in cids if self.get(c).status is not Status.PASS]
+        if bad:
+            raise AssertionError("; ".join(_describe(c) for c in bad))
+
+    def failed(self, cids) -> tuple:
+        """Ids among ``cids`` that did not pass (unknown ids raise KeyError)."""
+        return tuple(c for c in cids if self.get(c).status is not Status.PASS)
+
+    def to_dict(self) -> dict:
+        checks = [c.to_dict() for c in self.checks]
+        return _plain({
+            "checks": checks,
+            "constants": {"note": self.notes[0] if self.notes else "",
+                          "components": [c.to_dict() for phase in self.constants for c in phase]},
+            "table2": [r.to_dict() for r in self.table2],
+            "scenario": self.scenario, "run": self.run, "notes": list(self.notes), "settings": self.settings,
+        })
+
+    def to_json(self, indent: int | None = 1) -> str:
+        return json.dumps(self.to_dict(), indent=indent, allow_nan=False)
+
+    def to_junit(self, name: str = "etdac.verify") -> str:
+        """JUnit XML, one test case per check (fail -> failure, inconclusive -> skipped)."""
+        suite = ET.Element("testsuite", name=name, tests=str(len(self.checks)),
+                           failures=str(sum(c.status is Status.FAIL for c in self.checks)),
+                           skipped=str(sum(c.status is Status.INCONCLUSIVE for c in self.checks)))
+        for c in self.checks:
+            case = ET.SubElement(suite, "testcase", classname=name, name=c.id)
+            if c.status is Status.FAIL:
+                ET.SubElement(case, "failure", message=_describe(c)).text = c.claim
+            elif c.status is Status.INCONCLUSIVE:
+                ET.SubElement(case, "skipped", message=c.reason)
+            ET.SubElement(case, "system-out").text = f"{c.equation}: margin {_fmt(c.margin)}, {c.points} points"
+        return ET.tostring(ET.ElementTree(suite).getroot(), encoding="unicode", xml_declaration=True)
+
+    def table(self) -> str:
+        """A readable table: id, status, worst margin, where, points, equation."""
+        head = ("check", "status", "margin", "points", "eq.", "where")
+        rows = [(c.id, c.status.value, _fmt(c.margin), str(c.points), c.equation,
+                 c.where.describe() if c.where else "") for c in self.checks]
+        w = [max(len(r[k]) for r in rows + [head]) for k in range(5)]
+        line = lambda r: "  ".join(r[k].ljust(w[k]) for k in range(5)) + "  " + r[5]
+        out = [line(head), line(tuple("-" * x for x in w) + ("-----",))] + [line(r) for r in rows]
+        out += ["", "Table 2 (seconds)", f"{'agent':>5} {'low_i':>12} {'min_i':>12} {'total_i':>8} {'fbar/delta':>10}"]
+        out += [f"{r.agent:>5} {r.low:>12.6g} {_fmt(r.min):>12} {r.total:>8} {r.upper:>10.4g}" for r in self.table2]
+        return "\n".join(out + [""] + list(self.notes))
+
+
+def _fmt(v) -> str:
+    return "-" if v is None or not math.isfinite(v) else f"{v:.4g}"
+
+
+def _describe(c: CheckResult) -> str:
+    where = c.where.describe() if c.where else "n/a"
+    return f"{c.id} {c.status.value}: margin {_fmt(c.margin)} at {where}; {c.reason}"

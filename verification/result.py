@@ -1,0 +1,306 @@
+"""Results of one check: status, worst margin, where it is attained.
+
+A check evaluates one or more *links* (single inequalities or equalities of a
+chain such as eq. (17)) at many points.  Each link gives, per point, the
+slack ``bound - value`` (negative means the inequality is violated) and the
+magnitude of the terms it compares, from which the explicit tolerance is
+computed.  :func:`reduce_links` turns the links into one :class:`CheckResult`.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+
+class LinkKind(enum.Enum):
+    """An inequality of the proof, or an identity (checked as ``|lhs - rhs| <= tol``)."""
+
+    INEQUALITY = "inequality"
+    EQUALITY = "equality"
+
+
+class Status(enum.Enum):
+    """Outcome of a check."""
+
+    PASS = "pass"
+    FAIL = "fail"
+    INCONCLUSIVE = "inconclusive"
+
+
+@dataclass(frozen=True)
+class Tolerance:
+    """Explicit tolerance of a pointwise comparison.
+
+    Parameters
+    ----------
+    rtol : float
+        Relative part, multiplied by the magnitude of the compared terms
+        (the sum of their absolute values, so a difference of large numbers
+        is judged against their size, not against its own).
+    atol : float
+        Absolute part, in the units of the compared quantity.
+
+    Notes
+    -----
+    A point passes when ``bound - value >= -(rtol * scale + atol)``.  The
+    tolerance is reported with every result; it is never widened to make a
+    check pass.
+    """
+
+    rtol: float = 1e-9
+    atol: float = 0.0
+
+    def __post_init__(self) -> None:
+        for name in ("rtol", "atol"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
+                raise ValueError(f"tolerance {name} must be a finite number >= 0, got {v!r}")
+
+    def allowed(self, scale: np.ndarray) -> np.ndarray:
+        """Allowed violation at points whose terms have magnitude ``scale``."""
+        return self.rtol * np.abs(scale) + self.atol
+
+    def to_dict(self) -> dict:
+        return {"rtol": self.rtol, "atol": self.atol,
+                "rule": "pass iff bound - value >= -(rtol * (|bound| + |value| terms) + atol)"}
+
+
+@dataclass(frozen=True)
+class Location:
+    """Where a margin is attained; agents and edges numbered from 1 as in the paper.
+
+    Parameters
+    ----------
+    t : float or None
+        Time.
+    j : int or None
+        Hybrid time index (number of jumps before).
+    agent : int or None
+    edge : tuple of int or None
+        Directed pair ``(i, j)``.
+    component : tuple of int or None
+        Agents of the connected component.
+    phase : int or None
+        Topology phase, from 1.
+    step : str
+        Which link of a chain (e.g. ``"(17) third inequality"``).
+    """
+
+    t: float | None = None
+    j: int | None = None
+    agent: int | None = None
+    edge: tuple | None = None
+    component: tuple | None = None
+    phase: int | None = None
+    step: str = ""
+
+    def to_dict(self) -> dict:
+        d = {"t": self.t, "j": self.j, "agent": self.agent,
+             "edge": list(self.edge) if self.edge is not None else None,
+             "component": list(self.component) if self.component is not None else None,
+             "phase": self.phase, "step": self.step or None}
+        return {k: v for k, v in d.items() if v is not None}
+
+    def describe(self) -> str:
+        parts = []
+        if self.t is not None:
+            parts.append(f"t={self.t:.6g}")
+        if self.j is not None:
+            parts.append(f"j={self.j}")
+        if self.agent is not None:
+            parts.append(f"agent {self.agent}")
+        if self.edge is not None:
+            parts.append(f"edge {self.edge[0]}-{self.edge[1]}")
+        if self.component is not None and self.agent is None:
+            parts.append("component {" + ",".join(map(str, self.component)) + "}")
+        if self.step:
+            parts.append(self.step)
+        return ", ".join(parts)
+
+
+@dataclass(frozen=True, eq=False)
+class Link:
+    """One inequality ``value <= bound`` evaluated at many points.
+
+    Parameters
+    ----------
+    label : str
+        The inequality in words/symbols, e.g. ``"(19) sum a|e_i-e_j| <= 2 B"``.
+    slack : ndarray
+        ``bound - value`` per point.  An equality is passed as ``-|lhs - rhs|``.
+    scale : ndarray
+        Magnitude of the compared terms per point (for the relative tolerance).
+    t, j : ndarray
+        Time and hybrid index per point.
+    component : tuple of int or None
+        0-based agents of the component the link is evaluated on.
+    phase : int or None
+        0-based topology phase.
+    agent, edge : ndarray or None
+        0-based agent, or index into ``pairs``, per point when the link is per agent/edge.
+    pairs : tuple
+        Directed pairs (0-based) that ``edge`` indexes.
+    tolerance : Tolerance
+    """
+
+    label: str
+    slack: np.ndarray
+    scale: np.ndarray
+    t: np.ndarray
+    j: np.ndarray
+    component: tuple | None = None
+    phase: int | None = None
+    agent: np.ndarray | None = None
+    edge: np.ndarray | None = None
+    pairs: tuple = ()
+    tolerance: Tolerance = field(default_factory=Tolerance)
+    kind: LinkKind = LinkKind.INEQUALITY
+
+    def __post_init__(self) -> None:
+        n = np.shape(self.slack)[0]
+        for name in ("scale", "t", "j"):
+            if np.shape(getattr(self, name))[0] != n:
+                raise ValueError(f"link {self.label!r}: {name} has another length than slack")
+
+    def location(self, k: int) -> Location:
+        agent = int(self.agent[k]) + 1 if self.agent is not None else None
+        edge = None
+        if self.edge is not None:
+            i, jj = self.pairs[int(self.edge[k])]
+            edge = (i + 1, jj + 1)
+        comp = tuple(a + 1 for a in self.component) if self.component is not None else None
+        phase = self.phase + 1 if self.phase is not None else None
+        return Location(float(self.t[k]), int(self.j[k]), agent, edge, comp, phase, self.label)
+
+
+@dataclass(frozen=True)
+class CheckResult:
+    """Verdict of one check.
+
+    Parameters
+    ----------
+    id : str
+        Stable identifier, e.g. ``"thm1.flow_inequality"``.
+    claim : str
+        The claim in words.
+    equation : str
+        Paper equation(s), e.g. ``"(26)"``.
+    status : Status
+    margin : float or None
+        Worst ``bound - value`` (negative: violated); None when nothing was checked.
+    where : Location or None
+        Where ``margin`` is attained.
+    points : int
+        Number of points (times x components, or events, or intervals) checked.
+    tolerance : dict
+        The tolerance(s) used.
+    details : dict
+        Check-specific numbers (per-link margins, per-event jumps, ...); JSON-serialisable.
+    reason : str
+        Why the status is what it is (always given for fail and inconclusive).
+    """
+
+    id: str
+    claim: str
+    equation: str
+    status: Status
+    margin: float | None
+    where: Location | None
+    points: int
+    tolerance: dict = field(default_factory=dict)
+    details: dict = field(default_factory=dict)
+    reason: str = ""
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.status, Status):
+            raise TypeError(f"{self.id}: status must be a Status, got {self.status!r}")
+        if self.points < 0:
+            raise ValueError(f"{self.id}: points must be >= 0")
+        if self.status is not Status.PASS and not self.reason:
+            raise ValueError(f"{self.id}: a {self.status.value} result needs a reason")
+
+    def to_dict(self) -> dict:
+        return {"id": self.id, "claim": self.claim, "equation": self.equation,
+                "status": self.status.value, "margin": _finite_or_none(self.margin),
+                "where": self.where.to_dict() if self.where is not None else None,
+                "points": int(self.points), "tolerance": self.tolerance,
+                "reason": self.reason, "details": self.details}
+
+
+def _finite_or_none(v: float | None) -> float | None:
+    if v is None or not math.isfinite(v):
+        return None
+    return float(v)
+
+
+@dataclass(frozen=True)
+class LinkSummary:
+    """Worst point of one link."""
+
+    label: str
+    margin: float
+    allowed: float
+    violations: int
+    points: int
+    where: Location
+    kind: LinkKind = LinkKind.INEQUALITY
+
+    def to_dict(self) -> dict:
+        return {"label": self.label, "kind": self.kind.value, "margin": self.margin, "allowed_violation": self.allowed,
+                "violating_points": self.violations, "points": self.points,
+                "where": self.where.to_dict()}
+
+
+def summarise(link: Link) -> LinkSummary | None:
+    """Worst point of ``link``: the most negative violating point, else the smallest slack."""
+    slack = np.asarray(link.slack, dtype=float)
+    if slack.size == 0:
+        return None
+    allowed = link.tolerance.allowed(np.asarray(link.scale, dtype=float))
+    bad = slack < -allowed
+    bad |= ~np.isfinite(slack)
+    if bad.any():
+        idx = np.flatnonzero(bad)
+        k = int(idx[np.argmin(np.where(np.isfinite(slack[idx]), slack[idx], -np.inf))])
+    else:
+        k = int(np.argmin(slack))
+    return LinkSummary(link.label, float(slack[k]), float(allowed[k]), int(bad.sum()), int(slack.size),
+                       link.location(k), link.kind)
+
+
+def reduce_links(links: list, points: int) -> tuple[Status, float | None, Location | None, list]:
+    """Status, worst margin and its location over ``links``.
+
+    Returns ``(status, margin, where, summaries)``: fail when any point of any
+    link violates its tolerance (then margin/where are of the worst violating
+    point), else pass with the smallest slack of the inequalities (identities
+    have slack ``-|residual|``, reported per link in the details); inconclusive
+    when nothing was evaluated.
+    """
+    summaries = [s for s in (summarise(lk) for lk in links) if s is not None]
+    if not summaries or points == 0:
+        return Status.INCONCLUSIVE, None, None, summaries
+    failing = [s for s in summaries if s.violations]
+    pool = failing or [s for s in summaries if s.kind is LinkKind.INEQUALITY] or summaries
+    worst = min(pool, key=lambda s: s.margin)
+    return (Status.FAIL if failing else Status.PASS), worst.margin, worst.where, summaries
+
+
+def per_label(summaries: list) -> list:
+    """Worst summary per distinct label (links repeat over phases and components)."""
+    best: dict = {}
+    for s in summaries:
+        cur = best.get(s.label)
+        key = (s.violations == 0, s.margin)
+        if cur is None or key < (cur.violations == 0, cur.margin):
+            best[s.label] = s
+    out = []
+    for label, s in best.items():
+        total = sum(x.points for x in summaries if x.label == label)
+        bad = sum(x.violations for x in summaries if x.label == label)
+        out.append({**s.to_dict(), "points": total, "violating_points": bad})
+    return out

@@ -1,0 +1,134 @@
+"""The solution's dense output evaluated at Gauss-Lobatto nodes of every step.
+
+Inside a step the solution is smooth (steps are cut at every jump, mode
+switch and topology switch), so the nodes of each step, which include both of
+its ends, see every point where an inequality could be tightest next to a
+jump, and the Lobatto weights integrate ``||x_tilde||^2`` along the step
+(exact for polynomials of degree ``2 nodes - 3``).  All CasADi evaluations are
+mapped over the points in chunks; there is no per-point Python loop.
+"""
+
+from __future__ import annotations
+
+import functools
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+
+#: Largest number of points per mapped CasADi call (bounds memory).
+CHUNK = 20000
+
+
+def lobatto(n: int) -> tuple[np.ndarray, np.ndarray]:
+    """Gauss-Lobatto nodes and weights on ``[0, 1]`` (both ends included)."""
+    if n < 2:
+        raise ValueError("Gauss-Lobatto needs at least 2 nodes")
+    P = np.polynomial.legendre.Legendre.basis(n - 1)
+    inner = np.sort(P.deriv().roots().real) if n > 2 else np.zeros(0)
+    x = np.concatenate([[-1.0], inner, [1.0]])
+    w = 2.0 / (n * (n - 1) * P(x) ** 2)
+    return (x + 1) / 2, w / 2
+
+
+@dataclass(frozen=True, eq=False)
+class PhaseSamples:
+    """All sample points of one topology phase, in hybrid-time order.
+
+    Attributes
+    ----------
+    phase : int
+    t, j, step : ndarray, shape (N,)
+        Time, hybrid index and step index of each point.
+    node : ndarray of int, shape (N,)
+        Lobatto node index within its step (0 = step start, nodes-1 = step end).
+    weight : ndarray, shape (N,)
+        Quadrature weight ``h * w_node`` of each point.
+    x : ndarray, shape (N, n_state)
+    out : dict of ndarray
+        ``ClosedLoop.outputs`` at the points.
+    der : dict of ndarray
+        ``V, Vdot, V1, V1dot, V2dot, V3dot`` (N x n_components) and ``fdot``,
+        ``chatdot`` from the true flow map.
+    """
+
+    phase: int
+    t: np.ndarray
+    j: np.ndarray
+    step: np.ndarray
+    node: np.ndarray
+    weight: np.ndarray
+    x: np.ndarray
+    out: dict
+    der: dict
+
+    @property
+    def size(self) -> int:
+        return int(self.t.size)
+
+
+DER_NAMES = ("V", "Vdot", "V1", "V1dot", "V2dot", "V3dot", "fdot", "chatdot")
+
+
+@functools.lru_cache(maxsize=None)
+def _derivatives_cached(cl, phase: int) -> ca.Function:
+    """``(t, x, theta1, theta2) ->`` V, its parts' derivatives along the true flow, fdot, chatdot.
+
+    Derivatives are ``jtimes(V_k, x, F) + dV_k/dt`` with ``F`` the true
+    (non-mode-locked) flow map of eqs. (2), (5), (8), (9); never finite differences.
+    """
+    lay = cl.layout
+    ncomp = len(cl.components[phase])
+    th1, th2 = ca.SX.sym("theta1", ncomp), ca.SX.sym("theta2", ncomp)
+    V, Vdot, V1, V2, V3 = cl.lyapunov(phase)(cl.t, cl.xs, th1, th2)
+    F = cl.flows[phase](cl.t, cl.xs)
+
+    def ddt(expr):
+        return ca.jtimes(expr, cl.xs, F) + ca.jacobian(expr, cl.t)
+
+    return ca.Function(f"verify_{phase}", [cl.t, cl.xs, th1, th2],
+                       [V, Vdot, V1, ddt(V1), ddt(V2), ddt(V3), F[lay.f], F[lay.c_hat]],
+                       ["t", "x", "theta1", "theta2"], list(DER_NAMES))
+
+
+def evaluate_derivatives(cl, phase: int, t: np.ndarray, X: np.ndarray, theta1: np.ndarray,
+                         theta2: np.ndarray) -> dict:
+    """:data:`DER_NAMES` at points ``(t[k], X[k])`` of ``phase`` (mapped, chunked)."""
+    fn = _derivatives_cached(cl, phase)
+    parts = []
+    for a in range(0, t.size, CHUNK):
+        b = min(a + CHUNK, t.size)
+        m = fn.map(b - a)
+        res = m(t[None, a:b], X[a:b].T, np.tile(theta1[:, None], (1, b - a)),
+                np.tile(theta2[:, None], (1, b - a)))
+        parts.append([np.asarray(v).T for v in res])
+    if not parts:
+        return {k: np.zeros((0, int(fn.size1_out(k)))) for k in DER_NAMES}
+    return {k: np.concatenate([p[i] for p in parts]) for i, k in enumerate(DER_NAMES)}
+
+
+def evaluate_outputs(cl, phase: int, t: np.ndarray, X: np.ndarray) -> dict:
+    """``ClosedLoop.evaluate_outputs`` in chunks of :data:`CHUNK` points."""
+    parts = [cl.evaluate_outputs(phase, t[a:a + CHUNK], X[a:a + CHUNK]) for a in range(0, max(t.size, 1), CHUNK)]
+    return {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
+
+
+def sample_phases(sol, cl, constants, nodes: int = 5) -> tuple:
+    """:class:`PhaseSamples` of every phase at ``nodes`` Gauss-Lobatto nodes per step."""
+    theta, w = lobatto(nodes)
+    out = []
+    for k in range(len(cl.components)):
+        steps = np.flatnonzero(sol.phase == k)
+        powers = theta[:, None] ** np.arange(1, sol.G.shape[2] + 1)[None, :]
+        X = sol.y0[steps, None, :] + np.einsum("pk,snk->spn", powers, sol.G[steps])
+        t = sol.t0[steps, None] + sol.h[steps, None] * theta[None, :]
+        flat = (steps.size * nodes,)
+        X = X.reshape(flat + (sol.y0.shape[1],))
+        t = t.reshape(flat)
+        th1 = np.array([c.theta1 for c in constants[k]])
+        th2 = np.array([c.theta2 for c in constants[k]])
+        out.append(PhaseSamples(
+            k, t, np.repeat(sol.j[steps], nodes), np.repeat(steps, nodes), np.tile(np.arange(nodes), steps.size),
+            (sol.h[steps, None] * w[None, :]).reshape(flat), X,
+            evaluate_outputs(cl, k, t, X), evaluate_derivatives(cl, k, t, X, th1, th2)))
+    return tuple(out)

@@ -1,0 +1,128 @@
+"""``etdac report DIR`` and ``etdac paper --out DIR``.
+
+``report`` turns a run folder into a PDF (``etdac.reports``); ``paper`` runs
+simulate -> verify -> report for the embedded paper scenario in one go.
+
+Exit codes: 0 success (also ``--tex-only`` without TeX), 2 bad input or TeX
+missing without ``--tex-only``, 1 internal failure (including a latexmk
+error on the generated document), and for ``paper`` 3 when a required check
+of the verification fails (the report is still written).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+from .model.errors import InputError
+
+EXIT_OK, EXIT_INTERNAL, EXIT_INPUT, EXIT_REQUIRED = 0, 1, 2, 3
+
+
+def _window(args: argparse.Namespace):
+    from .reports import TimeWindow
+    start, end = args.window
+    return TimeWindow(start, end)
+
+
+def _add_report_options(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--tex-only", action="store_true", help="write the .tex and figures, do not compile")
+    p.add_argument("--window", nargs=2, type=float, metavar=("START", "END"), default=(11.0, 12.0),
+                   help="time window of the f_i figure in seconds (default 11 12, as the paper's Fig. 7)")
+
+
+def add_parser(subparsers) -> None:
+    """Register ``report`` and ``paper`` on an ``argparse`` subparsers object."""
+    r = subparsers.add_parser("report", help="build the PDF report of a run folder",
+                              description="Build the LaTeX/PDF report of a run folder (etdac simulate --out DIR; "
+                                          "with verification.json from etdac verify DIR when present).")
+    r.add_argument("dir", metavar="DIR", help="run folder written by etdac simulate")
+    r.add_argument("--out", default=None, help="PDF to write (default DIR/report.pdf); the .tex goes next to it")
+    _add_report_options(r)
+    r.set_defaults(func=run_report)
+    p = subparsers.add_parser("paper", help="simulate, verify and report the paper's Section IV scenario",
+                              description="Run simulate -> verify -> report for the embedded paper scenario.")
+    p.add_argument("--out", required=True, help="output folder (run files, verification.json, report.pdf)")
+    p.add_argument("--t-final", type=float, default=None, help="override the horizon [s] (default 20)")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    _add_report_options(p)
+    p.set_defaults(func=run_paper)
+
+
+def _report(run_dir: Path, out: Path | None, args: argparse.Namespace) -> int:
+    from .reports import Outcome, ReportBuildError, ReportRequest, build_report
+    request = ReportRequest(run_dir, out, tex_only=args.tex_only, window=_window(args))
+    try:
+        result = build_report(request)
+    except ReportBuildError as err:
+        print(f"etdac: internal error: report: {err}", file=sys.stderr)
+        return EXIT_INTERNAL
+    if result.outcome is Outcome.NO_TEX:
+        print(f"etdac: {result.message}", file=sys.stderr)
+        return EXIT_INPUT
+    print(result.message)
+    return EXIT_OK
+
+
+def run_report(args: argparse.Namespace) -> int:
+    """``etdac report DIR [--out report.pdf] [--tex-only] [--window 11 12]``; returns the exit code."""
+    _window(args)  # a bad window is an input error before anything is read or written
+    return _report(Path(args.dir), Path(args.out) if args.out else None, args)
+
+
+def _verify(run, out: Path) -> int | None:
+    """Write ``out/verification.json``; the exit code verify would give, None when verification is unavailable."""
+    try:
+        from .verification import DEFAULT_REQUIRED, verify
+    except ImportError as err:
+        print(f"etdac: verification not available ({err}); the report says 'not verified'", file=sys.stderr)
+        return None
+    from .run import _atomic_write
+    report = verify(run.solution, run.closed_loop)
+    _atomic_write(out / "verification.json", (report.to_json() + "\n").encode())
+    failed = report.failed(DEFAULT_REQUIRED)
+    if failed:
+        print(f"etdac: required checks not passed: {', '.join(failed)}", file=sys.stderr)
+        return EXIT_REQUIRED
+    print(f"verified: required checks passed ({', '.join(DEFAULT_REQUIRED)}); wrote {out}/verification.json")
+    return EXIT_OK
+
+
+def run_paper(args: argparse.Namespace) -> int:
+    """``etdac paper --out DIR``: simulate -> verify -> report; returns the exit code."""
+    from .cli import Progress, _progress_wanted, print_table2
+    from .integrators.hybrid import SolverSettings
+    from .model.scenario import paper_scenario
+    from .run import prepare_out_dir, run_scenario, write_outputs
+    _window(args)
+    sc = paper_scenario()
+    if args.t_final is not None:
+        sc = sc.with_t_final(args.t_final)
+    out = prepare_out_dir(args.out)
+    if (out / "report.pdf").is_dir():
+        raise InputError("--out", f"{str(out / 'report.pdf')!r} is a folder", "remove it or choose another --out")
+    prog = Progress(sc.t_final, _progress_wanted(args.quiet))
+    w0 = time.perf_counter()
+    run = run_scenario(sc, SolverSettings(), progress=prog)
+    wall = time.perf_counter() - w0
+    prog.close()
+    summ = write_outputs(run, out, wall)
+    (out / "verification.json").unlink(missing_ok=True)  # a previous run's verification must not be reported
+    print(f"{sc.name}: t in [0, {run.solution.t_end:g}] s, {len(run.solution.jumps)} jumps, {wall:.1f} s wall")
+    print_table2(summ["agents"])
+    if not run.solution.termination.success:
+        print(f"etdac: error: run ended early: {run.solution.termination.value}", file=sys.stderr)
+    try:
+        verified = _verify(run, out)
+    except Exception as err:  # noqa: BLE001 - a verification bug must not cost the report
+        print(f"etdac: verification failed internally ({type(err).__name__}: {err}); "
+              "the report says 'not verified'", file=sys.stderr)
+        verified = EXIT_INTERNAL
+    code = _report(out, out / "report.pdf", args)
+    if code != EXIT_OK:
+        return code
+    if not run.solution.termination.success:
+        return EXIT_INTERNAL
+    return verified or EXIT_OK

@@ -1,0 +1,281 @@
+"""Build a report: run folder -> figures + ``.tex`` -> PDF with ``latexmk``.
+
+Everything is produced in a temporary folder next to the target and moved
+into place only when complete, so a failed build leaves no partial report.
+Without TeX the ``.tex`` and figures are still written and the result says
+which Debian packages to install.
+"""
+
+from __future__ import annotations
+
+import enum
+import os
+import re
+import shutil
+import subprocess
+import tempfile
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from ..model.errors import InputError
+from . import figures as F
+from .context import FigureRef, build_context
+from .inputs import RunInputs, TimeWindow, load_run
+from .latex import Tex, escape, math_num, render
+
+__all__ = ["TEX_PACKAGES", "Outcome", "ReportRequest", "BuildResult", "ReportBuildError", "tex_available",
+           "tex_available_in",
+           "write_figures", "build_report"]
+
+TEX_PACKAGES = "texlive-latex-base texlive-latex-recommended texlive-science texlive-pictures latexmk"
+_LATEXMK = ("latexmk", "-pdf", "-interaction=nonstopmode", "-halt-on-error", "-file-line-error")
+
+
+class Outcome(enum.Enum):
+    """What a build produced."""
+
+    PDF = "pdf"
+    TEX_ONLY = "tex-only"  # asked for with --tex-only
+    NO_TEX = "no-tex"  # TeX missing: .tex and figures only
+
+
+class ReportBuildError(RuntimeError):
+    """latexmk failed on a generated document (an internal error, not bad input)."""
+
+
+@dataclass(frozen=True)
+class ReportRequest:
+    """What to build.
+
+    Parameters
+    ----------
+    run_dir : Path
+        Output folder of ``etdac simulate``.
+    out : Path
+        The PDF to write; the ``.tex`` goes next to it with the same stem,
+        the figures into ``<stem>-figures/``.  Default ``run_dir/report.pdf``.
+    tex_only : bool
+        Write the ``.tex`` and figures, do not compile.
+    window : TimeWindow
+        Time window of the f_i figure (the paper's Fig. 7 shows 11-12 s).
+    """
+
+    run_dir: Path
+    out: Path | None = None
+    tex_only: bool = False
+    window: TimeWindow = field(default_factory=TimeWindow)
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "run_dir", Path(self.run_dir))
+        out = Path(self.out) if self.out is not None else self.run_dir / "report.pdf"
+        if out.suffix.lower() != ".pdf":
+            raise InputError("--out", f"{str(out)!r} does not end in .pdf", "give a file name such as report.pdf")
+        if out.exists() and out.is_dir():
+            raise InputError("--out", f"{str(out)!r} is a folder", "give a file name such as report.pdf")
+        object.__setattr__(self, "out", out)
+        if not isinstance(self.window, TimeWindow):
+            raise TypeError("window must be a TimeWindow")
+
+    @property
+    def tex_path(self) -> Path:
+        return self.out.with_suffix(".tex")
+
+    @property
+    def figure_dir_name(self) -> str:
+        # used inside \graphicspath: keep it to characters TeX reads literally
+        return re.sub(r"[^A-Za-z0-9.-]", "-", self.out.stem) + "-figures"
+
+
+@dataclass(frozen=True)
+class BuildResult:
+    """Files written and how.
+
+    Parameters
+    ----------
+    outcome : Outcome
+    tex : Path
+    figures : tuple of Path
+    pdf : Path or None
+    message : str
+        One line for the user.
+    """
+
+    outcome: Outcome
+    tex: Path
+    figures: tuple[Path, ...]
+    pdf: Path | None
+    message: str
+
+
+def tex_available() -> bool:
+    """True when ``latexmk`` and ``pdflatex`` are on PATH."""
+    return tex_available_in(os.environ)
+
+
+# --------------------------------------------------------------------------
+# Figures
+# --------------------------------------------------------------------------
+def _phases(inputs: RunInputs) -> list[tuple[float, float, list[tuple[int, int]]]]:
+    sc = inputs.scenario
+    return [(*sc.phase_interval(k), [(i + 1, j + 1) for i, j in ph.edges]) for k, ph in enumerate(sc.phases)]
+
+
+def _window_caption(window: TimeWindow, requested: TimeWindow, clipped: bool, agents: tuple[int, ...]) -> Tex:
+    who = escape(", ".join(map(str, agents)))
+    text = (r"Counterpart of the paper's Fig.~7: the dynamic triggering functions $f_i(t)$ (eq.~(5)) of agents "
+            f"{who} over $[{math_num(window.start)}, {math_num(window.end)}]$~s; triangles mark the events "
+            r"(eq.~(7)), the dotted line is $\bar f_i$.")
+    if clipped:
+        text += (f" The requested window $[{math_num(requested.start)}, {math_num(requested.end)}]$~s lies beyond the "
+                 r"run's horizon, so the last part of the run is shown instead.")
+    return Tex(text)
+
+
+def _gains_caption(plot: F.Plot) -> Tex:
+    facts = dict(plot.facts)
+    return Tex(r"Counterpart of the paper's Fig.~6: adaptive gains $c_{ij}(t)$ (solid, eq.~(8)) and compensation "
+               r"terms $\hat c_{ij}(t)$ (dashed, eq.~(9)), one line per edge $ij$ with $i < j$; over the run "
+               f"$\\max_t |c_{{ij}} - c_{{ji}}| = {math_num(facts['c_asymmetry'], 3)}$ and "
+               f"$\\max_t |\\hat c_{{ij}} - \\hat c_{{ji}}| = {math_num(facts['c_hat_asymmetry'], 3)}$.")
+
+
+def write_figures(inputs: RunInputs, folder: Path, window: TimeWindow) -> list[FigureRef]:
+    """Draw the report's figures into ``folder`` as PDF.
+
+    Returns
+    -------
+    list of FigureRef
+        The topology figure first, then the counterparts of Figs. 3-7.
+    """
+    d, sc = inputs.trajectory, inputs.scenario
+    shown, clipped = window.clipped(inputs.t_end)
+    agents = F.default_agents(sc.n_agents)
+    plots = [
+        ("topology", F.topology_figure(sc.n_agents, _phases(inputs)),
+         Tex(r"Communication graph of each topology phase (dotted: links of another phase that are absent)."
+             + (r" \emph{This is our reconstruction:} the paper's Fig.~2 is missing from its source."
+                if inputs.is_paper else ""))),
+        ("references", F.references_figure(d["t"], d["r"], d["rbar"]),
+         Tex(r"Counterpart of the paper's Fig.~3: the references $r_i(t)$ and the averages $\bar r(t)$ "
+             r"over the connected components (black).")),
+        ("estimates", F.estimates_figure(d["t"], d["x"], d["rbar"]),
+         Tex(r"Counterpart of the paper's Fig.~4: the estimates $x_i(t)$ (eq.~(1)) and the component "
+             r"averages $\bar r(t)$ (black).")),
+        ("errors", F.errors_figure(d["t"], d["xtilde"]),
+         Tex(r"Counterpart of the paper's Fig.~5: the estimation errors $\tilde x_i(t) = x_i(t) - \bar r(t)$ "
+             r"(eq.~(10)).")),
+        ("gains", F.gains_figure(d["t"], d["c"], d["c_hat"], d["pairs"]), None),
+        ("triggering", F.triggering_figure(d["t"], d["f"], d["event_agent"], d["event_time"],
+                                           (shown.start, shown.end), agents, sc.parameters.fbar),
+         _window_caption(shown, window, clipped, agents)),
+    ]
+    refs = []
+    for name, plot, caption in plots:
+        if caption is None:  # the gains figure states its measured symmetry
+            caption = _gains_caption(plot)
+        F.save_pdf(plot.figure, folder / f"{name}.pdf")
+        width = 0.6 if name == "topology" and len(sc.phases) == 1 else 1.0
+        refs.append(FigureRef(f"{name}.pdf", caption, f"fig:{name}", width))
+    return refs
+
+
+# --------------------------------------------------------------------------
+# Compile and move into place
+# --------------------------------------------------------------------------
+def _latex_env(environ: Mapping[str, str]) -> dict:
+    env = dict(environ)
+    if env.get("SOURCE_DATE_EPOCH"):
+        env["FORCE_SOURCE_DATE"] = "1"  # pdftex then takes its dates from SOURCE_DATE_EPOCH too
+    return env
+
+
+def _first_error(log: Path) -> str:
+    try:
+        lines = log.read_text(encoding="latin-1").splitlines()
+    except OSError:
+        return "no log written"
+    for k, line in enumerate(lines):
+        if line.startswith("!") or re.match(r"^[^:]+:\d+: ", line):
+            return " ".join(x.strip() for x in lines[k:k + 2])
+    return "see the log"
+
+
+def _compile(build: Path, stem: str, environ: Mapping[str, str]) -> Path:
+    cmd = [*_LATEXMK, f"{stem}.tex"]
+    try:
+        proc = subprocess.run(cmd, cwd=build, env=_latex_env(environ), capture_output=True, text=True,
+                              timeout=600, stdin=subprocess.DEVNULL)
+    except subprocess.TimeoutExpired:
+        raise ReportBuildError("latexmk did not finish within 600 s") from None
+    pdf = build / f"{stem}.pdf"
+    if proc.returncode != 0 or not pdf.exists():
+        raise ReportBuildError(f"latexmk failed ({_first_error(build / f'{stem}.log')})")
+    return pdf
+
+
+def _move_into_place(src: Path, dst: Path) -> None:
+    """Replace ``dst`` by ``src`` (file or folder) with a rename; an old folder is removed after."""
+    if src.is_dir() and dst.exists():
+        old = Path(tempfile.mkdtemp(dir=dst.parent, prefix=f".{dst.name}.old."))
+        os.replace(dst, old / dst.name)
+        os.replace(src, dst)
+        shutil.rmtree(old, ignore_errors=True)
+        return
+    os.replace(src, dst)
+
+
+def build_report(request: ReportRequest, environ: Mapping[str, str] | None = None) -> BuildResult:
+    """Render, compile and place a report.
+
+    Parameters
+    ----------
+    request : ReportRequest
+    environ : mapping, optional
+        Environment (``SOURCE_DATE_EPOCH``, ``PATH`` for TeX); default ``os.environ``.
+
+    Returns
+    -------
+    BuildResult
+
+    Raises
+    ------
+    InputError
+        Bad run folder (before anything is written).
+    ReportBuildError
+        latexmk failed; nothing is moved into place.
+    """
+    environ = dict(os.environ if environ is None else environ)
+    inputs = load_run(request.run_dir)
+    out = request.out
+    if not out.parent.is_dir():
+        raise InputError("--out", f"folder {str(out.parent)!r} does not exist", "create it first")
+    stem, fig_name = out.stem, request.figure_dir_name
+    build = Path(tempfile.mkdtemp(dir=out.parent, prefix=".etdac-report."))
+    try:
+        (build / fig_name).mkdir()
+        refs = write_figures(inputs, build / fig_name, request.window)
+        tex = render(build_context(inputs, refs, fig_name, environ))
+        (build / f"{stem}.tex").write_text(tex, encoding="utf-8")
+        have_tex = request.tex_only is False and tex_available_in(environ)
+        pdf = _compile(build, stem, environ) if have_tex else None
+        _move_into_place(build / fig_name, out.parent / fig_name)
+        _move_into_place(build / f"{stem}.tex", request.tex_path)
+        figures = tuple(out.parent / fig_name / r.file for r in refs)
+        if pdf is not None:
+            _move_into_place(pdf, out)
+            return BuildResult(Outcome.PDF, request.tex_path, figures, out, f"wrote {out}")
+    finally:
+        shutil.rmtree(build, ignore_errors=True)
+    if request.tex_only:
+        return BuildResult(Outcome.TEX_ONLY, request.tex_path, figures, None,
+                           f"wrote {request.tex_path} and {out.parent / fig_name}/ (not compiled: --tex-only)")
+    return BuildResult(Outcome.NO_TEX, request.tex_path, figures, None,
+                       f"TeX not found (latexmk, pdflatex): wrote {request.tex_path}; to build the PDF install "
+                       f"the Debian packages {TEX_PACKAGES}")
+
+
+def tex_available_in(environ: Mapping[str, str]) -> bool:
+    """:func:`tex_available` for the PATH of ``environ``."""
+    path = environ.get("PATH", os.defpath)
+    return shutil.which("latexmk", path=path) is not None and shutil.which("pdflatex", path=path) is not None

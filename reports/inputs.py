@@ -1,0 +1,176 @@
+"""The inputs of a report: one run folder, read and checked before any output.
+
+A run folder is what ``etdac simulate --out DIR`` writes (``summary.json``,
+``events.csv``, ``trajectory.npz``) plus, optionally, ``verification.json``
+from ``etdac verify DIR``.  Everything that can be wrong with it is reported
+as an :class:`~etdac.model.errors.InputError` here, so that the builder never
+leaves a half-written report behind.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..model.errors import InputError
+from ..model.scenario import Scenario, scenario_from_dict
+
+__all__ = ["TimeWindow", "RunInputs", "load_run", "TRAJECTORY_KEYS"]
+
+# The arrays the figures need; trajectory.npz holds more (state, z, e, ...).
+TRAJECTORY_KEYS = ("t", "r", "rbar", "x", "xtilde", "c", "c_hat", "f", "pairs", "event_agent", "event_time")
+
+
+@dataclass(frozen=True)
+class TimeWindow:
+    """A time interval ``[start, end]`` in seconds (the f_i figure, Fig. 7).
+
+    Parameters
+    ----------
+    start, end : float
+        Finite, ``0 <= start < end``.
+
+    Raises
+    ------
+    InputError
+        On a window that is empty, reversed, negative or not finite.
+    """
+
+    start: float = 11.0
+    end: float = 12.0
+
+    def __post_init__(self) -> None:
+        ok = all(isinstance(v, (int, float)) and math.isfinite(v) for v in (self.start, self.end))
+        if not ok or self.start < 0 or not self.start < self.end:
+            raise InputError("--window", f"[{self.start!r}, {self.end!r}] is not a time window 0 <= START < END",
+                             "give two increasing times in seconds, e.g. --window 11 12")
+
+    def clipped(self, t_end: float) -> tuple[TimeWindow, bool]:
+        """The window moved inside ``[0, t_end]`` keeping its length where possible.
+
+        Returns
+        -------
+        tuple
+            ``(window, changed)``; a window past the horizon becomes its last
+            ``end - start`` seconds, so a short run still shows a full window's
+            worth of events.
+        """
+        if self.end <= t_end:
+            return self, False
+        length = self.end - self.start
+        start = self.start if self.start < t_end else max(0.0, t_end - length)
+        return TimeWindow(start, float(t_end)), True
+
+
+@dataclass(frozen=True, eq=False)
+class RunInputs:
+    """A run folder, loaded.
+
+    Parameters
+    ----------
+    folder : Path
+    summary : dict
+        ``summary.json`` as written by :func:`etdac.run.summary`.
+    trajectory : dict of numpy.ndarray
+        The arrays of ``trajectory.npz`` named in :data:`TRAJECTORY_KEYS`.
+    scenario : Scenario
+        Rebuilt from ``summary["scenario"]`` (the scenario as resolved).
+    verification : dict or None
+        ``verification.json`` when present and readable, else None.
+    verification_problem : str
+        Why ``verification`` is None when the file exists but is unusable.
+    """
+
+    folder: Path
+    summary: dict
+    trajectory: dict
+    scenario: Scenario
+    verification: dict | None
+    verification_problem: str = ""
+
+    def __post_init__(self) -> None:
+        missing = [k for k in TRAJECTORY_KEYS if k not in self.trajectory]
+        if missing:
+            raise InputError(str(self.folder / "trajectory.npz"), f"lacks the arrays {', '.join(missing)}",
+                             "re-run etdac simulate --out DIR")
+
+    @property
+    def t_end(self) -> float:
+        """End of the simulated interval [s]."""
+        return float(self.summary.get("t_end", self.trajectory["t"][-1]))
+
+    @property
+    def is_paper(self) -> bool:
+        """True for the paper's Section IV scenario (its values are shown next to ours)."""
+        return self.scenario.name == "paper"
+
+
+def _read_json(path: Path) -> Any:
+    try:
+        return json.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise InputError(str(path), "not found", "run etdac simulate --out DIR first") from None
+    except (OSError, UnicodeDecodeError, ValueError) as err:
+        raise InputError(str(path), f"cannot be read as JSON: {err}", "re-run etdac simulate --out DIR") from None
+
+
+def _read_trajectory(path: Path) -> dict:
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            return {k: np.asarray(data[k]) for k in data.files if k in TRAJECTORY_KEYS}
+    except FileNotFoundError:
+        raise InputError(str(path), "not found", "run etdac simulate --out DIR first") from None
+    except (OSError, ValueError) as err:
+        raise InputError(str(path), f"cannot be read: {err}", "re-run etdac simulate --out DIR") from None
+
+
+def _read_verification(path: Path) -> tuple[dict | None, str]:
+    # optional input: a broken file degrades the report to "not verified" instead of failing it
+    if not path.exists():
+        return None, ""
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, ValueError) as err:
+        return None, f"verification.json could not be read ({type(err).__name__})"
+    if not isinstance(data, dict):
+        return None, "verification.json is not a JSON object"
+    return data, ""
+
+
+def load_run(folder: str | Path) -> RunInputs:
+    """Read and check a run folder.
+
+    Parameters
+    ----------
+    folder : str or Path
+        Output folder of ``etdac simulate``.
+
+    Returns
+    -------
+    RunInputs
+
+    Raises
+    ------
+    InputError
+        Missing folder, missing or unreadable ``summary.json`` or
+        ``trajectory.npz``, or a summary whose scenario does not validate.
+    """
+    path = Path(folder)
+    if not path.is_dir():
+        raise InputError(str(path), "is not a run folder (not found or not a directory)",
+                         "give the --out folder of etdac simulate")
+    summary = _read_json(path / "summary.json")
+    if not isinstance(summary, dict) or not isinstance(summary.get("scenario"), dict):
+        raise InputError(str(path / "summary.json"), "has no scenario table", "re-run etdac simulate --out DIR")
+    scenario = scenario_from_dict(summary["scenario"], source=str(path / "summary.json") + ": scenario")
+    trajectory = _read_trajectory(path / "trajectory.npz")
+    verification, problem = _read_verification(path / "verification.json")
+    if verification is not None and isinstance(verification.get("scenario"), dict) \
+            and verification["scenario"] != summary["scenario"]:
+        verification, problem = None, "verification.json belongs to another run (its scenario differs)"
+    return RunInputs(path, summary, trajectory, scenario, verification, problem)

@@ -1,0 +1,278 @@
+"""etdac.reports: figures on their data, escaping, reproducible .tex, the PDF's contents, the CLI."""
+
+from __future__ import annotations
+
+import json
+import re
+import shutil
+import subprocess
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from etdac.model.errors import InputError
+from etdac.reports import figures as F
+from etdac.reports.build import Outcome, ReportRequest, build_report
+from etdac.reports.context import PAPER_TABLE2
+from etdac.reports.inputs import TimeWindow, load_run
+from etdac.reports.latex import Tex, escape, render
+
+HAVE_TEX = shutil.which("latexmk") is not None and shutil.which("pdflatex") is not None
+needs_tex = pytest.mark.skipif(not HAVE_TEX, reason="latexmk/pdflatex not on PATH (apt-get install "
+                               "texlive-latex-base texlive-latex-recommended texlive-science texlive-pictures latexmk)")
+NASTY = "a_b%c&d#e$f{g}h\\i^j~k"
+
+
+def _simulate(folder: Path, scenario) -> Path:
+    from etdac.run import run_scenario, write_outputs
+    run = run_scenario(scenario)
+    write_outputs(run, folder, wall_time=1.0)
+    return folder
+
+
+@pytest.fixture(scope="session")
+def paper_run(tmp_path_factory) -> Path:
+    """A 0.3 s run of the paper scenario (a folder as etdac simulate writes it)."""
+    from etdac.model.scenario import paper_scenario
+    return _simulate(tmp_path_factory.mktemp("paper") / "run", paper_scenario().with_t_final(0.3))
+
+
+@pytest.fixture(scope="session")
+def nasty_run(tmp_path_factory) -> Path:
+    """A 3-agent scenario whose name, notes and references are full of LaTeX specials."""
+    from etdac.model.scenario import scenario_from_dict
+    data = {
+        "name": NASTY, "agents": 3, "t_final": 0.1, "seed": 1,
+        "notes": [NASTY + " <= 5 | \"q\" \u2264 \u03bc \u2603"],
+        "parameters": {"gamma": 1.0, "mu1": 1.0, "mu2": 0.01, "fbar": [10.0, 9.0, 8.0], "delta": 1.0,
+                       "alpha": 0.01, "beta": 100.0, "sigma": 5.0, "nu": 5.0},
+        "references": {"r": ["where(t < 0.05, 1, 2)", "t**2 - 1", "max(sin(t), 0.5*t)"]},
+        "initial": {"z": [0.0, 1.0, -1.0], "c": 70.0, "c_hat": 50.0},
+        "topology": [{"from": 0.0, "edges": [[1, 2], [2, 3]]}, {"from": 0.05, "edges": [[1, 2], [2, 3], [1, 3]]}],
+    }
+    return _simulate(tmp_path_factory.mktemp("nasty") / "run", scenario_from_dict(data))
+
+
+def _tex(folder: Path, out: Path, env: dict | None = None, window=(11.0, 12.0)) -> str:
+    env = {"PATH": "/nonexistent", **(env or {})}  # no TeX on this PATH: the .tex only
+    res = build_report(ReportRequest(folder, out, tex_only=True, window=TimeWindow(*window)), environ=env)
+    assert res.outcome is Outcome.TEX_ONLY
+    return res.tex.read_text(encoding="utf-8")
+
+
+# --------------------------------------------------------------------------
+# figures: the plotted data
+# --------------------------------------------------------------------------
+def test_lines_equal_input_columns():
+    t = np.linspace(0, 1, 200)
+    r = np.column_stack([np.sin(t * k) for k in (1, 2, 3, 4)])
+    rbar = np.column_stack([r[:, :2].mean(1)] * 2 + [r[:, 2:].mean(1)] * 2)
+    plot = F.references_figure(t, r, rbar)
+    for i in range(4):
+        s = plot.find(("r", i + 1))
+        assert np.array_equal(s.x, t) and np.array_equal(s.y, r[:, i])
+    averages = [s for s in plot.series if s.key[0] == "rbar"]
+    assert [s.key[2:] for s in averages] == [(1, 2), (3, 4)]
+    assert np.array_equal(averages[1].y, rbar[:, 2])
+
+
+def test_thinning_keeps_extremes_and_both_sides_of_a_jump():
+    t = np.linspace(0, 10, 100_001)
+    t = np.insert(t, 50_000, t[50_000])  # a jump: two samples at one time
+    y = np.sin(7 * t)
+    y[50_001:] += 3.0
+    idx = F.thin_indices(t, y[:, None])
+    assert idx.size < 10_000
+    assert y[idx].max() == y.max() and y[idx].min() == y.min()
+    assert {50_000, 50_001} <= set(idx.tolist())
+
+
+def test_triggering_figure_marks_exactly_the_events_in_the_window():
+    t = np.linspace(10, 13, 3001)
+    f = np.tile(np.linspace(10, 0, 3001)[:, None], (1, 8))
+    agents = np.array([1, 2, 2, 2, 4, 4, 5, 7, 7, 2])
+    times = np.array([11.5, 10.99, 11.0, 11.7, 12.0, 12.01, 11.2, 10.0, 11.999, 11.3])
+    plot = F.triggering_figure(t, f, agents, times, (11.0, 12.0))
+    got = dict(plot.events)
+    assert list(got) == [2, 4, 5, 7]
+    assert got[2].tolist() == [11.0, 11.3, 11.7]
+    assert got[4].tolist() == [12.0] and got[5].tolist() == [11.2] and got[7].tolist() == [11.999]
+    s = plot.find(("f", 4))
+    assert s.x.min() >= 11.0 and s.x.max() <= 12.0 and np.array_equal(s.y, f[(t >= 11) & (t <= 12), 3])
+    assert F.default_agents(3) == (1, 2, 3)
+
+
+def test_gains_one_line_per_edge_and_symmetry_measured():
+    t = np.linspace(0, 1, 50)
+    pairs = np.array([[1, 2], [2, 1], [2, 3], [3, 2]])
+    c = np.column_stack([70 - t, 70 - t, 60 + t, 60 + t + 1e-3])
+    plot = F.gains_figure(t, c, c - 10, pairs)
+    assert sorted(s.key for s in plot.series) == [("c", 1, 2), ("c", 2, 3), ("c_hat", 1, 2), ("c_hat", 2, 3)]
+    assert np.array_equal(plot.find(("c", 2, 3)).y, c[:, 2])
+    assert dict(plot.facts)["c_asymmetry"] == pytest.approx(1e-3)
+
+
+def test_topology_figure_draws_each_phase_edges():
+    phases = [(0.0, 6.0, [(1, 2), (2, 3), (3, 4), (1, 4), (2, 4)]), (6.0, 20.0, [(1, 2), (3, 4)])]
+    plot = F.topology_figure(4, phases)
+    for k, (_, _, edges) in enumerate(phases, 1):
+        active = {s.key[2:4] for s in plot.series if s.key[1] == k and s.key[4]}
+        assert active == {tuple(sorted(e)) for e in edges}
+
+
+def test_figures_are_byte_reproducible(tmp_path):
+    t = np.linspace(0, 1, 100)
+    a, b = tmp_path / "a.pdf", tmp_path / "b.pdf"
+    F.save_pdf(F.errors_figure(t, np.column_stack([t, -t])).figure, a)
+    F.save_pdf(F.errors_figure(t, np.column_stack([t, -t])).figure, b)
+    assert a.read_bytes() == b.read_bytes() and b"CreationDate" not in a.read_bytes()
+
+
+# --------------------------------------------------------------------------
+# latex: escaping and the rendered .tex
+# --------------------------------------------------------------------------
+def test_escape_specials():
+    assert escape(NASTY) == (r"a\_b\%c\&d\#e\$f\{g\}h\textbackslash{}i\textasciicircum{}j\textasciitilde{}k")
+    assert escape("x\ny") == "x y" and "\\leq" in escape("\u2264") and "U+2603" in escape("\u2603")
+
+
+def test_template_escapes_every_untrusted_value():
+    from etdac.reports.latex import environment
+    env = environment()
+    assert env.from_string(r"\VAR{x}").render(x="50%") == r"50\%"
+    assert env.from_string(r"\VAR{x}").render(x=Tex(r"\alpha")) == r"\alpha"
+
+
+def test_tex_renders_and_is_reproducible(paper_run, tmp_path):
+    env = {"SOURCE_DATE_EPOCH": "1700000000"}
+    (tmp_path / "a").mkdir()
+    (tmp_path / "b").mkdir()
+    a = _tex(paper_run, tmp_path / "a" / "report.pdf", env)
+    b = _tex(paper_run, tmp_path / "b" / "report.pdf", env)
+    assert a == b
+    assert "2023-11-14" in a  # SOURCE_DATE_EPOCH 1700000000
+    assert a.count(r"\begin{figure}") == 6 and r"\tag{9}" in a
+    assert "our reconstruction" in a and "Not verified." in a
+    figs = sorted(p.name for p in (tmp_path / "a" / "report-figures").iterdir())
+    assert figs == sorted(["topology.pdf", "references.pdf", "estimates.pdf", "errors.pdf", "gains.pdf",
+                           "triggering.pdf"])
+    assert (tmp_path / "a" / "report-figures" / "gains.pdf").read_bytes() == \
+        (tmp_path / "b" / "report-figures" / "gains.pdf").read_bytes()
+    # the requested 11-12 s window is past a 0.3 s horizon: the caption says so
+    assert "lies beyond the run's horizon" in a
+
+
+def test_source_date_epoch_wins(paper_run, tmp_path):
+    (tmp_path / "x").mkdir()
+    tex = _tex(paper_run, tmp_path / "x" / "r.pdf", {"SOURCE_DATE_EPOCH": "0"})
+    assert r"\date{1970-01-01}" in tex
+
+
+def test_nasty_strings_are_escaped(nasty_run, tmp_path):
+    tex = _tex(nasty_run, tmp_path / "report.pdf", window=(0.02, 0.08))
+    assert escape(NASTY) in tex and NASTY not in tex
+    assert r"\begin{cases}" in tex  # where(...) typeset by sympy as Piecewise
+    assert "our reconstruction" not in tex and "this run & paper" not in tex
+
+
+def test_verification_json_is_reported_defensively(paper_run, tmp_path):
+    run = tmp_path / "run"
+    shutil.copytree(paper_run, run)
+    summary = json.loads((run / "summary.json").read_text())
+    checks = [{"id": "thm_x.a_b", "claim": "50% & more", "equation": "(26)", "status": "pass", "margin": 1e-3,
+               "where": {"t": 0.1, "agent": 2, "step": "x_y"}, "points": 5},
+              {"id": "bad", "claim": "c", "equation": "(33)", "status": "fail", "margin": -2.0, "where": "t=1",
+               "points": 1, "reason": "it #fails"},
+              "not even a dict"]
+    table2 = [{"agent": a, "low": 1.234e-4 * a} for a in range(1, 9)]
+    (run / "verification.json").write_text(json.dumps(
+        {"checks": checks, "constants": {"components": [{"phase": 1, "agents": [1, 2, 3], "theta1": 2.5}]},
+         "table2": table2, "scenario": summary["scenario"]}))
+    tex = _tex(run, run / "report.pdf")
+    assert r"thm\_\allowbreak{}x.\allowbreak{}a\_\allowbreak{}b" in tex and r"50\% \& more" in tex
+    assert "1 fail" in tex and r"it \#fails" in tex and "theta1" in tex
+    assert "1.23 & 16" in tex and "9.87 & 15" in tex  # low_i in 1e-4 s next to the paper's
+    # a verification of another scenario is not shown as this run's
+    other = json.loads((run / "verification.json").read_text())
+    other["scenario"] = {"name": "other"}
+    (run / "verification.json").write_text(json.dumps(other))
+    assert "belongs to another run" in _tex(run, run / "report.pdf")
+
+
+def test_bad_inputs_raise_input_error(tmp_path, paper_run):
+    with pytest.raises(InputError, match="not a run folder"):
+        load_run(tmp_path / "missing")
+    with pytest.raises(InputError, match="summary.json"):
+        load_run(tmp_path)
+    for window in ((2.0, 1.0), (-1.0, 1.0), (0.0, float("nan"))):
+        with pytest.raises(InputError, match="--window"):
+            TimeWindow(*window)
+    with pytest.raises(InputError, match=".pdf"):
+        ReportRequest(paper_run, tmp_path / "report.txt")
+    assert TimeWindow(11, 12).clipped(20.0) == (TimeWindow(11, 12), False)
+    assert TimeWindow(11, 12).clipped(0.3) == (TimeWindow(0.0, 0.3), True)
+
+
+def test_without_tex_writes_tex_and_names_packages(paper_run, tmp_path):
+    res = build_report(ReportRequest(paper_run, tmp_path / "report.pdf"), environ={"PATH": "/nonexistent"})
+    assert res.outcome is Outcome.NO_TEX and res.pdf is None and res.tex.exists()
+    assert "texlive-latex-base" in res.message and "latexmk" in res.message and "\n" not in res.message
+    assert not (tmp_path / "report.pdf").exists()
+    assert not any(p.name.startswith(".etdac-report") for p in tmp_path.iterdir())
+
+
+def test_cli_exit_codes(paper_run, tmp_path, capsys, monkeypatch):
+    from etdac.cli import main
+    assert main(["report", str(tmp_path / "missing")]) == 2
+    assert main(["report", str(paper_run), "--window", "3", "2"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 2 and "--window" in err
+    assert not list(tmp_path.iterdir())
+    monkeypatch.setenv("PATH", "/nonexistent")
+    out = tmp_path / "r.pdf"
+    assert main(["report", str(paper_run), "--out", str(out), "--tex-only"]) == 0
+    assert main(["report", str(paper_run), "--out", str(out)]) == 2
+    assert "texlive-science" in capsys.readouterr().err and out.with_suffix(".tex").exists()
+
+
+# --------------------------------------------------------------------------
+# PDF (needs TeX)
+# --------------------------------------------------------------------------
+def _pdftext(pdf: Path) -> str:
+    return subprocess.run(["pdftotext", "-layout", str(pdf), "-"], capture_output=True, text=True, check=True).stdout
+
+
+@pytest.mark.latex
+@needs_tex
+def test_pdf_has_figures_tables_and_table2_numbers(paper_run, tmp_path):
+    res = build_report(ReportRequest(paper_run, tmp_path / "report.pdf"))
+    assert res.outcome is Outcome.PDF and res.pdf.exists()
+    text = _pdftext(res.pdf)
+    figures = sorted({int(n) for n in re.findall(r"^\s*Figure (\d+):", text, re.M)})
+    tables = sorted({int(n) for n in re.findall(r"^\s*Table (\d+):", text, re.M)})
+    assert figures == [1, 2, 3, 4, 5, 6]
+    assert tables == [1, 2, 3, 4, 5]  # scalars, agents, edges, Table 2, solver (not verified: no check tables)
+    summary = json.loads((paper_run / "summary.json").read_text())
+    rows = {}
+    for line in text.splitlines():
+        cells = line.split()
+        if len(cells) == 7 and cells[0].isdigit() and all(re.fullmatch(r"[0-9.]+|–|--", c) for c in cells):
+            rows[int(cells[0])] = cells
+    assert sorted(rows) == list(range(1, 9))
+    for a in summary["agents"]:
+        cells = rows[a["agent"]]
+        assert cells[3] == f"{a['min_interval'] * 1e4:.2f}" and cells[5] == str(a["events"])
+        k = a["agent"] - 1
+        assert cells[2:7:2] == [str(PAPER_TABLE2[key][k]) for key in ("low", "min", "total")]
+    pages = subprocess.run(["pdfinfo", str(res.pdf)], capture_output=True, text=True, check=True).stdout
+    assert int(re.search(r"Pages:\s+(\d+)", pages).group(1)) >= 5
+
+
+@pytest.mark.latex
+@needs_tex
+def test_nasty_scenario_compiles(nasty_run, tmp_path):
+    res = build_report(ReportRequest(nasty_run, tmp_path / "nasty.pdf", window=TimeWindow(0.0, 0.1)))
+    assert res.outcome is Outcome.PDF
+    text = _pdftext(res.pdf)
+    assert "%c&d#e$f{g}h\\i^j~k" in text  # (OT1 typewriter draws the underscore as a rule)

@@ -2,7 +2,10 @@
 
 Runs, on the paper's Section IV scenario over ``--t-final`` seconds:
 
-* ours: ``etdac.integrators.hybrid.simulate`` (DOP853, rtol = atol = 1e-12);
+* ours: ``etdac.integrators.hybrid.simulate`` at rtol = atol = 1e-12, compiled
+  loop (native) with DP5 and DOP853, and the Python loop (DOP853); the native
+  rows are warm (the compiled model is built and cached first, cold build
+  time printed separately);
 * scipy: ``solve_ivp(DOP853)`` restarted at each event, same tolerances;
 * euler: forward Euler, dt = 1e-4 s, trigger checked at samples (the paper's method);
 * reference: scipy at rtol = atol = 1e-13 (the tight-tolerance reference).
@@ -27,7 +30,8 @@ import time
 import numpy as np
 
 from etdac.integrators.baselines import euler_fixed_step, scipy_event_restart
-from etdac.integrators.hybrid import SolverSettings, simulate
+from etdac.integrators.hybrid import Backend, SolverSettings, simulate
+from etdac.integrators.tableau import DOP853, DP5
 from etdac.model.closed_loop import build_closed_loop
 from etdac.model.scenario import paper_scenario
 
@@ -71,14 +75,26 @@ def main() -> None:
     ap.add_argument("--t-final", type=float, default=2.0)
     ap.add_argument("--skip-reference", action="store_true", help="skip the rtol=1e-13 scipy reference")
     ap.add_argument("--skip-scipy", action="store_true", help="skip the rtol=1e-12 scipy baseline")
+    ap.add_argument("--skip-python", action="store_true", help="skip our Python loop")
     args = ap.parse_args()
     sc = paper_scenario().with_t_final(args.t_final)
 
-    w0 = time.perf_counter()
     cl = build_closed_loop(sc)
-    sol = simulate(cl.system, SolverSettings(rtol=1e-12, atol=1e-12))
-    ours_wall = time.perf_counter() - w0
-    runs = {"ours": (ours_wall, _sequence((r.t, r.guards) for r in sol.jumps))}
+    runs = {}
+    for name, tab in (("ours-DP5", DP5), ("ours-DOP853", DOP853)):
+        st = SolverSettings(rtol=1e-12, atol=1e-12, tableau=tab, backend=Backend.NATIVE)
+        w0 = time.perf_counter()
+        simulate(cl.system, st)  # build (or load) the compiled model
+        cold = time.perf_counter() - w0
+        w0 = time.perf_counter()
+        sol = simulate(cl.system, st)
+        runs[name] = (time.perf_counter() - w0, _sequence((r.t, r.guards) for r in sol.jumps))
+        print(f"{name}: first call (build or load of the compiled model + run) {cold:.2f} s")
+    if not args.skip_python:
+        w0 = time.perf_counter()
+        py = simulate(cl.system, SolverSettings(rtol=1e-12, atol=1e-12, backend=Backend.PYTHON))
+        runs["ours-python"] = (time.perf_counter() - w0, _sequence((r.t, r.guards) for r in py.jumps))
+    ours_wall = runs["ours-DP5"][0]
     if not args.skip_scipy:
         b = scipy_event_restart(sc, rtol=1e-12, atol=1e-12)
         runs["scipy"] = (b.wall_time, _sequence(b.jumps))
@@ -90,21 +106,19 @@ def main() -> None:
         ref = _sequence(r.jumps)
         runs["reference"] = (r.wall_time, ref)
 
-    print(f"paper scenario, t_final = {args.t_final:g} s; ours: {sol.n_steps} steps, "
-          f"{len(sol.jumps)} jumps, {sol.stats.function_calls} CasADi calls")
-    print(f"{'run':10s} {'wall [s]':>10s} {'x ours':>8s} {'jumps':>7s} {'prefix':>7s} {'max|dt| [s]':>12s} "
+    print(f"paper scenario, t_final = {args.t_final:g} s; ratios are against ours-DP5 (native, warm)")
+    print(f"{'run':12s} {'wall [s]':>10s} {'x ours':>8s} {'jumps':>7s} {'prefix':>7s} {'max|dt| [s]':>12s} "
           f"{'<=1e-8 until [s]':>17s} {'first-5 |dt| [s]':>17s}")
     for name, (wall, seq) in runs.items():
-        row = f"{name:10s} {wall:10.3f} {wall / ours_wall:8.2f} {len(seq):7d}"
+        row = f"{name:12s} {wall:10.3f} {wall / ours_wall:8.2f} {len(seq):7d}"
         if ref is not None and name != "reference":
             a = agreement(seq, ref)
             row += (f" {a['prefix']:7d} {a['max_dt']:12.3e} {a['max_dt_below_1e-8_until']:17.4f}"
                     f" {first_events(seq, ref, sc.n_agents):17.3e}")
         print(row)
-    if "scipy" in runs:
-        print(f"ratio scipy/ours = {runs['scipy'][0] / ours_wall:.2f}, euler/ours = {runs['euler'][0] / ours_wall:.2f}")
-    else:
-        print(f"ratio euler/ours = {runs['euler'][0] / ours_wall:.2f}")
+    for base in ("scipy", "euler"):
+        if base in runs:
+            print(f"ratio {base}/ours-DP5 = {runs[base][0] / ours_wall:.1f}")
 
 
 if __name__ == "__main__":

@@ -82,11 +82,13 @@ def print_table2(agents: list[dict], out=sys.stdout) -> None:
 
 
 def cmd_simulate(args: argparse.Namespace) -> int:
-    from .integrators.hybrid import SolverSettings
+    from .integrators.hybrid import Backend, SolverSettings
+    from .integrators.tableau import TABLEAUS
     from .run import prepare_out_dir, run_scenario, write_outputs
     sc = load_target_scenario(args.scenario, args.t_final)
     out = prepare_out_dir(args.out)
-    settings = SolverSettings(rtol=args.rtol, atol=args.atol)
+    settings = SolverSettings(rtol=args.rtol, atol=args.atol, backend=Backend(args.backend),
+                              tableau=TABLEAUS[args.method])
     prog = Progress(sc.t_final, _progress_wanted(args.quiet))
     w0 = time.perf_counter()
     run = run_scenario(sc, settings, progress=prog)
@@ -106,6 +108,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
 
 def build_parser() -> argparse.ArgumentParser:
     from . import __version__
+    from .integrators.hybrid import Backend
     p = _Parser(prog="etdac", description="Event-triggered dynamic average consensus: "
                 "simulate, verify and report the scheme of Xu, Duan, Wen and Sun.")
     p.add_argument("--version", action="version", version=f"etdac {__version__}")
@@ -118,14 +121,15 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--atol", type=_positive("--atol"), default=1e-12, help="absolute tolerance (default 1e-12)")
     s.add_argument("--sample-dt", type=_positive("--sample-dt"), default=1e-3,
                    help="grid of trajectory.npz samples in addition to every step boundary [s]")
+    s.add_argument("--method", choices=("DP5", "DOP853"), default="DP5",
+                   help="Runge-Kutta pair (default DP5: on this model as accurate as DOP853 and faster)")
+    s.add_argument("--backend", choices=[b.value for b in Backend], default="auto",
+                   help="event loop: compiled C (native), Python, or native when a C compiler exists (auto)")
     s.add_argument("--quiet", action="store_true", help="no progress bar")
     s.set_defaults(func=cmd_simulate)
-    for mod in ("cli_verify", "cli_report"):
-        try:
-            module = __import__(f"etdac.{mod}", fromlist=["add_parser"])
-        except ImportError:
-            continue
-        module.add_parser(sub)
+    from . import cli_report, cli_verify
+    cli_verify.add_parser(sub)
+    cli_report.add_parser(sub)
     return p
 
 

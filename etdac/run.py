@@ -8,6 +8,7 @@ name in the target folder and is renamed into place only once complete.
 from __future__ import annotations
 
 import csv
+import dataclasses
 import io
 import json
 import math
@@ -20,7 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from . import __version__
-from .integrators.hybrid import SolverSettings, simulate
+from .integrators.hybrid import SolverSettings, resolve_backend, simulate
 from .integrators.solution import HybridSolution
 from .model.closed_loop import ClosedLoop, build_closed_loop
 from .model.errors import InputError
@@ -38,8 +39,13 @@ class Run:
 
 
 def run_scenario(scenario: Scenario, settings: SolverSettings | None = None, progress=None) -> Run:
-    """Build the closed loop of ``scenario`` and simulate it to ``t_final``."""
+    """Build the closed loop of ``scenario`` and simulate it to ``t_final``.
+
+    ``Backend.AUTO`` is resolved first, so the settings recorded with the run
+    name the loop that actually ran (re-simulation then reproduces it bit for bit).
+    """
     settings = settings or SolverSettings()
+    settings = dataclasses.replace(settings, backend=resolve_backend(settings.backend))
     cl = build_closed_loop(scenario)
     sol = simulate(cl.system, settings, progress=progress)
     return Run(scenario, cl, sol, settings)
@@ -121,7 +127,7 @@ def trajectory(run: Run, sample_dt: float = 1e-3) -> dict[str, np.ndarray]:
     parts = lay.unpack(X)
     events = broadcasts(sol, run.scenario.n_agents)
     return {
-        "t": t, "j": j, "phase": phase, "state": X,
+        "t": t, "j": j, "phase": phase,
         "x": outs["x"], "xtilde": outs["xtilde"], "rbar": outs["rbar"], "r": outs["r"],
         "z": parts["z"], "c": parts["c"], "c_hat": parts["c_hat"], "f": parts["f"],
         "x_hat": parts["x_hat"], "eta": outs["eta"], "e": outs["e"], "u": outs["u"],

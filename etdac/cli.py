@@ -82,13 +82,15 @@ def print_table2(agents: list[dict], out=sys.stdout) -> None:
 
 
 def cmd_simulate(args: argparse.Namespace) -> int:
-    from .integrators.hybrid import Backend, SolverSettings
+    from .integrators.hybrid import Backend, Record, SolverSettings
     from .integrators.tableau import TABLEAUS
     from .run import prepare_out_dir, run_scenario, write_outputs
     sc = load_target_scenario(args.scenario, args.t_final)
     out = prepare_out_dir(args.out)
+    record = Record(args.record)
     settings = SolverSettings(rtol=args.rtol, atol=args.atol, backend=Backend(args.backend),
-                              tableau=TABLEAUS[args.method])
+                              tableau=TABLEAUS[args.method], record=record,
+                              sample_dt=args.sample_dt if record is Record.EVENTS else None)
     prog = Progress(sc.t_final, _progress_wanted(args.quiet))
     w0 = time.perf_counter()
     run = run_scenario(sc, settings, progress=prog)
@@ -96,7 +98,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     prog.close()
     summ = write_outputs(run, out, wall, sample_dt=args.sample_dt)
     sol = run.solution
-    print(f"{sc.name}: t in [0, {sol.t_end:g}] s, {len(sol.jumps)} jumps, {sol.n_steps} steps, "
+    print(f"{sc.name}: t in [0, {sol.t_end:g}] s, {len(sol.jumps)} jumps, {sol.stats.steps} steps, "
           f"{wall:.1f} s wall; {sol.termination.value}")
     print_table2(summ["agents"])
     print(f"wrote {out}/events.csv, summary.json, trajectory.npz")
@@ -108,7 +110,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
 
 def build_parser() -> argparse.ArgumentParser:
     from . import __version__
-    from .integrators.hybrid import Backend
+    from .integrators.hybrid import Backend, Record
     p = _Parser(prog="etdac", description="Event-triggered dynamic average consensus: "
                 "simulate, verify and report the scheme of Xu, Duan, Wen and Sun.")
     p.add_argument("--version", action="version", version=f"etdac {__version__}")
@@ -125,6 +127,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="Runge-Kutta pair (default DP5: on this model as accurate as DOP853 and faster)")
     s.add_argument("--backend", choices=[b.value for b in Backend], default="auto",
                    help="event loop: compiled C (native), Python, or native when a C compiler exists (auto)")
+    s.add_argument("--record", choices=[r.value for r in Record], default="dense",
+                   help="keep every step's dense output (dense, needed by verify) or only the event log "
+                        "and --sample-dt samples (events: for long horizons)")
     s.add_argument("--quiet", action="store_true", help="no progress bar")
     s.set_defaults(func=cmd_simulate)
     from . import cli_report, cli_verify

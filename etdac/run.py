@@ -109,12 +109,20 @@ def trajectory(run: Run, sample_dt: float = 1e-3) -> dict[str, np.ndarray]:
 
     Samples are every step boundary (both sides of each jump) plus a uniform
     grid of ``sample_dt``; named outputs come from the closed loop's Functions.
+    A run that kept only its event log (``Record.EVENTS``) gives its own grid
+    samples (``SolverSettings.sample_dt``) instead.
     """
     sol, cl = run.solution, run.closed_loop
-    s, th, t, j = _sample_points(sol, sample_dt)
-    powers = th[:, None] ** np.arange(1, sol.G.shape[2] + 1)[None, :]
-    X = sol.y0[s] + np.einsum("pk,pnk->pn", powers, sol.G[s])
-    phase = sol.phase[s]
+    if sol.has_dense:
+        s, th, t, j = _sample_points(sol, sample_dt)
+        powers = th[:, None] ** np.arange(1, sol.G.shape[2] + 1)[None, :]
+        X = sol.y0[s] + np.einsum("pk,pnk->pn", powers, sol.G[s])
+        phase = sol.phase[s]
+    else:  # event log only: the solver's grid samples and the final state
+        t = np.append(sol.samples_t, sol.t_end)
+        j = np.append(sol.samples_j, sol.final_j)
+        X = np.vstack([sol.samples_x.reshape(-1, sol.x_end.size), sol.x_end])
+        phase = np.array([run.scenario.phase_at(min(tt, run.scenario.t_final)) for tt in t], dtype=np.int64)
     outs: dict[str, np.ndarray] = {}
     for k in np.unique(phase):
         sel = phase == k

@@ -29,6 +29,16 @@ from .tableau import DOP853, DP5, TABLEAUS, ButcherTableau, ErrorNorm
 _SAFETY, _MIN_FACTOR, _MAX_FACTOR = 0.9, 0.2, 10.0
 
 
+class Record(enum.Enum):
+    """What a run keeps in memory."""
+
+    #: the dense output of every step and the state at every jump (verification needs it).
+    DENSE = "dense"
+    #: only the complete event log, plus grid samples when ``sample_dt`` is set:
+    #: memory that does not grow with the horizon but through the events.
+    EVENTS = "events"
+
+
 class Backend(enum.Enum):
     """Which implementation of the event loop runs."""
 
@@ -81,6 +91,12 @@ class SolverSettings:
         Call the progress callback every this many steps.
     backend : Backend
         Python or compiled event loop (same algorithm, same events).
+    record : Record
+        Keep every step's dense output (default) or only the event log.
+    sample_dt : float or None
+        Also sample the state on the grid ``k * sample_dt`` (from the dense
+        output, so as accurate as the steps), e.g. for long runs with
+        ``Record.EVENTS``.
     """
 
     tableau: ButcherTableau = DP5
@@ -97,6 +113,8 @@ class SolverSettings:
     storm_events: int | None = None
     progress_every: int = 2000
     backend: Backend = Backend.AUTO
+    record: Record = Record.DENSE
+    sample_dt: float | None = None
 
     def __post_init__(self) -> None:
         for name in ("rtol", "atol", "root_tol", "simultaneity", "switch_tol", "max_step", "storm_window"):
@@ -115,6 +133,10 @@ class SolverSettings:
             raise ValueError("solver setting storm_events must be a positive integer")
         if not isinstance(self.backend, Backend):
             raise ValueError(f"solver setting backend must be a Backend, got {self.backend!r}")
+        if not isinstance(self.record, Record):
+            raise ValueError(f"solver setting record must be a Record, got {self.record!r}")
+        if self.sample_dt is not None and not (self.sample_dt > 0 and math.isfinite(self.sample_dt)):
+            raise ValueError("solver setting sample_dt must be a positive number")
 
     @classmethod
     def from_dict(cls, data: dict) -> "SolverSettings":
@@ -128,6 +150,8 @@ class SolverSettings:
             raise ValueError(f"unknown solver settings: {', '.join(sorted(unknown))}")
         if "backend" in d:
             d["backend"] = Backend(d["backend"])
+        if "record" in d:
+            d["record"] = Record(d["record"])
         return cls(tableau=TABLEAUS[name], **d)
 
     def step_limit(self, system: HybridSystem) -> float:
@@ -138,6 +162,7 @@ class SolverSettings:
         d = {k: getattr(self, k) for k in self.__dataclass_fields__ if k != "tableau"}
         d["tableau"] = self.tableau.name
         d["backend"] = self.backend.value
+        d["record"] = self.record.value
         return d
 
 
@@ -164,6 +189,8 @@ class _Run:
         self.exponent = exponent
         self.tev_idx = 0
         self.max_step = settings.step_limit(system)
+        self.next_sample = 0
+        self.samples: dict[str, list] = {"t": [], "j": [], "x": []}
         self.last_step = None  # (h, G) of the last full step, for the window at t_final
         self.last_x0 = None
         self.ng = system.n_guards
@@ -196,7 +223,9 @@ class _Run:
             self.stats.function_calls += 1
         self.x = x
         self.j += 1
-        self.jumps.append(JumpRecord(self.t, self.j, tuple(sorted(fired)), before, x.copy(), bracket))
+        keep = self.set.record is Record.DENSE
+        self.jumps.append(JumpRecord(self.t, self.j, tuple(sorted(fired)), before if keep else None,
+                                     x.copy() if keep else None, bracket))
         self.stats.jumps += 1
         self.stats.guard_firings += len(fired)
         self.recent.append(self.t)
@@ -245,6 +274,9 @@ class _Run:
         return self.time_events[self.tev_idx]
 
     def record(self, h: float, G: np.ndarray) -> None:
+        _sample(self, h, G)
+        if self.set.record is not Record.DENSE:
+            return
         r = self.rec
         r["t0"].append(self.t)
         r["h"].append(h)
@@ -253,6 +285,20 @@ class _Run:
         r["j"].append(self.j)
         r["phase"].append(self.phase)
         r["mode"].append(self.mode.astype(np.int8))
+
+
+def _sample(run: "_Run", h: float, G: np.ndarray) -> None:
+    """Grid samples ``k * sample_dt`` inside ``[t, t + h)`` from the step's dense output."""
+    dt = run.set.sample_dt
+    if not dt:
+        return
+    while run.next_sample * dt < run.t + h:
+        ts = run.next_sample * dt
+        if ts >= run.t:
+            run.samples["t"].append(ts)
+            run.samples["j"].append(run.j)
+            run.samples["x"].append(_dense(run.x, G, (ts - run.t) / h if h > 0 else 0.0))
+        run.next_sample += 1
 
 
 def time_events(system: HybridSystem) -> list[float]:
@@ -538,7 +584,10 @@ def _solution(run: _Run, termination: Termination) -> HybridSolution:
         "phase": np.array(r["phase"], dtype=np.int64),
         "mode": np.array(r["mode"], dtype=np.int8).reshape(len(r["t0"]), run.sys.n_modes),
     }
+    smp = run.samples
     return HybridSolution(
         **as_arr, jumps=tuple(run.jumps), t_start=run.sys.t0, t_end=float(run.t),
+        samples_t=np.array(smp["t"], dtype=float), samples_j=np.array(smp["j"], dtype=np.int64),
+        samples_x=np.array(smp["x"], dtype=float).reshape(-1, nx),
         x_start=run.sys.x0.copy(), x_end=run.x.copy(), termination=termination, stats=run.stats,
         settings=run.set.as_dict(), state_names=run.sys.state_names, guard_names=run.sys.guard_names)

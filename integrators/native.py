@@ -51,7 +51,7 @@ class _Settings(ctypes.Structure):
                                                  "max_step", "first_step")] + [
         ("max_steps", ctypes.c_longlong), ("storm_window", ctypes.c_double),
         ("storm_events", ctypes.c_longlong), ("store_dense", ctypes.c_int),
-        ("progress_every", ctypes.c_longlong)]
+        ("progress_every", ctypes.c_longlong), ("sample_dt", ctypes.c_double)]
 
 
 class _Stats(ctypes.Structure):
@@ -73,7 +73,9 @@ def _result_type(nx: int) -> type:
                     ("jt", D), ("jbracket", D), ("jx_before", D), ("jx_after", D),
                     ("jstart", L), ("jcount", L), ("fired", L),
                     ("t_end", ctypes.c_double), ("x_end", ctypes.c_double * max(nx, 1)),
-                    ("termination", ctypes.c_int), ("stats", _Stats)]
+                    ("termination", ctypes.c_int), ("stats", _Stats),
+                    ("n_samples", ctypes.c_longlong), ("cap_samples", ctypes.c_longlong),
+                    ("st", D), ("sx", D), ("sj", L)]
     return _Result
 
 
@@ -99,11 +101,13 @@ class NativeModel:
 
     def run(self, settings, time_events: np.ndarray, progress=None) -> HybridSolution:
         """Simulate with ``settings`` (a SolverSettings); see :func:`.hybrid.simulate`."""
+        from .hybrid import Record  # here: hybrid imports this module lazily
         sysm = self.cs.system
         s = _Settings(settings.rtol, settings.atol, settings.root_tol, settings.simultaneity,
                       settings.switch_tol, settings.step_limit(sysm), settings.first_step or 0.0,
                       settings.max_steps, settings.storm_window,
-                      settings.storm_events or 2 * sysm.n_guards + 8, 1, settings.progress_every)
+                      settings.storm_events or 2 * sysm.n_guards + 8,
+                      int(settings.record is Record.DENSE), settings.progress_every, settings.sample_dt or 0.0)
         res = self.Result()
         x0 = np.ascontiguousarray(sysm.x0, dtype=float)
         starts = np.ascontiguousarray([p.start for p in sysm.phases], dtype=float)
@@ -120,6 +124,7 @@ class NativeModel:
             self.lib.etdac_free(ctypes.byref(res))
 
     def _solution(self, res, settings, wall: float) -> HybridSolution:
+        from .hybrid import Record
         if res.termination not in _TERMINATION:
             raise MemoryError("the native event loop could not allocate its result buffers")
         sysm = self.cs.system
@@ -134,9 +139,12 @@ class NativeModel:
         fired = arr(res.fired, (res.n_fired,), np.int64)
         jstart, jcount = arr(res.jstart, (K,), np.int64), arr(res.jcount, (K,), np.int64)
         jt, jbr = arr(res.jt, (K,)), arr(res.jbracket, (K,))
-        xb, xa = arr(res.jx_before, (K, nx)), arr(res.jx_after, (K, nx))
+        dense = settings.record is Record.DENSE
+        xb = arr(res.jx_before, (K, nx)) if dense else [None] * K
+        xa = arr(res.jx_after, (K, nx)) if dense else [None] * K
         jumps = tuple(JumpRecord(float(jt[k]), k + 1, tuple(int(g) for g in fired[jstart[k]:jstart[k] + jcount[k]]),
                                  xb[k], xa[k], float(jbr[k])) for k in range(K))
+        M = res.n_samples
         st = res.stats
         stats = SolverStats(**{f: getattr(st, f) for f, _ in _Stats._fields_})
         stats.max_root_bracket = float(st.max_root_bracket)
@@ -146,7 +154,8 @@ class NativeModel:
             j=arr(res.j, (N,), np.int64), phase=arr(res.phase, (N,), np.int64),
             mode=arr(res.mode, (N, nm), np.int8), jumps=jumps, t_start=sysm.t0, t_end=float(res.t_end),
             x_start=sysm.x0.copy(), x_end=np.array(res.x_end[:nx]), termination=_TERMINATION[res.termination],
-            stats=stats, settings=settings.as_dict(), state_names=sysm.state_names, guard_names=sysm.guard_names)
+            stats=stats, settings=settings.as_dict(), state_names=sysm.state_names, guard_names=sysm.guard_names,
+            samples_t=arr(res.st, (M,)), samples_j=arr(res.sj, (M,), np.int64), samples_x=arr(res.sx, (M, nx)))
 
 
 _MODELS: dict = {}

@@ -24,6 +24,7 @@ typedef struct {
   long long storm_events;
   int store_dense;
   long long progress_every;
+  double sample_dt; /* > 0: also sample the state on the grid k * sample_dt */
 } Settings;
 
 typedef struct {
@@ -45,8 +46,12 @@ typedef struct {
   /* end */
   double t_end;
   double x_end[NX > 0 ? NX : 1];
-  int termination; /* 0 t_final, 1 storm, 2 underflow, 3 max steps, 4 non-finite */
+  int termination; /* 0 t_final, 1 storm, 2 underflow, 3 max steps, 4 out of memory */
   Stats stats;
+  /* grid samples (sample_dt > 0) */
+  long long n_samples, cap_samples;
+  double *st, *sx;
+  long long *sj;
 } Result;
 
 typedef void (*progress_cb)(double);
@@ -90,6 +95,7 @@ typedef struct {
   int have_last; double last_h, last_G[NX * ND > 0 ? NX * ND : 1], last_x0[NX > 0 ? NX : 1];
   double exponent;
   long long storm_events;
+  long long next_sample; /* index k of the next grid time k * sample_dt */
 } Run;
 
 static void dense(const double *y0, const double *G, double th, double *out) {
@@ -165,16 +171,45 @@ static long long next_cap(long long cap, long long need) {
   return nc;
 }
 
+/* Grid samples inside [t, t + h): the state on k * sample_dt from this step's dense output. */
+static int sample_step(Run *run, double h, const double *G) {
+  Result *r = run->r;
+  double dt = run->s->sample_dt;
+  if (dt <= 0) return 0;
+  for (;;) {
+    double ts = run->next_sample * dt;
+    if (ts >= run->t + h) break;
+    if (ts >= run->t) {
+      long long n = r->n_samples;
+      if (n + 1 > r->cap_samples) {
+        long long nc = next_cap(r->cap_samples, n + 1);
+        void **arrs[] = {(void **)&r->st, (void **)&r->sj, (void **)&r->sx};
+        size_t rows[] = {sizeof(double), sizeof(long long), sizeof(double) * NX};
+        if (resize(arrs, rows, 3, nc)) return -1;
+        r->cap_samples = nc;
+      }
+      r->st[n] = ts;
+      r->sj[n] = run->j;
+      dense(run->x, G, h > 0 ? (ts - run->t) / h : 0.0, r->sx + n * NX);
+      r->n_samples = n + 1;
+    }
+    run->next_sample++;
+  }
+  return 0;
+}
+
 static int record(Run *run, double h, const double *G) {
   Result *r = run->r;
   long long n = r->n_steps;
+  if (sample_step(run, h, G)) return -1;
+  if (!run->s->store_dense) return 0; /* long runs: only the event log and the samples */
   if (n + 1 > r->cap_steps) {
     long long nc = next_cap(r->cap_steps, n + 1);
     void **arrs[] = {(void **)&r->t0, (void **)&r->h, (void **)&r->j, (void **)&r->phase, (void **)&r->mode,
                      (void **)&r->y0, (void **)&r->G};
     size_t rows[] = {sizeof(double), sizeof(double), sizeof(long long), sizeof(long long), NM > 0 ? NM : 1,
                      sizeof(double) * NX, sizeof(double) * NX * ND};
-    if (resize(arrs, rows, run->s->store_dense ? 7 : 5, nc)) return -1;
+    if (resize(arrs, rows, 7, nc)) return -1;
     r->cap_steps = nc;
   }
   r->t0[n] = run->t;
@@ -182,12 +217,10 @@ static int record(Run *run, double h, const double *G) {
   r->j[n] = run->j;
   r->phase[n] = run->phase;
   for (int k = 0; k < NM; k++) r->mode[n * NM + k] = (signed char)run->mode[k];
-  if (run->s->store_dense) {
-    memcpy(r->y0 + n * NX, run->x, sizeof(double) * NX);
-    /* stored row-major (NX x ND), like the Python path */
-    for (int i = 0; i < NX; i++)
-      for (int k = 0; k < ND; k++) r->G[(n * NX + i) * ND + k] = G[k * NX + i];
-  }
+  memcpy(r->y0 + n * NX, run->x, sizeof(double) * NX);
+  /* stored row-major (NX x ND), like the Python path */
+  for (int i = 0; i < NX; i++)
+    for (int k = 0; k < ND; k++) r->G[(n * NX + i) * ND + k] = G[k * NX + i];
   r->n_steps = n + 1;
   return 0;
 }
@@ -211,7 +244,7 @@ static int apply_jump(Run *run, const int *fired, int nf, double bracket) {
                      (void **)&r->jx_before, (void **)&r->jx_after};
     size_t rows[] = {sizeof(double), sizeof(double), sizeof(long long), sizeof(long long),
                      sizeof(double) * NX, sizeof(double) * NX};
-    if (resize(arrs, rows, 6, nc)) return -1;
+    if (resize(arrs, rows, run->s->store_dense ? 6 : 4, nc)) return -1;
     r->cap_jumps = nc;
   }
   if (r->n_fired + nf > r->cap_fired) {
@@ -228,8 +261,10 @@ static int apply_jump(Run *run, const int *fired, int nf, double bracket) {
   r->jcount[n] = nf;
   for (q = 0; q < nf; q++) r->fired[r->n_fired + q] = fired[q];
   r->n_fired += nf;
-  memcpy(r->jx_before + n * NX, before, sizeof(double) * NX);
-  memcpy(r->jx_after + n * NX, run->x, sizeof(double) * NX);
+  if (run->s->store_dense) {
+    memcpy(r->jx_before + n * NX, before, sizeof(double) * NX);
+    memcpy(r->jx_after + n * NX, run->x, sizeof(double) * NX);
+  }
   r->n_jumps = n + 1;
   r->stats.jumps++;
   r->stats.guard_firings += nf;
@@ -542,6 +577,7 @@ void etdac_free(Result *r) {
   free(r->t0); free(r->h); free(r->y0); free(r->G); free(r->j); free(r->phase); free(r->mode);
   free(r->jt); free(r->jbracket); free(r->jx_before); free(r->jx_after);
   free(r->jstart); free(r->jcount); free(r->fired);
+  free(r->st); free(r->sj); free(r->sx);
   memset(r, 0, sizeof(*r));
 }
 

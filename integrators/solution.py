@@ -42,8 +42,9 @@ class JumpRecord:
         Hybrid time index *after* the jump (the first jump has ``j = 1``).
     guards : tuple of int
         Firing guards (0-based), ascending: the order the jump maps were applied.
-    x_before, x_after : ndarray
-        State just before and just after the jump.
+    x_before, x_after : ndarray or None
+        State just before and just after the jump (None when the run kept only
+        its event log, ``Record.EVENTS``).
     bracket : float
         Width in seconds of the root bracket that located ``t`` (0 for a guard
         that was already non-positive at the start of a flow).
@@ -101,6 +102,8 @@ class HybridSolution:
     settings : dict
         The solver settings used, for provenance.
     state_names, guard_names : tuple of str
+    samples_t, samples_j, samples_x : ndarray
+        Grid samples (``SolverSettings.sample_dt``), empty when not asked for.
     """
 
     t0: np.ndarray
@@ -120,6 +123,14 @@ class HybridSolution:
     settings: dict = field(default_factory=dict)
     state_names: tuple = ()
     guard_names: tuple = ()
+    samples_t: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    samples_j: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+    samples_x: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
+
+    @property
+    def has_dense(self) -> bool:
+        """Whether every step's dense output was kept (``Record.DENSE``)."""
+        return self.settings.get("record", "dense") == "dense"
 
     @property
     def n_steps(self) -> int:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 
+from ..model.errors import InputError
 from . import asymptotic, invariants, theorem1, theorem2
 from .constants import CONNECTIVITY_NOTE
 from .context import VerifySettings, build_context
@@ -39,6 +40,9 @@ def verify(solution, closed_loop, *, settings: VerifySettings | None = None, **o
     ``user.min_interval``.
     """
     settings = dataclasses.replace(settings or VerifySettings(), **options)
+    if not solution.has_dense:
+        raise InputError("solver.record", "this run kept only its event log, and the checks need the dense "
+                         "output of every step", "simulate with record = dense (the default)")
     if solution.y0.shape[1] != closed_loop.layout.size:
         raise ValueError("the solution's state does not match the closed loop's layout")
     ctx = build_context(solution, closed_loop, settings)

@@ -1,0 +1,68 @@
+"""The compiled event loop against the Python one, and the event-log-only record mode."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from etdac.integrators.hybrid import Backend, Record, SolverSettings, simulate
+from etdac.integrators.native import compiler
+from etdac.integrators.tableau import DOP853, DP5
+from etdac.model.closed_loop import build_closed_loop
+from etdac.model.scenario import paper_scenario
+
+needs_cc = pytest.mark.skipif(compiler() is None, reason="no C compiler: only the Python loop exists here")
+
+# The two loops run the same algorithm on the same CasADi expressions; they
+# differ only in floating-point evaluation order (SX virtual machine against
+# generated C), i.e. by ~1e-16 relative per operation.  The closed loop
+# amplifies event-time differences by ~100x per 0.1 s early on (README), so a
+# 0.2 s horizon keeps them far below 1e-9 s.
+T = 0.2
+
+
+@pytest.fixture(scope="module")
+def paper_loop():
+    return build_closed_loop(paper_scenario().with_t_final(T))
+
+
+def _events(sol):
+    return [(r.t, r.guards) for r in sol.jumps]
+
+
+@needs_cc
+@pytest.mark.parametrize("tableau", [DP5, DOP853], ids=lambda t: t.name)
+def test_native_and_python_loops_give_the_same_events(paper_loop, tableau):
+    py = simulate(paper_loop.system, SolverSettings(tableau=tableau, backend=Backend.PYTHON))
+    c = simulate(paper_loop.system, SolverSettings(tableau=tableau, backend=Backend.NATIVE))
+    assert py.termination.success and c.termination.success
+    ep, ec = _events(py), _events(c)
+    assert [g for _, g in ep] == [g for _, g in ec]
+    assert max(abs(a - b) for (a, _), (b, _) in zip(ep, ec)) < 1e-9
+    assert py.stats.steps == c.stats.steps and py.stats.switch_stops == c.stats.switch_stops
+    # the dense outputs describe the same trajectory
+    np.testing.assert_allclose(c.x_end, py.x_end, rtol=0, atol=1e-7)
+
+
+@needs_cc
+@pytest.mark.parametrize("backend", [Backend.PYTHON, Backend.NATIVE], ids=lambda b: b.value)
+def test_event_log_only_record_keeps_events_and_exact_samples(paper_loop, backend):
+    dense = simulate(paper_loop.system, SolverSettings(backend=backend))
+    dt = 0.01
+    log = simulate(paper_loop.system, SolverSettings(backend=backend, record=Record.EVENTS, sample_dt=dt))
+    # recording does not change the computation
+    assert _events(log) == _events(dense)
+    assert log.n_steps == 0 and log.jumps[0].x_before is None and not log.has_dense
+    # samples on the grid k*dt, each equal to the dense output at that (t, j)
+    k = np.arange(log.samples_t.size)
+    np.testing.assert_array_equal(log.samples_t, k * dt)
+    assert log.samples_t[-1] > T - dt - 1e-12
+    for t, j, x in zip(log.samples_t, log.samples_j, log.samples_x):
+        np.testing.assert_allclose(x, dense.evaluate(t, int(j)), rtol=0, atol=1e-12)
+
+
+def test_python_loop_sampling_without_compiler(paper_loop):
+    # The Python path alone (what a machine without gcc runs) samples the same way.
+    log = simulate(paper_loop.system, SolverSettings(backend=Backend.PYTHON, record=Record.EVENTS, sample_dt=0.05))
+    np.testing.assert_array_equal(log.samples_t, np.arange(4) * 0.05)
+    assert log.samples_x.shape == (4, paper_loop.layout.size)

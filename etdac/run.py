@@ -22,7 +22,7 @@ import numpy as np
 
 from . import __version__
 from .integrators.hybrid import SolverSettings, resolve_backend, simulate
-from .integrators.solution import HybridSolution
+from .integrators.solution import EventLog, HybridSolution
 from .model.closed_loop import ClosedLoop, build_closed_loop
 from .model.errors import InputError
 from .model.scenario import Scenario
@@ -61,7 +61,11 @@ def broadcasts(sol: HybridSolution, n_agents: int) -> list[tuple[int, float]]:
     time order, simultaneous ones by ascending agent.
     """
     rows = [(i, sol.t_start) for i in range(n_agents)]
-    for rec in sol.jumps:
+    jumps = sol.jumps
+    if isinstance(jumps, EventLog):  # vectorised: long runs have millions
+        owner = np.repeat(np.arange(len(jumps)), np.diff(jumps.offsets))
+        return rows + list(zip(jumps.guards.tolist(), jumps.t[owner].tolist()))
+    for rec in jumps:
         rows += [(int(g), float(rec.t)) for g in rec.guards]
     return rows
 

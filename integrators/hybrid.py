@@ -23,7 +23,7 @@ import numpy as np
 from ..model.system import HybridSystem
 from .compiled import CompiledSystem, compile_system
 from .rootfind import bracket_sign_change
-from .solution import HybridSolution, JumpRecord, SolverStats, StopKind, Termination
+from .solution import EventLog, HybridSolution, JumpRecord, SolverStats, Termination
 from .tableau import DOP853, DP5, TABLEAUS, ButcherTableau, ErrorNorm
 
 _SAFETY, _MIN_FACTOR, _MAX_FACTOR = 0.9, 0.2, 10.0
@@ -585,8 +585,14 @@ def _solution(run: _Run, termination: Termination) -> HybridSolution:
         "mode": np.array(r["mode"], dtype=np.int8).reshape(len(r["t0"]), run.sys.n_modes),
     }
     smp = run.samples
+    jumps = tuple(run.jumps)
+    if run.set.record is not Record.DENSE:
+        counts = [len(r.guards) for r in jumps]
+        jumps = EventLog(np.array([r.t for r in jumps], dtype=float), np.array([r.bracket for r in jumps], dtype=float),
+                         np.concatenate([[0], np.cumsum(counts)]).astype(np.int64),
+                         np.array([g for r in jumps for g in r.guards], dtype=np.int64))
     return HybridSolution(
-        **as_arr, jumps=tuple(run.jumps), t_start=run.sys.t0, t_end=float(run.t),
+        **as_arr, jumps=jumps, t_start=run.sys.t0, t_end=float(run.t),
         samples_t=np.array(smp["t"], dtype=float), samples_j=np.array(smp["j"], dtype=np.int64),
         samples_x=np.array(smp["x"], dtype=float).reshape(-1, nx),
         x_start=run.sys.x0.copy(), x_end=run.x.copy(), termination=termination, stats=run.stats,

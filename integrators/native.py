@@ -23,7 +23,7 @@ import casadi as ca
 import numpy as np
 
 from .compiled import CompiledSystem
-from .solution import HybridSolution, JumpRecord, SolverStats, Termination
+from .solution import EventLog, HybridSolution, JumpRecord, SolverStats, Termination
 from .tableau import ErrorNorm
 
 _TERMINATION = {0: Termination.REACHED_T_FINAL, 1: Termination.EVENT_STORM,
@@ -139,11 +139,13 @@ class NativeModel:
         fired = arr(res.fired, (res.n_fired,), np.int64)
         jstart, jcount = arr(res.jstart, (K,), np.int64), arr(res.jcount, (K,), np.int64)
         jt, jbr = arr(res.jt, (K,)), arr(res.jbracket, (K,))
-        dense = settings.record is Record.DENSE
-        xb = arr(res.jx_before, (K, nx)) if dense else [None] * K
-        xa = arr(res.jx_after, (K, nx)) if dense else [None] * K
-        jumps = tuple(JumpRecord(float(jt[k]), k + 1, tuple(int(g) for g in fired[jstart[k]:jstart[k] + jcount[k]]),
-                                 xb[k], xa[k], float(jbr[k])) for k in range(K))
+        if settings.record is Record.DENSE:
+            xb, xa = arr(res.jx_before, (K, nx)), arr(res.jx_after, (K, nx))
+            jumps = tuple(JumpRecord(float(jt[k]), k + 1,
+                                     tuple(int(g) for g in fired[jstart[k]:jstart[k] + jcount[k]]),
+                                     xb[k], xa[k], float(jbr[k])) for k in range(K))
+        else:
+            jumps = EventLog(jt, jbr, np.append(jstart, res.n_fired).astype(np.int64), fired)
         M = res.n_samples
         st = res.stats
         stats = SolverStats(**{f: getattr(st, f) for f, _ in _Stats._fields_})

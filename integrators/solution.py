@@ -22,14 +22,6 @@ class Termination(enum.Enum):
         return self is Termination.REACHED_T_FINAL
 
 
-class StopKind(enum.Enum):
-    """What ended an integration step early."""
-
-    GUARD = "guard"
-    SWITCH = "switch"
-    TIME_EVENT = "time event"
-
-
 @dataclass(frozen=True, eq=False)
 class JumpRecord:
     """One jump: the guards that fired together at time ``t``.
@@ -56,6 +48,45 @@ class JumpRecord:
     x_before: np.ndarray
     x_after: np.ndarray
     bracket: float
+
+
+@dataclass(frozen=True, eq=False)
+class EventLog:
+    """The jumps of a run kept as arrays (``Record.EVENTS``): a sequence of JumpRecord.
+
+    A million jumps as Python objects cost about a gigabyte; as arrays, 30 MB.
+    Records are built on access, without states (``x_before = x_after = None``).
+
+    Attributes
+    ----------
+    t, bracket : ndarray, shape (K,)
+    offsets : ndarray, shape (K + 1,)
+        Jump ``k`` fired ``guards[offsets[k]:offsets[k + 1]]``.
+    guards : ndarray of int
+    """
+
+    t: np.ndarray
+    bracket: np.ndarray
+    offsets: np.ndarray
+    guards: np.ndarray
+
+    def __len__(self) -> int:
+        return int(self.t.size)
+
+    def __getitem__(self, k):
+        if isinstance(k, slice):
+            return [self[i] for i in range(*k.indices(len(self)))]
+        k = range(len(self))[k]
+        g = tuple(int(v) for v in self.guards[self.offsets[k]:self.offsets[k + 1]])
+        return JumpRecord(float(self.t[k]), k + 1, g, None, None, float(self.bracket[k]))
+
+    def __iter__(self):
+        return (self[k] for k in range(len(self)))
+
+    def times_of(self, guard: int) -> np.ndarray:
+        """Times at which ``guard`` fired, vectorised."""
+        owner = np.repeat(np.arange(len(self)), np.diff(self.offsets))
+        return self.t[owner[self.guards == guard]]
 
 
 @dataclass
@@ -93,7 +124,7 @@ class HybridSolution:
     G : ndarray, shape (N, n_state, d)
     j, phase : ndarray of int, shape (N,)
     mode : ndarray of int8, shape (N, n_modes)
-    jumps : tuple of JumpRecord
+    jumps : tuple of JumpRecord or EventLog
     t_start, t_end : float
         Where the run started and where it stopped.
     x_start, x_end : ndarray
@@ -138,6 +169,8 @@ class HybridSolution:
 
     def event_times(self, guard: int) -> np.ndarray:
         """Times at which ``guard`` fired (excluding any initial condition)."""
+        if isinstance(self.jumps, EventLog):
+            return self.jumps.times_of(guard)
         return np.array([r.t for r in self.jumps if guard in r.guards])
 
     def evaluate_step(self, s: int, theta) -> np.ndarray:

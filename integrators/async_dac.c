@@ -1,0 +1,877 @@
+/* Asynchronous, event-driven integrator of the closed loop of eqs. (1)-(9).
+ *
+ * Between events x_hat is constant, so the closed loop splits into n local
+ * ODEs: agent i owns y_i = (z_i, f_i, c_iq.., c_hat_iq..) over its directed
+ * pairs (i, j_q), and dy_i/dt depends only on t, y_i, x_hat_i and the x_hat_j
+ * of its active neighbours (eqs. (2), (3), (5), (6), (8), (9)).  Each agent
+ * takes its own adaptive DP5 steps with dense output; an indexed min-heap
+ * holds every agent's next action (a located guard crossing, a located mode
+ * switch, or the end of its current step).  A broadcast of agent k at time T
+ * restarts only k and its active neighbours from their dense output at T.
+ *
+ * The event semantics are those of etdac.integrators.hybrid (and its C twin
+ * native_loop.c), applied per agent: the same indicator sampling, the same
+ * Anderson-Bjorck bracketing to root_tol with the stop at the bracket's
+ * right end, the same mode rule for |e_i| and min(eta_i, 0) (locked forms
+ * m e_i and (1 - m)/2 eta_i, a crossing where m s < -switch_tol, the mode
+ * from the sign, or the slope when |s| <= switch_tol), the same simultaneity
+ * window (guards <= 0 at the stop or at stop + simultaneity fire together,
+ * ascending), topology switches and t_final as time events that every agent
+ * steps onto exactly.
+ *
+ * The kernel is generic (no code generation): the model is given as arrays,
+ * the references as sums of A sin(B t + P), A cos(B t + P) and constants.
+ */
+#include <math.h>
+#include <stdlib.h>
+#include <string.h>
+
+#define ND 4      /* dense-output degree of DP5 */
+#define NSTG 7    /* DP5 stages incl. FSAL */
+#define NI 3      /* indicators per agent: guard f_i, e_i, eta_i (locked) */
+#define MAXS 64   /* max samples per step */
+
+enum { K_GUARD = 0, K_SWITCH = 1, K_STEP = 2, K_PARK = 3 };
+
+typedef struct {
+  double rtol, atol, root_tol, simultaneity, switch_tol, max_step, first_step;
+  long long max_steps;
+  double storm_window;
+  long long storm_events;
+  long long n_samples;
+  long long record_states;
+} ASettings;
+
+typedef struct {
+  long long n, nph, npair, n_tev;
+  const double *phase_start; /* nph */
+  const double *tev;         /* n_tev, t_final last */
+  const long long *poff;     /* n + 1: owned pairs of agent i are poff[i] .. poff[i+1]-1 */
+  const double *alpha, *beta, *delta, *fbar; /* n */
+  double gamma, mu1, mu2;
+  const long long *nb;       /* npair: neighbour of owned pair q */
+  const long long *gpair;    /* npair: index of the pair in StateLayout.pairs */
+  const double *sigma, *nu;  /* npair */
+  const unsigned char *active; /* nph * npair */
+  const long long *roff;     /* n + 1: reference terms of agent i */
+  const long long *rkind;    /* 0: A sin(B t + P), 1: A cos(B t + P), 2: constant A */
+  const double *rA, *rB, *rP;
+  const double *z0, *c0, *ch0, *xh0; /* n, npair, npair, n */
+  long long gx_c, gx_ch, gx_f, gx_xh, gx_size; /* StateLayout offsets */
+  const double *tab_a, *tab_c, *tab_e, *tab_P; /* DP5: 7x7, 7, 7, 7x4 (row-major) */
+} AModel;
+
+typedef struct {
+  long long steps, rejected_steps, flow_evaluations, function_calls, jumps, guard_firings,
+      switch_stops, time_event_stops, root_iterations, restarts;
+  double max_root_bracket;
+} AStats;
+
+typedef struct {
+  long long n_jumps, cap_jumps, n_fired, cap_fired;
+  double *jt, *jbracket, *jx_before, *jx_after;
+  long long *jstart, *jcount, *fired;
+  double t_end;
+  double *x_end; /* caller's buffer of gx_size */
+  int termination; /* 0 t_final, 1 storm, 2 underflow, 3 max steps, 4 non-finite / no memory */
+  AStats stats;
+} AResult;
+
+typedef struct {
+  const AModel *M;
+  const ASettings *s;
+  AResult *r;
+  long long n, phase, tev_idx, attempts;
+  long long *off, *nl;       /* state offset / size per agent */
+  double *Y0, *Y1, *G;       /* step start, step end, dense coefficients (per component ND) */
+  double *t0, *h, *hnext;    /* current step [t0, t0 + h], next proposal */
+  double *me, *meta, *xh;
+  double *key, *ath, *bw;    /* action time, its theta in the step, its root bracket */
+  int *kind;
+  unsigned char *prevrej, *full; /* last attempt rejected / current step not truncated */
+  long long *heap, *pos;
+  long long *stamp; long long stamp_now;
+  long long *list, *cand; double *xnew;
+  double *recent; long long recent_head, recent_n, recent_cap;
+  double thetas[MAXS];
+  long long ns, maxnl;
+  double *K, *ytmp, *ytmp2, *err; /* scratch */
+  double exponent;
+  int term;
+} Sim;
+
+/* ---- references ------------------------------------------------------- */
+static void ref(const AModel *M, long long i, double t, double *r, double *rd) {
+  double v = 0.0, d = 0.0;
+  for (long long k = M->roff[i]; k < M->roff[i + 1]; k++) {
+    double A = M->rA[k], B = M->rB[k], arg = B * t + M->rP[k];
+    switch (M->rkind[k]) {
+      case 0: v += A * sin(arg); d += A * B * cos(arg); break;
+      case 1: v += A * cos(arg); d -= A * B * sin(arg); break;
+      default: v += A; break;
+    }
+  }
+  *r = v;
+  if (rd) *rd = d;
+}
+
+/* ---- local flow ---------------------------------------------------------- */
+typedef struct { double dir, gain, dqdt; } Sums;
+
+/* dy/dt of agent i (locked flow with its modes); optional sums for eta. */
+static void rhs(Sim *S, long long i, double t, const double *y, double *out, Sums *sums) {
+  const AModel *M = S->M;
+  long long q0 = M->poff[i], D = M->poff[i + 1] - q0;
+  const unsigned char *act = M->active + S->phase * M->npair;
+  double mu = M->mu1 * exp(-M->mu2 * t);
+  double xhi = S->xh[i], u = 0.0, dir = 0.0, gain = 0.0, dqdt = 0.0;
+  for (long long d = 0; d < D; d++) {
+    long long q = q0 + d;
+    double c = y[2 + d], ch = y[2 + D + d], qq = 0.0;
+    if (act[q]) {
+      double dd = xhi - S->xh[M->nb[q]], w = fabs(dd) + mu;
+      qq = dd * dd / w;
+      u -= c * dd / w;
+      dir += qq;
+      gain += c;
+      dqdt += qq / w * (M->mu2 * mu); /* d/dt of dd^2/(|dd| + mu) = dd^2/w^2 * mu2 mu */
+    }
+    out[2 + d] = qq - M->sigma[q] * (c - ch);
+    out[2 + D + d] = M->nu[q] * (c - ch);
+  }
+  double r;
+  ref(M, i, t, &r, NULL);
+  double e = xhi - (y[0] + r);
+  double eta = M->alpha[i] * dir - M->beta[i] * gain * S->me[i] * e;
+  out[0] = -M->gamma * y[0] + u;
+  out[1] = (1.0 - S->meta[i]) / 2.0 * eta - M->delta[i];
+  S->r->stats.flow_evaluations++;
+  if (sums) { sums->dir = dir; sums->gain = gain; sums->dqdt = dqdt; }
+}
+
+/* Indicators (f_i, e_i, eta_i locked) of agent i at (t, y). */
+static void indicators(Sim *S, long long i, double t, const double *y, double *v) {
+  const AModel *M = S->M;
+  long long q0 = M->poff[i], D = M->poff[i + 1] - q0;
+  const unsigned char *act = M->active + S->phase * M->npair;
+  double mu = M->mu1 * exp(-M->mu2 * t), xhi = S->xh[i], dir = 0.0, gain = 0.0, r;
+  for (long long d = 0; d < D; d++) {
+    long long q = q0 + d;
+    if (act[q]) {
+      double dd = xhi - S->xh[M->nb[q]];
+      dir += dd * dd / (fabs(dd) + mu);
+      gain += y[2 + d];
+    }
+  }
+  ref(M, i, t, &r, NULL);
+  double e = xhi - (y[0] + r);
+  v[0] = y[1];
+  v[1] = e;
+  v[2] = M->alpha[i] * dir - M->beta[i] * gain * S->me[i] * e;
+  S->r->stats.function_calls++;
+}
+
+static double sgn(double v) { return (v > 0) - (v < 0); }
+
+/* Lock agent i's modes at (t0, Y0): sign of the switching function, or of its
+ * slope when it is within switch_tol of zero (as determine_modes). */
+static void determine_modes(Sim *S, long long i) {
+  const AModel *M = S->M;
+  long long nl = S->nl[i], D = (nl - 2) / 2;
+  const double *y = S->Y0 + S->off[i];
+  double t = S->t0[i], tol = S->s->switch_tol;
+  double *dy = S->ytmp2;
+  for (int it = 0; it < 4; it++) {
+    double v[NI], rd, r;
+    Sums sm;
+    indicators(S, i, t, y, v);
+    rhs(S, i, t, y, dy, &sm);
+    ref(M, i, t, &r, &rd);
+    double e = v[1];
+    double edot = -dy[0] - rd;
+    double cdot = 0.0;
+    const unsigned char *act = M->active + S->phase * M->npair;
+    for (long long d = 0; d < D; d++) if (act[M->poff[i] + d]) cdot += dy[2 + d];
+    double etadot = M->alpha[i] * sm.dqdt - M->beta[i] * S->me[i] * (cdot * e + sm.gain * edot);
+    double m_old[2] = {S->me[i], S->meta[i]}, s[2] = {v[1], v[2]}, rate[2] = {edot, etadot}, nw[2];
+    int same = 1;
+    for (int k = 0; k < 2; k++) {
+      nw[k] = fabs(s[k]) > tol ? sgn(s[k]) : sgn(rate[k]);
+      if (nw[k] == 0) nw[k] = m_old[k];
+      if (nw[k] != m_old[k]) same = 0;
+    }
+    if (same) break;
+    S->me[i] = nw[0];
+    S->meta[i] = nw[1];
+  }
+}
+
+/* ---- dense output -------------------------------------------------------- */
+static void dense(const double *y0, const double *G, long long nl, double th, double *out) {
+  for (long long c = 0; c < nl; c++) {
+    const double *g = G + c * ND;
+    double p = th, v = y0[c];
+    for (int k = 0; k < ND; k++) { v += g[k] * p; p *= th; }
+    out[c] = v;
+  }
+}
+
+static double dense1(const double *y0, const double *G, long long c, double th) {
+  const double *g = G + c * ND;
+  double p = th, v = y0[c];
+  for (int k = 0; k < ND; k++) { v += g[k] * p; p *= th; }
+  return v;
+}
+
+/* theta of time t in agent i's current step */
+static double theta_of(Sim *S, long long i, double t) {
+  return S->h[i] > 0 ? (t - S->t0[i]) / S->h[i] : 0.0;
+}
+
+/* ---- one DP5 step: y1, err, G, samples of the indicators ------------------ */
+static void step(Sim *S, long long i, double t, double h, double *y1, double *err, double *Gout,
+                 double *Smp) {
+  const AModel *M = S->M;
+  long long nl = S->nl[i];
+  const double *y0 = S->Y0 + S->off[i];
+  double *K = S->K, *yi = S->ytmp;
+  for (int st = 0; st < NSTG; st++) {
+    for (long long c = 0; c < nl; c++) {
+      double acc = 0.0;
+      for (int jj = 0; jj < st; jj++) {
+        double a = M->tab_a[st * NSTG + jj];
+        if (a != 0.0) acc += a * K[jj * nl + c];
+      }
+      yi[c] = y0[c] + h * acc;
+    }
+    if (st == NSTG - 1) memcpy(y1, yi, sizeof(double) * nl);
+    rhs(S, i, t + M->tab_c[st] * h, yi, K + st * nl, NULL);
+  }
+  for (long long c = 0; c < nl; c++) {
+    double e = 0.0;
+    for (int st = 0; st < NSTG; st++) e += M->tab_e[st] * K[st * nl + c];
+    err[c] = h * e;
+    for (int k = 0; k < ND; k++) {
+      double g = 0.0;
+      for (int st = 0; st < NSTG; st++) g += M->tab_P[st * ND + k] * K[st * nl + c];
+      Gout[c * ND + k] = h * g;
+    }
+  }
+  for (long long m = 0; m < S->ns; m++) {
+    double th = S->thetas[m], v[NI];
+    if (th == 1.0) memcpy(yi, y1, sizeof(double) * nl);
+    else dense(y0, Gout, nl, th, yi);
+    indicators(S, i, t + th * h, yi, v);
+    for (int k = 0; k < NI; k++) Smp[k * MAXS + m] = v[k];
+  }
+}
+
+static double error_norm(Sim *S, long long i, const double *y1, const double *err) {
+  long long nl = S->nl[i];
+  const double *y0 = S->Y0 + S->off[i];
+  double e5 = 0.0;
+  for (long long c = 0; c < nl; c++) {
+    double a = fabs(y0[c]), b = fabs(y1[c]);
+    double sc = S->s->atol + S->s->rtol * (a > b ? a : b);
+    e5 += (err[c] / sc) * (err[c] / sc);
+  }
+  return sqrt(e5) / sqrt((double)nl);
+}
+
+static double initial_step(Sim *S, long long i) {
+  long long nl = S->nl[i];
+  const double *y = S->Y0 + S->off[i];
+  double *f0 = S->K, *f1 = S->K + nl, *yy = S->ytmp;
+  double d0 = 0, d1 = 0, d2 = 0, h0, h1, sc, t = S->t0[i];
+  if (S->s->first_step > 0) return S->s->first_step;
+  rhs(S, i, t, y, f0, NULL);
+  for (long long c = 0; c < nl; c++) {
+    sc = S->s->atol + S->s->rtol * fabs(y[c]);
+    d0 += (y[c] / sc) * (y[c] / sc);
+    d1 += (f0[c] / sc) * (f0[c] / sc);
+  }
+  d0 = sqrt(d0 / nl); d1 = sqrt(d1 / nl);
+  h0 = (d0 < 1e-5 || d1 < 1e-5) ? 1e-6 : 0.01 * d0 / d1;
+  double tf = S->M->tev[S->M->n_tev - 1];
+  if (h0 > tf - t) h0 = tf - t;
+  for (long long c = 0; c < nl; c++) yy[c] = y[c] + h0 * f0[c];
+  rhs(S, i, t + h0, yy, f1, NULL);
+  for (long long c = 0; c < nl; c++) {
+    sc = S->s->atol + S->s->rtol * fabs(y[c]);
+    d2 += ((f1[c] - f0[c]) / sc) * ((f1[c] - f0[c]) / sc);
+  }
+  d2 = sqrt(d2 / nl) / h0;
+  if (d1 <= 1e-15 && d2 <= 1e-15) h1 = fmax(1e-6, h0 * 1e-3);
+  else h1 = pow(0.01 / fmax(d1, d2), 1.0 / 6.0);
+  return fmin(fmin(100 * h0, h1), S->s->max_step);
+}
+
+/* ---- event location inside agent i's accepted step (as earliest()) -------- */
+typedef struct { Sim *S; long long i; double t, h; const double *y0, *G; int idx; double sign, shift; } Ind;
+
+static double ind_value(Ind *I, double th) {
+  Sim *S = I->S;
+  long long nl = S->nl[I->i];
+  if (I->idx == 0) return dense1(I->y0, I->G, 1, th); /* guard f_i: linear in the state */
+  double v[NI];
+  dense(I->y0, I->G, nl, th, S->ytmp2);
+  indicators(S, I->i, I->t + th * I->h, S->ytmp2, v);
+  return I->sign * v[I->idx] + I->shift;
+}
+
+static int crossed(const Ind *I, double v) { return I->idx == 0 ? v <= 0.0 : v < 0.0; }
+
+static void bracket(Ind *I, double a, double b, double fa, double fb, double xtol,
+                    double *lo, double *hi, long long *iters) {
+  int last = 0, force = 0, slow = 0;
+  long long it = 0;
+  while (b - a > xtol && it < 200) {
+    it++;
+    double width = b - a, x, fx, w;
+    if (force || fb == fa) x = 0.5 * (a + b);
+    else x = b - fb * (b - a) / (fb - fa);
+    double margin = fmin(0.5 * xtol, 0.25 * width);
+    if (x < a + margin) x = a + margin;
+    if (x > b - margin) x = b - margin;
+    fx = ind_value(I, x);
+    if (crossed(I, fx)) {
+      if (last == -1) { w = fb != 0 ? 1.0 - fx / fb : 0.5; fa *= w > 0 ? w : 0.5; }
+      b = x; fb = fx; last = -1;
+    } else {
+      if (last == 1) { w = fa != 0 ? 1.0 - fx / fa : 0.5; fb *= w > 0 ? w : 0.5; }
+      a = x; fa = fx; last = 1;
+    }
+    slow = (b - a) > 0.5 * width ? slow + 1 : 0;
+    force = slow >= 3;
+    if (force) slow = 0;
+  }
+  *lo = a; *hi = b; *iters = it;
+}
+
+static void set_ind(Ind *I, Sim *S, long long i, double t, double h, const double *y0, const double *G, int idx) {
+  I->S = S; I->i = i; I->t = t; I->h = h; I->y0 = y0; I->G = G; I->idx = idx;
+  I->sign = 1.0; I->shift = 0.0;
+  if (idx == 1) { I->sign = S->me[i]; I->shift = S->s->switch_tol; }
+  if (idx == 2) { I->sign = S->meta[i]; I->shift = S->s->switch_tol; }
+}
+
+static void refine(Sim *S, long long i, double t, double h, const double *y0, const double *G,
+                   const double *Smp, int idx, double lo0, long long mstar, double hi0, double fhi,
+                   double xtol, int *have, double *best, double *bwid, int *bidx) {
+  Ind I;
+  set_ind(&I, S, i, t, h, y0, G, idx);
+  if (*have && hi0 > *best && !crossed(&I, ind_value(&I, *best))) return; /* comes later */
+  double flo = mstar > 0 ? I.sign * Smp[idx * MAXS + mstar - 1] + I.shift : ind_value(&I, 0.0);
+  double lo, hi;
+  long long it;
+  bracket(&I, lo0, hi0, flo, fhi, xtol, &lo, &hi, &it);
+  S->r->stats.root_iterations += it;
+  if (!*have || hi < *best) { *best = hi; *bwid = (hi - lo) * h; *bidx = idx; *have = 1; }
+}
+
+static int earliest(Sim *S, long long i, double t, double h, const double *y0, const double *G,
+                    const double *Smp, double *theta, double *width, int *which) {
+  long long first[NI], mstar = S->ns;
+  for (int idx = 0; idx < NI; idx++) {
+    first[idx] = S->ns;
+    double mode = idx == 1 ? S->me[i] : S->meta[i];
+    for (long long m = 0; m < S->ns; m++) {
+      double v = Smp[idx * MAXS + m];
+      int c = idx == 0 ? v <= 0.0 : mode * v < -S->s->switch_tol;
+      if (c) { first[idx] = m; break; }
+    }
+    if (first[idx] < mstar) mstar = first[idx];
+  }
+  if (mstar == S->ns) return 0;
+  double lo0 = mstar == 0 ? 0.0 : S->thetas[mstar - 1], hi0 = S->thetas[mstar];
+  double xtol = S->s->root_tol / h, best = 2.0, bwid = 0.0;
+  int have = 0, bidx = -1;
+  for (int idx = 0; idx < NI; idx++) {
+    if (first[idx] != mstar) continue;
+    Ind I;
+    set_ind(&I, S, i, t, h, y0, G, idx);
+    refine(S, i, t, h, y0, G, Smp, idx, lo0, mstar, hi0, I.sign * Smp[idx * MAXS + mstar] + I.shift,
+           xtol, &have, &best, &bwid, &bidx);
+  }
+  for (int rep = 0; rep < NI; rep++) {
+    int late = 0;
+    for (int idx = 0; idx < NI; idx++) {
+      if (idx == bidx) continue;
+      Ind I;
+      set_ind(&I, S, i, t, h, y0, G, idx);
+      double sv = ind_value(&I, best);
+      if (crossed(&I, sv)) {
+        late = 1;
+        refine(S, i, t, h, y0, G, Smp, idx, lo0, mstar, best, sv, xtol, &have, &best, &bwid, &bidx);
+      }
+    }
+    if (!late) break;
+  }
+  *theta = best; *width = bwid; *which = bidx;
+  return 1;
+}
+
+/* ---- indexed min-heap on (key, kind, agent) -------------------------------- */
+static int less(Sim *S, long long a, long long b) {
+  if (S->key[a] != S->key[b]) return S->key[a] < S->key[b];
+  if (S->kind[a] != S->kind[b]) return S->kind[a] < S->kind[b];
+  return a < b;
+}
+
+static void hswap(Sim *S, long long p, long long q) {
+  long long a = S->heap[p], b = S->heap[q];
+  S->heap[p] = b; S->heap[q] = a; S->pos[b] = p; S->pos[a] = q;
+}
+
+static void sift_up(Sim *S, long long p) {
+  while (p > 0) {
+    long long par = (p - 1) / 2;
+    if (!less(S, S->heap[p], S->heap[par])) break;
+    hswap(S, p, par); p = par;
+  }
+}
+
+static void sift_down(Sim *S, long long p) {
+  for (;;) {
+    long long l = 2 * p + 1, r = l + 1, m = p;
+    if (l < S->n && less(S, S->heap[l], S->heap[m])) m = l;
+    if (r < S->n && less(S, S->heap[r], S->heap[m])) m = r;
+    if (m == p) break;
+    hswap(S, p, m); p = m;
+  }
+}
+
+static void heap_update(Sim *S, long long a) { sift_up(S, S->pos[a]); sift_down(S, S->pos[a]); }
+
+/* Agents whose action is at or before thr (DFS over the heap). */
+static long long heap_collect(Sim *S, double thr, long long *out) {
+  long long nout = 0, top = 0;
+  long long *stk = S->list; /* scratch stack */
+  stk[top++] = 0;
+  while (top) {
+    long long p = stk[--top];
+    if (p >= S->n) continue;
+    long long a = S->heap[p];
+    if (S->key[a] > thr) continue;
+    out[nout++] = a;
+    stk[top++] = 2 * p + 1;
+    stk[top++] = 2 * p + 2;
+  }
+  return nout;
+}
+
+/* ---- attempt a step for agent i from (t0, Y0); sets its action ---------- */
+static int all_finite(const double *v, long long n) {
+  for (long long c = 0; c < n; c++) if (!isfinite(v[c])) return 0;
+  return 1;
+}
+
+static void attempt(Sim *S, long long i) {
+  const ASettings *s = S->s;
+  const double SAFETY = 0.9, MIN_F = 0.2, MAX_F = 10.0;
+  long long nl = S->nl[i], o = S->off[i];
+  double te = S->M->tev[S->tev_idx], t = S->t0[i], h = S->hnext[i];
+  double Smp[NI * MAXS];
+  double *y1 = S->Y1 + o, *G = S->G + o * ND, *err = S->err;
+  for (;;) {
+    h = fmin(fmin(h, s->max_step), te - t);
+    double big = fmax(fabs(t), 1.0), tiny = 16 * (nextafter(big, INFINITY) - big);
+    if (h <= tiny) {
+      if (te - t <= tiny) { /* within round-off of a time event: park there */
+        S->h[i] = 0.0;
+        memcpy(y1, S->Y0 + o, sizeof(double) * nl);
+        memset(G, 0, sizeof(double) * nl * ND);
+        S->key[i] = te; S->kind[i] = K_PARK; S->full[i] = 0;
+        return;
+      }
+      S->term = 2; S->key[i] = t; S->kind[i] = K_PARK;
+      return;
+    }
+    if (++S->attempts > s->max_steps) { S->term = 3; S->key[i] = t; S->kind[i] = K_PARK; return; }
+    step(S, i, t, h, y1, err, G, Smp);
+    double en = all_finite(y1, nl) ? error_norm(S, i, y1, err) : INFINITY;
+    if (en > 1.0) {
+      S->r->stats.rejected_steps++;
+      h *= isfinite(en) ? fmax(MIN_F, SAFETY * pow(en, S->exponent)) : MIN_F;
+      S->prevrej[i] = 1;
+      continue;
+    }
+    double factor = en == 0 ? MAX_F : fmin(MAX_F, SAFETY * pow(en, S->exponent));
+    if (S->prevrej[i]) factor = fmin(1.0, factor);
+    S->prevrej[i] = 0;
+    S->r->stats.steps++;
+    S->h[i] = h;
+    S->hnext[i] = h * factor;
+    double theta, width;
+    int which;
+    if (earliest(S, i, t, h, S->Y0 + o, G, Smp, &theta, &width, &which)) {
+      double ts = t + theta * h;
+      S->key[i] = ts > te ? te : ts;
+      S->kind[i] = which == 0 ? K_GUARD : K_SWITCH;
+      S->ath[i] = theta; S->bw[i] = width;
+      S->full[i] = 0;
+    } else if (t + h >= te) {
+      S->key[i] = te; S->kind[i] = K_PARK; S->ath[i] = 1.0; S->full[i] = 1;
+    } else {
+      S->key[i] = t + h; S->kind[i] = K_STEP; S->ath[i] = 1.0; S->full[i] = 1;
+    }
+    return;
+  }
+}
+
+/* State of agent i at T (theta given or < 0 to compute) into out. */
+static void state_at(Sim *S, long long i, double T, double th, double *out) {
+  long long nl = S->nl[i], o = S->off[i];
+  if (th < 0) th = theta_of(S, i, T);
+  if (th == 0.0) memcpy(out, S->Y0 + o, sizeof(double) * nl);
+  else dense(S->Y0 + o, S->G + o * ND, nl, th, out);
+}
+
+static void export_state(Sim *S, double T, double *gx, const long long *which, long long nwhich) {
+  /* every agent's state at T in StateLayout order; x_hat from S->xh */
+  const AModel *M = S->M;
+  for (long long i = 0; i < S->n; i++) {
+    long long nl = S->nl[i], D = (nl - 2) / 2, q0 = M->poff[i];
+    double th = -1.0;
+    for (long long w = 0; w < nwhich; w++) if (which[w] == i) th = S->ath[i];
+    state_at(S, i, T, th, S->ytmp);
+    gx[i] = S->ytmp[0];
+    gx[M->gx_f + i] = S->ytmp[1];
+    gx[M->gx_xh + i] = S->xh[i];
+    for (long long d = 0; d < D; d++) {
+      gx[M->gx_c + M->gpair[q0 + d]] = S->ytmp[2 + d];
+      gx[M->gx_ch + M->gpair[q0 + d]] = S->ytmp[2 + D + d];
+    }
+  }
+}
+
+static long long next_cap(long long cap, long long need) {
+  long long nc = cap ? cap : 1024;
+  while (nc < need) nc *= 2;
+  return nc;
+}
+
+static int grow(void **p, size_t row, long long cap) {
+  void *q = realloc(*p, row * (size_t)cap + 1);
+  if (!q) return -1;
+  *p = q;
+  return 0;
+}
+
+static int cmp_ll(const void *a, const void *b) {
+  long long x = *(const long long *)a, y = *(const long long *)b;
+  return (x > y) - (x < y);
+}
+
+/* Fire ``fired`` (sorted, nf) at T; ``src`` (or -1) is the agent whose stop
+ * it is, evaluated at its own theta.  Restarts the fired agents and their
+ * active neighbours.  Returns 0 on a storm, -1 on no memory, 1 otherwise. */
+static int fire(Sim *S, long long *fired, long long nf, double T, double bracket_w, long long src) {
+  const AModel *M = S->M;
+  AResult *r = S->r;
+  long long n = r->n_jumps, gxs = M->gx_size;
+  if (n + 1 > r->cap_jumps) {
+    long long nc = next_cap(r->cap_jumps, n + 1);
+    if (grow((void **)&r->jt, sizeof(double), nc) || grow((void **)&r->jbracket, sizeof(double), nc) ||
+        grow((void **)&r->jstart, sizeof(long long), nc) || grow((void **)&r->jcount, sizeof(long long), nc))
+      return -1;
+    if (S->s->record_states && (grow((void **)&r->jx_before, sizeof(double) * gxs, nc) ||
+                                grow((void **)&r->jx_after, sizeof(double) * gxs, nc)))
+      return -1;
+    r->cap_jumps = nc;
+  }
+  if (r->n_fired + nf > r->cap_fired) {
+    long long nc = next_cap(r->cap_fired, r->n_fired + nf);
+    if (grow((void **)&r->fired, sizeof(long long), nc)) return -1;
+    r->cap_fired = nc;
+  }
+  long long srcs[1] = {src};
+  if (S->s->record_states) export_state(S, T, r->jx_before + n * gxs, srcs, src >= 0 ? 1 : 0);
+  /* the affected set: fired agents and their active neighbours */
+  const unsigned char *act = M->active + S->phase * M->npair;
+  long long na = 0;
+  long long *aff = S->cand;
+  S->stamp_now++;
+  for (long long q = 0; q < nf; q++) {
+    long long a = fired[q];
+    if (S->stamp[a] != S->stamp_now) { S->stamp[a] = S->stamp_now; aff[na++] = a; }
+    for (long long p = M->poff[a]; p < M->poff[a + 1]; p++) {
+      long long b = M->nb[p];
+      if (act[p] && S->stamp[b] != S->stamp_now) { S->stamp[b] = S->stamp_now; aff[na++] = b; }
+    }
+  }
+  /* states at T (before the jump), then the jump maps */
+  for (long long q = 0; q < na; q++) {
+    long long a = aff[q], o = S->off[a];
+    state_at(S, a, T, a == src ? S->ath[a] : -1.0, S->ytmp);
+    memcpy(S->Y0 + o, S->ytmp, sizeof(double) * S->nl[a]);
+    S->t0[a] = T;
+    S->full[a] = 0;
+    r->stats.restarts++;
+  }
+  for (long long q = 0; q < nf; q++) {
+    long long a = fired[q];
+    double ra;
+    ref(M, a, T, &ra, NULL);
+    S->xh[a] = S->Y0[S->off[a]] + ra;
+    S->Y0[S->off[a] + 1] = M->fbar[a];
+    r->stats.function_calls++;
+  }
+  r->jt[n] = T;
+  r->jbracket[n] = bracket_w;
+  r->jstart[n] = r->n_fired;
+  r->jcount[n] = nf;
+  for (long long q = 0; q < nf; q++) r->fired[r->n_fired + q] = fired[q];
+  r->n_fired += nf;
+  r->n_jumps = n + 1;
+  r->stats.jumps++;
+  r->stats.guard_firings += nf;
+  /* everyone else is at T too in the exported state, and unchanged */
+  if (S->s->record_states) {
+    double *xa = r->jx_after + n * gxs, *xb = r->jx_before + n * gxs;
+    memcpy(xa, xb, sizeof(double) * gxs);
+    for (long long q = 0; q < nf; q++) {
+      long long a = fired[q];
+      xa[M->gx_xh + a] = S->xh[a];
+      xa[M->gx_f + a] = M->fbar[a];
+    }
+  }
+  /* storm window */
+  if (S->recent_n == S->recent_cap) { S->recent_head = (S->recent_head + 1) % S->recent_cap; S->recent_n--; }
+  S->recent[(S->recent_head + S->recent_n) % S->recent_cap] = T;
+  S->recent_n++;
+  while (S->recent_n && S->recent[S->recent_head] < T - S->s->storm_window) {
+    S->recent_head = (S->recent_head + 1) % S->recent_cap;
+    S->recent_n--;
+  }
+  int ok = S->recent_n <= S->s->storm_events;
+  for (long long q = 0; q < na; q++) {
+    long long a = aff[q];
+    determine_modes(S, a);
+    attempt(S, a);
+    heap_update(S, a);
+  }
+  return ok ? 1 : 0;
+}
+
+/* A guard or switch stop of agent k at key[k]. */
+static int stop(Sim *S, long long k) {
+  const ASettings *s = S->s;
+  double T = S->key[k], sim = s->simultaneity;
+  if (S->bw[k] > S->r->stats.max_root_bracket) S->r->stats.max_root_bracket = S->bw[k];
+  /* guards <= 0 at T or at T + simultaneity (extrapolating the current step) */
+  long long nc = heap_collect(S, T + sim + 4 * s->root_tol, S->cand + S->n);
+  long long *cand = S->cand + S->n, *fired = S->cand + 2 * S->n, nf = 0;
+  for (long long q = 0; q < nc; q++) {
+    long long a = cand[q];
+    double th = a == k ? S->ath[a] : theta_of(S, a, T);
+    double *y0 = S->Y0 + S->off[a], *G = S->G + S->off[a] * ND;
+    double g = th == 0.0 ? y0[1] : dense1(y0, G, 1, th);
+    double gw = S->h[a] > 0 ? dense1(y0, G, 1, th + sim / S->h[a]) : g;
+    if (g <= 0.0 || gw <= 0.0) fired[nf++] = a;
+  }
+  if (nf == 0) {
+    /* a mode switch of agent k only */
+    long long o = S->off[k];
+    state_at(S, k, T, S->ath[k], S->ytmp);
+    memcpy(S->Y0 + o, S->ytmp, sizeof(double) * S->nl[k]);
+    S->t0[k] = T;
+    S->full[k] = 0;
+    S->r->stats.switch_stops++;
+    determine_modes(S, k);
+    attempt(S, k);
+    heap_update(S, k);
+    return 1;
+  }
+  qsort(fired, nf, sizeof(long long), cmp_ll);
+  return fire(S, fired, nf, T, S->bw[k], k);
+}
+
+/* Every agent is parked at the time event te = tev[tev_idx]. */
+static int time_event(Sim *S) {
+  const AModel *M = S->M;
+  double te = M->tev[S->tev_idx];
+  int last = S->tev_idx == M->n_tev - 1;
+  long long *fired = S->cand + 2 * S->n, nf = 0;
+  S->r->stats.time_event_stops++;
+  for (long long i = 0; i < S->n; i++) {
+    long long o = S->off[i];
+    double g = S->Y1[o + 1];
+    /* at t_final: the guards that reach zero within the window fire too */
+    double gw = (last && S->full[i] && S->h[i] > 0)
+                    ? dense1(S->Y0 + o, S->G + o * ND, 1, 1.0 + S->s->simultaneity / S->h[i]) : g;
+    if (g <= 0.0 || gw <= 0.0) fired[nf++] = i;
+    memcpy(S->Y0 + o, S->Y1 + o, sizeof(double) * S->nl[i]);
+    S->t0[i] = te;
+    S->h[i] = 0.0;
+    S->ath[i] = 0.0;
+    S->full[i] = 0;
+  }
+  S->tev_idx++;
+  if (last) {
+    if (nf) {
+      /* apply the final jump without restarting anyone */
+      AResult *r = S->r;
+      long long n = r->n_jumps, gxs = M->gx_size;
+      if (n + 1 > r->cap_jumps) {
+        long long nc = next_cap(r->cap_jumps, n + 1);
+        if (grow((void **)&r->jt, sizeof(double), nc) || grow((void **)&r->jbracket, sizeof(double), nc) ||
+            grow((void **)&r->jstart, sizeof(long long), nc) || grow((void **)&r->jcount, sizeof(long long), nc))
+          return -1;
+        if (S->s->record_states && (grow((void **)&r->jx_before, sizeof(double) * gxs, nc) ||
+                                    grow((void **)&r->jx_after, sizeof(double) * gxs, nc)))
+          return -1;
+        r->cap_jumps = nc;
+      }
+      if (r->n_fired + nf > r->cap_fired) {
+        long long nc = next_cap(r->cap_fired, r->n_fired + nf);
+        if (grow((void **)&r->fired, sizeof(long long), nc)) return -1;
+        r->cap_fired = nc;
+      }
+      if (S->s->record_states) export_state(S, te, r->jx_before + n * gxs, NULL, 0);
+      for (long long q = 0; q < nf; q++) {
+        long long a = fired[q];
+        double ra;
+        ref(M, a, te, &ra, NULL);
+        S->xh[a] = S->Y0[S->off[a]] + ra;
+        S->Y0[S->off[a] + 1] = M->fbar[a];
+        r->fired[r->n_fired + q] = a;
+      }
+      if (S->s->record_states) export_state(S, te, r->jx_after + n * gxs, NULL, 0);
+      r->jt[n] = te; r->jbracket[n] = 0.0; r->jstart[n] = r->n_fired; r->jcount[n] = nf;
+      r->n_fired += nf; r->n_jumps = n + 1; r->stats.jumps++; r->stats.guard_firings += nf;
+    }
+    return 2;
+  }
+  /* a topology switch: new phase, re-lock every mode, fire guards already <= 0 */
+  long long ph = 0;
+  for (long long k = 0; k < M->nph; k++) if (te >= M->phase_start[k]) ph = k;
+  S->phase = ph;
+  for (long long i = 0; i < S->n; i++) determine_modes(S, i);
+  nf = 0;
+  for (long long i = 0; i < S->n; i++) if (S->Y0[S->off[i] + 1] <= 0.0) fired[nf++] = i;
+  int ok = 1;
+  if (nf) ok = fire(S, fired, nf, te, 0.0, -1);
+  for (long long i = 0; i < S->n; i++) {
+    if (S->kind[i] == K_PARK && S->key[i] <= te) attempt(S, i);
+  }
+  for (long long p = S->n / 2; p >= 0; p--) sift_down(S, p);
+  return ok;
+}
+
+int etdac_async_simulate(const AModel *M, const ASettings *s, AResult *r) {
+  Sim S;
+  long long n = M->n;
+  memset(&S, 0, sizeof(S));
+  S.M = M; S.s = s; S.r = r; S.n = n;
+  S.ns = s->n_samples < MAXS ? s->n_samples : MAXS;
+  for (long long m = 0; m < S.ns; m++) S.thetas[m] = (double)(m + 1) / S.ns;
+  S.exponent = -1.0 / 5.0;
+  S.off = malloc(sizeof(long long) * (n + 1));
+  S.nl = malloc(sizeof(long long) * (n + 1));
+  long long tot = 0, maxnl = 0;
+  for (long long i = 0; i < n; i++) {
+    S.off[i] = tot;
+    S.nl[i] = 2 + 2 * (M->poff[i + 1] - M->poff[i]);
+    tot += S.nl[i];
+    if (S.nl[i] > maxnl) maxnl = S.nl[i];
+  }
+  S.maxnl = maxnl;
+  S.Y0 = malloc(sizeof(double) * (tot + 1));
+  S.Y1 = malloc(sizeof(double) * (tot + 1));
+  S.G = calloc((size_t)tot * ND + 1, sizeof(double));
+  S.t0 = malloc(sizeof(double) * n); S.h = calloc(n, sizeof(double)); S.hnext = malloc(sizeof(double) * n);
+  S.me = malloc(sizeof(double) * n); S.meta = malloc(sizeof(double) * n); S.xh = malloc(sizeof(double) * n);
+  S.key = malloc(sizeof(double) * n); S.ath = calloc(n, sizeof(double)); S.bw = calloc(n, sizeof(double));
+  S.kind = malloc(sizeof(int) * n);
+  S.prevrej = calloc(n, 1); S.full = calloc(n, 1);
+  S.heap = malloc(sizeof(long long) * n); S.pos = malloc(sizeof(long long) * n);
+  S.stamp = calloc(n, sizeof(long long));
+  S.list = malloc(sizeof(long long) * (2 * n + 4));
+  S.cand = malloc(sizeof(long long) * (3 * n + 4));
+  S.xnew = malloc(sizeof(double) * (n + 1));
+  S.K = malloc(sizeof(double) * NSTG * (maxnl + 1));
+  S.ytmp = malloc(sizeof(double) * (maxnl + 1));
+  S.ytmp2 = malloc(sizeof(double) * (maxnl + 1));
+  S.err = malloc(sizeof(double) * (maxnl + 1));
+  S.recent_cap = s->storm_events + 2;
+  S.recent = malloc(sizeof(double) * S.recent_cap);
+  S.term = -1;
+  for (long long i = 0; i < n; i++) {
+    long long o = S.off[i], q0 = M->poff[i], D = M->poff[i + 1] - q0;
+    S.Y0[o] = M->z0[i];
+    S.Y0[o + 1] = M->fbar[i];
+    for (long long d = 0; d < D; d++) { S.Y0[o + 2 + d] = M->c0[q0 + d]; S.Y0[o + 2 + D + d] = M->ch0[q0 + d]; }
+    S.xh[i] = M->xh0[i];
+    S.t0[i] = M->phase_start[0];
+    S.me[i] = S.meta[i] = 1.0;
+  }
+  S.phase = 0;
+  for (long long k = 0; k < M->nph; k++) if (S.t0[0] >= M->phase_start[k]) S.phase = k;
+  for (long long i = 0; i < n; i++) {
+    determine_modes(&S, i);
+    S.hnext[i] = initial_step(&S, i);
+  }
+  for (long long i = 0; i < n; i++) {
+    attempt(&S, i);
+    S.heap[i] = i; S.pos[i] = i;
+  }
+  for (long long p = n / 2; p >= 0; p--) sift_down(&S, p);
+  int term = S.term >= 0 ? S.term : -1;
+  while (term < 0) {
+    long long k = S.heap[0];
+    int ok = 1;
+    switch (S.kind[k]) {
+      case K_PARK:
+        ok = time_event(&S);
+        if (ok == 2) term = 0;
+        break;
+      case K_STEP: {
+        long long o = S.off[k];
+        S.t0[k] = S.key[k];
+        memcpy(S.Y0 + o, S.Y1 + o, sizeof(double) * S.nl[k]);
+        attempt(&S, k);
+        heap_update(&S, k);
+        break;
+      }
+      default:
+        ok = stop(&S, k);
+        break;
+    }
+    if (ok < 0) { term = 4; break; }
+    if (ok == 0) { term = 1; break; }
+    if (S.term >= 0) { term = S.term; break; }
+  }
+  r->termination = term;
+  r->t_end = S.tev_idx > 0 ? M->tev[S.tev_idx - 1] : M->phase_start[0];
+  if (term != 0) {
+    double tmin = INFINITY;
+    for (long long i = 0; i < n; i++) if (S.t0[i] < tmin) tmin = S.t0[i];
+    r->t_end = tmin;
+    /* every agent at its own t0: x_end is then not one instant; export at t0 */
+    for (long long i = 0; i < n; i++) { S.h[i] = 0.0; }
+  }
+  if (r->x_end) export_state(&S, r->t_end, r->x_end, NULL, 0);
+  free(S.off); free(S.nl); free(S.Y0); free(S.Y1); free(S.G); free(S.t0); free(S.h); free(S.hnext);
+  free(S.me); free(S.meta); free(S.xh); free(S.key); free(S.ath); free(S.bw); free(S.kind);
+  free(S.prevrej); free(S.full); free(S.heap); free(S.pos); free(S.stamp); free(S.list); free(S.cand);
+  free(S.xnew); free(S.K); free(S.ytmp); free(S.ytmp2); free(S.err); free(S.recent);
+  return 0;
+}
+
+void etdac_async_free(AResult *r) {
+  free(r->jt); free(r->jbracket); free(r->jx_before); free(r->jx_after);
+  free(r->jstart); free(r->jcount); free(r->fired);
+  r->jt = r->jbracket = r->jx_before = r->jx_after = NULL;
+  r->jstart = r->jcount = r->fired = NULL;
+  r->n_jumps = r->cap_jumps = r->n_fired = r->cap_fired = 0;
+}
+
+long long etdac_async_sizes(long long which) {
+  switch (which) {
+    case 0: return (long long)sizeof(AModel);
+    case 1: return (long long)sizeof(ASettings);
+    case 2: return (long long)sizeof(AResult);
+    default: return -1;
+  }
+}

@@ -1,0 +1,466 @@
+"""Asynchronous, event-driven integration of the closed loop, in compiled code.
+
+Between events every ``x_hat`` is constant, so eqs. (2), (3), (5), (6), (8),
+(9) split into one local ODE per agent: agent ``i`` owns
+``y_i = (z_i, f_i, c_ij.., c_hat_ij..)`` over its stored directed pairs
+``(i, j)`` (size ``2 + 2 deg_i``), and ``dy_i/dt`` depends only on ``t``,
+``y_i``, ``x_hat_i`` and the ``x_hat_j`` of its active neighbours.  Each agent
+takes its own adaptive Dormand-Prince 5(4) steps with dense output; an indexed
+min-heap (in C) holds every agent's next action -- a located guard crossing
+(``f_i`` reaching 0), a located mode switch, or the end of its current step --
+and a broadcast of agent ``k`` at ``T`` restarts only ``k`` and its active
+neighbours from their dense output at ``T``.  The cost of an event is then
+``O(deg^2)`` (``deg + 1`` restarted agents, each a step of ``O(deg)`` work)
+plus ``O(log n)`` for the heap, independent of ``n``.
+
+Event semantics are those of :func:`etdac.integrators.hybrid.simulate`, per
+agent: the indicators ``f_i``, ``e_i``, ``eta_i`` (locked forms
+``m e_i`` and ``(1 - m)/2 eta_i``) sampled at ``n_samples`` points of each
+step, Anderson-Bjorck bracketing to ``root_tol`` with the stop at the right
+end of the bracket, a mode switch where ``m s < -switch_tol``, modes from the
+sign or (``|s| <= switch_tol``) the slope, every guard ``<= 0`` at the stop
+or at ``stop + simultaneity`` firing in the same jump (ascending), topology
+switches and ``t_final`` as time events onto which every agent steps exactly
+(all agents restart there).  Differences from the global loop (all below
+the tolerances; see :func:`simulate_async`) come from the step sequence: each
+agent's error control sees only its own state.
+
+The C kernel (``async_dac.c``) is generic -- the model is passed as arrays --
+so it is compiled once per machine (cached by a hash of its source) and not
+per scenario.  References must be sums of ``A*sin(B*t + P)``,
+``A*cos(B*t + P)`` and constants (the paper's family); anything else raises
+:class:`UnsupportedReference`.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import hashlib
+import math
+import os
+import subprocess
+import tempfile
+import time
+from dataclasses import dataclass
+from importlib import resources
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from ..model import expressions as ex
+from ..model.layout import StateLayout
+from .hybrid import SolverSettings
+from .native import cache_dir, compiler
+from .solution import HybridSolution, JumpRecord, SolverStats, Termination
+from .tableau import DP5
+
+if TYPE_CHECKING:
+    from ..model.scenario import Scenario
+
+_TERMINATION = {0: Termination.REACHED_T_FINAL, 1: Termination.EVENT_STORM,
+                2: Termination.STEP_SIZE_UNDERFLOW, 3: Termination.MAX_STEPS}
+
+#: ``record_states=None`` records x_before/x_after (an O(n) copy per jump)
+#: only up to this many agents.
+RECORD_STATES_MAX_AGENTS = 200
+
+
+class UnsupportedReference(ValueError):
+    """A reference outside the family the compiled kernel evaluates."""
+
+
+@dataclass
+class AsyncStats(SolverStats):
+    """:class:`SolverStats` of the asynchronous integrator.
+
+    Counts are per agent: ``steps`` and ``rejected_steps`` are local DP5 steps
+    (of one agent's ``2 + 2 deg`` states), ``flow_evaluations`` local
+    right-hand sides, ``restarts`` agents restarted at jumps (the fired ones
+    and their active neighbours).
+    """
+
+    restarts: int = 0
+
+    @property
+    def steps_per_event(self) -> float:
+        """Accepted local steps per jump (the cost per event, as a count)."""
+        return self.steps / max(self.jumps, 1)
+
+
+# --------------------------------------------------------------------------
+# References: match sums of A*sin(B*t + P), A*cos(B*t + P) and constants
+# --------------------------------------------------------------------------
+_SIN, _COS, _CONST = 0, 1, 2
+
+
+def _const(node) -> float | None:
+    if isinstance(node, ex.Const):
+        return float(node.value)
+    if isinstance(node, ex.NamedConst):
+        return {"pi": math.pi, "e": math.e}.get(node.name)
+    if isinstance(node, ex.Neg):
+        v = _const(node.operand)
+        return None if v is None else -v
+    if isinstance(node, ex.BinOp):
+        a, b = _const(node.left), _const(node.right)
+        if a is None or b is None:
+            return None
+        if node.op == "/" and b == 0:
+            return None
+        return {"+": a + b, "-": a - b, "*": a * b, "/": a / b if b else 0.0}[node.op]
+    if isinstance(node, ex.Pow):
+        v = _const(node.base)
+        return None if v is None else float(v ** node.exponent)
+    return None
+
+
+def _affine(node) -> tuple[float, float] | None:
+    """``(B, P)`` with ``node = B t + P``, or None."""
+    c = _const(node)
+    if c is not None:
+        return 0.0, c
+    if isinstance(node, ex.Time):
+        return 1.0, 0.0
+    if isinstance(node, ex.Neg):
+        v = _affine(node.operand)
+        return None if v is None else (-v[0], -v[1])
+    if isinstance(node, ex.BinOp):
+        if node.op in "+-":
+            a, b = _affine(node.left), _affine(node.right)
+            if a is None or b is None:
+                return None
+            s = 1.0 if node.op == "+" else -1.0
+            return a[0] + s * b[0], a[1] + s * b[1]
+        if node.op == "*":
+            ca_, cb = _const(node.left), _const(node.right)
+            if ca_ is not None:
+                v = _affine(node.right)
+                return None if v is None else (ca_ * v[0], ca_ * v[1])
+            if cb is not None:
+                v = _affine(node.left)
+                return None if v is None else (cb * v[0], cb * v[1])
+        if node.op == "/":
+            cb = _const(node.right)
+            v = _affine(node.left)
+            if cb and v is not None:
+                return v[0] / cb, v[1] / cb
+    return None
+
+
+def _terms(node) -> list | None:
+    c = _const(node)
+    if c is not None:
+        return [(_CONST, c, 0.0, 0.0)]
+    if isinstance(node, ex.Call) and node.func in ("sin", "cos") and len(node.args) == 1:
+        arg = _affine(node.args[0])
+        if arg is None:
+            return None
+        return [(_SIN if node.func == "sin" else _COS, 1.0, arg[0], arg[1])]
+    if isinstance(node, ex.Neg):
+        v = _terms(node.operand)
+        return None if v is None else [(k, -A, B, P) for k, A, B, P in v]
+    if isinstance(node, ex.BinOp):
+        if node.op in "+-":
+            a, b = _terms(node.left), _terms(node.right)
+            if a is None or b is None:
+                return None
+            s = 1.0 if node.op == "+" else -1.0
+            return a + [(k, s * A, B, P) for k, A, B, P in b]
+        if node.op == "*":
+            ca_, cb = _const(node.left), _const(node.right)
+            if ca_ is not None:
+                v = _terms(node.right)
+                return None if v is None else [(k, ca_ * A, B, P) for k, A, B, P in v]
+            if cb is not None:
+                v = _terms(node.left)
+                return None if v is None else [(k, cb * A, B, P) for k, A, B, P in v]
+        if node.op == "/":
+            cb = _const(node.right)
+            v = _terms(node.left)
+            if cb and v is not None:
+                return [(k, A / cb, B, P) for k, A, B, P in v]
+    return None
+
+
+def reference_terms(expr: ex.Expression) -> list:
+    """``[(kind, A, B, P), ...]`` with ``r(t) = sum A sin|cos(B t + P)`` (+ constants).
+
+    Raises
+    ------
+    UnsupportedReference
+        ``expr`` is not such a sum (the compiled kernel has no general
+        expression evaluator; use :func:`etdac.integrators.hybrid.simulate`).
+    """
+    out = _terms(expr.tree)
+    if out is None:
+        raise UnsupportedReference(
+            f"reference {expr.source!r} is not a sum of A*sin(B*t + P), A*cos(B*t + P) and constants; "
+            "the asynchronous integrator supports only that family (use etdac.integrators.hybrid.simulate)")
+    return out
+
+
+# --------------------------------------------------------------------------
+# The C interface
+# --------------------------------------------------------------------------
+_D, _L = ctypes.POINTER(ctypes.c_double), ctypes.POINTER(ctypes.c_longlong)
+
+
+class _AModel(ctypes.Structure):
+    _fields_ = [("n", ctypes.c_longlong), ("nph", ctypes.c_longlong), ("npair", ctypes.c_longlong),
+                ("n_tev", ctypes.c_longlong), ("phase_start", _D), ("tev", _D), ("poff", _L),
+                ("alpha", _D), ("beta", _D), ("delta", _D), ("fbar", _D),
+                ("gamma", ctypes.c_double), ("mu1", ctypes.c_double), ("mu2", ctypes.c_double),
+                ("nb", _L), ("gpair", _L), ("sigma", _D), ("nu", _D),
+                ("active", ctypes.POINTER(ctypes.c_ubyte)),
+                ("roff", _L), ("rkind", _L), ("rA", _D), ("rB", _D), ("rP", _D),
+                ("z0", _D), ("c0", _D), ("ch0", _D), ("xh0", _D),
+                ("gx_c", ctypes.c_longlong), ("gx_ch", ctypes.c_longlong), ("gx_f", ctypes.c_longlong),
+                ("gx_xh", ctypes.c_longlong), ("gx_size", ctypes.c_longlong),
+                ("tab_a", _D), ("tab_c", _D), ("tab_e", _D), ("tab_P", _D)]
+
+
+class _ASettings(ctypes.Structure):
+    _fields_ = [(n, ctypes.c_double) for n in ("rtol", "atol", "root_tol", "simultaneity", "switch_tol",
+                                                 "max_step", "first_step")] + [
+        ("max_steps", ctypes.c_longlong), ("storm_window", ctypes.c_double),
+        ("storm_events", ctypes.c_longlong), ("n_samples", ctypes.c_longlong),
+        ("record_states", ctypes.c_longlong)]
+
+
+_STAT_FIELDS = ("steps", "rejected_steps", "flow_evaluations", "function_calls", "jumps", "guard_firings",
+                "switch_stops", "time_event_stops", "root_iterations", "restarts")
+
+
+class _AStats(ctypes.Structure):
+    _fields_ = [(n, ctypes.c_longlong) for n in _STAT_FIELDS] + [("max_root_bracket", ctypes.c_double)]
+
+
+class _AResult(ctypes.Structure):
+    _fields_ = [("n_jumps", ctypes.c_longlong), ("cap_jumps", ctypes.c_longlong),
+                ("n_fired", ctypes.c_longlong), ("cap_fired", ctypes.c_longlong),
+                ("jt", _D), ("jbracket", _D), ("jx_before", _D), ("jx_after", _D),
+                ("jstart", _L), ("jcount", _L), ("fired", _L),
+                ("t_end", ctypes.c_double), ("x_end", _D), ("termination", ctypes.c_int),
+                ("stats", _AStats)]
+
+
+def _cflags() -> list[str]:
+    return (os.environ.get("ETDAC_ASYNC_CFLAGS") or "-O2").split()
+
+
+_LIB = None
+
+
+def _library() -> ctypes.CDLL:
+    """The compiled kernel, built once per machine and cached by a hash of its source."""
+    global _LIB
+    if _LIB is not None:
+        return _LIB
+    source = resources.files("etdac.integrators").joinpath("async_dac.c").read_text()
+    digest = hashlib.sha256((source + " ".join(_cflags())).encode()).hexdigest()[:20]
+    out_dir = cache_dir()
+    out_dir.mkdir(parents=True, exist_ok=True)
+    so = out_dir / f"etdac_async_{digest}.so"
+    if not so.exists():
+        cc = compiler()
+        if cc is None:
+            raise RuntimeError("the asynchronous integrator needs a C compiler (set CC or install gcc)")
+        with tempfile.TemporaryDirectory(dir=out_dir) as tmp:
+            src = Path(tmp, "async_dac.c")
+            src.write_text(source)
+            tmp_so = Path(tmp, "async.so")
+            proc = subprocess.run([cc, *_cflags(), "-fPIC", "-shared", str(src), "-o", str(tmp_so), "-lm"],
+                                  capture_output=True, text=True)
+            if proc.returncode != 0:
+                raise RuntimeError(f"C compilation failed: {proc.stderr.strip()[:2000]}")
+            os.replace(tmp_so, so)
+    lib = ctypes.CDLL(str(so))
+    lib.etdac_async_sizes.restype = ctypes.c_longlong
+    lib.etdac_async_sizes.argtypes = [ctypes.c_longlong]
+    for k, T in enumerate((_AModel, _ASettings, _AResult)):
+        if lib.etdac_async_sizes(k) != ctypes.sizeof(T):
+            raise RuntimeError(f"async kernel layout mismatch for {T.__name__} (clear {out_dir})")
+    lib.etdac_async_simulate.restype = ctypes.c_int
+    lib.etdac_async_free.restype = None
+    _LIB = lib
+    return lib
+
+
+# --------------------------------------------------------------------------
+# Model arrays
+# --------------------------------------------------------------------------
+class _ModelArrays:
+    """The scenario as the flat arrays ``AModel`` points into (kept alive here)."""
+
+    def __init__(self, sc: Scenario, settings: SolverSettings) -> None:
+        if settings.tableau is not DP5:
+            raise ValueError("the asynchronous integrator implements DP5 only (SolverSettings.tableau = DP5)")
+        n = sc.n_agents
+        lay = StateLayout(n, tuple(sc.edges))
+        self.layout = lay
+        par = sc.parameters
+        pairs = np.array(lay.pairs, dtype=np.int64).reshape(-1, 2)
+        owner = pairs[:, 0]
+        order = np.argsort(owner, kind="stable")  # owned pairs, agent-major, storage order within
+        self.gpair = np.ascontiguousarray(order, dtype=np.int64)
+        self.nb = np.ascontiguousarray(pairs[order, 1], dtype=np.int64)
+        counts = np.bincount(owner, minlength=n)
+        self.poff = np.ascontiguousarray(np.concatenate([[0], np.cumsum(counts)]), dtype=np.int64)
+        sig = np.repeat(np.asarray(par.sigma, dtype=float), 2)
+        nu = np.repeat(np.asarray(par.nu, dtype=float), 2)
+        self.sigma = np.ascontiguousarray(sig[order])
+        self.nu = np.ascontiguousarray(nu[order])
+        edge_index = {e: k for k, e in enumerate(sc.edges)}
+        act = np.zeros((len(sc.phases), pairs.shape[0]), dtype=np.uint8)
+        for k, ph in enumerate(sc.phases):
+            for e in ph.edges:
+                m = edge_index[(min(e), max(e))]
+                act[k, 2 * m] = act[k, 2 * m + 1] = 1
+        self.active = np.ascontiguousarray(act[:, order])
+        self.phase_start = np.ascontiguousarray([p.start for p in sc.phases], dtype=float)
+        tev = sorted({p.start for p in sc.phases[1:]} | {float(sc.t_final)})
+        self.tev = np.ascontiguousarray([t for t in tev if self.phase_start[0] < t <= sc.t_final], dtype=float)
+        terms = [reference_terms(r) for r in sc.references]
+        self.roff = np.ascontiguousarray(np.concatenate([[0], np.cumsum([len(t) for t in terms])]), dtype=np.int64)
+        flat = [x for t in terms for x in t]
+        self.rkind = np.ascontiguousarray([x[0] for x in flat], dtype=np.int64)
+        self.rA, self.rB, self.rP = (np.ascontiguousarray([x[k] for x in flat], dtype=float) for k in (1, 2, 3))
+        c0 = np.repeat(np.asarray(sc.c0, dtype=float), 2)
+        ch0 = np.repeat(np.asarray(sc.c_hat0, dtype=float), 2)
+        self.c0, self.ch0 = np.ascontiguousarray(c0[order]), np.ascontiguousarray(ch0[order])
+        self.z0 = np.ascontiguousarray(sc.z0, dtype=float)
+        t0 = float(self.phase_start[0])
+        r0 = np.array([float(r(t0)) for r in sc.references])
+        self.xh0 = np.ascontiguousarray(self.z0 + r0)  # every agent broadcasts at t = 0
+        self.alpha, self.beta, self.delta, self.fbar = (
+            np.ascontiguousarray(getattr(par, k), dtype=float) for k in ("alpha", "beta", "delta", "fbar"))
+        tab = DP5
+        self.tab_a = np.ascontiguousarray(tab.a, dtype=float)
+        self.tab_c = np.ascontiguousarray(tab.c, dtype=float)
+        self.tab_e = np.ascontiguousarray(tab.errors[0], dtype=float)
+        self.tab_P = np.ascontiguousarray(tab.dense, dtype=float)
+        if self.tab_a.shape != (7, 7) or self.tab_P.shape != (7, 4):
+            raise ValueError("unexpected DP5 tableau shape")
+        d = lambda a: a.ctypes.data_as(_D)  # noqa: E731
+        ll = lambda a: a.ctypes.data_as(_L)  # noqa: E731
+        self.struct = _AModel(
+            n, len(sc.phases), pairs.shape[0], self.tev.size, d(self.phase_start), d(self.tev), ll(self.poff),
+            d(self.alpha), d(self.beta), d(self.delta), d(self.fbar), par.gamma, par.mu1, par.mu2,
+            ll(self.nb), ll(self.gpair), d(self.sigma), d(self.nu),
+            self.active.ctypes.data_as(ctypes.POINTER(ctypes.c_ubyte)),
+            ll(self.roff), ll(self.rkind), d(self.rA), d(self.rB), d(self.rP),
+            d(self.z0), d(self.c0), d(self.ch0), d(self.xh0),
+            lay.c.start, lay.c_hat.start, lay.f.start, lay.x_hat.start, lay.size,
+            d(self.tab_a), d(self.tab_c), d(self.tab_e), d(self.tab_P))
+
+
+def simulate_async(scenario: Scenario, settings: SolverSettings | None = None, *,
+                   record_states: bool | None = None) -> HybridSolution:
+    """Simulate ``scenario`` with one adaptive integrator per agent.
+
+    Parameters
+    ----------
+    scenario : Scenario
+        References must be sums of ``A*sin(B*t + P)``, ``A*cos(B*t + P)`` and
+        constants (else :class:`UnsupportedReference`).
+    settings : SolverSettings, optional
+        ``rtol``, ``atol`` (per agent, RMS norm over its own state), ``root_tol``,
+        ``simultaneity``, ``switch_tol``, ``n_samples``, ``max_step``,
+        ``first_step``, ``max_steps`` (total local step attempts),
+        ``storm_window``/``storm_events`` as in :func:`~.hybrid.simulate`;
+        ``tableau`` must be DP5; ``backend`` and ``progress_every`` are ignored.
+    record_states : bool, optional
+        Store ``x_before``/``x_after`` of every jump in
+        :class:`~etdac.model.layout.StateLayout` order.  That is an ``O(n)``
+        evaluation and copy per jump, which breaks the flat cost per event,
+        so None (default) records them only up to
+        :data:`RECORD_STATES_MAX_AGENTS` agents; when not recorded they are None.
+
+    Returns
+    -------
+    HybridSolution
+        ``jumps`` (``t``, ``j``, ``guards`` ascending, ``bracket``, states as
+        above), ``stats`` (:class:`AsyncStats`, counts per agent-step),
+        ``termination``, ``t_end`` and ``x_end`` (layout order).  There is no
+        global dense output: the step arrays (``t0``, ``h``, ``y0``, ``G``, ...)
+        are empty, since every agent has its own step sequence.
+
+    Notes
+    -----
+    Differences from :func:`etdac.integrators.hybrid.simulate`, all at the
+    level of the tolerances:
+
+    * each agent's step sizes come from its own error estimate, and its steps
+      are not cut at other agents' stops, so the trajectories differ by
+      ``O(rtol)`` (event times agree to the accuracy the integrators have);
+    * at a stop, only the agents it restarts (the one that stops; at a jump the
+      fired agents and their active neighbours) have their modes re-locked; the
+      global loop re-locks every agent, which can differ only for a switching
+      function then within ``switch_tol`` of zero (the locked and the true
+      flows then differ by ``O(switch_tol)``);
+    * the simultaneity window and "guard already <= 0" check at a stop look at
+      the agents whose next action is within ``simultaneity + 4 root_tol`` of
+      it (a guard cannot be <= 0 earlier than its located crossing, as
+      ``df_i/dt <= -delta_i < 0``), not at every agent;
+    * at ``t_final`` the window extrapolates each agent's own last step when
+      that step was not truncated (the global loop: the last global step).
+    """
+    settings = settings or SolverSettings()
+    sc = scenario
+    if record_states is None:
+        record_states = sc.n_agents <= RECORD_STATES_MAX_AGENTS
+    arrays = _ModelArrays(sc, settings)
+    lay = arrays.layout
+    lib = _library()
+    max_step = settings.max_step if settings.max_step is not None else (sc.t_final - arrays.phase_start[0]) / 10.0
+    s = _ASettings(settings.rtol, settings.atol, settings.root_tol, settings.simultaneity, settings.switch_tol,
+                   max_step, settings.first_step or 0.0, settings.max_steps, settings.storm_window,
+                   settings.storm_events or 2 * sc.n_agents + 8, settings.n_samples, int(bool(record_states)))
+    if settings.n_samples > 64:
+        raise ValueError("the asynchronous integrator supports at most 64 samples per step")
+    x_end = np.zeros(lay.size)
+    res = _AResult()
+    res.x_end = x_end.ctypes.data_as(_D)
+    w0 = time.perf_counter()
+    lib.etdac_async_simulate(ctypes.byref(arrays.struct), ctypes.byref(s), ctypes.byref(res))
+    wall = time.perf_counter() - w0
+    try:
+        return _solution(res, sc, lay, settings, wall, x_end, bool(record_states))
+    finally:
+        lib.etdac_async_free(ctypes.byref(res))
+
+
+def _solution(res, sc, lay, settings, wall, x_end, record_states) -> HybridSolution:
+    if res.termination not in _TERMINATION:
+        raise MemoryError("the asynchronous integrator could not allocate its buffers")
+    K, nx = res.n_jumps, lay.size
+
+    def arr(ptr, shape, dtype=float):
+        size = int(np.prod(shape))
+        if size == 0:
+            return np.zeros(shape, dtype=dtype)
+        return np.ctypeslib.as_array(ptr, shape=(size,)).astype(dtype, copy=True).reshape(shape)
+    fired = arr(res.fired, (res.n_fired,), np.int64)
+    jstart, jcount = arr(res.jstart, (K,), np.int64), arr(res.jcount, (K,), np.int64)
+    jt, jbr = arr(res.jt, (K,)), arr(res.jbracket, (K,))
+    if record_states:
+        xb, xa = arr(res.jx_before, (K, nx)), arr(res.jx_after, (K, nx))
+    jumps = tuple(JumpRecord(float(jt[k]), k + 1, tuple(int(g) for g in fired[jstart[k]:jstart[k] + jcount[k]]),
+                             xb[k] if record_states else None, xa[k] if record_states else None, float(jbr[k]))
+                  for k in range(K))
+    st = res.stats
+    stats = AsyncStats(**{f: int(getattr(st, f)) for f in _STAT_FIELDS})
+    stats.max_root_bracket = float(st.max_root_bracket)
+    stats.wall_time = wall
+    d = DP5.dense.shape[1]
+    info = settings.as_dict()
+    info.update(integrator="async", record_states=record_states)
+    return HybridSolution(
+        t0=np.zeros(0), h=np.zeros(0), y0=np.zeros((0, nx)), G=np.zeros((0, nx, d)),
+        j=np.zeros(0, np.int64), phase=np.zeros(0, np.int64), mode=np.zeros((0, 2 * sc.n_agents), np.int8),
+        jumps=jumps, t_start=float(sc.phases[0].start), t_end=float(res.t_end),
+        x_start=lay.pack(sc.z0, sc.c0, sc.c_hat0, sc.parameters.fbar,
+                         np.asarray(sc.z0) + np.array([float(r(sc.phases[0].start)) for r in sc.references])),
+        x_end=x_end, termination=_TERMINATION[res.termination], stats=stats, settings=info,
+        state_names=lay.names(), guard_names=tuple(f"agent {i + 1}" for i in range(sc.n_agents)))

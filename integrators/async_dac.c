@@ -40,6 +40,8 @@ typedef struct {
   long long storm_events;
   long long n_samples;
   long long record_states;
+  long long restart_step; /* restart neighbours from a fresh RK step to T, not the dense output */
+  long long restart_h;    /* a truncated step does not grow the next step */
 } ASettings;
 
 typedef struct {
@@ -95,7 +97,7 @@ typedef struct {
   double *recent; long long recent_head, recent_n, recent_cap;
   double thetas[MAXS];
   long long ns, maxnl;
-  double *K, *ytmp, *ytmp2, *err; /* scratch */
+  double *K, *ytmp, *ytmp2, *err, *Gtmp; /* scratch */
   double exponent;
   int term;
 } Sim;
@@ -231,6 +233,7 @@ static double theta_of(Sim *S, long long i, double t) {
 /* ---- one DP5 step: y1, err, G, samples of the indicators ------------------ */
 static void step(Sim *S, long long i, double t, double h, double *y1, double *err, double *Gout,
                  double *Smp) {
+  /* Smp == NULL: no indicator samples */
   const AModel *M = S->M;
   long long nl = S->nl[i];
   const double *y0 = S->Y0 + S->off[i];
@@ -257,7 +260,7 @@ static void step(Sim *S, long long i, double t, double h, double *y1, double *er
       Gout[c * ND + k] = h * g;
     }
   }
-  for (long long m = 0; m < S->ns; m++) {
+  for (long long m = 0; Smp && m < S->ns; m++) {
     double th = S->thetas[m], v[NI];
     if (th == 1.0) memcpy(yi, y1, sizeof(double) * nl);
     else dense(y0, Gout, nl, th, yi);
@@ -585,8 +588,6 @@ static int fire(Sim *S, long long *fired, long long nf, double T, double bracket
     if (grow((void **)&r->fired, sizeof(long long), nc)) return -1;
     r->cap_fired = nc;
   }
-  long long srcs[1] = {src};
-  if (S->s->record_states) export_state(S, T, r->jx_before + n * gxs, srcs, src >= 0 ? 1 : 0);
   /* the affected set: fired agents and their active neighbours */
   const unsigned char *act = M->active + S->phase * M->npair;
   long long na = 0;
@@ -600,15 +601,26 @@ static int fire(Sim *S, long long *fired, long long nf, double T, double bracket
       if (act[p] && S->stamp[b] != S->stamp_now) { S->stamp[b] = S->stamp_now; aff[na++] = b; }
     }
   }
-  /* states at T (before the jump), then the jump maps */
+  /* states at T (before the jump): a fired agent from the dense output its
+   * crossing was located on, a neighbour by a fresh step to T (or dense) */
   for (long long q = 0; q < na; q++) {
     long long a = aff[q], o = S->off[a];
-    state_at(S, a, T, a == src ? S->ath[a] : -1.0, S->ytmp);
+    int is_fired = 0;
+    for (long long w = 0; w < nf; w++) if (fired[w] == a) is_fired = 1;
+    if (!is_fired && S->s->restart_step && S->h[a] > 0 && T > S->t0[a] && T < S->t0[a] + S->h[a]) {
+      step(S, a, S->t0[a], T - S->t0[a], S->ytmp, S->err, S->Gtmp, NULL);
+      S->r->stats.function_calls++;
+    } else {
+      state_at(S, a, T, a == src ? S->ath[a] : -1.0, S->ytmp);
+    }
     memcpy(S->Y0 + o, S->ytmp, sizeof(double) * S->nl[a]);
     S->t0[a] = T;
     S->full[a] = 0;
+    if (S->s->restart_h && S->h[a] > 0 && S->hnext[a] > S->h[a]) S->hnext[a] = S->h[a];
     r->stats.restarts++;
   }
+  /* everyone at T, the restarted agents from the states just set */
+  if (S->s->record_states) export_state(S, T, r->jx_before + n * gxs, NULL, 0);
   for (long long q = 0; q < nf; q++) {
     long long a = fired[q];
     double ra;
@@ -677,6 +689,7 @@ static int stop(Sim *S, long long k) {
     memcpy(S->Y0 + o, S->ytmp, sizeof(double) * S->nl[k]);
     S->t0[k] = T;
     S->full[k] = 0;
+    if (S->s->restart_h && S->h[k] > 0 && S->hnext[k] > S->h[k]) S->hnext[k] = S->h[k];
     S->r->stats.switch_stops++;
     determine_modes(S, k);
     attempt(S, k);
@@ -794,6 +807,7 @@ int etdac_async_simulate(const AModel *M, const ASettings *s, AResult *r) {
   S.ytmp = malloc(sizeof(double) * (maxnl + 1));
   S.ytmp2 = malloc(sizeof(double) * (maxnl + 1));
   S.err = malloc(sizeof(double) * (maxnl + 1));
+  S.Gtmp = malloc(sizeof(double) * ND * (maxnl + 1));
   S.recent_cap = s->storm_events + 2;
   S.recent = malloc(sizeof(double) * S.recent_cap);
   S.term = -1;
@@ -855,7 +869,7 @@ int etdac_async_simulate(const AModel *M, const ASettings *s, AResult *r) {
   free(S.off); free(S.nl); free(S.Y0); free(S.Y1); free(S.G); free(S.t0); free(S.h); free(S.hnext);
   free(S.me); free(S.meta); free(S.xh); free(S.key); free(S.ath); free(S.bw); free(S.kind);
   free(S.prevrej); free(S.full); free(S.heap); free(S.pos); free(S.stamp); free(S.list); free(S.cand);
-  free(S.xnew); free(S.K); free(S.ytmp); free(S.ytmp2); free(S.err); free(S.recent);
+  free(S.xnew); free(S.K); free(S.ytmp); free(S.ytmp2); free(S.err); free(S.Gtmp); free(S.recent);
   return 0;
 }
 

@@ -21,7 +21,9 @@ end of the bracket, a mode switch where ``m s < -switch_tol``, modes from the
 sign or (``|s| <= switch_tol``) the slope, every guard ``<= 0`` at the stop
 or at ``stop + simultaneity`` firing in the same jump (ascending), topology
 switches and ``t_final`` as time events onto which every agent steps exactly
-(all agents restart there).  Differences from the global loop (all below
+(all agents restart there).  An agent restarted mid-step resumes with at
+most the step size it had (a truncated step is no evidence that a larger one
+is accurate; growing it cost ~2 rejections per event).  Differences from the global loop (all below
 the tolerances; see :func:`simulate_async`) come from the step sequence: each
 agent's error control sees only its own state.
 
@@ -64,6 +66,10 @@ _TERMINATION = {0: Termination.REACHED_T_FINAL, 1: Termination.EVENT_STORM,
 #: ``record_states=None`` records x_before/x_after (an O(n) copy per jump)
 #: only up to this many agents.
 RECORD_STATES_MAX_AGENTS = 200
+
+
+#: How a restarted neighbour gets its state at the event time T.
+_RESTART = {"dense": 0, "step": 1}
 
 
 class UnsupportedReference(ValueError):
@@ -225,7 +231,8 @@ class _ASettings(ctypes.Structure):
                                                  "max_step", "first_step")] + [
         ("max_steps", ctypes.c_longlong), ("storm_window", ctypes.c_double),
         ("storm_events", ctypes.c_longlong), ("n_samples", ctypes.c_longlong),
-        ("record_states", ctypes.c_longlong)]
+        ("record_states", ctypes.c_longlong), ("restart_step", ctypes.c_longlong),
+        ("restart_h", ctypes.c_longlong)]
 
 
 _STAT_FIELDS = ("steps", "rejected_steps", "flow_evaluations", "function_calls", "jumps", "guard_firings",
@@ -356,7 +363,7 @@ class _ModelArrays:
 
 
 def simulate_async(scenario: Scenario, settings: SolverSettings | None = None, *,
-                   record_states: bool | None = None) -> HybridSolution:
+                   record_states: bool | None = None, restart: str = "step") -> HybridSolution:
     """Simulate ``scenario`` with one adaptive integrator per agent.
 
     Parameters
@@ -376,6 +383,15 @@ def simulate_async(scenario: Scenario, settings: SolverSettings | None = None, *
         evaluation and copy per jump, which breaks the flat cost per event,
         so None (default) records them only up to
         :data:`RECORD_STATES_MAX_AGENTS` agents; when not recorded they are None.
+    restart : {"step", "dense"}
+        How an agent interrupted mid-step by a jump gets its state at the jump
+        time ``T``: ``"step"`` (default) by one fresh DP5 step from its step
+        start to ``T`` (5th order, 7 local flow evaluations), ``"dense"`` from
+        the 4th-order dense output, as the global loop does.  The global
+        loop's steps are short (every agent's step is cut at every agent's
+        event), so its dense output is accurate; the asynchronous steps are
+        longer, and on the ring tests restarting from the dense output
+        made event times about 5x less accurate than the global loop's.
 
     Returns
     -------
@@ -407,6 +423,8 @@ def simulate_async(scenario: Scenario, settings: SolverSettings | None = None, *
       that step was not truncated (the global loop: the last global step).
     """
     settings = settings or SolverSettings()
+    if restart not in _RESTART:
+        raise ValueError(f"restart must be one of {', '.join(_RESTART)}, got {restart!r}")
     sc = scenario
     if record_states is None:
         record_states = sc.n_agents <= RECORD_STATES_MAX_AGENTS
@@ -416,7 +434,8 @@ def simulate_async(scenario: Scenario, settings: SolverSettings | None = None, *
     max_step = settings.max_step if settings.max_step is not None else (sc.t_final - arrays.phase_start[0]) / 10.0
     s = _ASettings(settings.rtol, settings.atol, settings.root_tol, settings.simultaneity, settings.switch_tol,
                    max_step, settings.first_step or 0.0, settings.max_steps, settings.storm_window,
-                   settings.storm_events or 2 * sc.n_agents + 8, settings.n_samples, int(bool(record_states)))
+                   settings.storm_events or 2 * sc.n_agents + 8, settings.n_samples, int(bool(record_states)),
+                   _RESTART[restart], 1)
     if settings.n_samples > 64:
         raise ValueError("the asynchronous integrator supports at most 64 samples per step")
     x_end = np.zeros(lay.size)

@@ -71,6 +71,7 @@ _EDGE_KEY = re.compile(r"([0-9]+)-([0-9]+)")
 _MAX_NAME = 100
 # grid on which references are sampled for Assumption 2 (finite, within eps1/eps2)
 _GRID_POINTS = 2001
+_GRID_BUDGET = 2_000_000
 _BOUND_RTOL = 1e-9
 
 
@@ -881,13 +882,28 @@ def _notes(value: object) -> tuple[str, ...]:
 
 
 def _sample_references(references: Sequence[Expression], t_final: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """r_i and dr_i/dt on a grid, through the CasADi form the closed loop uses."""
+    """r_i and dr_i/dt on a grid, through the CasADi form the closed loop uses.
+
+    The grid has ``_GRID_POINTS`` points, fewer for thousands of references
+    (at most ``_GRID_BUDGET`` samples in all, at least 201 points): the check
+    is a sanity check of Assumption 2, not a proof, and must not dominate the
+    loading of a large generated scenario.  CasADi writes straight into NumPy
+    buffers, as converting a large DM costs more than evaluating it.
+    """
+    n = len(references)
+    points = int(max(201, min(_GRID_POINTS, _GRID_BUDGET // max(n, 1))))
     t = ca.SX.sym("t")
     r = ca.vertcat(*(e.to_casadi(t) for e in references))
-    grid = np.linspace(0.0, t_final, _GRID_POINTS)
-    sampler = ca.Function("r", [t], [r, ca.jacobian(r, t)]).map(_GRID_POINTS)
-    values, rates = sampler(grid[np.newaxis, :])
-    return grid, np.array(values), np.array(rates)
+    grid = np.linspace(0.0, t_final, points)
+    sampler = ca.Function("r", [t], [r, ca.jacobian(r, t)]).map(points)
+    buf, evaluate = sampler.buffer()
+    arg = np.ascontiguousarray(grid[np.newaxis, :])
+    values, rates = np.zeros((points, n)), np.zeros((points, n))  # column-major (n x points)
+    buf.set_arg(0, memoryview(arg))
+    buf.set_res(0, memoryview(values))
+    buf.set_res(1, memoryview(rates))
+    evaluate()
+    return grid, values.T, rates.T
 
 
 def _check_sampled(

@@ -141,6 +141,11 @@ def _from_folder(folder: Path):
         settings = SolverSettings.from_dict(data["solver"])
     except (TypeError, ValueError) as err:
         raise InputError(f"{where}: solver", str(err)) from None
+    if settings.backend.value == "async" or settings.record.value != "dense":
+        how = ("used the asynchronous integrator" if settings.backend.value == "async"
+               else "was recorded with --record events")
+        raise InputError(f"{where}: solver", f"this run {how}, which keeps only the event log; the checks need "
+                         "every step's dense output", "simulate again with --backend auto --record dense")
     return scenario, settings
 
 

@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from . import __version__
-from .integrators.hybrid import SolverSettings, resolve_backend, simulate
+from .integrators.hybrid import Backend, SolverSettings, resolve_backend, simulate
 from .integrators.solution import EventLog, HybridSolution
 from .model.closed_loop import ClosedLoop, build_closed_loop
 from .model.errors import InputError
@@ -47,7 +47,14 @@ def run_scenario(scenario: Scenario, settings: SolverSettings | None = None, pro
     settings = settings or SolverSettings()
     settings = dataclasses.replace(settings, backend=resolve_backend(settings.backend))
     cl = build_closed_loop(scenario)
-    sol = simulate(cl.system, settings, progress=progress)
+    if settings.backend is Backend.ASYNC:
+        from .integrators.async_dac import UnsupportedReference, simulate_async
+        try:
+            sol = simulate_async(scenario, settings)
+        except UnsupportedReference as err:
+            raise InputError("--backend", f"async: {err}", "use --backend auto") from None
+    else:
+        sol = simulate(cl.system, settings, progress=progress)
     return Run(scenario, cl, sol, settings)
 
 
@@ -122,10 +129,10 @@ def trajectory(run: Run, sample_dt: float = 1e-3) -> dict[str, np.ndarray]:
         powers = th[:, None] ** np.arange(1, sol.G.shape[2] + 1)[None, :]
         X = sol.y0[s] + np.einsum("pk,pnk->pn", powers, sol.G[s])
         phase = sol.phase[s]
-    else:  # event log only: the solver's grid samples and the final state
+    else:  # event log only: the solver's grid samples (if any) and the final state
         t = np.append(sol.samples_t, sol.t_end)
         j = np.append(sol.samples_j, sol.final_j)
-        X = np.vstack([sol.samples_x.reshape(-1, sol.x_end.size), sol.x_end])
+        X = np.vstack([sol.samples_x.reshape(-1, sol.x_end.size), sol.x_end[None, :]])
         phase = np.array([run.scenario.phase_at(min(tt, run.scenario.t_final)) for tt in t], dtype=np.int64)
     outs: dict[str, np.ndarray] = {}
     for k in np.unique(phase):

@@ -474,7 +474,8 @@ def _solution(res, sc, lay, settings, wall, x_end, record_states) -> HybridSolut
     stats.wall_time = wall
     d = DP5.dense.shape[1]
     info = settings.as_dict()
-    info.update(integrator="async", record_states=record_states)
+    info.update(integrator="async", record_states=record_states, backend="async",
+                record="events")  # no global dense output: verification must say so
     return HybridSolution(
         t0=np.zeros(0), h=np.zeros(0), y0=np.zeros((0, nx)), G=np.zeros((0, nx, d)),
         j=np.zeros(0, np.int64), phase=np.zeros(0, np.int64), mode=np.zeros((0, 2 * sc.n_agents), np.int8),

@@ -48,6 +48,9 @@ class Backend(enum.Enum):
     NATIVE = "native"
     #: native when a C compiler is available, else Python.
     AUTO = "auto"
+    #: one integrator per agent (:mod:`.async_dac`): cost per event flat in the
+    #: number of agents, for large networks; event log only, needs the scenario.
+    ASYNC = "async"
 
 
 @dataclass(frozen=True)
@@ -446,6 +449,9 @@ def simulate(system: HybridSystem, settings: SolverSettings | None = None, *,
         of hanging).
     """
     settings = settings or SolverSettings()
+    if settings.backend is Backend.ASYNC:
+        raise ValueError("the asynchronous integrator works on a scenario: use "
+                         "etdac.integrators.async_dac.simulate_async(scenario, settings)")
     if resolve_backend(settings.backend) is Backend.NATIVE:
         from .native import native_model
         cs = compile_system(system, settings.tableau, settings.n_samples)

@@ -171,3 +171,20 @@ def test_bad_options_exit_2(tmp_path):
     (tmp_path / "file").write_text("x")
     proc = _run(["simulate", "--out", str(tmp_path / "file"), "--t-final", "0.01"])
     assert proc.returncode == 2 and "--out" in proc.stderr
+
+
+def test_async_backend_gives_the_same_broadcasts_and_verify_refuses_it(paper_run, tmp_path):
+    out_async = tmp_path / "async"
+    proc = _run(["simulate", "--out", str(out_async), "--t-final", str(T_SHORT), "--backend", "async", "--quiet"])
+    assert proc.returncode == 0, proc.stderr
+
+    def rows(folder):
+        with open(folder / "events.csv", newline="") as fh:
+            return [(int(a), float(t)) for a, t in list(csv.reader(fh))[1:]]
+    ref, got = rows(paper_run[0]), rows(out_async)
+    # same broadcasts in the same order; times as close as two integrators at
+    # rtol 1e-12 get over this horizon (README: event-time sensitivity)
+    assert [a for a, _ in got] == [a for a, _ in ref]
+    assert max(abs(t1 - t2) for (_, t1), (_, t2) in zip(got, ref)) < 1e-9
+    proc = _run(["verify", str(out_async)])
+    assert proc.returncode == 2 and "dense output" in proc.stderr

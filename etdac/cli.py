@@ -12,7 +12,6 @@ import math
 import os
 import sys
 import time
-from pathlib import Path
 
 from .model.errors import InputError
 
@@ -126,15 +125,18 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--method", choices=("DP5", "DOP853"), default="DP5",
                    help="Runge-Kutta pair (default DP5: on this model as accurate as DOP853 and faster)")
     s.add_argument("--backend", choices=[b.value for b in Backend], default="auto",
-                   help="event loop: compiled C (native), Python, or native when a C compiler exists (auto)")
+                   help="event loop: compiled C (native), Python, native when a C compiler exists and the "
+                        "model is small enough to build (auto), or one integrator per agent (async: large "
+                        "networks, event log only)")
     s.add_argument("--record", choices=[r.value for r in Record], default="dense",
                    help="keep every step's dense output (dense, needed by verify) or only the event log "
                         "and --sample-dt samples (events: for long horizons)")
     s.add_argument("--quiet", action="store_true", help="no progress bar")
     s.set_defaults(func=cmd_simulate)
-    from . import cli_report, cli_verify
+    from . import cli_report, cli_scenario, cli_verify
     cli_verify.add_parser(sub)
     cli_report.add_parser(sub)
+    cli_scenario.add_parser(sub)
     return p
 
 

@@ -79,9 +79,9 @@ def _verify(run, out: Path) -> int | None:
     except ImportError as err:
         print(f"etdac: verification not available ({err}); the report says 'not verified'", file=sys.stderr)
         return None
-    from .run import _atomic_write
+    from .run import atomic_write
     report = verify(run.solution, run.closed_loop)
-    _atomic_write(out / "verification.json", (report.to_json() + "\n").encode())
+    atomic_write(out / "verification.json", (report.to_json() + "\n").encode())
     failed = report.failed(DEFAULT_REQUIRED)
     if failed:
         print(f"etdac: required checks not passed: {', '.join(failed)}", file=sys.stderr)

@@ -18,12 +18,12 @@ import json
 import math
 import os
 import sys
-import tempfile
 import traceback
 from dataclasses import dataclass
 from pathlib import Path
 
 from .model.errors import InputError
+from .run import atomic_write
 
 EXIT_OK, EXIT_INTERNAL, EXIT_INPUT, EXIT_REQUIRED = 0, 1, 2, 3
 
@@ -191,19 +191,9 @@ def _compare_events(path: Path, sol, n_agents: int) -> None:
 
 def _write(job: _Job, report) -> None:
     job.out.mkdir(parents=True, exist_ok=True)
-    _atomic(job.out / "verification.json", report.to_json() + "\n")
+    atomic_write(job.out / "verification.json", report.to_json() + "\n")
     if job.junit is not None:
         job.junit.parent.mkdir(parents=True, exist_ok=True)
-        _atomic(job.junit, report.to_junit() + "\n")
+        atomic_write(job.junit, report.to_junit() + "\n")
 
 
-def _atomic(path: Path, text: str) -> None:
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as fh:
-            fh.write(text)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise

@@ -45,8 +45,8 @@ def run_scenario(scenario: Scenario, settings: SolverSettings | None = None, pro
     name the loop that actually ran (re-simulation then reproduces it bit for bit).
     """
     settings = settings or SolverSettings()
-    settings = dataclasses.replace(settings, backend=resolve_backend(settings.backend))
     cl = build_closed_loop(scenario)
+    settings = dataclasses.replace(settings, backend=resolve_backend(settings.backend, cl.system, settings.tableau))
     if settings.backend is Backend.ASYNC:
         from .integrators.async_dac import UnsupportedReference, simulate_async
         try:
@@ -192,7 +192,10 @@ def _events_csv(rows: list[tuple[int, float]]) -> str:
     return buf.getvalue()
 
 
-def _atomic_write(path: Path, data: bytes) -> None:
+def atomic_write(path: Path, data: bytes | str) -> None:
+    """Write ``data`` to ``path`` via a temporary file in the same folder and a rename."""
+    if isinstance(data, str):
+        data = data.encode("utf-8")
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
         with os.fdopen(fd, "wb") as fh:
@@ -230,9 +233,9 @@ def write_outputs(run: Run, out: Path, wall_time: float, sample_dt: float = 1e-3
     buf = io.BytesIO()
     np.savez_compressed(buf, **trajectory(run, sample_dt))
     out.mkdir(parents=True, exist_ok=True)
-    _atomic_write(out / "trajectory.npz", buf.getvalue())
-    _atomic_write(out / "events.csv", events)
-    _atomic_write(out / "summary.json", summary_bytes)
+    atomic_write(out / "trajectory.npz", buf.getvalue())
+    atomic_write(out / "events.csv", events)
+    atomic_write(out / "summary.json", summary_bytes)
     return summ
 
 

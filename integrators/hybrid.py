@@ -15,7 +15,7 @@ import collections
 import enum
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Callable
 
 import numpy as np
@@ -310,12 +310,30 @@ def time_events(system: HybridSystem) -> list[float]:
     return sorted(te for te in tev if system.t0 < te <= system.t_final)
 
 
-def resolve_backend(backend: Backend) -> Backend:
-    """AUTO becomes NATIVE when a C compiler is on the machine, else PYTHON."""
-    if backend is Backend.AUTO:
-        from .native import compiler
-        return Backend.NATIVE if compiler() else Backend.PYTHON
-    return backend
+#: Largest step Function (in CasADi instructions) that AUTO compiles: the
+#: generated C grows with the network (DP5: 11 000 for the paper's 8 agents,
+#: 58 000 for a 30-agent ring, 267 000 for 100 agents, which took gcc 60 s at
+#: -O0 and 3 GB).  Larger models run in the Python loop; for large networks the
+#: asynchronous integrator (Backend.ASYNC) is the one to use.
+NATIVE_MAX_INSTRUCTIONS = 60_000
+
+
+def resolve_backend(backend: Backend, system: HybridSystem | None = None,
+                    tableau: ButcherTableau = DP5) -> Backend:
+    """AUTO becomes NATIVE when a C compiler exists and the model is small enough to build, else PYTHON.
+
+    Without ``system`` only the compiler is looked at.
+    """
+    if backend is not Backend.AUTO:
+        return backend
+    from .native import compiler
+    if compiler() is None:
+        return Backend.PYTHON
+    if system is not None:
+        size = compile_system(system, tableau).steps[0].n_instructions()
+        if size > NATIVE_MAX_INSTRUCTIONS:
+            return Backend.PYTHON
+    return Backend.NATIVE
 
 
 def _dense(y0: np.ndarray, G: np.ndarray, theta: float) -> np.ndarray:
@@ -452,7 +470,7 @@ def simulate(system: HybridSystem, settings: SolverSettings | None = None, *,
     if settings.backend is Backend.ASYNC:
         raise ValueError("the asynchronous integrator works on a scenario: use "
                          "etdac.integrators.async_dac.simulate_async(scenario, settings)")
-    if resolve_backend(settings.backend) is Backend.NATIVE:
+    if resolve_backend(settings.backend, system, settings.tableau) is Backend.NATIVE:
         from .native import native_model
         cs = compile_system(system, settings.tableau, settings.n_samples)
         return native_model(cs).run(settings, np.array(time_events(system)), progress)

@@ -88,7 +88,7 @@ class NativeModel:
     def __init__(self, cs: CompiledSystem) -> None:
         self.cs = cs
         source = _source(cs)
-        digest = hashlib.sha256((source + " ".join(_cflags())).encode()).hexdigest()[:20]
+        digest = hashlib.sha256((source + " ".join(_cflags(len(source)))).encode()).hexdigest()[:20]
         self.so_path = _build(source, digest)
         self.lib = ctypes.CDLL(str(self.so_path))
         nx = cs.system.n_state
@@ -215,10 +215,18 @@ def _source(cs: CompiledSystem) -> str:
     return head + gen + "\n" + tables + "\n" + loop
 
 
-def _cflags() -> list[str]:
-    """``$ETDAC_CFLAGS`` or ``-O1``: on this generated code -O2 doubles the build
-    time (16 s against 8 s for the paper model) for little run-time gain."""
-    return (os.environ.get("ETDAC_CFLAGS") or "-O1").split()
+#: Generated sources above this size are compiled at -O0: gcc's optimiser is
+#: superlinear on these long straight-line functions (100 agents: > 15 min at
+#: -O1, ~60 s at -O0), while the paper model (0.6 MB with DP5) builds in ~8 s at -O1.
+OPTIMISE_MAX_SOURCE = 1_600_000
+
+
+def _cflags(source_size: int = 0) -> list[str]:
+    """``$ETDAC_CFLAGS``, else ``-O1`` (-O2 doubles the build time for little
+    run-time gain on this code), or ``-O0`` for a source above OPTIMISE_MAX_SOURCE."""
+    if os.environ.get("ETDAC_CFLAGS"):
+        return os.environ["ETDAC_CFLAGS"].split()
+    return ["-O1"] if source_size <= OPTIMISE_MAX_SOURCE else ["-O0"]
 
 
 def _build(source: str, digest: str) -> Path:
@@ -234,7 +242,7 @@ def _build(source: str, digest: str) -> Path:
         src = Path(tmp, "model.c")
         src.write_text(source)
         tmp_so = Path(tmp, "model.so")
-        cmd = [cc, *_cflags(), "-fPIC", "-shared", str(src), "-o", str(tmp_so), "-lm"]
+        cmd = [cc, *_cflags(len(source)), "-fPIC", "-shared", str(src), "-o", str(tmp_so), "-lm"]
         proc = subprocess.run(cmd, capture_output=True, text=True)
         if proc.returncode != 0:
             raise RuntimeError(f"C compilation failed: {proc.stderr.strip()[:2000]}")

@@ -14,7 +14,6 @@ from etdac.integrators.hybrid import SolverSettings, simulate
 from etdac.model.closed_loop import build_closed_loop
 from etdac.model.scenario import paper_scenario
 
-from conftest import SHORT_T
 
 EPS = np.finfo(float).eps
 DEFAULT = SolverSettings()

@@ -16,7 +16,7 @@ from etdac.reports import figures as F
 from etdac.reports.build import Outcome, ReportRequest, build_report
 from etdac.reports.context import PAPER_TABLE2
 from etdac.reports.inputs import TimeWindow, load_run
-from etdac.reports.latex import Tex, escape, render
+from etdac.reports.latex import Tex, escape
 
 HAVE_TEX = shutil.which("latexmk") is not None and shutil.which("pdflatex") is not None
 needs_tex = pytest.mark.skipif(not HAVE_TEX, reason="latexmk/pdflatex not on PATH (apt-get install "

@@ -210,7 +210,6 @@ def test_self_check_rejects_one_perturbed_coefficient(tab, label, kw):
 def test_self_check_rejects_consistent_stage_perturbation(tab):
     # A change of a[i, j] together with c[i] (so the row-sum test passes) in a
     # row with nonzero weight b_i must still be rejected by the order conditions.
-    s = tab.n_stages
     i = int(np.flatnonzero(tab.b)[-1])
     j = 0
     a, c = tab.a.copy(), tab.c.copy()

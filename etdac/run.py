@@ -7,7 +7,6 @@ name in the target folder and is renamed into place only once complete.
 
 from __future__ import annotations
 
-import csv
 import dataclasses
 import io
 import json
@@ -16,6 +15,7 @@ import os
 import platform
 import tempfile
 from dataclasses import dataclass
+from collections.abc import Iterable
 from pathlib import Path
 
 import numpy as np
@@ -58,23 +58,25 @@ def run_scenario(scenario: Scenario, settings: SolverSettings | None = None, pro
     return Run(scenario, cl, sol, settings)
 
 
-def broadcasts(sol: HybridSolution, n_agents: int) -> list[tuple[int, float]]:
-    """All broadcasts ``(agent, time)``, 0-based agents, the initial ones at t = 0 first.
+def broadcasts(sol: HybridSolution, n_agents: int) -> tuple[np.ndarray, np.ndarray]:
+    """All broadcasts as arrays ``(agents, times)``, 0-based agents, the initial ones at t = 0 first.
 
     Notes
     -----
     Every agent broadcasts at ``t_i^0 = 0`` (Section III-B: ``x_hat_i(t) =
     x_i(t_i^k)`` from ``t_i^0 = 0``); later rows are the jumps of eq. (7) in
-    time order, simultaneous ones by ascending agent.
+    time order, simultaneous ones by ascending agent.  Arrays, because a long
+    run has millions.
     """
-    rows = [(i, sol.t_start) for i in range(n_agents)]
     jumps = sol.jumps
-    if isinstance(jumps, EventLog):  # vectorised: long runs have millions
+    if isinstance(jumps, EventLog):
         owner = np.repeat(np.arange(len(jumps)), np.diff(jumps.offsets))
-        return rows + list(zip(jumps.guards.tolist(), jumps.t[owner].tolist()))
-    for rec in jumps:
-        rows += [(int(g), float(rec.t)) for g in rec.guards]
-    return rows
+        agents, times = jumps.guards.astype(np.int64), jumps.t[owner]
+    else:
+        agents = np.array([g for r in jumps for g in r.guards], dtype=np.int64)
+        times = np.array([r.t for r in jumps for _ in r.guards], dtype=float)
+    return (np.concatenate([np.arange(n_agents, dtype=np.int64), agents]),
+            np.concatenate([np.full(n_agents, float(sol.t_start)), times]))
 
 
 def agent_summary(sol: HybridSolution, n_agents: int) -> list[dict]:
@@ -144,15 +146,15 @@ def trajectory(run: Run, sample_dt: float = 1e-3) -> dict[str, np.ndarray]:
             outs[name][sel] = v
     lay = cl.layout
     parts = lay.unpack(X)
-    events = broadcasts(sol, run.scenario.n_agents)
+    ev_agent, ev_time = broadcasts(sol, run.scenario.n_agents)
     return {
         "t": t, "j": j, "phase": phase,
         "x": outs["x"], "xtilde": outs["xtilde"], "rbar": outs["rbar"], "r": outs["r"],
         "z": parts["z"], "c": parts["c"], "c_hat": parts["c_hat"], "f": parts["f"],
         "x_hat": parts["x_hat"], "eta": outs["eta"], "e": outs["e"], "u": outs["u"],
         "pairs": np.array(lay.pairs, dtype=np.int64).reshape(-1, 2) + 1,
-        "event_agent": np.array([a + 1 for a, _ in events], dtype=np.int64),
-        "event_time": np.array([tt for _, tt in events], dtype=float),
+        "event_agent": ev_agent + 1,
+        "event_time": ev_time,
     }
 
 
@@ -183,23 +185,24 @@ def summary(run: Run, wall_time: float) -> dict:
     }
 
 
-def _events_csv(rows: list[tuple[int, float]]) -> str:
-    buf = io.StringIO()
-    w = csv.writer(buf, lineterminator="\n")
-    w.writerow(["agent", "time"])
-    for agent, t in rows:
-        w.writerow([agent + 1, repr(float(t))])
-    return buf.getvalue()
+def _events_csv(agents: np.ndarray, times: np.ndarray, chunk: int = 100_000):
+    """``events.csv`` as byte chunks: header, then ``agent,time`` with times in repr precision."""
+    yield b"agent,time\n"
+    for i in range(0, agents.size, chunk):
+        rows = zip((agents[i:i + chunk] + 1).tolist(), times[i:i + chunk].tolist())
+        yield "".join(f"{a},{t!r}\n" for a, t in rows).encode()
 
 
-def atomic_write(path: Path, data: bytes | str) -> None:
-    """Write ``data`` to ``path`` via a temporary file in the same folder and a rename."""
+def atomic_write(path: Path, data: bytes | str | Iterable[bytes]) -> None:
+    """Write ``data`` (or its chunks) to ``path`` via a temporary file in the same folder and a rename."""
     if isinstance(data, str):
         data = data.encode("utf-8")
+    chunks = [data] if isinstance(data, bytes) else data
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
         with os.fdopen(fd, "wb") as fh:
-            fh.write(data)
+            for chunk in chunks:
+                fh.write(chunk)
         umask = os.umask(0)
         os.umask(umask)
         os.chmod(tmp, 0o666 & ~umask)  # mkstemp creates 0600; results are meant to be shared
@@ -227,14 +230,13 @@ def prepare_out_dir(out: str | os.PathLike) -> Path:
 def write_outputs(run: Run, out: Path, wall_time: float, sample_dt: float = 1e-3) -> dict:
     """Write events.csv, summary.json and trajectory.npz into ``out`` atomically."""
     sc = run.scenario
-    events = _events_csv(broadcasts(run.solution, sc.n_agents)).encode()
     summ = summary(run, wall_time)
     summary_bytes = (json.dumps(summ, indent=2, allow_nan=False, default=_json_default) + "\n").encode()
     buf = io.BytesIO()
     np.savez_compressed(buf, **trajectory(run, sample_dt))
     out.mkdir(parents=True, exist_ok=True)
     atomic_write(out / "trajectory.npz", buf.getvalue())
-    atomic_write(out / "events.csv", events)
+    atomic_write(out / "events.csv", _events_csv(*broadcasts(run.solution, sc.n_agents)))
     atomic_write(out / "summary.json", summary_bytes)
     return summ
 

@@ -66,3 +66,17 @@ def test_python_loop_sampling_without_compiler(paper_loop):
     log = simulate(paper_loop.system, SolverSettings(backend=Backend.PYTHON, record=Record.EVENTS, sample_dt=0.05))
     np.testing.assert_array_equal(log.samples_t, np.arange(4) * 0.05)
     assert log.samples_x.shape == (4, paper_loop.layout.size)
+
+
+@needs_cc
+def test_native_and_python_loops_agree_on_a_generated_graph():
+    from etdac.model.generate import GraphKind, generate_scenario
+    from etdac.model.scenario import scenario_from_dict
+    sc = scenario_from_dict(generate_scenario(12, graph=GraphKind.RANDOM_GEOMETRIC, degree=4, seed=3, t_final=0.08))
+    cl = build_closed_loop(sc)
+    py = simulate(cl.system, SolverSettings(backend=Backend.PYTHON))
+    c = simulate(cl.system, SolverSettings(backend=Backend.NATIVE))
+    ep, ec = _events(py), _events(c)
+    assert len(ep) > 50 and [g for _, g in ep] == [g for _, g in ec]
+    # generated graphs amplify faster than the paper's (async tests: 1e-10 s by 0.1 s)
+    assert max(abs(a - b) for (a, _), (b, _) in zip(ep, ec)) < 1e-9

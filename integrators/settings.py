@@ -1,0 +1,177 @@
+"""Settings of the hybrid integrator: tolerances, event semantics, loop and record choices."""
+
+from __future__ import annotations
+
+import enum
+import math
+from dataclasses import dataclass
+
+from ..model.system import HybridSystem
+from .compiled import compile_system
+from .tableau import DOP853, DP5, TABLEAUS, ButcherTableau
+
+
+class Record(enum.Enum):
+    """What a run keeps in memory."""
+
+    #: the dense output of every step and the state at every jump (verification needs it).
+    DENSE = "dense"
+    #: only the complete event log, plus grid samples when ``sample_dt`` is set:
+    #: memory that does not grow with the horizon but through the events.
+    EVENTS = "events"
+
+
+class Backend(enum.Enum):
+    """Which implementation of the event loop runs."""
+
+    #: this module's loop, calling CasADi Functions from Python.
+    PYTHON = "python"
+    #: the same algorithm in C (CasADi-generated model code + native_loop.c).
+    NATIVE = "native"
+    #: native when a C compiler is available, else Python.
+    AUTO = "auto"
+    #: one integrator per agent (:mod:`.async_dac`): cost per event flat in the
+    #: number of agents, for large networks; event log only, needs the scenario.
+    ASYNC = "async"
+
+
+@dataclass(frozen=True)
+class SolverSettings:
+    """Settings of :func:`simulate`.
+
+    Attributes
+    ----------
+    tableau : ButcherTableau
+        Embedded Runge-Kutta pair (default DP5: on the paper model as accurate as
+        DOP853 at rtol 1e-12 and faster, since most steps end at an event).
+    rtol, atol : float
+        Local error tolerances of the step-size control.
+    root_tol : float
+        Width, in seconds, of the final root bracket of every event and mode
+        switch (at most 1e-12 s).  The event time reported is the bracket's
+        right end, so every firing guard is non-positive there.
+    simultaneity : float
+        Guards that reach zero within this many seconds after the first one
+        fire in the same jump, applied in ascending guard (agent) order.
+    switch_tol : float
+        A switching function within this distance of zero takes its mode from
+        the sign of its time derivative; a mode switch is located where the
+        locked sign is violated by more than this.
+    n_samples : int
+        Indicator samples per step used to detect sign changes.
+    max_step : float or None
+        Largest step in seconds; None means a tenth of the horizon (as
+        MATLAB's ode45).  Two crossings of one indicator closer together than
+        ``max_step / n_samples`` inside one step can be missed (the samples
+        see no sign change), so bound it when a guard oscillates.
+    first_step : float or None
+        Initial step; chosen automatically when None.
+    max_steps : int
+        Hard cap on accepted plus rejected steps.
+    storm_window, storm_events : float, int or None
+        More than ``storm_events`` jumps within ``storm_window`` seconds end the
+        run with ``Termination.EVENT_STORM`` (None: twice the number of guards
+        plus eight).
+    progress_every : int
+        Call the progress callback every this many steps.
+    backend : Backend
+        Python or compiled event loop (same algorithm, same events).
+    record : Record
+        Keep every step's dense output (default) or only the event log.
+    sample_dt : float or None
+        Also sample the state on the grid ``k * sample_dt`` (from the dense
+        output, so as accurate as the steps), e.g. for long runs with
+        ``Record.EVENTS``.
+    """
+
+    tableau: ButcherTableau = DP5
+    rtol: float = 1e-12
+    atol: float = 1e-12
+    root_tol: float = 1e-13
+    simultaneity: float = 1e-12
+    switch_tol: float = 1e-11
+    n_samples: int = 8
+    max_step: float | None = None
+    first_step: float | None = None
+    max_steps: int = 50_000_000
+    storm_window: float = 1e-9
+    storm_events: int | None = None
+    progress_every: int = 2000
+    backend: Backend = Backend.AUTO
+    record: Record = Record.DENSE
+    sample_dt: float | None = None
+
+    def __post_init__(self) -> None:
+        for name in ("rtol", "atol", "root_tol", "simultaneity", "switch_tol", "max_step", "storm_window"):
+            v = getattr(self, name)
+            if name == "max_step" and v is None:
+                continue
+            if not (isinstance(v, (int, float)) and v > 0 and not math.isnan(v)):
+                raise ValueError(f"solver setting {name} must be a positive number, got {v!r}")
+        if self.root_tol > 1e-12:
+            raise ValueError("solver setting root_tol must be at most 1e-12 s (the documented event accuracy)")
+        if not (isinstance(self.n_samples, int) and self.n_samples >= 1):
+            raise ValueError("solver setting n_samples must be a positive integer")
+        if self.first_step is not None and not self.first_step > 0:
+            raise ValueError("solver setting first_step must be positive")
+        if self.storm_events is not None and self.storm_events < 1:
+            raise ValueError("solver setting storm_events must be a positive integer")
+        if not isinstance(self.backend, Backend):
+            raise ValueError(f"solver setting backend must be a Backend, got {self.backend!r}")
+        if not isinstance(self.record, Record):
+            raise ValueError(f"solver setting record must be a Record, got {self.record!r}")
+        if self.sample_dt is not None and not (self.sample_dt > 0 and math.isfinite(self.sample_dt)):
+            raise ValueError("solver setting sample_dt must be a positive number")
+
+    @classmethod
+    def from_dict(cls, data: dict) -> "SolverSettings":
+        """Inverse of :meth:`as_dict` (the form stored in summary.json)."""
+        d = dict(data)
+        name = d.pop("tableau", DOP853.name)
+        if name not in TABLEAUS:
+            raise ValueError(f"unknown tableau {name!r}; known: {', '.join(TABLEAUS)}")
+        unknown = set(d) - set(cls.__dataclass_fields__)
+        if unknown:
+            raise ValueError(f"unknown solver settings: {', '.join(sorted(unknown))}")
+        if "backend" in d:
+            d["backend"] = Backend(d["backend"])
+        if "record" in d:
+            d["record"] = Record(d["record"])
+        return cls(tableau=TABLEAUS[name], **d)
+
+    def step_limit(self, system: HybridSystem) -> float:
+        """The largest step for ``system``: ``max_step`` or a tenth of its horizon."""
+        return self.max_step if self.max_step is not None else (system.t_final - system.t0) / 10.0
+
+    def as_dict(self) -> dict:
+        d = {k: getattr(self, k) for k in self.__dataclass_fields__ if k != "tableau"}
+        d["tableau"] = self.tableau.name
+        d["backend"] = self.backend.value
+        d["record"] = self.record.value
+        return d
+
+
+#: Largest step Function (in CasADi instructions) that AUTO compiles: the
+#: generated C grows with the network (DP5: 11 000 for the paper's 8 agents,
+#: 58 000 for a 30-agent ring, 267 000 for 100 agents, which took gcc 60 s at
+#: -O0 and 3 GB).  Larger models run in the Python loop; for large networks the
+#: asynchronous integrator (Backend.ASYNC) is the one to use.
+NATIVE_MAX_INSTRUCTIONS = 60_000
+
+
+def resolve_backend(backend: Backend, system: HybridSystem | None = None,
+                    tableau: ButcherTableau = DP5) -> Backend:
+    """AUTO becomes NATIVE when a C compiler exists and the model is small enough to build, else PYTHON.
+
+    Without ``system`` only the compiler is looked at.
+    """
+    if backend is not Backend.AUTO:
+        return backend
+    from .native import compiler
+    if compiler() is None:
+        return Backend.PYTHON
+    if system is not None:
+        size = compile_system(system, tableau).steps[0].n_instructions()
+        if size > NATIVE_MAX_INSTRUCTIONS:
+            return Backend.PYTHON
+    return Backend.NATIVE

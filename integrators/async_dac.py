@@ -37,15 +37,11 @@ per scenario.  References must be sums of ``A*sin(B*t + P)``,
 from __future__ import annotations
 
 import ctypes
-import hashlib
 import math
 import os
-import subprocess
-import tempfile
 import time
 from dataclasses import dataclass
 from importlib import resources
-from pathlib import Path
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -53,7 +49,7 @@ import numpy as np
 from ..model import expressions as ex
 from ..model.layout import StateLayout
 from .hybrid import SolverSettings
-from .native import cache_dir, compiler
+from .native import build_library
 from .solution import HybridSolution, JumpRecord, SolverStats, Termination
 from .tableau import DP5
 
@@ -265,29 +261,13 @@ def _library() -> ctypes.CDLL:
     if _LIB is not None:
         return _LIB
     source = resources.files("etdac.integrators").joinpath("async_dac.c").read_text()
-    digest = hashlib.sha256((source + " ".join(_cflags())).encode()).hexdigest()[:20]
-    out_dir = cache_dir()
-    out_dir.mkdir(parents=True, exist_ok=True)
-    so = out_dir / f"etdac_async_{digest}.so"
-    if not so.exists():
-        cc = compiler()
-        if cc is None:
-            raise RuntimeError("the asynchronous integrator needs a C compiler (set CC or install gcc)")
-        with tempfile.TemporaryDirectory(dir=out_dir) as tmp:
-            src = Path(tmp, "async_dac.c")
-            src.write_text(source)
-            tmp_so = Path(tmp, "async.so")
-            proc = subprocess.run([cc, *_cflags(), "-fPIC", "-shared", str(src), "-o", str(tmp_so), "-lm"],
-                                  capture_output=True, text=True)
-            if proc.returncode != 0:
-                raise RuntimeError(f"C compilation failed: {proc.stderr.strip()[:2000]}")
-            os.replace(tmp_so, so)
+    so = build_library(source, "etdac_async", _cflags())
     lib = ctypes.CDLL(str(so))
     lib.etdac_async_sizes.restype = ctypes.c_longlong
     lib.etdac_async_sizes.argtypes = [ctypes.c_longlong]
     for k, T in enumerate((_AModel, _ASettings, _AResult)):
         if lib.etdac_async_sizes(k) != ctypes.sizeof(T):
-            raise RuntimeError(f"async kernel layout mismatch for {T.__name__} (clear {out_dir})")
+            raise RuntimeError(f"async kernel layout mismatch for {T.__name__} (clear {so.parent})")
     lib.etdac_async_simulate.restype = ctypes.c_int
     lib.etdac_async_free.restype = None
     _LIB = lib

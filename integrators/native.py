@@ -12,6 +12,7 @@ from __future__ import annotations
 import ctypes
 import hashlib
 import os
+import re
 import shutil
 import subprocess
 import tempfile
@@ -88,8 +89,7 @@ class NativeModel:
     def __init__(self, cs: CompiledSystem) -> None:
         self.cs = cs
         source = _source(cs)
-        digest = hashlib.sha256((source + " ".join(_cflags(len(source)))).encode()).hexdigest()[:20]
-        self.so_path = _build(source, digest)
+        self.so_path = build_library(source, "etdac", _cflags(len(source)))
         self.lib = ctypes.CDLL(str(self.so_path))
         nx = cs.system.n_state
         self.Result = _result_type(nx)
@@ -229,12 +229,40 @@ def _cflags(source_size: int = 0) -> list[str]:
     return ["-O1"] if source_size <= OPTIMISE_MAX_SOURCE else ["-O0"]
 
 
-def _build(source: str, digest: str) -> Path:
+def expand_includes(source: str) -> str:
+    """Insert the package's own headers (``#include "x.h"`` lines) into ``source``."""
+    pkg = resources.files("etdac.integrators")
+    return re.sub(r'^#include "([a-z_]+\.h)"$', lambda m: pkg.joinpath(m.group(1)).read_text(),
+                  source, flags=re.MULTILINE)
+
+
+def build_library(source: str, prefix: str, cflags: list[str]) -> Path:
+    """Compile ``source`` into a shared library in the cache, once per content and flags.
+
+    The name carries a hash of the (expanded) source and the flags, so a
+    second run of the same model loads in milliseconds and a changed model or
+    kernel never picks up a stale build.
+    """
+    source = expand_includes(source)
+    digest = hashlib.sha256((source + " ".join(cflags)).encode()).hexdigest()[:20]
     out_dir = cache_dir()
     out_dir.mkdir(parents=True, exist_ok=True)
-    so = out_dir / f"etdac_{digest}.so"
+    so = out_dir / f"{prefix}_{digest}.so"
     if so.exists():
         return so
+    cc = compiler()
+    if cc is None:
+        raise RuntimeError("no C compiler found (set CC or install gcc)")
+    with tempfile.TemporaryDirectory(dir=out_dir) as tmp:
+        src = Path(tmp, "source.c")
+        src.write_text(source)
+        tmp_so = Path(tmp, "library.so")
+        cmd = [cc, *cflags, "-fPIC", "-shared", str(src), "-o", str(tmp_so), "-lm"]
+        proc = subprocess.run(cmd, capture_output=True, text=True)
+        if proc.returncode != 0:
+            raise RuntimeError(f"C compilation failed: {proc.stderr.strip()[:2000]}")
+        os.replace(tmp_so, so)  # atomic: concurrent builds of the same source are harmless
+    return so
     cc = compiler()
     if cc is None:
         raise RuntimeError("no C compiler found (set CC or install gcc)")

@@ -49,7 +49,7 @@ import numpy as np
 from ..model import expressions as ex
 from ..model.layout import StateLayout
 from .hybrid import SolverSettings
-from .native import build_library
+from .native import build_library, copy_array
 from .solution import HybridSolution, JumpRecord, SolverStats, Termination
 from .tableau import DP5
 
@@ -435,11 +435,7 @@ def _solution(res, sc, lay, settings, wall, x_end, record_states) -> HybridSolut
         raise MemoryError("the asynchronous integrator could not allocate its buffers")
     K, nx = res.n_jumps, lay.size
 
-    def arr(ptr, shape, dtype=float):
-        size = int(np.prod(shape))
-        if size == 0:
-            return np.zeros(shape, dtype=dtype)
-        return np.ctypeslib.as_array(ptr, shape=(size,)).astype(dtype, copy=True).reshape(shape)
+    arr = copy_array
     fired = arr(res.fired, (res.n_fired,), np.int64)
     jstart, jcount = arr(res.jstart, (K,), np.int64), arr(res.jcount, (K,), np.int64)
     jt, jbr = arr(res.jt, (K,)), arr(res.jbracket, (K,))

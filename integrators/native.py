@@ -131,11 +131,7 @@ class NativeModel:
         nx, nm, d = sysm.n_state, sysm.n_modes, settings.tableau.dense.shape[1]
         N, K = res.n_steps, res.n_jumps
 
-        def arr(ptr, shape, dtype=float):
-            n = int(np.prod(shape))
-            if n == 0:
-                return np.zeros(shape, dtype=dtype)
-            return np.ctypeslib.as_array(ptr, shape=(n,)).astype(dtype, copy=True).reshape(shape)
+        arr = copy_array
         fired = arr(res.fired, (res.n_fired,), np.int64)
         jstart, jcount = arr(res.jstart, (K,), np.int64), arr(res.jcount, (K,), np.int64)
         jt, jbr = arr(res.jt, (K,)), arr(res.jbracket, (K,))
@@ -158,6 +154,14 @@ class NativeModel:
             x_start=sysm.x0.copy(), x_end=np.array(res.x_end[:nx]), termination=_TERMINATION[res.termination],
             stats=stats, settings=settings.as_dict(), state_names=sysm.state_names, guard_names=sysm.guard_names,
             samples_t=arr(res.st, (M,)), samples_j=arr(res.sj, (M,), np.int64), samples_x=arr(res.sx, (M, nx)))
+
+
+def copy_array(ptr, shape: tuple, dtype=float) -> np.ndarray:
+    """A NumPy copy of a C buffer of ``prod(shape)`` elements (which C frees afterwards)."""
+    n = int(np.prod(shape))
+    if n == 0:
+        return np.zeros(shape, dtype=dtype)
+    return np.ctypeslib.as_array(ptr, shape=(n,)).astype(dtype, copy=True).reshape(shape)
 
 
 _MODELS: dict = {}

@@ -250,7 +250,11 @@ def build_library(source: str, prefix: str, cflags: list[str]) -> Path:
     source = expand_includes(source)
     digest = hashlib.sha256((source + " ".join(cflags)).encode()).hexdigest()[:20]
     out_dir = cache_dir()
-    out_dir.mkdir(parents=True, exist_ok=True)
+    try:
+        out_dir.mkdir(parents=True, exist_ok=True)
+    except OSError:  # e.g. a read-only HOME in a CI container: build per process instead
+        out_dir = Path(tempfile.gettempdir()) / f"etdac-cache-{os.getuid()}"
+        out_dir.mkdir(parents=True, exist_ok=True)
     so = out_dir / f"{prefix}_{digest}.so"
     if so.exists():
         return so

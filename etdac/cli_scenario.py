@@ -48,7 +48,8 @@ def run(args: argparse.Namespace) -> int:
         A bad option (the field names the option) or an unusable ``--out``.
     """
     from .model.generate import GraphKind, generate_scenario
-    from .model.scenario import _toml_document, scenario_from_dict
+    from .model import toml_write
+    from .model.scenario import scenario_from_dict
     out = _out_path(args.out)
     try:
         data = generate_scenario(args.agents, graph=GraphKind(args.graph), degree=args.degree, seed=args.seed,
@@ -56,7 +57,7 @@ def run(args: argparse.Namespace) -> int:
     except InputError as err:
         raise InputError(_OPTION.get(err.field, err.field), err.problem, err.fix) from None
     scenario = scenario_from_dict(data)  # validate before anything is written
-    _write_atomic(out, _header(data) + _toml_document(data))
+    _write_atomic(out, _header(data) + toml_write.dumps(data))
     degree = 2 * len(scenario.edges) / scenario.n_agents
     print(f"wrote {out}: {scenario.name}, {scenario.n_agents} agents, {len(scenario.edges)} edges "
           f"(average degree {degree:.4g}), t_final {scenario.t_final:g} s")

@@ -3,9 +3,10 @@
 Runs, on the paper's Section IV scenario over ``--t-final`` seconds:
 
 * ours: ``etdac.integrators.hybrid.simulate`` at rtol = atol = 1e-12, compiled
-  loop (native) with DP5 and DOP853, and the Python loop (DOP853); the native
-  rows are warm (the compiled model is built and cached first, cold build
-  time printed separately);
+  loop (native) with DP5 (keeping the event log only, as the baselines do, and
+  keeping every step's dense output) and DOP853, and the Python loop; the
+  native rows are warm (the compiled model is built and cached first, cold
+  build time printed separately) and the best of three;
 * scipy: ``solve_ivp(DOP853)`` restarted at each event, same tolerances;
 * euler: forward Euler, dt = 1e-4 s, trigger checked at samples (the paper's method);
 * reference: scipy at rtol = atol = 1e-13 (the tight-tolerance reference).
@@ -30,7 +31,7 @@ import time
 import numpy as np
 
 from etdac.integrators.baselines import euler_fixed_step, scipy_event_restart
-from etdac.integrators.hybrid import Backend, SolverSettings, simulate
+from etdac.integrators.hybrid import Backend, Record, SolverSettings, simulate
 from etdac.integrators.tableau import DOP853, DP5
 from etdac.model.closed_loop import build_closed_loop
 from etdac.model.scenario import paper_scenario
@@ -81,14 +82,21 @@ def main() -> None:
 
     cl = build_closed_loop(sc)
     runs = {}
-    for name, tab in (("ours-DP5", DP5), ("ours-DOP853", DOP853)):
-        st = SolverSettings(rtol=1e-12, atol=1e-12, tableau=tab, backend=Backend.NATIVE)
+    # "events" keeps what the baselines keep (the event log and the final
+    # state): the like-for-like row the ratios use; "dense" also keeps every
+    # step's dense output, as `etdac simulate` does for verification.
+    for name, tab, rec in (("ours-DP5", DP5, Record.EVENTS), ("ours-DP5-dense", DP5, Record.DENSE),
+                           ("ours-DOP853", DOP853, Record.DENSE)):
+        st = SolverSettings(rtol=1e-12, atol=1e-12, tableau=tab, backend=Backend.NATIVE, record=rec)
         w0 = time.perf_counter()
         simulate(cl.system, st)  # build (or load) the compiled model
         cold = time.perf_counter() - w0
-        w0 = time.perf_counter()
-        sol = simulate(cl.system, st)
-        runs[name] = (time.perf_counter() - w0, _sequence((r.t, r.guards) for r in sol.jumps))
+        walls = []
+        for _ in range(3):  # best of three: the runs take tenths of a second
+            w0 = time.perf_counter()
+            sol = simulate(cl.system, st)
+            walls.append(time.perf_counter() - w0)
+        runs[name] = (min(walls), _sequence((r.t, r.guards) for r in sol.jumps))
         print(f"{name}: first call (build or load of the compiled model + run) {cold:.2f} s")
     if not args.skip_python:
         w0 = time.perf_counter()
@@ -106,7 +114,8 @@ def main() -> None:
         ref = _sequence(r.jumps)
         runs["reference"] = (r.wall_time, ref)
 
-    print(f"paper scenario, t_final = {args.t_final:g} s; ratios are against ours-DP5 (native, warm)")
+    print(f"paper scenario, t_final = {args.t_final:g} s; ratios are against ours-DP5 (native, warm, best of 3, "
+          "event log only like the baselines; -dense rows also keep every step's dense output)")
     print(f"{'run':12s} {'wall [s]':>10s} {'x ours':>8s} {'jumps':>7s} {'prefix':>7s} {'max|dt| [s]':>12s} "
           f"{'<=1e-8 until [s]':>17s} {'first-5 |dt| [s]':>17s}")
     for name, (wall, seq) in runs.items():

@@ -541,13 +541,10 @@ static int cmp_ll(const void *a, const void *b) {
   return (x > y) - (x < y);
 }
 
-/* Fire ``fired`` (sorted, nf) at T; ``src`` (or -1) is the agent whose stop
- * it is, evaluated at its own theta.  Restarts the fired agents and their
- * active neighbours.  Returns 0 on a storm, -1 on no memory, 1 otherwise. */
-static int fire(Sim *S, long long *fired, long long nf, double T, double bracket_w, long long src) {
-  const AModel *M = S->M;
+/* Room in the result for one more jump firing ``nf`` agents; -1 on no memory. */
+static int reserve_jump(Sim *S, long long nf) {
   AResult *r = S->r;
-  long long n = r->n_jumps, gxs = M->gx_size;
+  long long n = r->n_jumps, gxs = S->M->gx_size;
   if (n + 1 > r->cap_jumps) {
     long long nc = next_cap(r->cap_jumps, n + 1);
     if (grow((void **)&r->jt, sizeof(double), nc) || grow((void **)&r->jbracket, sizeof(double), nc) ||
@@ -563,6 +560,17 @@ static int fire(Sim *S, long long *fired, long long nf, double T, double bracket
     if (grow((void **)&r->fired, sizeof(long long), nc)) return -1;
     r->cap_fired = nc;
   }
+  return 0;
+}
+
+/* Fire ``fired`` (sorted, nf) at T; ``src`` (or -1) is the agent whose stop
+ * it is, evaluated at its own theta.  Restarts the fired agents and their
+ * active neighbours.  Returns 0 on a storm, -1 on no memory, 1 otherwise. */
+static int fire(Sim *S, long long *fired, long long nf, double T, double bracket_w, long long src) {
+  const AModel *M = S->M;
+  AResult *r = S->r;
+  long long n = r->n_jumps, gxs = M->gx_size;
+  if (reserve_jump(S, nf)) return -1;
   /* the affected set: fired agents and their active neighbours */
   const unsigned char *act = M->active + S->phase * M->npair;
   long long na = 0;
@@ -701,21 +709,7 @@ static int time_event(Sim *S) {
       /* apply the final jump without restarting anyone */
       AResult *r = S->r;
       long long n = r->n_jumps, gxs = M->gx_size;
-      if (n + 1 > r->cap_jumps) {
-        long long nc = next_cap(r->cap_jumps, n + 1);
-        if (grow((void **)&r->jt, sizeof(double), nc) || grow((void **)&r->jbracket, sizeof(double), nc) ||
-            grow((void **)&r->jstart, sizeof(long long), nc) || grow((void **)&r->jcount, sizeof(long long), nc))
-          return -1;
-        if (S->s->record_states && (grow((void **)&r->jx_before, sizeof(double) * gxs, nc) ||
-                                    grow((void **)&r->jx_after, sizeof(double) * gxs, nc)))
-          return -1;
-        r->cap_jumps = nc;
-      }
-      if (r->n_fired + nf > r->cap_fired) {
-        long long nc = next_cap(r->cap_fired, r->n_fired + nf);
-        if (grow((void **)&r->fired, sizeof(long long), nc)) return -1;
-        r->cap_fired = nc;
-      }
+      if (reserve_jump(S, nf)) return -1;
       if (S->s->record_states) export_state(S, te, r->jx_before + n * gxs, NULL, 0);
       for (long long q = 0; q < nf; q++) {
         long long a = fired[q];

@@ -271,16 +271,3 @@ def build_library(source: str, prefix: str, cflags: list[str]) -> Path:
             raise RuntimeError(f"C compilation failed: {proc.stderr.strip()[:2000]}")
         os.replace(tmp_so, so)  # atomic: concurrent builds of the same source are harmless
     return so
-    cc = compiler()
-    if cc is None:
-        raise RuntimeError("no C compiler found (set CC or install gcc)")
-    with tempfile.TemporaryDirectory(dir=out_dir) as tmp:
-        src = Path(tmp, "model.c")
-        src.write_text(source)
-        tmp_so = Path(tmp, "model.so")
-        cmd = [cc, *_cflags(len(source)), "-fPIC", "-shared", str(src), "-o", str(tmp_so), "-lm"]
-        proc = subprocess.run(cmd, capture_output=True, text=True)
-        if proc.returncode != 0:
-            raise RuntimeError(f"C compilation failed: {proc.stderr.strip()[:2000]}")
-        os.replace(tmp_so, so)  # atomic: concurrent builds of the same model are harmless
-    return so

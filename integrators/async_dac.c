@@ -22,7 +22,9 @@
  * The kernel is generic (no code generation): the model is given as arrays,
  * the references as sums of A sin(B t + P), A cos(B t + P) and constants.
  */
+#include <limits.h>
 #include <math.h>
+#include <stdint.h>
 #include <stdlib.h>
 #include <string.h>
 
@@ -525,11 +527,12 @@ static void export_state(Sim *S, double T, double *gx, const long long *which, l
 
 static long long next_cap(long long cap, long long need) {
   long long nc = cap ? cap : 1024;
-  while (nc < need) nc *= 2;
-  return nc;
+  while (nc < need && nc <= LLONG_MAX / 2) nc *= 2;
+  return nc < need ? -1 : nc;
 }
 
 static int grow(void **p, size_t row, long long cap) {
+  if (cap < 0 || (size_t)cap > (SIZE_MAX - 1) / row) return -1; /* would wrap around size_t */
   void *q = realloc(*p, row * (size_t)cap + 1);
   if (!q) return -1;
   *p = q;
@@ -749,8 +752,10 @@ int etdac_async_simulate(const AModel *M, const ASettings *s, AResult *r) {
   S.ns = s->n_samples < MAXS ? s->n_samples : MAXS;
   for (long long m = 0; m < S.ns; m++) S.thetas[m] = (double)(m + 1) / S.ns;
   S.exponent = -1.0 / 5.0;
+  if (n < 1 || s->storm_events < 1 || s->storm_events > 100000000) { r->termination = -1; return -1; }
   S.off = malloc(sizeof(long long) * (n + 1));
   S.nl = malloc(sizeof(long long) * (n + 1));
+  if (!S.off || !S.nl) { free(S.off); free(S.nl); r->termination = 4; return -1; }
   long long tot = 0, maxnl = 0;
   for (long long i = 0; i < n; i++) {
     S.off[i] = tot;
@@ -780,6 +785,13 @@ int etdac_async_simulate(const AModel *M, const ASettings *s, AResult *r) {
   S.recent_cap = s->storm_events + 2;
   S.recent = malloc(sizeof(double) * S.recent_cap);
   S.term = -1;
+  {
+    void *all[] = {S.Y0, S.Y1, S.G, S.t0, S.h, S.hnext, S.me, S.meta, S.xh, S.key, S.ath, S.bw, S.kind,
+                   S.prevrej, S.full, S.heap, S.pos, S.stamp, S.list, S.cand, S.xnew, S.K, S.ytmp,
+                   S.ytmp2, S.err, S.Gtmp, S.recent};
+    for (size_t q = 0; q < sizeof(all) / sizeof(all[0]); q++)
+      if (!all[q]) { r->termination = 4; goto cleanup; }
+  }
   for (long long i = 0; i < n; i++) {
     long long o = S.off[i], q0 = M->poff[i], D = M->poff[i + 1] - q0;
     S.Y0[o] = M->z0[i];
@@ -835,6 +847,7 @@ int etdac_async_simulate(const AModel *M, const ASettings *s, AResult *r) {
     for (long long i = 0; i < n; i++) { S.h[i] = 0.0; }
   }
   if (r->x_end) export_state(&S, r->t_end, r->x_end, NULL, 0);
+cleanup:
   free(S.off); free(S.nl); free(S.Y0); free(S.Y1); free(S.G); free(S.t0); free(S.h); free(S.hnext);
   free(S.me); free(S.meta); free(S.xh); free(S.key); free(S.ath); free(S.bw); free(S.kind);
   free(S.prevrej); free(S.full); free(S.heap); free(S.pos); free(S.stamp); free(S.list); free(S.cand);

@@ -10,7 +10,9 @@
  * paths locate the same events; it exists because a Python call into CasADi
  * costs tens of microseconds and a run makes hundreds of thousands of them.
  */
+#include <limits.h>
 #include <math.h>
+#include <stdint.h>
 #include <stdlib.h>
 #include <string.h>
 
@@ -67,11 +69,21 @@ static long long *g_iw = NULL;
 static double *g_w = NULL;
 static long long g_iw_size = 0, g_w_size = 0;
 
-static void ensure_work(ca_work wf) {
+/* 0 on success, -1 when the work arrays cannot be allocated (then nothing changed). */
+static int ensure_work(ca_work wf) {
   long long a, r, iw, w;
   wf(&a, &r, &iw, &w);
-  if (iw > g_iw_size) { g_iw = realloc(g_iw, sizeof(long long) * (iw + 1)); g_iw_size = iw; }
-  if (w > g_w_size) { g_w = realloc(g_w, sizeof(double) * (w + 1)); g_w_size = w; }
+  if (iw > g_iw_size) {
+    void *q = realloc(g_iw, sizeof(long long) * (size_t)(iw + 1));
+    if (!q) return -1;
+    g_iw = q; g_iw_size = iw;
+  }
+  if (w > g_w_size) {
+    void *q = realloc(g_w, sizeof(double) * (size_t)(w + 1));
+    if (!q) return -1;
+    g_w = q; g_w_size = w;
+  }
+  return 0;
 }
 
 /* arg and res are NULL-terminated lists of dense buffers. */
@@ -157,6 +169,8 @@ static void determine_modes(Run *run) {
 
 /* Resize every array of a table to ``cap`` rows of their row sizes. */
 static int resize(void **arrs[], const size_t rowbytes[], int n, long long cap) {
+  for (int i = 0; i < n; i++)  /* refuse sizes that would wrap around size_t */
+    if (cap < 0 || (size_t)cap > (SIZE_MAX - 1) / rowbytes[i]) return -1;
   for (int i = 0; i < n; i++) {
     void *q = realloc(*arrs[i], rowbytes[i] * (size_t)cap + 1);
     if (!q) return -1;
@@ -167,8 +181,8 @@ static int resize(void **arrs[], const size_t rowbytes[], int n, long long cap) 
 
 static long long next_cap(long long cap, long long need) {
   long long nc = cap ? cap : 1024;
-  while (nc < need) nc *= 2;
-  return nc;
+  while (nc < need && nc <= LLONG_MAX / 2) nc *= 2;
+  return nc < need ? -1 : nc;
 }
 
 /* Grid samples inside [t, t + h): the state on k * sample_dt from this step's dense output. */
@@ -444,7 +458,8 @@ static int stop_inside(Run *run, double h, const double *G, double theta, double
   for (k = 0; k < NG; k++) if (g[k] <= 0.0 || gw[k] <= 0.0) fired[nf++] = k;
   if (width > run->r->stats.max_root_bracket) run->r->stats.max_root_bracket = width;
   if (nf) {
-    if (!apply_jump(run, fired, nf, width)) return 0;
+    int ok = apply_jump(run, fired, nf, width);
+    if (ok <= 0) return ok; /* 0 storm, -1 out of memory */
   } else {
     run->r->stats.switch_stops++;
   }
@@ -474,13 +489,21 @@ int etdac_simulate(const double *x0, const double *phase_starts, long long n_pha
   run.tev = tev; run.n_tev = n_tev;
   run.phase_starts = phase_starts; run.n_phases = n_phases;
   run.phase = phase_at(&run, run.t);
+  /* Python range-checks the settings; C checks again what sizes memory. */
+  if (s->storm_events < 1 || s->storm_events > 100000000 || n_tev < 1 || n_phases < 1) {
+    r->termination = -1; return -1;
+  }
   run.recent_cap = s->storm_events + 2;
-  run.recent = malloc(sizeof(double) * run.recent_cap);
+  run.recent = malloc(sizeof(double) * (size_t)run.recent_cap);
   run.storm_events = s->storm_events;
   for (k = 0; k < NS; k++) run.thetas[k] = (double)(k + 1) / NS;
   run.exponent = -1.0 / (ERROR_ORDER + 1);
-  for (k = 0; k < NPH; k++) { ensure_work(STEP_WORK[k]); ensure_work(IND_WORK[k]); ensure_work(RATE_WORK[k]); ensure_work(RHS_WORK[k]); }
-  ensure_work(GUARD_WORK); ensure_work(JUMPS_WORK);
+  int work_failed = run.recent == NULL;
+  for (k = 0; k < NPH; k++)
+    work_failed |= ensure_work(STEP_WORK[k]) | ensure_work(IND_WORK[k]) | ensure_work(RATE_WORK[k])
+                   | ensure_work(RHS_WORK[k]);
+  work_failed |= ensure_work(GUARD_WORK) | ensure_work(JUMPS_WORK);
+  if (work_failed) { free(run.recent); r->termination = 4; return -1; }
 
   determine_modes(&run);
   double h = initial_step(&run);

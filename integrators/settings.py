@@ -35,6 +35,19 @@ class Backend(enum.Enum):
     ASYNC = "async"
 
 
+#: Accepted ranges ``(lo, hi]`` of the real settings (seconds or tolerances).
+#: Wide enough for any meaningful run, narrow enough that nothing read from a
+#: tampered summary.json overflows a size or a loop in C.
+_REAL_RANGES = {"rtol": (0.0, 1.0), "atol": (0.0, 1e6), "root_tol": (0.0, 1e-12), "simultaneity": (0.0, 1.0),
+                "switch_tol": (0.0, 1.0), "max_step": (0.0, 1e12), "first_step": (0.0, 1e12),
+                "storm_window": (0.0, 1e6), "sample_dt": (1e-12, 1e12)}
+#: Accepted ranges ``[lo, hi]`` of the integer settings.  ``n_samples`` is
+#: compiled into the step function (its size grows linearly with it);
+#: ``storm_events`` sizes a ring buffer in C.
+_INT_RANGES = {"n_samples": (1, 64), "max_steps": (1, 10**12), "storm_events": (1, 10**6),
+               "progress_every": (1, 10**12)}
+
+
 @dataclass(frozen=True)
 class SolverSettings:
     """Settings of :func:`simulate`.
@@ -102,41 +115,46 @@ class SolverSettings:
     sample_dt: float | None = None
 
     def __post_init__(self) -> None:
-        for name in ("rtol", "atol", "root_tol", "simultaneity", "switch_tol", "max_step", "storm_window"):
+        # Every number here reaches C (native_loop.c, async_dac.c) and sizes
+        # buffers or loops there; settings also come back from summary.json,
+        # which is untrusted, so each one is range-checked, not just typed.
+        for name, (lo, hi) in _REAL_RANGES.items():
             v = getattr(self, name)
-            if name == "max_step" and v is None:
+            if v is None and name in ("max_step", "first_step", "sample_dt"):
                 continue
-            if not (isinstance(v, (int, float)) and v > 0 and not math.isnan(v)):
-                raise ValueError(f"solver setting {name} must be a positive number, got {v!r}")
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) \
+                    or not lo < v <= hi:
+                raise ValueError(f"solver setting {name} must be a number in ({lo:g}, {hi:g}], got {v!r}")
         if self.root_tol > 1e-12:
             raise ValueError("solver setting root_tol must be at most 1e-12 s (the documented event accuracy)")
-        if not (isinstance(self.n_samples, int) and self.n_samples >= 1):
-            raise ValueError("solver setting n_samples must be a positive integer")
-        if self.first_step is not None and not self.first_step > 0:
-            raise ValueError("solver setting first_step must be positive")
-        if self.storm_events is not None and self.storm_events < 1:
-            raise ValueError("solver setting storm_events must be a positive integer")
+        for name, (lo, hi) in _INT_RANGES.items():
+            v = getattr(self, name)
+            if v is None and name == "storm_events":
+                continue
+            if isinstance(v, bool) or not isinstance(v, int) or not lo <= v <= hi:
+                raise ValueError(f"solver setting {name} must be an integer in [{lo}, {hi}], got {v!r}")
         if not isinstance(self.backend, Backend):
             raise ValueError(f"solver setting backend must be a Backend, got {self.backend!r}")
         if not isinstance(self.record, Record):
             raise ValueError(f"solver setting record must be a Record, got {self.record!r}")
-        if self.sample_dt is not None and not (self.sample_dt > 0 and math.isfinite(self.sample_dt)):
-            raise ValueError("solver setting sample_dt must be a positive number")
 
     @classmethod
     def from_dict(cls, data: dict) -> "SolverSettings":
         """Inverse of :meth:`as_dict` (the form stored in summary.json)."""
+        if not isinstance(data, dict):
+            raise ValueError("solver settings must be a table")
         d = dict(data)
         name = d.pop("tableau", DOP853.name)
-        if name not in TABLEAUS:
+        if not isinstance(name, str) or name not in TABLEAUS:
             raise ValueError(f"unknown tableau {name!r}; known: {', '.join(TABLEAUS)}")
         unknown = set(d) - set(cls.__dataclass_fields__)
         if unknown:
             raise ValueError(f"unknown solver settings: {', '.join(sorted(unknown))}")
-        if "backend" in d:
-            d["backend"] = Backend(d["backend"])
-        if "record" in d:
-            d["record"] = Record(d["record"])
+        for key, kind in (("backend", Backend), ("record", Record)):
+            if key in d:
+                if not isinstance(d[key], str):
+                    raise ValueError(f"solver setting {key} must be a string, got {d[key]!r}")
+                d[key] = kind(d[key])
         return cls(tableau=TABLEAUS[name], **d)
 
     def step_limit(self, system: HybridSystem) -> float:

@@ -49,7 +49,7 @@ import numpy as np
 from ..model import expressions as ex
 from ..model.layout import StateLayout
 from .hybrid import SolverSettings
-from .native import build_library, copy_array
+from .native import build_library, copy_array, load_library
 from .solution import HybridSolution, JumpRecord, SolverStats, Termination
 from .tableau import DP5
 
@@ -262,7 +262,7 @@ def _library() -> ctypes.CDLL:
         return _LIB
     source = resources.files("etdac.integrators").joinpath("async_dac.c").read_text()
     so = build_library(source, "etdac_async", _cflags())
-    lib = ctypes.CDLL(str(so))
+    lib = load_library(so)
     lib.etdac_async_sizes.restype = ctypes.c_longlong
     lib.etdac_async_sizes.argtypes = [ctypes.c_longlong]
     for k, T in enumerate((_AModel, _ASettings, _AResult)):

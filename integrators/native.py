@@ -11,12 +11,15 @@ from __future__ import annotations
 
 import ctypes
 import hashlib
+import hmac
 import os
 import re
 import shutil
+import stat
 import subprocess
 import tempfile
 import time
+import warnings
 from importlib import resources
 from pathlib import Path
 
@@ -40,11 +43,53 @@ def compiler() -> str | None:
 
 
 def cache_dir() -> Path:
-    """``$ETDAC_CACHE``, else ``$XDG_CACHE_HOME/etdac``, else ``~/.cache/etdac``."""
+    """``$ETDAC_CACHE``, else ``$XDG_CACHE_HOME/etdac``, else ``~/.cache/etdac``.
+
+    This is where libraries are looked for; :func:`private_cache_dir` decides
+    whether it may be used.
+    """
     if os.environ.get("ETDAC_CACHE"):
         return Path(os.environ["ETDAC_CACHE"])
     base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
     return Path(base) / "etdac"
+
+
+def _is_private(path: Path) -> bool:
+    """A real folder (not a symlink) owned by this user that nobody else can write to."""
+    try:
+        st = os.lstat(path)
+    except OSError:
+        return False
+    return stat.S_ISDIR(st.st_mode) and st.st_uid == os.getuid() and not st.st_mode & 0o022
+
+
+_FALLBACK: list[Path] = []
+
+
+def private_cache_dir() -> Path:
+    """The cache folder if it is this user's own, else a fresh private folder for this process.
+
+    A shared library in the cache is code this process will run, so the folder
+    must be one only this user can write to: owned by the user, not group- or
+    world-writable, not a symlink.  It is created with mode 0700.  Otherwise
+    (someone else's folder, a permissive mode, read-only HOME) the libraries
+    are built in a new ``mkdtemp`` folder (0700, unpredictable name) instead of
+    a shared one, and a warning names the reason.
+    """
+    path = cache_dir()
+    try:
+        path.mkdir(mode=0o700, parents=True, exist_ok=True)
+        reason = None if _is_private(path) else "is not a folder owned by you and writable only by you"
+    except OSError as err:
+        reason = f"cannot be created ({err.strerror})"
+    if reason is None:
+        return path
+    if not _FALLBACK:
+        _FALLBACK.append(Path(tempfile.mkdtemp(prefix="etdac-cache-")))
+        warnings.warn(f"compile cache {str(path)!r} {reason}; building in the private folder "
+                      f"{str(_FALLBACK[0])!r} for this process (set ETDAC_CACHE to a folder of your own)",
+                      RuntimeWarning, stacklevel=3)
+    return _FALLBACK[0]
 
 
 class _Settings(ctypes.Structure):
@@ -90,7 +135,7 @@ class NativeModel:
         self.cs = cs
         source = _source(cs)
         self.so_path = build_library(source, "etdac", _cflags(len(source)))
-        self.lib = ctypes.CDLL(str(self.so_path))
+        self.lib = load_library(self.so_path)
         nx = cs.system.n_state
         self.Result = _result_type(nx)
         self.lib.etdac_result_size.restype = ctypes.c_longlong
@@ -125,6 +170,8 @@ class NativeModel:
 
     def _solution(self, res, settings, wall: float) -> HybridSolution:
         from .hybrid import Record
+        if res.termination == -1:
+            raise ValueError("the native event loop refused settings outside their range")
         if res.termination not in _TERMINATION:
             raise MemoryError("the native event loop could not allocate its result buffers")
         sysm = self.cs.system
@@ -240,34 +287,76 @@ def expand_includes(source: str) -> str:
                   source, flags=re.MULTILINE)
 
 
+def _file_digest(fd: int) -> str:
+    h = hashlib.sha256()
+    while chunk := os.read(fd, 1 << 20):
+        h.update(chunk)
+    return h.hexdigest()
+
+
+def _authentic(so: Path) -> bool:
+    """True when ``so`` is this user's file, matching the digest recorded beside it when it was built.
+
+    Catches a planted library (no or wrong digest file), a truncated or
+    corrupted one (which would crash with SIGBUS or fail to load forever) and a
+    file owned by someone else.  The cache folder itself is private
+    (:func:`private_cache_dir`), so the digest file has the same protection.
+    """
+    try:
+        recorded = so.with_suffix(".sha256").read_text(encoding="ascii").strip()
+        fd = os.open(so, os.O_RDONLY | os.O_NOFOLLOW)
+    except (OSError, UnicodeDecodeError):
+        return False
+    try:
+        st = os.fstat(fd)
+        if not stat.S_ISREG(st.st_mode) or st.st_uid != os.getuid() or st.st_mode & 0o022:
+            return False
+        return hmac.compare_digest(_file_digest(fd), recorded)
+    finally:
+        os.close(fd)
+
+
+def load_library(so: Path) -> ctypes.CDLL:
+    """``ctypes.CDLL`` of a library returned by :func:`build_library` (its digest checked again)."""
+    if not _authentic(so):
+        raise RuntimeError(f"{so} changed after it was built; refusing to load it")
+    return ctypes.CDLL(str(so))
+
+
 def build_library(source: str, prefix: str, cflags: list[str]) -> Path:
     """Compile ``source`` into a shared library in the cache, once per content and flags.
 
     The name carries a hash of the (expanded) source and the flags, so a
     second run of the same model loads in milliseconds and a changed model or
-    kernel never picks up a stale build.
+    kernel never picks up a stale build.  A cached library is used only when
+    it is authentic (:func:`_authentic`: the SHA-256 of the file recorded
+    beside it at build time); anything else in its place is rebuilt.
     """
     source = expand_includes(source)
     digest = hashlib.sha256((source + " ".join(cflags)).encode()).hexdigest()[:20]
-    out_dir = cache_dir()
-    try:
-        out_dir.mkdir(parents=True, exist_ok=True)
-    except OSError:  # e.g. a read-only HOME in a CI container: build per process instead
-        out_dir = Path(tempfile.gettempdir()) / f"etdac-cache-{os.getuid()}"
-        out_dir.mkdir(parents=True, exist_ok=True)
+    out_dir = private_cache_dir()
     so = out_dir / f"{prefix}_{digest}.so"
-    if so.exists():
+    if _authentic(so):
         return so
     cc = compiler()
     if cc is None:
         raise RuntimeError("no C compiler found (set CC or install gcc)")
     with tempfile.TemporaryDirectory(dir=out_dir) as tmp:
-        src = Path(tmp, "source.c")
-        src.write_text(source)
-        tmp_so = Path(tmp, "library.so")
-        cmd = [cc, *cflags, "-fPIC", "-shared", str(src), "-o", str(tmp_so), "-lm"]
-        proc = subprocess.run(cmd, capture_output=True, text=True)
+        Path(tmp, "source.c").write_text(source)
+        # relative names and cwd=tmp: the library's bytes do not depend on the folder
+        cmd = [cc, *cflags, "-fPIC", "-shared", "./source.c", "-o", "./library.so", "-lm"]
+        proc = subprocess.run(cmd, capture_output=True, text=True, cwd=tmp)
         if proc.returncode != 0:
             raise RuntimeError(f"C compilation failed: {proc.stderr.strip()[:2000]}")
-        os.replace(tmp_so, so)  # atomic: concurrent builds of the same source are harmless
+        tmp_so = Path(tmp, "library.so")
+        os.chmod(tmp_so, 0o700)
+        fd = os.open(tmp_so, os.O_RDONLY)
+        try:
+            Path(tmp, "library.sha256").write_text(_file_digest(fd) + "\n", encoding="ascii")
+        finally:
+            os.close(fd)
+        # digest first, library second (both atomic renames): a reader sees a
+        # matching pair or a mismatch, which only costs a rebuild
+        os.replace(Path(tmp, "library.sha256"), so.with_suffix(".sha256"))
+        os.replace(tmp_so, so)
     return so

@@ -29,7 +29,14 @@ __all__ = ["TEX_PACKAGES", "Outcome", "ReportRequest", "BuildResult", "ReportBui
            "write_figures", "build_report"]
 
 TEX_PACKAGES = "texlive-latex-base texlive-latex-recommended texlive-science texlive-pictures latexmk"
-_LATEXMK = ("latexmk", "-pdf", "-interaction=nonstopmode", "-halt-on-error", "-file-line-error")
+#: ``-no-shell-escape`` explicitly: a texmf.cnf or latexmkrc that enables
+#: ``\write18`` must not let a report run commands.
+_LATEXMK = ("latexmk", "-pdf", "-no-shell-escape", "-interaction=nonstopmode", "-halt-on-error",
+            "-file-line-error")
+#: The job name inside the private build folder.  The user's file name never
+#: reaches latexmk's command line (a name such as ``-pdflatex=cmd;.pdf``
+#: would be read as an option); the result is renamed to it afterwards.
+_JOB = "report"
 
 
 class Outcome(enum.Enum):
@@ -201,16 +208,16 @@ def _first_error(log: Path) -> str:
     return "see the log"
 
 
-def _compile(build: Path, stem: str, environ: Mapping[str, str]) -> Path:
-    cmd = [*_LATEXMK, f"{stem}.tex"]
+def _compile(build: Path, environ: Mapping[str, str]) -> Path:
+    cmd = [*_LATEXMK, f"./{_JOB}.tex"]
     try:
         proc = subprocess.run(cmd, cwd=build, env=_latex_env(environ), capture_output=True, text=True,
                               timeout=600, stdin=subprocess.DEVNULL)
     except subprocess.TimeoutExpired:
         raise ReportBuildError("latexmk did not finish within 600 s") from None
-    pdf = build / f"{stem}.pdf"
+    pdf = build / f"{_JOB}.pdf"
     if proc.returncode != 0 or not pdf.exists():
-        raise ReportBuildError(f"latexmk failed ({_first_error(build / f'{stem}.log')})")
+        raise ReportBuildError(f"latexmk failed ({_first_error(build / f'{_JOB}.log')})")
     return pdf
 
 
@@ -250,17 +257,17 @@ def build_report(request: ReportRequest, environ: Mapping[str, str] | None = Non
     out = request.out
     if not out.parent.is_dir():
         raise InputError("--out", f"folder {str(out.parent)!r} does not exist", "create it first")
-    stem, fig_name = out.stem, request.figure_dir_name
+    fig_name = request.figure_dir_name
     build = Path(tempfile.mkdtemp(dir=out.parent, prefix=".etdac-report."))
     try:
         (build / fig_name).mkdir()
         refs = write_figures(inputs, build / fig_name, request.window)
         tex = render(build_context(inputs, refs, fig_name, environ))
-        (build / f"{stem}.tex").write_text(tex, encoding="utf-8")
+        (build / f"{_JOB}.tex").write_text(tex, encoding="utf-8")
         have_tex = request.tex_only is False and tex_available_in(environ)
-        pdf = _compile(build, stem, environ) if have_tex else None
+        pdf = _compile(build, environ) if have_tex else None
         _move_into_place(build / fig_name, out.parent / fig_name)
-        _move_into_place(build / f"{stem}.tex", request.tex_path)
+        _move_into_place(build / f"{_JOB}.tex", request.tex_path)
         figures = tuple(out.parent / fig_name / r.file for r in refs)
         if pdf is not None:
             _move_into_place(pdf, out)

@@ -1,0 +1,219 @@
+"""Hostile inputs, tampered files and faults (issue 12).
+
+Each test reproduces one attack or accident that used to crash, run foreign
+code or lose results, and checks what happens now.  Code-execution tests plant
+payloads that only ``touch`` a marker file, and assert the marker is absent.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import pytest
+
+from etdac.integrators import native
+from etdac.integrators.settings import SolverSettings
+
+T_RUN = 0.05
+
+
+def _cli(args: list[str], cwd: Path | None = None, env: dict | None = None, timeout: float = 300):
+    return subprocess.run([sys.executable, "-m", "etdac.cli", *args], capture_output=True, text=True,
+                          timeout=timeout, cwd=cwd, env=env)
+
+
+def _one_line(stderr: str) -> str:
+    lines = [ln for ln in stderr.splitlines() if ln.strip()]
+    assert len(lines) == 1, stderr
+    assert "Traceback" not in stderr
+    return lines[0]
+
+
+@pytest.fixture(scope="module")
+def run_dir(tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("hostile") / "run"
+    proc = _cli(["simulate", "--out", str(out), "--t-final", str(T_RUN), "--quiet"])
+    assert proc.returncode == 0, proc.stderr
+    return out
+
+
+def _tampered(run_dir: Path, tmp_path: Path, edit) -> Path:
+    """A copy of ``run_dir`` whose summary.json went through ``edit(dict)``."""
+    dst = tmp_path / "tampered"
+    dst.mkdir()
+    for f in run_dir.iterdir():
+        (dst / f.name).write_bytes(f.read_bytes())
+    summ = json.loads((dst / "summary.json").read_text())
+    edit(summ)
+    (dst / "summary.json").write_text(json.dumps(summ))
+    return dst
+
+
+# --------------------------------------------------------------------------
+# 1. numbers read back from disk are range-checked before they reach C
+# --------------------------------------------------------------------------
+@pytest.mark.parametrize("key, value", [("storm_events", 2**61), ("storm_events", 10**12), ("n_samples", 10**6),
+                                        ("max_steps", 2**70), ("rtol", 1e308), ("storm_events", True),
+                                        ("sample_dt", 1e-320), ("max_step", "1"), ("progress_every", 0)])
+def test_solver_settings_reject_out_of_range_values(key, value):
+    d = SolverSettings().as_dict()
+    d[key] = value
+    with pytest.raises(ValueError, match=key):
+        SolverSettings.from_dict(d)
+
+
+@pytest.mark.parametrize("key, value", [("storm_events", 2**61), ("storm_events", 10**12), ("n_samples", 10**6)])
+def test_verify_of_a_tampered_summary_is_bad_input_not_a_crash(run_dir, tmp_path, key, value):
+    # before: free(): invalid next size (rc 134), a segfault (rc 139), or a hang for n_samples
+    folder = _tampered(run_dir, tmp_path, lambda s: s["solver"].__setitem__(key, value))
+    proc = _cli(["verify", str(folder)], timeout=120)
+    assert proc.returncode == 2, proc.stderr
+    assert key in _one_line(proc.stderr)
+
+
+def test_compiled_loop_refuses_settings_that_bypass_validation(paper_scenario_short):
+    """Defence in depth: C checks the size it allocates from even if Python's check is bypassed."""
+    if native.compiler() is None:
+        pytest.skip("no C compiler")
+    code = textwrap.dedent("""
+        import numpy as np
+        from etdac.integrators.compiled import compile_system
+        from etdac.integrators.hybrid import time_events
+        from etdac.integrators.native import native_model
+        from etdac.integrators.settings import SolverSettings
+        from etdac.model.closed_loop import build_closed_loop
+        from etdac.model.scenario import paper_scenario
+        cl = build_closed_loop(paper_scenario().with_t_final(0.01))
+        s = SolverSettings()
+        object.__setattr__(s, "storm_events", 2**61)
+        try:
+            native_model(compile_system(cl.system, s.tableau, s.n_samples)).run(s, np.array(time_events(cl.system)))
+        except (MemoryError, ValueError) as err:
+            print("refused:", err)
+    """)
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    assert "refused" in proc.stdout
+
+
+# --------------------------------------------------------------------------
+# 2. the compile cache runs only libraries this user built
+# --------------------------------------------------------------------------
+PROBE = "long long etdac_probe(void) { return 42; }\n"
+PAYLOAD = textwrap.dedent("""
+    #include <stdlib.h>
+    __attribute__((constructor)) static void planted(void) { system("touch '{marker}'"); }
+    long long etdac_probe(void) { return 666; }
+""")
+
+
+def _cache(monkeypatch, folder: Path) -> Path:
+    monkeypatch.setenv("ETDAC_CACHE", str(folder))
+    monkeypatch.setattr(native, "_FALLBACK", [])
+    return folder
+
+
+def _probe_path(folder: Path) -> Path:
+    digest = native.hashlib.sha256((native.expand_includes(PROBE) + " -O0").encode()).hexdigest()[:20]
+    return folder / f"probe_{digest}.so"
+
+
+def _plant(so: Path, marker: Path) -> None:
+    src = so.with_suffix(".planted.c")
+    src.write_text(PAYLOAD.replace("{marker}", str(marker)))
+    subprocess.run([native.compiler(), "-shared", "-fPIC", str(src), "-o", str(so)], check=True)
+    src.unlink()
+
+
+needs_cc = pytest.mark.skipif(native.compiler() is None, reason="no C compiler")
+
+
+@needs_cc
+def test_planted_library_in_the_cache_is_not_loaded(tmp_path, monkeypatch):
+    cache = _cache(monkeypatch, tmp_path / "cache")
+    cache.mkdir(mode=0o700)
+    marker = tmp_path / "PWNED"
+    so = _probe_path(cache)
+    _plant(so, marker)  # a predictable name: the digest comes from public source
+    lib = native.load_library(native.build_library(PROBE, "probe", ["-O0"]))
+    lib.etdac_probe.restype = native.ctypes.c_longlong
+    assert lib.etdac_probe() == 42
+    assert not marker.exists()
+
+
+@needs_cc
+def test_shared_cache_folder_is_not_trusted(tmp_path, monkeypatch):
+    """A world-writable (e.g. pre-created by someone else) cache folder: a fresh private one is used."""
+    cache = _cache(monkeypatch, tmp_path / "shared")
+    cache.mkdir()
+    cache.chmod(0o777)
+    marker = tmp_path / "PWNED"
+    so = _probe_path(cache)
+    _plant(so, marker)
+    (so.with_suffix(".sha256")).write_text(native._file_digest(os.open(so, os.O_RDONLY)) + "\n")
+    with pytest.warns(RuntimeWarning, match="writable only by you"):
+        built = native.build_library(PROBE, "probe", ["-O0"])
+    assert built.parent != cache
+    mode = built.parent.stat().st_mode & 0o777
+    assert mode == 0o700 and built.parent.stat().st_uid == os.getuid()
+    native.load_library(built)
+    assert not marker.exists()
+
+
+@needs_cc
+def test_symlinked_cache_folder_is_not_trusted(tmp_path, monkeypatch):
+    real = tmp_path / "elsewhere"
+    real.mkdir(mode=0o700)
+    link = _cache(monkeypatch, tmp_path / "link")
+    link.symlink_to(real)
+    with pytest.warns(RuntimeWarning):
+        assert native.private_cache_dir() != link
+
+
+@needs_cc
+@pytest.mark.parametrize("damage", ["truncate", "garbage"])
+def test_corrupt_cache_entry_is_rebuilt(tmp_path, monkeypatch, damage):
+    # before: a truncated entry crashed every later run with SIGBUS, garbage gave "invalid ELF header" forever
+    cache = _cache(monkeypatch, tmp_path / "cache")
+    so = native.build_library(PROBE, "probe", ["-O0"])
+    good = so.read_bytes()
+    so.write_bytes(good[: len(good) // 2] if damage == "truncate" else b"\x7fELF" + b"\0" * 200)
+    code = ("from etdac.integrators import native; import ctypes; "
+            f"lib = native.load_library(native.build_library({PROBE!r}, 'probe', ['-O0'])); "
+            "lib.etdac_probe.restype = ctypes.c_longlong; print(lib.etdac_probe())")
+    env = dict(os.environ, ETDAC_CACHE=str(cache))
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, env=env)
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.strip() == "42"
+    assert so.read_bytes() == good  # rebuilt, byte for byte (relative names, private folder)
+
+
+# --------------------------------------------------------------------------
+# 3. file names never become latexmk options; TeX never runs shell commands
+# --------------------------------------------------------------------------
+needs_tex = pytest.mark.skipif(not __import__("shutil").which("latexmk"), reason="no latexmk")
+
+
+@needs_tex
+def test_report_out_name_is_not_a_latexmk_option(run_dir, tmp_path):
+    out_dir = tmp_path / "x"
+    out_dir.mkdir()
+    proc = _cli(["report", str(run_dir), "--out", str(out_dir / "-pdflatex=cd ..;touch P;.pdf")], cwd=tmp_path)
+    assert not (tmp_path / "P").exists() and not (out_dir / "P").exists()
+    assert proc.returncode == 0, proc.stderr
+    assert (out_dir / "-pdflatex=cd ..;touch P;.pdf").read_bytes().startswith(b"%PDF")
+
+
+@needs_tex
+def test_tex_runs_without_shell_escape_even_when_the_environment_enables_it(tmp_path):
+    from etdac.reports import build
+    (tmp_path / "report.tex").write_text(
+        "\\documentclass{article}\\begin{document}\\immediate\\write18{touch marker}x\\end{document}\n")
+    build._compile(tmp_path, dict(os.environ, shell_escape="t"))  # texmf.cnf's switch, as an env var
+    assert (tmp_path / "report.pdf").exists()
+    assert not (tmp_path / "marker").exists()

@@ -15,7 +15,7 @@ import time
 
 from .model.errors import InputError
 
-EXIT_OK, EXIT_INTERNAL, EXIT_INPUT = 0, 1, 2
+from .exitcodes import EXIT_INPUT, EXIT_INTERNAL, EXIT_OK
 
 
 class _Parser(argparse.ArgumentParser):

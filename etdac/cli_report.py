@@ -18,7 +18,7 @@ from pathlib import Path
 
 from .model.errors import InputError
 
-EXIT_OK, EXIT_INTERNAL, EXIT_INPUT, EXIT_REQUIRED = 0, 1, 2, 3
+from .exitcodes import EXIT_INPUT, EXIT_INTERNAL, EXIT_OK, EXIT_REQUIRED
 
 
 def _window(args: argparse.Namespace):

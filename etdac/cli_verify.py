@@ -24,13 +24,10 @@ from pathlib import Path
 
 from .model.errors import InputError
 from .run import atomic_write
+from .verification.ids import CHECK_IDS
 
-EXIT_OK, EXIT_INTERNAL, EXIT_INPUT, EXIT_REQUIRED = 0, 1, 2, 3
+from .exitcodes import EXIT_INPUT, EXIT_INTERNAL, EXIT_OK, EXIT_REQUIRED
 
-#: Every check id a report can contain (``--require`` is validated against it).
-CHECK_IDS = ("thm1.flow_inequality", "thm1.jump_nonincrease", "thm1.integrated_bound",
-             *(f"proof.eq{k}" for k in range(17, 26)), "thm1.convergence", "thm1.gain_convergence",
-             "thm1.invariants", "thm2.min_interval_bound", "user.min_interval")
 
 
 def add_parser(subparsers) -> argparse.ArgumentParser:

@@ -298,6 +298,28 @@ def test_require_and_serialisations(paper):
     assert all(cid in text for cid in rep.ids) and "Table 2" in text
 
 
+def test_report_json_round_trip_and_rejects_malformed(paper):
+    from etdac.verification import CHECK_IDS, VerificationReport
+    _, _, rep = paper
+    back = VerificationReport.from_json(rep.to_json())
+    assert back.to_json() == rep.to_json()
+    assert back.ids == rep.ids and set(back.ids) <= set(CHECK_IDS)
+    assert back.get("thm1.jump_nonincrease").where == rep.get("thm1.jump_nonincrease").where
+    assert back.table2 == rep.table2 and back.constants == rep.constants
+    old = json.loads(rep.to_json())
+    del old["schema"]                                   # version 1 documents are read too
+    assert VerificationReport.from_dict(old).ids == rep.ids
+    bad = json.loads(rep.to_json())
+    bad["checks"][2]["status"] = "maybe"
+    with pytest.raises(ValueError, match=r"checks\[2\].*status"):
+        VerificationReport.from_dict(bad)
+    bad["checks"][2] = {**old["checks"][2], "id": "thm9.nothing"}
+    with pytest.raises(ValueError, match="unknown check id"):
+        VerificationReport.from_dict(bad)
+    with pytest.raises(ValueError, match="not valid JSON"):
+        VerificationReport.from_json("{")
+
+
 def test_settings_validated():
     with pytest.raises(ValueError, match="nodes"):
         VerifySettings(nodes=1)

@@ -6,8 +6,9 @@
 
 from .api import verify
 from .context import VerifySettings
-from .report import DEFAULT_REQUIRED, VerificationReport
+from .ids import CHECK_IDS, DEFAULT_REQUIRED, CheckId
+from .report import SCHEMA_VERSION, Table2Row, VerificationReport
 from .result import CheckResult, Location, Status, Tolerance
 
 __all__ = ["verify", "VerifySettings", "VerificationReport", "CheckResult", "Location", "Status", "Tolerance",
-           "DEFAULT_REQUIRED"]
+           "DEFAULT_REQUIRED", "CHECK_IDS", "CheckId", "SCHEMA_VERSION", "Table2Row"]

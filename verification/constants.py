@@ -98,6 +98,20 @@ class ComponentConstants:
                 "theta_admissible": self.theta_admissible, "mu_bar1": self.mu_bar1,
                 "applicable": self.applicable, "note": self.note}
 
+    @classmethod
+    def from_dict(cls, d) -> "ComponentConstants":
+        """Inverse of :meth:`to_dict` (1-based phase and agents in JSON); ``ValueError`` when malformed."""
+        if not isinstance(d, dict):
+            raise ValueError("a component's constants must be an object")
+        try:
+            agents = tuple(int(a) - 1 for a in d["agents"])
+            return cls(int(d["phase"]) - 1, agents, float(d["lambda2"]), float(d["eps1"]), float(d["eps2"]),
+                       BoundSource(d["eps1_source"]), BoundSource(d["eps2_source"]), float(d["eps_bar"]),
+                       float(d["theta1"]), float(d["theta2"]), float(d["mu_bar1"]), bool(d["theta_admissible"]),
+                       bool(d["applicable"]), str(d.get("note", "")))
+        except (KeyError, TypeError) as err:
+            raise ValueError(f"component constants: missing or malformed field {err}") from None
+
 
 def component_laplacian(agents: tuple, edges) -> np.ndarray:
     """Laplacian of the subgraph on ``agents`` (in their order) with the given undirected edges."""

@@ -9,10 +9,12 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .constants import ComponentConstants
+from .ids import DEFAULT_REQUIRED
 from .result import CheckResult, Status
 
-#: Checks a CLI run requires by default.
-DEFAULT_REQUIRED = ("thm2.min_interval_bound", "thm1.invariants")
+#: Version of the JSON form; :meth:`VerificationReport.from_json` reads this one and 1 (no field).
+SCHEMA_VERSION = 2
 
 
 def _plain(obj):
@@ -29,6 +31,37 @@ def _plain(obj):
         v = float(obj)
         return v if math.isfinite(v) else None
     return obj
+
+
+@dataclass(frozen=True)
+class Table2Row:
+    """One agent's row of Table 2 (times in seconds)."""
+
+    agent: int          # 1-based
+    low: float          # fbar_i / (eta_bar_i + delta_i)                 (33)
+    min: float | None   # observed minimum inter-event interval
+    total: int          # events triggered after t = 0
+    upper: float        # fbar_i / delta_i: no interval can be longer
+    eta_bar: float
+    c_bar_sum: float    # sum_j a_ij c_bar_ij
+    e_bar: float
+    per_interval_margin: float | None  # min_k (interval_k - low_i^k)
+
+    def to_dict(self) -> dict:
+        return dict(self.__dict__)
+
+    @classmethod
+    def from_dict(cls, d) -> "Table2Row":
+        """Inverse of :meth:`to_dict`; ``ValueError`` when malformed."""
+        if not isinstance(d, dict):
+            raise ValueError("a Table 2 row must be an object")
+        opt = lambda v: None if v is None else float(v)  # noqa: E731
+        try:
+            return cls(int(d["agent"]), float(d["low"]), opt(d["min"]), int(d["total"]), float(d["upper"]),
+                       float(d["eta_bar"]), float(d["c_bar_sum"]), float(d["e_bar"]), opt(d.get("per_interval_margin")))
+        except (KeyError, TypeError) as err:
+            raise ValueError(f"Table 2 row: missing or malformed field {err}") from None
+
 
 
 @dataclass(frozen=True)
@@ -89,6 +122,7 @@ class VerificationReport:
     def to_dict(self) -> dict:
         checks = [c.to_dict() for c in self.checks]
         return _plain({
+            "schema": SCHEMA_VERSION,
             "checks": checks,
             "constants": {"note": self.notes[0] if self.notes else "",
                           "components": [c.to_dict() for phase in self.constants for c in phase]},
@@ -98,6 +132,62 @@ class VerificationReport:
 
     def to_json(self, indent: int | None = 1) -> str:
         return json.dumps(self.to_dict(), indent=indent, allow_nan=False)
+
+    @classmethod
+    def from_dict(cls, d) -> "VerificationReport":
+        """Inverse of :meth:`to_dict`.
+
+        ``verification.json`` is untrusted input: every field is type-checked
+        and a malformed document raises ``ValueError`` naming the field.
+        Documents without ``schema`` (version 1) are read too.
+        """
+        if not isinstance(d, dict):
+            raise ValueError("verification.json is not a JSON object")
+        schema = d.get("schema", 1)
+        if schema not in (1, SCHEMA_VERSION):
+            raise ValueError(f"verification.json has schema {schema!r}; this version reads 1 and {SCHEMA_VERSION}")
+        if not isinstance(d.get("checks"), list):
+            raise ValueError("verification.json has no list of checks")
+        checks = []
+        for k, c in enumerate(d["checks"]):
+            try:
+                checks.append(CheckResult.from_dict(c))
+            except ValueError as err:
+                raise ValueError(f"verification.json: checks[{k}]: {err}") from None
+        const = d.get("constants") or {}
+        comps = const.get("components", []) if isinstance(const, dict) else []
+        if not isinstance(comps, list):
+            raise ValueError("verification.json: constants.components must be a list")
+        by_phase: dict = {}
+        for c in comps:
+            cc = ComponentConstants.from_dict(c)
+            by_phase.setdefault(cc.phase, []).append(cc)
+        constants = tuple(tuple(by_phase[k]) for k in sorted(by_phase))
+        rows = d.get("table2", [])
+        if not isinstance(rows, list):
+            raise ValueError("verification.json: table2 must be a list")
+        table2 = tuple(Table2Row.from_dict(r) for r in rows)
+        for name in ("scenario", "run", "settings"):
+            if not isinstance(d.get(name, {}), dict):
+                raise ValueError(f"verification.json: {name} must be an object")
+        notes = d.get("notes", [])
+        if not (isinstance(notes, list) and all(isinstance(n, str) for n in notes)):
+            raise ValueError("verification.json: notes must be a list of strings")
+        return cls(tuple(checks), constants, table2, d.get("scenario", {}), d.get("run", {}), tuple(notes),
+                   d.get("settings", {}))
+
+    @classmethod
+    def from_json(cls, text: str) -> "VerificationReport":
+        """Parse :meth:`to_json` output (``ValueError`` on malformed JSON or content)."""
+        try:
+            data = json.loads(text)
+        except (TypeError, ValueError) as err:
+            raise ValueError(f"verification.json is not valid JSON: {err}") from None
+        return cls.from_dict(data)
+
+    def get_or_none(self, cid: str) -> CheckResult | None:
+        """The result of check ``cid``, or None when the report does not contain it."""
+        return next((c for c in self.checks if c.id == cid), None)
 
     def to_junit(self, name: str = "etdac.verify") -> str:
         """JUnit XML, one test case per check (fail -> failure, inconclusive -> skipped)."""

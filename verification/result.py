@@ -105,6 +105,32 @@ class Location:
              "phase": self.phase, "step": self.step or None}
         return {k: v for k, v in d.items() if v is not None}
 
+    @classmethod
+    def from_dict(cls, d) -> "Location":
+        """Inverse of :meth:`to_dict`; ``ValueError`` on a malformed entry (untrusted JSON)."""
+        if not isinstance(d, dict):
+            raise ValueError("a location must be an object")
+        t = d.get("t")
+        if t is not None and not isinstance(t, (int, float)):
+            raise ValueError("location t must be a number")
+        ints = {}
+        for name in ("j", "agent", "phase"):
+            v = d.get(name)
+            if v is not None and not (isinstance(v, int) and not isinstance(v, bool)):
+                raise ValueError(f"location {name} must be an integer")
+            ints[name] = v
+        seqs = {}
+        for name in ("edge", "component"):
+            v = d.get(name)
+            if v is not None and not (isinstance(v, list) and all(isinstance(a, int) for a in v)):
+                raise ValueError(f"location {name} must be a list of integers")
+            seqs[name] = tuple(v) if v is not None else None
+        step = d.get("step") or ""
+        if not isinstance(step, str):
+            raise ValueError("location step must be a string")
+        return cls(None if t is None else float(t), ints["j"], ints["agent"], seqs["edge"], seqs["component"],
+                   ints["phase"], step)
+
     def describe(self) -> str:
         parts = []
         if self.t is not None:
@@ -229,6 +255,36 @@ class CheckResult:
                 "where": self.where.to_dict() if self.where is not None else None,
                 "points": int(self.points), "tolerance": self.tolerance,
                 "reason": self.reason, "details": self.details}
+
+    @classmethod
+    def from_dict(cls, d) -> "CheckResult":
+        """Inverse of :meth:`to_dict`; ``ValueError`` naming the field on a malformed entry."""
+        from .ids import CHECK_IDS
+        if not isinstance(d, dict):
+            raise ValueError("a check must be an object")
+        cid = d.get("id")
+        if cid not in CHECK_IDS:
+            raise ValueError(f"unknown check id {cid!r}")
+        try:
+            status = Status(d.get("status"))
+        except ValueError:
+            raise ValueError(f"{cid}: status must be one of pass, fail, inconclusive") from None
+        margin = d.get("margin")
+        if margin is not None and not isinstance(margin, (int, float)):
+            raise ValueError(f"{cid}: margin must be a number or null")
+        points = d.get("points", 0)
+        if not (isinstance(points, int) and points >= 0):
+            raise ValueError(f"{cid}: points must be an integer >= 0")
+        for name in ("claim", "equation", "reason"):
+            if not isinstance(d.get(name, ""), str):
+                raise ValueError(f"{cid}: {name} must be a string")
+        for name in ("tolerance", "details"):
+            if not isinstance(d.get(name, {}), dict):
+                raise ValueError(f"{cid}: {name} must be an object")
+        where = Location.from_dict(d["where"]) if d.get("where") is not None else None
+        return cls(cid, d.get("claim", ""), d.get("equation", ""), status,
+                   None if margin is None else float(margin), where, points, d.get("tolerance", {}),
+                   d.get("details", {}), d.get("reason", "") or ("" if status is Status.PASS else "(no reason)"))
 
 
 def _finite_or_none(v: float | None) -> float | None:

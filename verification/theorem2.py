@@ -19,25 +19,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from .context import Context
+from .report import Table2Row
 from .result import CheckResult, Link, Location, Status, Tolerance, per_label, reduce_links
-
-
-@dataclass(frozen=True)
-class Table2Row:
-    """One agent's row of Table 2 (times in seconds)."""
-
-    agent: int          # 1-based
-    low: float          # fbar_i / (eta_bar_i + delta_i)                 (33)
-    min: float | None   # observed minimum inter-event interval
-    total: int          # events triggered after t = 0
-    upper: float        # fbar_i / delta_i: no interval can be longer
-    eta_bar: float
-    c_bar_sum: float    # sum_j a_ij c_bar_ij
-    e_bar: float
-    per_interval_margin: float | None  # min_k (interval_k - low_i^k)
-
-    def to_dict(self) -> dict:
-        return dict(self.__dict__)
 
 
 def _step_sups(ctx: Context) -> tuple[np.ndarray, np.ndarray]:

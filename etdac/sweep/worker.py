@@ -1,0 +1,107 @@
+"""What a Dask worker does with one run: rebuild, simulate, (verify), measure -> one row.
+
+The task is plain data (:class:`~etdac.sweep.spec.RunSpec`): the resolved
+scenario in file form and the solver settings as a dict.  The worker
+rebuilds the closed loop from it; nothing CasADi is pickled.  The compiled
+model comes from the worker machine's cache (``$ETDAC_CACHE``), so a structure
+is built by gcc once per machine, not once per run.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import time
+
+import numpy as np
+
+from .spec import RunSpec
+
+#: Row status: the run reached t_final / ended early (storm, step underflow) / raised or lost its worker.
+OK, ENDED_EARLY, ERROR = "ok", "ended_early", "error"
+
+
+def _interval_stats(sol, n: int) -> tuple[list, list, list]:
+    total, mins, means = [], [], []
+    for i in range(n):
+        gaps = np.diff(np.concatenate([[sol.t_start], sol.event_times(i)]))
+        total.append(int(gaps.size))
+        mins.append(float(gaps.min()) if gaps.size else math.nan)
+        means.append(float(gaps.mean()) if gaps.size else math.nan)
+    return total, mins, means
+
+
+def error_summary(run, window: float) -> tuple[float, float, int]:
+    """Max and RMS of ``|x_tilde|`` over the grid samples of the final ``window`` fraction of the horizon.
+
+    ``x_tilde_i = x_i - rbar_i`` (the estimation error of Theorem 1, against the
+    average of agent i's component), evaluated by the closed loop's own output
+    Functions on the solver's grid samples (``sample_dt``).
+    """
+    sol, cl, sc = run.solution, run.closed_loop, run.scenario
+    t0 = sol.t_end - window * (sol.t_end - sol.t_start)
+    sel = sol.samples_t >= t0
+    t, X = sol.samples_t[sel], sol.samples_x.reshape(sol.samples_t.size, -1)[sel]
+    if t.size == 0:
+        return math.nan, math.nan, 0
+    phase = np.array([sc.phase_at(min(tt, sc.t_final)) for tt in t])
+    xt = np.zeros((t.size, sc.n_agents))
+    for k in np.unique(phase):
+        m = phase == k
+        xt[m] = cl.evaluate_outputs(int(k), t[m], X[m])["xtilde"]
+    a = np.abs(xt)
+    return float(a.max()), float(np.sqrt(np.mean(a ** 2))), int(t.size)
+
+
+def _checks(report) -> dict:
+    row = {}
+    for c in report.checks:
+        cid = c.id.replace(".", "_")
+        row[f"check_{cid}_status"] = c.status.value
+        row[f"check_{cid}_margin"] = math.nan if c.margin is None else float(c.margin)
+    return row
+
+
+def execute(spec: RunSpec) -> dict:
+    """Run one sweep point on this process and return its row (raises on internal failures, for Dask to retry)."""
+    from ..integrators.settings import SolverSettings
+    from ..model.scenario import scenario_from_dict
+    from ..run import run_scenario
+    w0 = time.perf_counter()
+    sc = scenario_from_dict(spec.scenario)
+    settings = SolverSettings.from_dict(spec.solver)
+    run = run_scenario(sc, settings)
+    sol = run.solution
+    n = sc.n_agents
+    total, mins, means = _interval_stats(sol, n)
+    horizon = sol.t_end - sol.t_start
+    err_max, err_rms, err_n = error_summary(run, spec.error_window)
+    row = {
+        "key": spec.key, "point": spec.point, "seed": spec.seed,
+        "status": OK if sol.termination.success else ENDED_EARLY,
+        "termination": sol.termination.name, "message": "" if sol.termination.success else sol.termination.value,
+        "t_end": float(sol.t_end), "backend": run.settings.backend.value,
+        "jumps": int(len(sol.jumps)), "steps": int(sol.stats.steps),
+        "total_i": total, "min_i": mins, "mean_interval_i": means,
+        "broadcasts_per_agent": float(np.mean(total)),
+        "broadcasts_per_agent_s": float(np.mean(total) / horizon) if horizon > 0 else math.nan,
+        "min_interval": float(np.nanmin(mins)) if not all(math.isnan(m) for m in mins) else math.nan,
+        "mean_interval": float(np.nanmean(means)) if not all(math.isnan(m) for m in means) else math.nan,
+        "err_final_max": err_max, "err_final_rms": err_rms, "err_final_samples": err_n,
+        "low_i": [math.nan] * n, "verified": False,
+    }
+    if spec.verify and sol.termination.success:
+        from ..verification import verify
+        report = verify(sol, run.closed_loop)
+        row["low_i"] = [float(r.low) for r in report.table2]
+        row["verified"] = True
+        row.update(_checks(report))
+    row["wall_s"] = time.perf_counter() - w0
+    row["worker_pid"] = os.getpid()
+    return row
+
+
+def error_row(spec: RunSpec, message: str) -> dict:
+    """The row of a run that raised or lost its worker after every retry."""
+    return {"key": spec.key, "point": spec.point, "seed": spec.seed, "status": ERROR, "termination": "ERROR",
+            "message": " ".join(message.split())[:2000], "verified": False}

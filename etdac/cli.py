@@ -1,4 +1,4 @@
-"""Command line: ``etdac simulate | verify | report | paper``.
+"""Command line: ``etdac simulate | verify | report | paper | scenario | sweep``.
 
 Thin by design: parse arguments, load the scenario, call the layers, map
 errors to exit codes (0 success, 2 bad input, 1 internal failure; ``verify``
@@ -133,10 +133,11 @@ def build_parser() -> argparse.ArgumentParser:
                         "and --sample-dt samples (events: for long horizons)")
     s.add_argument("--quiet", action="store_true", help="no progress bar")
     s.set_defaults(func=cmd_simulate)
-    from . import cli_report, cli_scenario, cli_verify
+    from . import cli_report, cli_scenario, cli_sweep, cli_verify
     cli_verify.add_parser(sub)
     cli_report.add_parser(sub)
     cli_scenario.add_parser(sub)
+    cli_sweep.add_parser(sub)
     return p
 
 

@@ -1,0 +1,197 @@
+"""``etdac sweep report DIR``: figures, the measured trade-off and a PDF of a sweep folder.
+
+Built with the run report's machinery (:mod:`etdac.reports`: the LaTeX-safe
+jinja2 environment, the figure style and ``latexmk`` build), with this
+package's own template ``templates/sweep.tex.j2``.  Everything is produced
+in a temporary folder and moved into place when complete.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import shutil
+import tempfile
+from dataclasses import dataclass
+from importlib import resources
+from pathlib import Path
+
+import numpy as np
+
+from ..model.errors import InputError
+from .analysis import RESPONSES, Columns, columns, pareto_mask, point_stats, tradeoff
+from .store import read_meta, read_table
+
+FIGURES = "sweep-figures"
+_LABEL = {"total_i": "broadcasts per agent, total_i", "min_i": "agent-mean of min_i [s]",
+          "low_i": "agent-mean of low_i [s]", **RESPONSES}
+
+
+@dataclass(frozen=True)
+class SweepReport:
+    pdf: Path | None
+    tex: Path
+    figures: tuple
+    message: str
+    tex_only: bool = False
+
+
+def _fig(rows: int, cols: int, height: float):
+    import matplotlib
+    from matplotlib.figure import Figure
+    from ..reports.figures import STYLE, WIDTH
+    with matplotlib.rc_context(STYLE):
+        fig = Figure(figsize=(WIDTH, height), layout="constrained")
+        axes = fig.subplots(rows, cols, squeeze=False)
+    return fig, axes
+
+
+def _norm(v: np.ndarray):
+    from matplotlib.colors import LogNorm, Normalize
+    lo, hi = float(np.min(v)), float(np.max(v))
+    if lo > 0 and hi / lo > 8:
+        return LogNorm(lo, hi)
+    return Normalize(lo, hi if hi > lo else lo + 1)
+
+
+def pareto_figure(c: Columns, axes_names: list[str]):
+    """Communication against accuracy and against the smallest interval; one row per swept axis (colour)."""
+    names = [a for a in axes_names if a in c.params] or [None]
+    fig, ax = _fig(len(names), 2, 2.3 * len(names) + 0.4)
+    b = c.resp["broadcasts_per_agent_s"]
+    for r, name in enumerate(names):
+        for k, (resp, sense) in enumerate((("err_final_max", 1), ("min_interval", -1))):
+            a = ax[r, k]
+            y = c.resp[resp]
+            colour = c.params[name] if name else np.zeros(c.size)
+            sc = a.scatter(b, y, c=colour, s=10, cmap="viridis", norm=_norm(colour) if name else None)
+            front = pareto_mask(np.column_stack([b, sense * y]))
+            order = np.argsort(b[front])
+            a.step(b[front][order], y[front][order], where="post", color="k", lw=0.8,
+                   label="Pareto front (runs)")
+            a.set_xlabel("broadcasts per agent per second [1/s]")
+            a.set_ylabel(RESPONSES[resp])
+            a.set_yscale("log")
+            if r == 0:
+                a.legend(loc="best", frameon=False)
+            if name and k == 1:
+                fig.colorbar(sc, ax=a, label=name)
+    return fig
+
+
+def _grouped(ax, stats, x_axis: str, group_axis: str | None, key: str) -> None:
+    groups = sorted({s.values.get(group_axis) for s in stats}) if group_axis else [None]
+    from matplotlib import colormaps
+    cmap = colormaps["viridis"]
+    for g, gv in enumerate(groups):
+        sel = sorted((s for s in stats if group_axis is None or s.values.get(group_axis) == gv),
+                     key=lambda s: s.values[x_axis])
+        x = np.array([s.values[x_axis] for s in sel])
+        m = np.array([s.stats[key][0] for s in sel])
+        h = np.array([s.stats[key][1] for s in sel])
+        if not np.any(np.isfinite(m)):
+            continue
+        label = f"{group_axis} = {gv:g}" if group_axis else None
+        ax.errorbar(x, m, yerr=np.where(np.isfinite(h), h, 0), marker="o", ms=3, capsize=2, lw=0.9,
+                    color=cmap(g / max(len(groups) - 1, 1)), label=label)
+    ax.set_xlabel(x_axis)
+    ax.set_ylabel(_LABEL[key])
+    if np.all([s.values[x_axis] > 0 for s in stats]):
+        ax.set_xscale("log")
+
+
+def effect_figure(stats, axes_names: list[str], keys: list[str]):
+    """Means over seeds with 95 % CIs of ``keys`` against each of the first two swept axes."""
+    xs = [a for a in axes_names if stats and a in stats[0].values][:2]
+    fig, ax = _fig(len(keys), max(len(xs), 1), 1.9 * len(keys) + 0.5)
+    for r, key in enumerate(keys):
+        for k, x_axis in enumerate(xs):
+            other = next((a for a in xs if a != x_axis), None)
+            _grouped(ax[r, k], stats, x_axis, other, key)
+            if r == 0 and other:
+                ax[r, k].legend(loc="best", frameon=False, fontsize="x-small")
+    return fig
+
+
+def _context(meta: dict, table, c: Columns, stats, effects, fig_dir: str, figures: list) -> dict:
+    from ..reports.latex import Tex, escape, num
+    rows = table.to_pylist()
+    status = {s: sum(r["status"] == s for r in rows) for s in ("ok", "ended_early", "error")}
+    axes = meta.get("axes", [])
+
+    def pm(v):
+        m, h = v
+        if not math.isfinite(m):
+            return Tex("--")
+        return Tex(f"{num(m, 4)} $\\pm$ {num(h, 2)}") if math.isfinite(h) else num(m, 4)
+
+    point_rows = [{"values": Tex(", ".join(f"{escape(k)} = {num(v, 4)}" for k, v in s.values.items())),
+                   "seeds": s.seeds, **{k: pm(s.stats[k]) for k in ("total_i", "min_i", "low_i",
+                                                                      "broadcasts_per_agent_s", "err_final_max")}}
+                  for s in stats]
+    eff_rows = [{"claim": escape(e.claim), "resp": escape(e.response), "param": escape(e.parameter),
+                 "slope": Tex("--") if not math.isfinite(e.slope) else Tex(f"{e.slope:+.3f}"),
+                 "ci": Tex("--") if not math.isfinite(e.half_width) else Tex(f"$\\pm$ {e.half_width:.3f}"),
+                 "doubling": Tex("--") if not math.isfinite(e.slope) else Tex(f"{100 * e.change_per_doubling:+.1f}\\,\\%"),
+                 "runs": e.runs, "verdict": escape(e.verdict)} for e in effects]
+    errors = [{"key": escape(r["key"]), "message": escape((r.get("message") or "")[:160])}
+              for r in rows if r["status"] != "ok"][:20]
+    return {"name": escape(meta["name"]), "source": escape(meta.get("source", "")), "runs": len(rows),
+            "planned": len(meta["runs"]), "status": status, "verify": bool(meta.get("verify")),
+            "seeds": len(meta.get("seeds", [])), "t_final": num(rows[0].get("t_end") if rows else None),
+            "axes": [{"name": escape(a["name"]), "how": escape("sampled " + a["scale"] + f" in [{a['lo']:g}, {a['hi']:g}]"
+                      if a["sampled"] else "grid")} for a in axes],
+            "solver": [(escape(k), escape(str(v))) for k, v in sorted(meta.get("solver", {}).items())],
+            "points": point_rows, "effects": eff_rows, "errors": errors, "figure_dir": fig_dir,
+            "figures": figures, "notes": [escape(n) for n in meta.get("notes", [])],
+            "has_low": bool(np.any(np.isfinite(c.per_agent["low_i"]))) if c.per_agent["low_i"].size else False}
+
+
+def _render(context: dict) -> str:
+    from ..reports.latex import environment
+    text = resources.files("etdac.sweep").joinpath("templates", "sweep.tex.j2").read_text(encoding="utf-8")
+    return environment().from_string(text).render(**context)
+
+
+def build_sweep_report(folder: Path, pdf: Path | None = None, tex_only: bool = False,
+                       environ: dict | None = None) -> SweepReport:
+    """Figures (``DIR/sweep-figures/``), ``.tex`` and PDF of a sweep folder (default ``DIR/sweep-report.pdf``)."""
+    from ..reports.build import _compile, _move_into_place, tex_available_in
+    from ..reports.figures import save_pdf
+    environ = dict(os.environ if environ is None else environ)
+    meta = read_meta(folder)
+    table = read_table(folder)
+    if table is None:
+        raise InputError(str(folder), "has no result rows yet", "run the sweep first")
+    pdf = pdf or folder / "sweep-report.pdf"
+    if not pdf.parent.is_dir():
+        raise InputError("--out", f"folder {str(pdf.parent)!r} does not exist", "create it first")
+    axes = [a["name"] for a in meta.get("axes", [])]
+    c = columns(table, axes)
+    if c.size == 0:
+        raise InputError(str(folder), "has no run that reached t_final", "see the error rows: etdac sweep ... --csv")
+    stats, effects = point_stats(c), tradeoff(c)
+    keys = ["total_i", "min_i"] + (["low_i"] if np.any(np.isfinite(c.per_agent["low_i"])) else [])
+    build = Path(tempfile.mkdtemp(dir=pdf.parent, prefix=".etdac-sweep-report."))
+    try:
+        (build / FIGURES).mkdir()
+        figs = {"pareto.pdf": pareto_figure(c, axes), "seeds.pdf": effect_figure(stats, axes, keys),
+                "tradeoff.pdf": effect_figure(stats, axes, ["min_interval", "err_final_max", "broadcasts_per_agent_s"])}
+        for name, fig in figs.items():
+            save_pdf(fig, build / FIGURES / name)
+        tex = _render(_context(meta, table, c, stats, effects, FIGURES, list(figs)))
+        stem = pdf.stem
+        (build / f"{stem}.tex").write_text(tex, encoding="utf-8")
+        made = _compile(build, stem, environ) if not tex_only and tex_available_in(environ) else None
+        _move_into_place(build / FIGURES, pdf.parent / FIGURES)
+        _move_into_place(build / f"{stem}.tex", pdf.with_suffix(".tex"))
+        figures = tuple(pdf.parent / FIGURES / n for n in figs)
+        if made is not None:
+            _move_into_place(made, pdf)
+            return SweepReport(pdf, pdf.with_suffix(".tex"), figures,
+                               f"wrote {pdf} and the figures {', '.join(str(f) for f in figures)}")
+    finally:
+        shutil.rmtree(build, ignore_errors=True)
+    return SweepReport(None, pdf.with_suffix(".tex"), figures,
+                       f"wrote {pdf.with_suffix('.tex')} and {pdf.parent / FIGURES}/ (PDF not built: "
+                       f"{'--tex-only' if tex_only else 'TeX not found'})", tex_only)

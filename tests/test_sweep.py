@@ -1,0 +1,207 @@
+"""Sweeps: file validation, design of experiments, run keys, the result table, resume, error rows, statistics."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import os
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from etdac.cli import main
+from etdac.sweep.analysis import CLAIMS, Columns, pareto_mask, t_interval, tradeoff
+from etdac.sweep.spec import SweepError, load_sweep, sweep_from_dict, unit_design
+from etdac.sweep.store import ResultStore, read_table, write_csv
+
+TINY = {"name": "tiny", "base": "paper", "t_final": 0.05, "seeds": 2,
+        "axes": {"fbar": [10.0, 20.0]}, "solver": {"backend": "python"}, "run": {"sample_dt": 0.005}}
+
+
+def _sweep(**changes):
+    d = {**TINY, **changes}
+    return sweep_from_dict(d)
+
+
+# -- validation -------------------------------------------------------------------
+@pytest.mark.parametrize("change, field, words", [
+    ({"axes": {"fbarr": [1.0]}}, "axes.fbarr", "did you mean 'fbar'"),
+    ({"axes": {"delta": [1.0, -1.0]}}, "parameters.delta", "delta_i > 0"),
+    ({"axes": {"beta": {"range": [0.5, 10.0], "scale": "log"}}, "design": {"samples": 4}}, "beta", "beta_i >= 1"),
+    ({"axes": {"fbar": {"range": [1.0, 10.0]}}}, "design.samples", "is missing"),
+    ({"axes": {"fbar": {"range": [-1.0, 10.0], "scale": "log"}}, "design": {"samples": 4}}, "axes.fbar.range", "positive"),
+    ({"axes": {"fbar": [1.0, 1.0]}}, "axes.fbar", "repeats"),
+    ({"axes": {"gamma": [[1.0] * 8]}}, "axes.gamma[1]", "not a per-agent"),
+    ({"axes": {"fbar": [[1.0] * 3]}}, "axes.fbar[1]", "8 values"),
+    ({"axes": {"c_hat.lo": [2.0]}}, "axes.c_hat.lo", "does not draw"),
+    ({"axes": {"c.lo": [10.0]}}, "initial.c", "c_ij(0) >= c_hat_ij(0)"),
+    ({"seeds": 0}, "seeds", "integer in"),
+    ({"seeds": [1, 1]}, "seeds", "repeats"),
+    ({"solver": {"backend": "async"}}, "solver.backend", "global loop"),
+    ({"solver": {"rtol": 5.0}}, "solver.rtol", "out of range"),
+    ({"verify": "yes"}, "verify", "true or false"),
+    ({"colour": 1}, "colour", "unknown key"),
+])
+def test_invalid_sweeps_name_the_field(change, field, words):
+    with pytest.raises(SweepError) as exc:
+        _sweep(**change)
+    assert field in exc.value.field and words in str(exc.value)
+
+
+def test_cli_rejects_a_bad_sweep_with_one_line_exit_2_and_writes_nothing(tmp_path, capsys):
+    bad = tmp_path / "bad.toml"
+    bad.write_text('name = "x"\nseeds = 1\n[axes]\ndelta = [0.0]\n')
+    out = tmp_path / "out"
+    assert main(["sweep", str(bad), "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "delta_i > 0" in err[0] and "bad.toml" in err[0]
+    assert not out.exists()
+    bad.write_text("name = ")
+    assert main(["sweep", str(bad), "--out", str(out)]) == 2
+    assert "not valid TOML" in capsys.readouterr().err and not out.exists()
+    assert main(["sweep", str(tmp_path / "ok.toml"), "--out", str(out), "--scheduler", "http://x"]) == 2
+    assert not out.exists()
+
+
+# -- design and keys -------------------------------------------------------------
+@pytest.mark.parametrize("method", ["sobol", "lhs"])
+def test_designs_stratify_every_axis(method):
+    """LHS: exactly one point in each of the n strata of every axis; scrambled Sobol at n = 2^k: the same."""
+    u = unit_design(method, 3, 16, seed=7)
+    assert u.shape == (16, 3) and np.all((u >= 0) & (u < 1))
+    for d in range(3):
+        assert sorted(np.floor(u[:, d] * 16).astype(int)) == list(range(16))
+
+
+def test_sampled_axes_map_to_their_ranges_and_log_scale_is_geometric():
+    sw = _sweep(axes={"beta": {"range": [10.0, 1000.0], "scale": "log"}, "fbar": {"range": [5.0, 6.0]}},
+                design={"samples": 8, "method": "lhs", "seed": 3}, seeds=1)
+    beta = np.array([dict(r.values)["beta"] for r in sw.runs])
+    fbar = np.array([dict(r.values)["fbar"] for r in sw.runs])
+    assert np.all((beta >= 10) & (beta <= 1000)) and np.all((fbar >= 5) & (fbar <= 6))
+    # LHS in log space: one point per decade-third, i.e. log10(beta) stratified on [1, 3]
+    assert sorted(np.floor((np.log10(beta) - 1) / 2 * 8).astype(int)) == list(range(8))
+    assert sw.runs[0].scenario["parameters"]["beta"] == [dict(sw.runs[0].values)["beta"]] * 8
+
+
+def test_keys_are_stable_and_change_with_what_the_run_computes():
+    a, b = _sweep(), _sweep()
+    assert [r.key for r in a.runs] == [r.key for r in b.runs] and len({r.key for r in a.runs}) == 4
+    assert {r.key for r in _sweep(solver={"backend": "python", "rtol": 1e-10}).runs}.isdisjoint(r.key for r in a.runs)
+    assert {r.key for r in _sweep(verify=True).runs}.isdisjoint(r.key for r in a.runs)
+    # the same resolved scenario reached through a different file gives the same key
+    same = _sweep(axes={"fbar": [20.0, 10.0]})
+    assert {r.key for r in same.runs} == {r.key for r in a.runs}
+    # a seed changes the random initial values, hence the key; the values are the ones scenario_from_dict draws
+    z = [r.scenario["initial"]["z"] for r in a.runs[:2]]
+    assert z[0] != z[1] and all(-5 <= v <= 5 for v in z[0] + z[1])
+
+
+def test_initial_range_axes_move_the_draws():
+    sw = _sweep(axes={"z.hi": [-4.0]}, seeds=3)
+    for r in sw.runs:
+        assert all(-5.0 <= v <= -4.0 for v in r.scenario["initial"]["z"])
+
+
+# -- the table ---------------------------------------------------------------------
+def _fake_row(spec, status="ok", **extra):
+    return {"key": spec.key, "point": spec.point, "seed": spec.seed, "status": status, "termination": "T_FINAL",
+            "message": "", "total_i": [1, 2], "min_i": [0.1, math.nan], "broadcasts_per_agent_s": 3.0, **extra}
+
+
+def test_store_parts_dedup_and_csv(tmp_path):
+    sw = _sweep()
+    store = ResultStore(tmp_path)
+    store.prepare(sw, "")
+    store.add(_fake_row(sw.runs[0]), every=1)
+    store.add(_fake_row(sw.runs[1], status="error", termination="ERROR", message="boom"), every=100)
+    assert store.keys() == {sw.runs[0].key}  # the second row is still buffered
+    store.flush()
+    store.add(_fake_row(sw.runs[1]), every=1)  # the retried run succeeds: its ok row wins
+    assert len(store.part_files()) == 3
+    store.compact()
+    assert len(store.part_files()) == 1
+    t = read_table(tmp_path)
+    assert t.column("key").to_pylist() == [sw.runs[0].key, sw.runs[1].key]
+    assert t.column("status").to_pylist() == ["ok", "ok"]
+    assert t.column("min_i").to_pylist()[0] == [0.1, None]
+    write_csv(t, tmp_path / "r.csv")
+    lines = (tmp_path / "r.csv").read_text().splitlines()
+    assert "total_i_1" in lines[0] and "min_i_2" in lines[0] and len(lines) == 3
+
+
+def test_store_refuses_another_sweeps_folder(tmp_path):
+    ResultStore(tmp_path).prepare(_sweep(), "")
+    with pytest.raises(Exception, match="holds the sweep"):
+        ResultStore(tmp_path).prepare(_sweep(name="other"), "")
+
+
+# -- statistics --------------------------------------------------------------------
+def test_t_interval_matches_the_textbook_formula():
+    x = np.array([1.0, 2.0, 4.0, 7.0])
+    m, h, n = t_interval(x)
+    assert (m, n) == (3.5, 4) and h == pytest.approx(3.182446305284263 * x.std(ddof=1) / 2)
+
+
+def test_pareto_mask_of_a_known_set():
+    cost = np.array([[1, 5], [2, 2], [5, 1], [3, 3], [2, 6], [np.nan, 0]])
+    assert pareto_mask(cost).tolist() == [True, True, True, False, False, False]
+
+
+def test_tradeoff_recovers_known_elasticities_and_signs():
+    """y = fbar^0.5 delta^-0.3 * lognormal noise: the fit finds the exponents within its CI; verdicts follow."""
+    rng = np.random.default_rng(1)
+    f, d = np.meshgrid([5.0, 10, 20, 40], [0.25, 0.5, 1, 2, 4])
+    f, d = np.repeat(f.ravel(), 6), np.repeat(d.ravel(), 6)
+    mi = f ** 0.5 * d ** -0.3 * np.exp(0.05 * rng.standard_normal(f.size))
+    err = f ** 0.0 * d ** 0.2 * np.exp(0.05 * rng.standard_normal(f.size))
+    c = Columns({"fbar": f, "delta": d}, np.zeros(f.size, int), np.zeros(f.size),
+                {"min_interval": mi, "err_final_max": err, "broadcasts_per_agent_s": mi}, {})
+    eff = {(e.response, e.parameter): e for e in tradeoff(c)}
+    assert len(eff) == len(CLAIMS)
+    e = eff[("min_interval", "fbar")]
+    assert abs(e.slope - 0.5) < e.half_width < 0.05 and e.verdict == "confirmed"
+    assert eff[("min_interval", "delta")].verdict == "confirmed"
+    assert eff[("err_final_max", "delta")].verdict == "contradicted"       # the made-up data says the opposite
+    assert eff[("err_final_max", "fbar")].verdict == "inconclusive"        # no effect: the CI contains 0
+
+
+# -- end to end on a LocalCluster --------------------------------------------------
+def test_sweep_on_a_local_cluster_resumes_and_records_error_rows(tmp_path, monkeypatch):
+    """Two worker processes: every run gets a row equal to the in-process result; a rerun computes nothing;
+    a lost part is recomputed alone; a run that raises is retried and then recorded as an error row."""
+    from etdac.sweep.execute import dask_client, run_sweep
+    from etdac.sweep.worker import execute
+    monkeypatch.setenv("ETDAC_CACHE", os.environ.get("ETDAC_CACHE", str(tmp_path / "cache")))
+    sw = _sweep()
+    broken = dataclasses.replace(sw.runs[0], key="0" * 24, scenario={**sw.runs[0].scenario, "agents": 0})
+    sw_err = dataclasses.replace(sw, runs=sw.runs + (broken,), retries=1)
+    out = tmp_path / "out"
+    with dask_client(None, 2, sw_err.retries) as client:
+        _cluster_phases(sw, sw_err, out, client, execute, run_sweep)
+    assert client.status == "closed"
+
+
+def _cluster_phases(sw, sw_err, out, client, execute, run_sweep):
+    res = run_sweep(sw_err, "", out, client=client, log=lambda *_: None)
+    assert (res.total, res.computed, res.errors) == (5, 5, 1)
+    rows = {r["key"]: r for r in read_table(out).to_pylist()}
+    assert rows["0" * 24]["status"] == "error" and "agents" in rows["0" * 24]["message"]
+    local = execute(sw.runs[1])
+    remote = rows[sw.runs[1].key]
+    assert remote["status"] == "ok" and remote["worker_pid"] != os.getpid()
+    for col in ("total_i", "min_i", "err_final_max", "broadcasts_per_agent_s", "jumps"):
+        assert remote[col] == local[col]
+    assert remote["p_fbar"] == dict(sw.runs[1].values)["fbar"]
+    # rerun: nothing to compute
+    again = run_sweep(sw_err, "", out, client=client, log=lambda *_: None)
+    assert (again.computed, again.skipped) == (0, 5)
+    # lose the table's rows of two runs (rewrite it without them): exactly those are recomputed
+    import pyarrow.parquet as pq
+    (part,) = ResultStore(out).part_files()
+    t = pq.read_table(part)
+    keep = [k for k, key in enumerate(t.column("key").to_pylist()) if key not in {sw.runs[2].key, sw.runs[3].key}]
+    pq.write_table(t.take(keep), part)
+    third = run_sweep(sw_err, "", out, client=client, log=lambda *_: None)
+    assert third.computed == 2 and {r["key"] for r in read_table(out).to_pylist()} == {r.key for r in sw_err.runs}

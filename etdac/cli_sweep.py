@@ -11,7 +11,7 @@ import argparse
 import sys
 from pathlib import Path
 
-EXIT_OK, EXIT_INTERNAL, EXIT_INPUT = 0, 1, 2
+from .exitcodes import EXIT_INPUT, EXIT_INTERNAL, EXIT_OK
 
 
 def _workers(text: str) -> int:

@@ -1,12 +1,26 @@
-"""Shared fixtures: a short paper run (our simulator and the scipy baseline) and a wall-clock guard."""
+"""Shared fixtures: a short paper run (our simulator and the scipy baseline), a wall-clock guard,
+and the hypothesis profiles."""
 
 from __future__ import annotations
 
+import os
 import signal
 from contextlib import contextmanager
 from dataclasses import dataclass
 
 import pytest
+from hypothesis import HealthCheck, settings
+
+# Property tests: CI must not depend on luck, so under CI (``$CI`` set, as
+# .ci/run and every hosted CI service do) the examples are derandomised -- the
+# same examples on every run, derived from each test's source -- and no example
+# database is read or written.  Locally ("dev") they stay random so that new
+# counterexamples keep turning up; ``--hypothesis-seed=N`` reproduces one, and
+# ``HYPOTHESIS_PROFILE`` picks a profile explicitly.
+settings.register_profile("ci", derandomize=True, database=None, print_blob=True, deadline=None,
+                          suppress_health_check=[HealthCheck.too_slow])
+settings.register_profile("dev", database=None, print_blob=True, deadline=None)
+settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE") or ("ci" if os.environ.get("CI") else "dev"))
 
 #: Horizon of the short paper run shared by the closed-loop tests.  The
 #: closed loop amplifies tiny event-time perturbations roughly 100x per 0.1 s
@@ -25,10 +39,6 @@ class PaperRun:
 
 
 def _backends() -> list:
-    from etdac.integrators import hybrid
-
-    if not hasattr(hybrid, "Backend"):
-        return [None]
     from etdac.integrators import native
 
     return ["python"] + (["native"] if native.compiler() is not None else [])
@@ -51,10 +61,8 @@ def paper_short(request, paper_scenario_short) -> PaperRun:
     from etdac.integrators import hybrid
 
     sc, cl = paper_scenario_short
-    settings = hybrid.SolverSettings()
-    if request.param is not None:
-        settings = dataclasses.replace(settings, backend=hybrid.Backend(request.param))
-    return PaperRun(sc, cl, hybrid.simulate(cl.system, settings))
+    solver = dataclasses.replace(hybrid.SolverSettings(), backend=hybrid.Backend(request.param))
+    return PaperRun(sc, cl, hybrid.simulate(cl.system, solver))
 
 
 @pytest.fixture(scope="session")

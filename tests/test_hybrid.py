@@ -20,7 +20,7 @@ DEFAULT = SolverSettings()
 
 # Every test runs on both event-loop implementations (the Python loop and the
 # C one); the mathematics they must reproduce is the same.
-_BACKENDS = ["python"] + (["native"] if hasattr(hybrid, "Backend") else [])
+_BACKENDS = ["python", "native"]
 
 
 @pytest.fixture(params=_BACKENDS, scope="module")

@@ -87,7 +87,10 @@ def test_flat_then_steep_function_stays_within_bisection_budget():
 
 @settings(max_examples=200, deadline=None, database=None)
 @given(
-    root=st.floats(-1.0, 1.0),  # |root - x| >= ulp-scale, no underflow to 0
+    # 0 or |root| >= 1e-290: then |scale (root - x) q| >= 1e-6 ulp(1e-290) > 0 for
+    # every float x != root, so f never underflows to 0 off the root (a root
+    # of 5e-324 made f(0) = 0.5 * 5e-324 round to 0, i.e. "crossed" before it).
+    root=st.one_of(st.just(0.0), st.floats(1e-290, 1.0), st.floats(-1.0, -1e-290)),
     coeffs=st.lists(st.floats(0.0, 10.0), min_size=0, max_size=4),
     scale=st.floats(1e-6, 1e6),
     a_off=st.floats(1e-9, 10.0),
@@ -97,9 +100,8 @@ def test_flat_then_steep_function_stays_within_bisection_budget():
 def test_random_polynomials_bracket_the_analytic_root(root, coeffs, scale, a_off, b_off, xtol_exp):
     # f(x) = scale * (root - x) * (1 + sum_k c_k x^(2k+2)): the second factor is
     # >= 1, and fl(root - x) has exactly the sign of root - x, so crossed(f(x))
-    # holds iff x >= root, exactly (no underflow: |scale (root - x) q| is at
-    # least 1e-6 * ulp(1e-9) >> the smallest normal float).  The root is
-    # therefore in (lo, hi].
+    # holds iff x >= root, exactly (no underflow, by the choice of root above).
+    # The root is therefore in (lo, hi].
     a, b = root - a_off, root + b_off
     if not (a < root < b):
         return

@@ -127,11 +127,15 @@ def test_phase_at_is_right_continuous():
         s.phase_interval(2)
 
 
-def test_phase_edge_mask_marks_active_links():
+def test_layout_adjacency_marks_active_links_on_both_directed_pairs():
     s = paper_scenario()
-    assert all(s.phase_edge_mask(0))
-    inactive = [edge_label(e) for e, on in zip(s.edges, s.phase_edge_mask(1)) if not on]
+    a = s.layout.adjacency  # (phase, directed pair): a_ij of eqs. (3), (6), (8)
+    assert a.shape == (2, 2 * len(s.edges)) and np.all(a[0] == 1.0)
+    assert np.array_equal(a[:, 0::2], a[:, 1::2])  # a_ij = a_ji
+    inactive = [edge_label(e) for e, on in zip(s.edges, a[1, 0::2]) if not on]
     assert inactive == ["2-7", "4-5"]
+    assert s.layout.components(1) == ((0, 1, 2, 3), (4, 5, 6, 7))
+    assert [s.layout.phase_at(t) for t in (0.0, 5.999999, 6.0, 20.0)] == [0, 0, 1, 1]
 
 
 # -- random draws ---------------------------------------------------------------------

@@ -1,0 +1,164 @@
+"""The scenario schema's building blocks: types, shapes and field names.
+
+Small checks every section of a scenario file uses (a number, an integer, a
+table with known keys, a list), the file's spelling of fields and edges
+(``parameters.delta[3]``, ``"2-7"``), and the topology's time rules.  The
+paper's assumptions are not here but in :mod:`.rules`.
+"""
+
+from __future__ import annotations
+
+import difflib
+import json
+import math
+import numbers
+from collections.abc import Mapping, Sequence
+
+import numpy as np
+
+from .errors import ScenarioError
+
+Edge = tuple[int, int]
+
+MAX_NAME = 100
+
+
+def edge_label(edge: Edge) -> str:
+    """File form of a 0-based edge.
+
+    Parameters
+    ----------
+    edge : tuple of int
+        ``(i, j)`` with ``i < j``, 0-based.
+
+    Returns
+    -------
+    str
+        ``"i-j"`` numbered from 1, e.g. ``(1, 6) -> "2-7"``.
+    """
+    return f"{edge[0] + 1}-{edge[1] + 1}"
+
+
+def join(field: str, key: object) -> str:
+    # keys come from the user; repr keeps a key with a newline on one line
+    shown = key if isinstance(key, str) and key.isprintable() and key else repr(key)
+    return f"{field}.{shown}" if field else shown
+
+
+def edge_field(field: str, key: object) -> str:
+    return f"{field}[{json.dumps(key) if isinstance(key, str) else repr(key)}]"
+
+
+def describe(value: object) -> str:
+    text = repr(value)
+    text = text if len(text) <= 30 else text[:27] + "..."
+    return f"{type(value).__name__} {text}"
+
+
+def is_number(value: object) -> bool:
+    return isinstance(value, numbers.Real) and not isinstance(value, (bool, np.bool_))
+
+
+def is_list(value: object) -> bool:
+    return isinstance(value, (list, tuple))
+
+
+def number(value: object, field: str, expected: str = "a number") -> float:
+    if not is_number(value):
+        raise ScenarioError(field, f"expected {expected}, got {describe(value)}", "write a plain number such as 1.0")
+    number = float(value)
+    if not math.isfinite(number):
+        raise ScenarioError(field, f"{number} is not a finite number", "use a finite value")
+    return number
+
+
+def integer(value: object, field: str, minimum: int) -> int:
+    if not isinstance(value, numbers.Integral) or isinstance(value, (bool, np.bool_)):
+        raise ScenarioError(field, f"expected an integer, got {describe(value)}", f"write a whole number >= {minimum}")
+    if value < minimum:
+        raise ScenarioError(field, f"{value} is below {minimum}", f"write a whole number >= {minimum}")
+    return int(value)
+
+
+def table(value: object, field: str, allowed: Sequence[str], required: Sequence[str] = (),
+          need: Mapping[str, str] | None = None) -> Mapping:
+    """``value`` as a table with keys from ``allowed``, every ``required`` key present.
+
+    ``need`` maps a required key to what the paper needs of it, for the message.
+    """
+    if not isinstance(value, Mapping):
+        where = field or "scenario"
+        raise ScenarioError(where, f"expected a table, got {describe(value)}", "see scenarios/paper.toml")
+    for key in value:
+        if key not in allowed:
+            close = difflib.get_close_matches(str(key), allowed, n=1)
+            hint = f" (did you mean '{close[0]}'?)" if close else ""
+            raise ScenarioError(
+                join(field, key),
+                f"unknown key {key!r}{hint}; allowed keys: {', '.join(allowed)}",
+                "remove or rename it",
+            )
+    for key in required:
+        if key not in value:
+            why = f"; the paper needs {need[key]}" if need and key in need else ""
+            raise ScenarioError(join(field, key), f"is missing{why}", f"add {key} = ... (see scenarios/paper.toml)")
+    return value
+
+
+def list_of(value: object, field: str, expected: str) -> Sequence:
+    if not is_list(value):
+        raise ScenarioError(field, f"expected {expected}, got {describe(value)}", "see scenarios/paper.toml")
+    return value
+
+
+
+def is_index_pair(pair: object) -> bool:
+    return (
+        isinstance(pair, tuple)
+        and len(pair) == 2
+        and all(isinstance(a, int) and not isinstance(a, bool) for a in pair)
+    )
+
+
+def check_edges_tuple(edges: object, field: str) -> None:
+    if not isinstance(edges, tuple):
+        raise ScenarioError(field, f"expected a tuple of 0-based (i, j) pairs, got {describe(edges)}")
+    for pair in edges:
+        if not is_index_pair(pair) or not 0 <= pair[0] < pair[1]:
+            raise ScenarioError(field, f"edge {pair!r} is not a 0-based pair (i, j) with 0 <= i < j")
+    if list(edges) != sorted(set(edges)):
+        raise ScenarioError(field, "edges must be sorted and distinct")
+
+
+
+def name_of(value: object) -> str:
+    if not isinstance(value, str) or not value.strip():
+        raise ScenarioError("name", f"expected a non-empty string, got {describe(value)}", 'write e.g. name = "paper"')
+    if len(value) > MAX_NAME or not value.isprintable():
+        raise ScenarioError("name", f"must be one printable line of at most {MAX_NAME} characters", "shorten it")
+    return value
+
+
+def final_time(value: object, field: str) -> float:
+    t_final = number(value, field)
+    if t_final <= 0:
+        raise ScenarioError(field, f"t_final = {t_final:g} is not positive", "use a simulation end time > 0, e.g. 20.0")
+    return t_final
+
+
+def check_start(start: float, field: str, previous: float | None, t_final: float) -> None:
+    if previous is None and start != 0.0:
+        problem = f"the first phase starts at {start:g}, not 0.0; the graph must be defined from t = 0"
+        raise ScenarioError(field, problem, "set from = 0.0")
+    if previous is not None and start <= previous:
+        problem = f"from = {start:g} does not come after the previous phase's from = {previous:g}"
+        raise ScenarioError(field, problem, "list phases in strictly increasing from")
+    if start >= t_final:
+        problem = f"from = {start:g} is not before t_final = {t_final:g}"
+        raise ScenarioError(field, problem, "drop the phase or raise t_final")
+
+
+def union(edge_lists: Sequence[Sequence[Edge]]) -> tuple[Edge, ...]:
+    """The sorted union of several edge lists (the scenario's ``edges`` from its phases')."""
+    return tuple(sorted({edge for edges in edge_lists for edge in edges}))
+

@@ -13,6 +13,7 @@ import os
 import sys
 import time
 
+from .console import Progress, print_table2, progress_wanted
 from .model.errors import InputError
 
 from .exitcodes import EXIT_INPUT, EXIT_INTERNAL, EXIT_OK
@@ -23,31 +24,6 @@ class _Parser(argparse.ArgumentParser):
 
     def error(self, message: str) -> None:  # type: ignore[override]
         self.exit(EXIT_INPUT, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
-
-
-class Progress:
-    """A one-line progress bar on a terminal; silent in CI or when piped."""
-
-    def __init__(self, t_final: float, enabled: bool) -> None:
-        self.t_final, self.enabled = t_final, enabled
-        self.t0 = time.perf_counter()
-
-    def __call__(self, t: float) -> None:
-        if not self.enabled:
-            return
-        frac = min(max(t / self.t_final, 0.0), 1.0)
-        bar = "#" * int(30 * frac)
-        sys.stderr.write(f"\r  [{bar:<30}] t = {t:8.3f} s / {self.t_final:g} s  "
-                         f"({time.perf_counter() - self.t0:5.1f} s)")
-        sys.stderr.flush()
-
-    def close(self) -> None:
-        if self.enabled:
-            sys.stderr.write("\n")
-
-
-def _progress_wanted(quiet: bool) -> bool:
-    return not quiet and sys.stderr.isatty() and not os.environ.get("CI")
 
 
 def _positive(name: str):
@@ -71,15 +47,6 @@ def load_target_scenario(path: str | None, t_final: float | None):
     return sc
 
 
-def print_table2(agents: list[dict], out=sys.stdout) -> None:
-    """The paper's Table 2 columns observed in this run: total_i and min_i."""
-    out.write("agent  total_i  min_i [1e-4 s]  mean interval [1e-4 s]\n")
-    for a in agents:
-        mn = "-" if a["min_interval"] is None else f"{a['min_interval'] * 1e4:.4f}"
-        me = "-" if a["mean_interval"] is None else f"{a['mean_interval'] * 1e4:.2f}"
-        out.write(f"{a['agent']:5d}  {a['events']:7d}  {mn:>14}  {me:>22}\n")
-
-
 def cmd_simulate(args: argparse.Namespace) -> int:
     from .integrators.hybrid import Backend, Record, SolverSettings
     from .integrators.tableau import TABLEAUS
@@ -90,7 +57,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     settings = SolverSettings(rtol=args.rtol, atol=args.atol, backend=Backend(args.backend),
                               tableau=TABLEAUS[args.method], record=record,
                               sample_dt=args.sample_dt if record is Record.EVENTS else None)
-    prog = Progress(sc.t_final, _progress_wanted(args.quiet))
+    prog = Progress(sc.t_final, progress_wanted(args.quiet))
     w0 = time.perf_counter()
     run = run_scenario(sc, settings, progress=prog)
     wall = time.perf_counter() - w0

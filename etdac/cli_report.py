@@ -92,7 +92,7 @@ def _verify(run, out: Path) -> int | None:
 
 def run_paper(args: argparse.Namespace) -> int:
     """``etdac paper --out DIR``: simulate -> verify -> report; returns the exit code."""
-    from .cli import Progress, _progress_wanted, print_table2
+    from .console import Progress, print_table2, progress_wanted
     from .integrators.hybrid import SolverSettings
     from .model.scenario import paper_scenario
     from .run import prepare_out_dir, run_scenario, write_outputs
@@ -103,7 +103,7 @@ def run_paper(args: argparse.Namespace) -> int:
     out = prepare_out_dir(args.out)
     if (out / "report.pdf").is_dir():
         raise InputError("--out", f"{str(out / 'report.pdf')!r} is a folder", "remove it or choose another --out")
-    prog = Progress(sc.t_final, _progress_wanted(args.quiet))
+    prog = Progress(sc.t_final, progress_wanted(args.quiet))
     w0 = time.perf_counter()
     run = run_scenario(sc, SolverSettings(), progress=prog)
     wall = time.perf_counter() - w0

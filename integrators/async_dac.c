@@ -95,10 +95,10 @@ typedef struct {
   unsigned char *prevrej, *full; /* last attempt rejected / current step not truncated */
   long long *heap, *pos;
   long long *stamp; long long stamp_now;
-  long long *list, *cand; double *xnew;
+  long long *list, *cand;
   double *recent; long long recent_head, recent_n, recent_cap;
   double thetas[MAXS];
-  long long ns, maxnl;
+  long long ns;
   double *K, *ytmp, *ytmp2, *err, *Gtmp; /* scratch */
   double exponent;
   int term;
@@ -763,7 +763,6 @@ int etdac_async_simulate(const AModel *M, const ASettings *s, AResult *r) {
     tot += S.nl[i];
     if (S.nl[i] > maxnl) maxnl = S.nl[i];
   }
-  S.maxnl = maxnl;
   S.Y0 = malloc(sizeof(double) * (tot + 1));
   S.Y1 = malloc(sizeof(double) * (tot + 1));
   S.G = calloc((size_t)tot * ND + 1, sizeof(double));
@@ -776,7 +775,6 @@ int etdac_async_simulate(const AModel *M, const ASettings *s, AResult *r) {
   S.stamp = calloc(n, sizeof(long long));
   S.list = malloc(sizeof(long long) * (2 * n + 4));
   S.cand = malloc(sizeof(long long) * (3 * n + 4));
-  S.xnew = malloc(sizeof(double) * (n + 1));
   S.K = malloc(sizeof(double) * NSTG * (maxnl + 1));
   S.ytmp = malloc(sizeof(double) * (maxnl + 1));
   S.ytmp2 = malloc(sizeof(double) * (maxnl + 1));
@@ -851,7 +849,7 @@ cleanup:
   free(S.off); free(S.nl); free(S.Y0); free(S.Y1); free(S.G); free(S.t0); free(S.h); free(S.hnext);
   free(S.me); free(S.meta); free(S.xh); free(S.key); free(S.ath); free(S.bw); free(S.kind);
   free(S.prevrej); free(S.full); free(S.heap); free(S.pos); free(S.stamp); free(S.list); free(S.cand);
-  free(S.xnew); free(S.K); free(S.ytmp); free(S.ytmp2); free(S.err); free(S.Gtmp); free(S.recent);
+  free(S.K); free(S.ytmp); free(S.ytmp2); free(S.err); free(S.Gtmp); free(S.recent);
   return 0;
 }
 

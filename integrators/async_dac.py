@@ -47,9 +47,8 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from ..model import expressions as ex
-from ..model.layout import StateLayout
-from .hybrid import SolverSettings
 from .native import build_library, copy_array, load_library
+from .settings import SolverSettings
 from .solution import HybridSolution, JumpRecord, SolverStats, Termination
 from .tableau import DP5
 
@@ -284,27 +283,19 @@ class _ModelArrays:
         if settings.tableau is not DP5:
             raise ValueError("the asynchronous integrator implements DP5 only (SolverSettings.tableau = DP5)")
         n = sc.n_agents
-        lay = StateLayout(n, tuple(sc.edges))
+        lay = sc.layout
         self.layout = lay
         par = sc.parameters
-        pairs = np.array(lay.pairs, dtype=np.int64).reshape(-1, 2)
+        pairs = lay.pair_array
         owner = pairs[:, 0]
         order = np.argsort(owner, kind="stable")  # owned pairs, agent-major, storage order within
         self.gpair = np.ascontiguousarray(order, dtype=np.int64)
         self.nb = np.ascontiguousarray(pairs[order, 1], dtype=np.int64)
         counts = np.bincount(owner, minlength=n)
         self.poff = np.ascontiguousarray(np.concatenate([[0], np.cumsum(counts)]), dtype=np.int64)
-        sig = np.repeat(np.asarray(par.sigma, dtype=float), 2)
-        nu = np.repeat(np.asarray(par.nu, dtype=float), 2)
-        self.sigma = np.ascontiguousarray(sig[order])
-        self.nu = np.ascontiguousarray(nu[order])
-        edge_index = {e: k for k, e in enumerate(sc.edges)}
-        act = np.zeros((len(sc.phases), pairs.shape[0]), dtype=np.uint8)
-        for k, ph in enumerate(sc.phases):
-            for e in ph.edges:
-                m = edge_index[(min(e), max(e))]
-                act[k, 2 * m] = act[k, 2 * m + 1] = 1
-        self.active = np.ascontiguousarray(act[:, order])
+        self.sigma = np.ascontiguousarray(lay.per_pair(par.sigma)[order])
+        self.nu = np.ascontiguousarray(lay.per_pair(par.nu)[order])
+        self.active = np.ascontiguousarray(lay.adjacency[:, order], dtype=np.uint8)
         self.phase_start = np.ascontiguousarray([p.start for p in sc.phases], dtype=float)
         tev = sorted({p.start for p in sc.phases[1:]} | {float(sc.t_final)})
         self.tev = np.ascontiguousarray([t for t in tev if self.phase_start[0] < t <= sc.t_final], dtype=float)
@@ -313,8 +304,7 @@ class _ModelArrays:
         flat = [x for t in terms for x in t]
         self.rkind = np.ascontiguousarray([x[0] for x in flat], dtype=np.int64)
         self.rA, self.rB, self.rP = (np.ascontiguousarray([x[k] for x in flat], dtype=float) for k in (1, 2, 3))
-        c0 = np.repeat(np.asarray(sc.c0, dtype=float), 2)
-        ch0 = np.repeat(np.asarray(sc.c_hat0, dtype=float), 2)
+        c0, ch0 = lay.per_pair(sc.c0), lay.per_pair(sc.c_hat0)
         self.c0, self.ch0 = np.ascontiguousarray(c0[order]), np.ascontiguousarray(ch0[order])
         self.z0 = np.ascontiguousarray(sc.z0, dtype=float)
         t0 = float(self.phase_start[0])

@@ -22,7 +22,6 @@ from typing import TYPE_CHECKING
 import numpy as np
 from scipy.integrate import solve_ivp
 
-from ..model.layout import StateLayout
 
 if TYPE_CHECKING:
     from ..model.scenario import Scenario
@@ -57,18 +56,14 @@ class NumpyClosedLoop:
     def __init__(self, scenario: Scenario) -> None:
         sc = scenario
         self.sc = sc
-        self.lay = StateLayout(sc.n_agents, tuple(sc.edges))
-        pairs = np.array(self.lay.pairs, dtype=int).reshape(-1, 2)
-        self.I, self.J = pairs[:, 0], pairs[:, 1]
+        self.lay = sc.layout
+        self.I, self.J = self.lay.pair_array[:, 0], self.lay.pair_array[:, 1]
         p = sc.parameters
         self.gamma, self.mu1, self.mu2 = p.gamma, p.mu1, p.mu2
         self.fbar, self.delta = np.array(p.fbar), np.array(p.delta)
         self.alpha, self.beta = np.array(p.alpha), np.array(p.beta)
-        self.sigma, self.nu = np.repeat(p.sigma, 2), np.repeat(p.nu, 2)
-        self.masks = []
-        for ph in sc.phases:
-            act = set(ph.edges)
-            self.masks.append(np.repeat([1.0 if e in act else 0.0 for e in sc.edges], 2))
+        self.sigma, self.nu = self.lay.per_pair(p.sigma), self.lay.per_pair(p.nu)
+        self.masks = list(self.lay.adjacency)
         self.refs = sc.references
 
     def r(self, t: float) -> np.ndarray:

@@ -19,14 +19,39 @@ from typing import Callable
 import numpy as np
 
 from ..model.system import HybridSystem
+from . import native
 from .compiled import CompiledSystem, compile_system
 from .rootfind import bracket_sign_change
 from .solution import EventLog, HybridSolution, JumpRecord, SolverStats, Termination
 # Settings live in their own module; they are re-exported here, where users look.
-from .settings import NATIVE_MAX_INSTRUCTIONS, Backend, Record, SolverSettings, resolve_backend  # noqa: F401
-from .tableau import ErrorNorm
+from .settings import Backend, Record, SolverSettings  # noqa: F401
+from .tableau import DP5, ButcherTableau, ErrorNorm
 
 _SAFETY, _MIN_FACTOR, _MAX_FACTOR = 0.9, 0.2, 10.0
+
+#: Largest step Function (in CasADi instructions) that AUTO compiles: the
+#: generated C grows with the network (DP5: 11 000 for the paper's 8 agents,
+#: 58 000 for a 30-agent ring, 267 000 for 100 agents, which took gcc 60 s at
+#: -O0 and 3 GB).  Larger models run in the Python loop; for large networks the
+#: asynchronous integrator (Backend.ASYNC) is the one to use.
+NATIVE_MAX_INSTRUCTIONS = 60_000
+
+
+def resolve_backend(backend: Backend, system: HybridSystem | None = None,
+                    tableau: ButcherTableau = DP5) -> Backend:
+    """AUTO becomes NATIVE when a C compiler exists and the model is small enough to build, else PYTHON.
+
+    Without ``system`` only the compiler is looked at.
+    """
+    if backend is not Backend.AUTO:
+        return backend
+    if native.compiler() is None:
+        return Backend.PYTHON
+    if system is not None:
+        size = compile_system(system, tableau).steps[0].n_instructions()
+        if size > NATIVE_MAX_INSTRUCTIONS:
+            return Backend.PYTHON
+    return Backend.NATIVE
 
 
 class _Run:
@@ -305,9 +330,8 @@ def simulate(system: HybridSystem, settings: SolverSettings | None = None, *,
         raise ValueError("the asynchronous integrator works on a scenario: use "
                          "etdac.integrators.async_dac.simulate_async(scenario, settings)")
     if resolve_backend(settings.backend, system, settings.tableau) is Backend.NATIVE:
-        from .native import native_model
         cs = compile_system(system, settings.tableau, settings.n_samples)
-        return native_model(cs).run(settings, np.array(time_events(system)), progress)
+        return native.native_model(cs).run(settings, np.array(time_events(system)), progress)
     run = _Run(system, settings, progress)
     wall0 = time.perf_counter()
     run.determine_modes()

@@ -27,6 +27,7 @@ import casadi as ca
 import numpy as np
 
 from .compiled import CompiledSystem
+from .settings import Record
 from .solution import EventLog, HybridSolution, JumpRecord, SolverStats, Termination
 from .tableau import ErrorNorm
 
@@ -146,7 +147,6 @@ class NativeModel:
 
     def run(self, settings, time_events: np.ndarray, progress=None) -> HybridSolution:
         """Simulate with ``settings`` (a SolverSettings); see :func:`.hybrid.simulate`."""
-        from .hybrid import Record  # here: hybrid imports this module lazily
         sysm = self.cs.system
         s = _Settings(settings.rtol, settings.atol, settings.root_tol, settings.simultaneity,
                       settings.switch_tol, settings.step_limit(sysm), settings.first_step or 0.0,
@@ -169,7 +169,6 @@ class NativeModel:
             self.lib.etdac_free(ctypes.byref(res))
 
     def _solution(self, res, settings, wall: float) -> HybridSolution:
-        from .hybrid import Record
         if res.termination == -1:
             raise ValueError("the native event loop refused settings outside their range")
         if res.termination not in _TERMINATION:

@@ -579,6 +579,4 @@ void etdac_free(Result *r) {
   memset(r, 0, sizeof(*r));
 }
 
-long long etdac_nx(void) { return NX; }
 long long etdac_result_size(void) { return (long long)sizeof(Result); }
-long long etdac_settings_size(void) { return (long long)sizeof(Settings); }

@@ -7,7 +7,6 @@ import math
 from dataclasses import dataclass
 
 from ..model.system import HybridSystem
-from .compiled import compile_system
 from .tableau import DOP853, DP5, TABLEAUS, ButcherTableau
 
 
@@ -167,29 +166,3 @@ class SolverSettings:
         d["backend"] = self.backend.value
         d["record"] = self.record.value
         return d
-
-
-#: Largest step Function (in CasADi instructions) that AUTO compiles: the
-#: generated C grows with the network (DP5: 11 000 for the paper's 8 agents,
-#: 58 000 for a 30-agent ring, 267 000 for 100 agents, which took gcc 60 s at
-#: -O0 and 3 GB).  Larger models run in the Python loop; for large networks the
-#: asynchronous integrator (Backend.ASYNC) is the one to use.
-NATIVE_MAX_INSTRUCTIONS = 60_000
-
-
-def resolve_backend(backend: Backend, system: HybridSystem | None = None,
-                    tableau: ButcherTableau = DP5) -> Backend:
-    """AUTO becomes NATIVE when a C compiler exists and the model is small enough to build, else PYTHON.
-
-    Without ``system`` only the compiler is looked at.
-    """
-    if backend is not Backend.AUTO:
-        return backend
-    from .native import compiler
-    if compiler() is None:
-        return Backend.PYTHON
-    if system is not None:
-        size = compile_system(system, tableau).steps[0].n_instructions()
-        if size > NATIVE_MAX_INSTRUCTIONS:
-            return Backend.PYTHON
-    return Backend.NATIVE

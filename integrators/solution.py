@@ -15,7 +15,6 @@ class Termination(enum.Enum):
     EVENT_STORM = "event storm: too many jumps in a short time window (Zeno-like behaviour)"
     STEP_SIZE_UNDERFLOW = "step size underflow: the error control asked for a step below round-off"
     MAX_STEPS = "maximum number of steps reached"
-    NON_FINITE = "the state became non-finite"
 
     @property
     def success(self) -> bool:

@@ -66,7 +66,6 @@ class ClosedLoop:
     flows: tuple
     outputs: tuple
     components: tuple
-    _terms: tuple
     _flow_exprs: tuple
 
     def lyapunov(self, phase: int) -> ca.Function:
@@ -98,7 +97,7 @@ class ClosedLoop:
         lay, par = self.layout, self.scenario.parameters
         xt = self.outputs_expr(phase)["xtilde"]
         c, ch, f = self.xs[lay.c], self.xs[lay.c_hat], self.xs[lay.f]
-        ratio = np.repeat(np.asarray(par.sigma) / np.asarray(par.nu), 2)
+        ratio = lay.per_pair(par.sigma) / lay.per_pair(par.nu)
         V1, V2, V3 = [], [], []
         for k, comp in enumerate(comps):
             members = set(comp)
@@ -131,7 +130,7 @@ class ClosedLoop:
         return {k: np.asarray(res[i]).T for i, k in enumerate(OUTPUT_NAMES)}
 
 
-def _terms(sc: Scenario, lay: StateLayout, t: ca.SX, xs: ca.SX, me: ca.SX, active: set) -> _Terms:
+def _terms(sc: Scenario, lay: StateLayout, t: ca.SX, xs: ca.SX, me: ca.SX, adjacency: np.ndarray) -> _Terms:
     par = sc.parameters
     n = sc.n_agents
     z, c, ch, xh = xs[lay.z], xs[lay.c], xs[lay.c_hat], xs[lay.x_hat]
@@ -139,11 +138,10 @@ def _terms(sc: Scenario, lay: StateLayout, t: ca.SX, xs: ca.SX, me: ca.SX, activ
     r = ca.vertcat(*[ref.to_casadi(t) for ref in sc.references])
     x = z + r
     e = xh - x
-    sigma = np.repeat(np.asarray(par.sigma, dtype=float), 2)
-    nu = np.repeat(np.asarray(par.nu, dtype=float), 2)
+    sigma, nu = lay.per_pair(par.sigma), lay.per_pair(par.nu)
     q, u_terms, adapt = [], [[] for _ in range(n)], [[] for _ in range(n)]
     for p, (i, j) in enumerate(lay.pairs):
-        a = 1.0 if (min(i, j), max(i, j)) in active else 0.0
+        a = float(adjacency[p])
         d = xh[i] - xh[j]
         qp = a * d ** 2 / (ca.fabs(d) + mu)
         q.append(qp)
@@ -196,23 +194,23 @@ def build_closed_loop(scenario: Scenario) -> ClosedLoop:
     """
     sc = scenario
     n = sc.n_agents
-    lay = StateLayout(n, tuple(sc.edges))
+    lay = sc.layout
     t = ca.SX.sym("t")
     xs = ca.SX.sym("x", lay.size)
     m = ca.SX.sym("m", 2 * n)
     me, meta = m[:n], m[n:]
     r = ca.vertcat(*[ref.to_casadi(t) for ref in sc.references])
     rdot = ca.jacobian(r, t)
-    phases, flows, outputs, comps_all, terms, flow_exprs = [], [], [], [], [], []
+    phases, flows, outputs, comps_all, flow_exprs = [], [], [], [], []
     for k, ph in enumerate(sc.phases):
-        tm = _terms(sc, lay, t, xs, me, set(ph.edges))
+        tm = _terms(sc, lay, t, xs, me, lay.adjacency[k])
         locked = (1 - meta) / 2 * tm.eta_locked
         phases.append(FlowPhase(float(ph.start), _flow(sc, tm, xs, lay, locked),
                                 ca.vertcat(tm.e, tm.eta_locked), f"phase {k + 1} (t >= {ph.start:g} s)"))
         true_flow = _flow(sc, tm, xs, lay, None)
         flow_exprs.append(true_flow)
         flows.append(ca.Function(f"flow_{k}", [t, xs], [true_flow], ["t", "x"], ["dxdt"]))
-        comps = tuple(sc.phase_components(k))
+        comps = lay.components(k)
         comps_all.append(comps)
         rbar = _rbar(sc, r, comps)
         mu = sc.parameters.mu1 * ca.exp(-sc.parameters.mu2 * t)
@@ -220,7 +218,6 @@ def build_closed_loop(scenario: Scenario) -> ClosedLoop:
             f"outputs_{k}", [t, xs],
             [tm.x, tm.x - rbar, rbar, r, rdot, tm.e, tm.u, tm.eta, tm.q, mu],
             ["t", "state"], list(OUTPUT_NAMES)))
-        terms.append(tm)
     guards = xs[lay.f]
     x_now = xs[lay.z] + r
     jumps = []
@@ -235,8 +232,7 @@ def build_closed_loop(scenario: Scenario) -> ClosedLoop:
         t_final=float(sc.t_final), state_names=lay.names(),
         guard_names=tuple(f"agent {i + 1}" for i in range(n)),
         switch_names=tuple([f"e[{i + 1}]" for i in range(n)] + [f"eta[{i + 1}]" for i in range(n)]))
-    return ClosedLoop(sc, lay, system, t, xs, tuple(flows), tuple(outputs), tuple(comps_all),
-                      tuple(terms), tuple(flow_exprs))
+    return ClosedLoop(sc, lay, system, t, xs, tuple(flows), tuple(outputs), tuple(comps_all), tuple(flow_exprs))
 
 
 def _r0(sc: Scenario) -> np.ndarray:

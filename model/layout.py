@@ -1,16 +1,36 @@
-"""Named slices of the closed loop's state vector.
+"""The closed loop's state vector and the network data derived from the scenario.
 
 The state is ``x = (z, c, c_hat, f, x_hat)``.  Gains are stored per *directed*
 pair, ``c_ij`` and ``c_ji`` separately, as each agent integrates its own copy in
 a distributed implementation; their equality is then a property the
 simulation must show (Section III-C), not one built into the storage.
+
+:class:`StateLayout` is the one owner of everything derived from the topology:
+the directed pairs, ``a_ij`` per phase and pair, per-pair copies of per-edge
+parameters, the connected components of each phase and the phase active at a
+time.  The closed loop, the integrators, verification and reports ask it
+instead of recomputing these.
 """
 
 from __future__ import annotations
 
+import bisect
+import functools
 from dataclasses import dataclass
 
 import numpy as np
+
+from .graph import components as _components
+
+
+def phase_index(starts, t: float) -> int:
+    """Index of the piece active at ``t`` of a right-continuous piecewise function.
+
+    ``starts`` are the pieces' start times, strictly increasing; times before
+    the first start give piece 0.  The one implementation of this rule in
+    Python (the C loops receive the starts and apply the same rule).
+    """
+    return max(bisect.bisect_right(starts, float(t)) - 1, 0)
 
 
 @dataclass(frozen=True)
@@ -22,6 +42,11 @@ class StateLayout:
     n_agents : int
     edges : tuple of (int, int)
         Undirected edges (0-based, ``i < j``) that exist in any topology phase.
+    phase_starts : tuple of float
+        Start times of the topology phases (strictly increasing).
+    phase_edges : tuple of tuple of (int, int), optional
+        The edges of each phase (a subset of ``edges``); default: every edge
+        in the single phase.
 
     Notes
     -----
@@ -31,22 +56,69 @@ class StateLayout:
 
     n_agents: int
     edges: tuple
+    phase_starts: tuple = (0.0,)
+    phase_edges: tuple | None = None
 
     def __post_init__(self) -> None:
         if self.n_agents < 1:
             raise ValueError("a layout needs at least one agent")
+        if self.phase_edges is None:
+            object.__setattr__(self, "phase_edges", (tuple(self.edges),) * len(self.phase_starts))
+        if len(self.phase_edges) != len(self.phase_starts):
+            raise ValueError("one edge list is needed per phase start")
+        known = set(self.edges)
+        if any(e not in known for ph in self.phase_edges for e in ph):
+            raise ValueError("every edge of a phase must be one of the layout's edges")
 
     @property
     def n_edges(self) -> int:
         return len(self.edges)
 
     @property
+    def n_phases(self) -> int:
+        return len(self.phase_starts)
+
+    @functools.cached_property
     def pairs(self) -> tuple:
         """Directed pairs in storage order."""
         out = []
         for i, j in self.edges:
             out += [(i, j), (j, i)]
         return tuple(out)
+
+    @functools.cached_property
+    def pair_array(self) -> np.ndarray:
+        """``pairs`` as an integer array of shape ``(2 n_edges, 2)``: owner ``i``, neighbour ``j``."""
+        out = np.array(self.pairs, dtype=np.int64).reshape(-1, 2)
+        out.flags.writeable = False
+        return out
+
+    @functools.cached_property
+    def adjacency(self) -> np.ndarray:
+        """:math:`a_{ij}` per phase and directed pair, shape ``(n_phases, 2 n_edges)`` (eqs. (3), (6), (8))."""
+        index = {e: k for k, e in enumerate(self.edges)}
+        a = np.zeros((self.n_phases, 2 * self.n_edges))
+        for k, edges in enumerate(self.phase_edges):
+            for e in edges:
+                a[k, 2 * index[e]] = a[k, 2 * index[e] + 1] = 1.0
+        a.flags.writeable = False
+        return a
+
+    def per_pair(self, per_edge) -> np.ndarray:
+        """A per-edge quantity (``sigma``, ``nu``, ``c0``) on both directed pairs of each edge."""
+        return np.repeat(np.asarray(per_edge, dtype=float), 2)
+
+    def components(self, k: int) -> tuple:
+        """Connected components of phase ``k`` (0-based agents, sorted, by smallest agent)."""
+        return self._components[k]
+
+    @functools.cached_property
+    def _components(self) -> tuple:
+        return tuple(_components(self.n_agents, edges) for edges in self.phase_edges)
+
+    def phase_at(self, t: float) -> int:
+        """Index of the topology phase active at ``t`` (phases are right-continuous)."""
+        return phase_index(self.phase_starts, t)
 
     @property
     def z(self) -> slice:

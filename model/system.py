@@ -20,6 +20,8 @@ from dataclasses import dataclass, field
 import casadi as ca
 import numpy as np
 
+from .layout import phase_index
+
 
 @dataclass(frozen=True, eq=False)
 class FlowPhase:
@@ -131,12 +133,4 @@ class HybridSystem:
 
     def phase_at(self, t: float) -> int:
         """Index of the phase active at ``t`` (phases are right-continuous)."""
-        k = 0
-        for i, p in enumerate(self.phases):
-            if t >= p.start:
-                k = i
-        return k
-
-    def phase_end(self, k: int) -> float:
-        """End of phase ``k``: the next phase's start, or ``t_final``."""
-        return float(self.phases[k + 1].start) if k + 1 < len(self.phases) else float(self.t_final)
+        return phase_index([p.start for p in self.phases], t)

@@ -19,7 +19,6 @@ import pytest
 from etdac.integrators import native
 from etdac.model.closed_loop import build_closed_loop
 from etdac.model.expressions import parse_expression
-from etdac.model.layout import StateLayout
 from etdac.model.scenario import paper_scenario, scenario_from_dict
 
 pytestmark = pytest.mark.skipif(native.compiler() is None, reason="the asynchronous integrator needs a C compiler")
@@ -84,7 +83,7 @@ def test_paper_scenario_same_events(paper_pair):
 def test_paper_scenario_jump_states(paper_pair):
     """x_before/x_after are the global state in StateLayout order, as the global loop's."""
     sc, glob, asyn = paper_pair
-    lay = StateLayout(sc.n_agents, tuple(sc.edges))
+    lay = sc.layout
     r = [parse_expression(str(e)) for e in sc.references]
     for a, g in zip(asyn.jumps, glob.jumps):
         assert a.x_before.shape == (lay.size,)
@@ -140,7 +139,7 @@ def test_states_not_recorded_when_large():
     sol = simulate_async(ring_scenario(300, t_final=0.002))
     assert sol.settings["record_states"] is False
     assert sol.jumps and sol.jumps[0].x_before is None and sol.jumps[0].x_after is None
-    assert sol.x_end.shape == (StateLayout(300, tuple(ring_scenario(300, t_final=0.002).edges)).size,)
+    assert sol.x_end.shape == (ring_scenario(300, t_final=0.002).layout.size,)
 
 
 @pytest.mark.parametrize("src", ["1*sin(0.1*t)", "2*cos(0.2*t) + 1.5", "-sin(t)/2", "3*sin(0.5*t + pi/4)",

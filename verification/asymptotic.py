@@ -93,15 +93,13 @@ def convergence(ctx: Context) -> CheckResult:
 
 
 def _pairs_in_last_phase(ctx: Context) -> list:
-    sc, lay = ctx.cl.scenario, ctx.cl.layout
-    active = set(sc.phases[ctx.samples[-1].phase].edges)
-    return [p for p, (i, j) in enumerate(lay.pairs) if (min(i, j), max(i, j)) in active]
+    return np.flatnonzero(ctx.cl.layout.adjacency[ctx.samples[-1].phase]).tolist()
 
 
 def _monotone_links(ctx: Context) -> list:
     """``dc_hat/dt >= 0`` at every sample (eq. 9 with c >= c_hat) and ``c_hat`` unchanged by jumps."""
     lay, tol, links = ctx.cl.layout, ctx.settings.tolerance, []
-    nu = np.repeat(np.asarray(ctx.cl.scenario.parameters.nu), 2)
+    nu = lay.per_pair(ctx.cl.scenario.parameters.nu)
     for ps in ctx.samples:
         d = ps.der["chatdot"]
         scale = nu * (np.abs(ps.x[:, lay.c]) + np.abs(ps.x[:, lay.c_hat]))

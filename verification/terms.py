@@ -73,12 +73,10 @@ def component_terms(cl, ps, k: int, const) -> ComponentTerms:
     par = sc.parameters
     comp = list(const.agents)
     members = set(comp)
-    active = set(sc.phases[ps.phase].edges)
     P = [p for p, (i, j) in enumerate(lay.pairs) if i in members and j in members]
-    I = np.array([lay.pairs[p][0] for p in P], dtype=int)
-    J = np.array([lay.pairs[p][1] for p in P], dtype=int)
-    a = np.array([1.0 if (min(lay.pairs[p]), max(lay.pairs[p])) in active else 0.0 for p in P])
-    sigma = np.array([par.sigma[p // 2] for p in P])
+    I, J = lay.pair_array[P, 0], lay.pair_array[P, 1]
+    a = lay.adjacency[ps.phase, P]
+    sigma = lay.per_pair(par.sigma)[P]
     beta, alpha = np.asarray(par.beta), np.asarray(par.alpha)
     th2 = const.theta2
     xh = ps.x[:, lay.x_hat]

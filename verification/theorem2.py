@@ -37,9 +37,7 @@ def _step_sups(ctx: Context) -> tuple[np.ndarray, np.ndarray]:
 
 def _active(ctx: Context) -> np.ndarray:
     """``a_ij`` per step and directed pair (from the step's topology phase)."""
-    sc, lay = ctx.cl.scenario, ctx.cl.layout
-    per_phase = np.array([[(min(p), max(p)) in set(ph.edges) for p in lay.pairs] for ph in sc.phases], dtype=float)
-    return per_phase[ctx.sol.phase].reshape(ctx.sol.n_steps, -1)
+    return ctx.cl.layout.adjacency[ctx.sol.phase].reshape(ctx.sol.n_steps, -1)
 
 
 @dataclass(frozen=True, eq=False)

@@ -785,7 +785,7 @@ int etdac_async_simulate(const AModel *M, const ASettings *s, AResult *r) {
   S.term = -1;
   {
     void *all[] = {S.Y0, S.Y1, S.G, S.t0, S.h, S.hnext, S.me, S.meta, S.xh, S.key, S.ath, S.bw, S.kind,
-                   S.prevrej, S.full, S.heap, S.pos, S.stamp, S.list, S.cand, S.xnew, S.K, S.ytmp,
+                   S.prevrej, S.full, S.heap, S.pos, S.stamp, S.list, S.cand, S.K, S.ytmp,
                    S.ytmp2, S.err, S.Gtmp, S.recent};
     for (size_t q = 0; q < sizeof(all) / sizeof(all[0]); q++)
       if (!all[q]) { r->termination = 4; goto cleanup; }

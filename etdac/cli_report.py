@@ -79,9 +79,10 @@ def _verify(run, out: Path) -> int | None:
     except ImportError as err:
         print(f"etdac: verification not available ({err}); the report says 'not verified'", file=sys.stderr)
         return None
-    from .run import atomic_write
+    from .run import add_derived, atomic_write
     report = verify(run.solution, run.closed_loop)
     atomic_write(out / "verification.json", (report.to_json() + "\n").encode())
+    add_derived(out, [out / "verification.json"])
     failed = report.failed(DEFAULT_REQUIRED)
     if failed:
         print(f"etdac: required checks not passed: {', '.join(failed)}", file=sys.stderr)
@@ -108,8 +109,7 @@ def run_paper(args: argparse.Namespace) -> int:
     run = run_scenario(sc, SolverSettings(), progress=prog)
     wall = time.perf_counter() - w0
     prog.close()
-    summ = write_outputs(run, out, wall)
-    (out / "verification.json").unlink(missing_ok=True)  # a previous run's verification must not be reported
+    summ = write_outputs(run, out, wall)  # removes what etdac derived from a previous run in out
     print(f"{sc.name}: t in [0, {run.solution.t_end:g}] s, {len(run.solution.jumps)} jumps, {wall:.1f} s wall")
     print_table2(summ["agents"])
     if not run.solution.termination.success:

@@ -23,7 +23,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from .model.errors import InputError
-from .run import atomic_write
+from .run import atomic_write, default_out_dir
 from .verification.ids import CHECK_IDS
 
 from .exitcodes import EXIT_INPUT, EXIT_INTERNAL, EXIT_OK, EXIT_REQUIRED
@@ -59,6 +59,7 @@ class _Job:
     junit: Path | None
     required: tuple
     min_interval: float | None
+    run_folder: Path | None = None
 
 
 def run(args: argparse.Namespace) -> int:
@@ -103,14 +104,15 @@ def _job(args) -> _Job:
         events, default_out = target / "events.csv", target
     elif target.suffix == ".toml" or target.is_file():
         scenario, settings = _from_toml(target)
-        events, default_out = None, Path("out") / scenario.name
+        events, default_out = None, default_out_dir(scenario.name, target.stem)
     else:
         raise InputError("TARGET", f"{str(target)!r} is neither a run folder nor a scenario file",
                          "give a simulate output folder or a .toml scenario")
     out = Path(args.out) if args.out else default_out
     if out.exists() and not out.is_dir():
         raise InputError("--out", f"{str(out)!r} exists and is not a folder")
-    return _Job(scenario, settings, events, out, Path(args.junit) if args.junit else None, required, mi)
+    return _Job(scenario, settings, events, out, Path(args.junit) if args.junit else None, required, mi,
+                target if target.is_dir() else None)
 
 
 def _from_toml(path: Path):
@@ -122,6 +124,8 @@ def _from_toml(path: Path):
 def _from_folder(folder: Path):
     from .integrators.hybrid import SolverSettings
     from .model.scenario import scenario_from_dict
+    from .model.runfolder import check_run
+    check_run(folder)  # one complete run, unchanged since simulate wrote it
     where = folder / "summary.json"
     try:
         data = json.loads(where.read_text(encoding="utf-8"))
@@ -187,8 +191,11 @@ def _compare_events(path: Path, sol, n_agents: int) -> None:
 
 
 def _write(job: _Job, report) -> None:
+    from .model.runfolder import add_derived
     job.out.mkdir(parents=True, exist_ok=True)
     atomic_write(job.out / "verification.json", report.to_json() + "\n")
+    if job.run_folder is not None and job.out.resolve() == job.run_folder.resolve():
+        add_derived(job.run_folder, [job.out / "verification.json"])  # this run's verification
     if job.junit is not None:
         job.junit.parent.mkdir(parents=True, exist_ok=True)
         atomic_write(job.junit, report.to_junit() + "\n")

@@ -13,9 +13,8 @@ import json
 import math
 import os
 import platform
-import tempfile
+import re
 from dataclasses import dataclass
-from collections.abc import Iterable
 from pathlib import Path
 
 import numpy as np
@@ -25,6 +24,7 @@ from .integrators.hybrid import Backend, SolverSettings, resolve_backend, simula
 from .integrators.solution import EventLog, HybridSolution
 from .model.closed_loop import ClosedLoop, build_closed_loop
 from .model.errors import InputError
+from .model.runfolder import RUN_FILES, add_derived, atomic_write, begin_run, finish_run  # noqa: F401 (re-exported)
 from .model.scenario import Scenario
 
 
@@ -193,24 +193,27 @@ def _events_csv(agents: np.ndarray, times: np.ndarray, chunk: int = 100_000):
         yield "".join(f"{a},{t!r}\n" for a, t in rows).encode()
 
 
-def atomic_write(path: Path, data: bytes | str | Iterable[bytes]) -> None:
-    """Write ``data`` (or its chunks) to ``path`` via a temporary file in the same folder and a rename."""
-    if isinstance(data, str):
-        data = data.encode("utf-8")
-    chunks = [data] if isinstance(data, bytes) else data
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            for chunk in chunks:
-                fh.write(chunk)
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)  # mkstemp creates 0600; results are meant to be shared
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+def folder_name(name: str, fallback: str = "scenario") -> str:
+    """A single, harmless path component for a scenario ``name`` (else ``fallback``).
+
+    Scenario names are text from a file (``"/abs/path"`` or ``"../../x"`` must
+    not choose where results go): anything but letters, digits, ``.``, ``_``
+    and ``-`` becomes ``_``, leading dots and dashes are dropped (no hidden or
+    option-like names, no ``..``).
+    """
+    for cand in (name, fallback, "scenario"):
+        safe = re.sub(r"[^A-Za-z0-9._-]", "_", str(cand))[:100].lstrip(".-")
+        if safe.strip("_"):
+            return safe
+    return "scenario"
+
+
+def default_out_dir(name: str, fallback: str, root: Path = Path("out")) -> Path:
+    """``root/<folder_name(name)>``, checked to lie inside ``root``."""
+    out = root / folder_name(name, fallback)
+    if not out.resolve().is_relative_to(root.resolve()):  # e.g. out/<name> is a symlink elsewhere
+        raise InputError("--out", f"{str(out)!r} leads outside {str(root)!r}", "give --out DIR")
+    return out
 
 
 def prepare_out_dir(out: str | os.PathLike) -> Path:
@@ -228,16 +231,23 @@ def prepare_out_dir(out: str | os.PathLike) -> Path:
 
 
 def write_outputs(run: Run, out: Path, wall_time: float, sample_dt: float = 1e-3) -> dict:
-    """Write events.csv, summary.json and trajectory.npz into ``out`` atomically."""
+    """Write events.csv, summary.json and trajectory.npz into ``out`` as one run (:mod:`..model.runfolder`).
+
+    Each file is written atomically and the manifest last, so an interrupted
+    write leaves a folder that verify and report refuse; results derived from
+    a previous run in ``out`` are removed.
+    """
     sc = run.scenario
     summ = summary(run, wall_time)
     summary_bytes = (json.dumps(summ, indent=2, allow_nan=False, default=_json_default) + "\n").encode()
     buf = io.BytesIO()
     np.savez_compressed(buf, **trajectory(run, sample_dt))
     out.mkdir(parents=True, exist_ok=True)
+    begin_run(out)  # from here until finish_run the folder is refused as incomplete
     atomic_write(out / "trajectory.npz", buf.getvalue())
     atomic_write(out / "events.csv", _events_csv(*broadcasts(run.solution, sc.n_agents)))
     atomic_write(out / "summary.json", summary_bytes)
+    finish_run(out, RUN_FILES)
     return summ
 
 

@@ -18,6 +18,7 @@ from typing import Any
 import numpy as np
 
 from ..model.errors import InputError
+from ..model.runfolder import check_run, is_derived
 from ..model.scenario import Scenario, scenario_from_dict
 
 __all__ = ["TimeWindow", "RunInputs", "load_run", "TRAJECTORY_KEYS"]
@@ -164,13 +165,13 @@ def load_run(folder: str | Path) -> RunInputs:
     if not path.is_dir():
         raise InputError(str(path), "is not a run folder (not found or not a directory)",
                          "give the --out folder of etdac simulate")
+    check_run(path)  # one complete run: no interrupted write, no files of different runs
     summary = _read_json(path / "summary.json")
     if not isinstance(summary, dict) or not isinstance(summary.get("scenario"), dict):
         raise InputError(str(path / "summary.json"), "has no scenario table", "re-run etdac simulate --out DIR")
     scenario = scenario_from_dict(summary["scenario"], source=str(path / "summary.json") + ": scenario")
     trajectory = _read_trajectory(path / "trajectory.npz")
     verification, problem = _read_verification(path / "verification.json")
-    if verification is not None and isinstance(verification.get("scenario"), dict) \
-            and verification["scenario"] != summary["scenario"]:
-        verification, problem = None, "verification.json belongs to another run (its scenario differs)"
+    if verification is not None and not is_derived(path, "verification.json"):
+        verification, problem = None, "verification.json belongs to another run (verify this run again)"
     return RunInputs(path, summary, trajectory, scenario, verification, problem)

@@ -32,7 +32,7 @@ def paper_run(tmp_path_factory) -> tuple[Path, subprocess.CompletedProcess]:
 def test_simulate_writes_the_three_files(paper_run):
     out, proc = paper_run
     assert proc.returncode == 0, proc.stderr
-    assert sorted(p.name for p in out.iterdir()) == ["events.csv", "summary.json", "trajectory.npz"]
+    assert sorted(p.name for p in out.iterdir()) == ["events.csv", "manifest.json", "summary.json", "trajectory.npz"]
 
 
 def test_events_csv_has_initial_broadcasts_and_repr_times(paper_run):

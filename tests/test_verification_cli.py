@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import csv
 import json
 import xml.etree.ElementTree as ET
 from pathlib import Path
@@ -11,8 +10,7 @@ from pathlib import Path
 import pytest
 
 from etdac import cli_verify
-from etdac.integrators.hybrid import SolverSettings, simulate
-from etdac.model.closed_loop import build_closed_loop
+from etdac.integrators.hybrid import SolverSettings
 from etdac.model.scenario import paper_scenario
 
 T_FINAL = 0.3
@@ -33,18 +31,10 @@ def toml(tmp_path_factory) -> Path:
 
 @pytest.fixture()
 def folder(tmp_path) -> Path:
-    """A run folder as `etdac simulate` leaves it (summary.json + events.csv)."""
-    sc = paper_scenario().with_t_final(T_FINAL)
-    settings = SolverSettings()
-    sol = simulate(build_closed_loop(sc).system, settings)
+    """A run folder as `etdac simulate` leaves it."""
+    from etdac.run import run_scenario, write_outputs
     out = tmp_path / "run"
-    out.mkdir()
-    (out / "summary.json").write_text(json.dumps({"scenario": sc.to_dict(), "solver": settings.as_dict()}))
-    with (out / "events.csv").open("w", newline="") as fh:
-        w = csv.writer(fh, lineterminator="\n")
-        w.writerow(["agent", "time"])
-        w.writerows([(i + 1, repr(0.0)) for i in range(sc.n_agents)])
-        w.writerows([(g + 1, repr(float(r.t))) for r in sol.jumps for g in r.guards])
+    write_outputs(run_scenario(paper_scenario().with_t_final(T_FINAL), SolverSettings()), out, wall_time=1.0)
     return out
 
 
@@ -99,6 +89,10 @@ def test_folder_with_edited_events_is_bad_input(folder, capsys):
     agent, t = lines[12].split(",")
     lines[12] = f"{agent},{float(t) + 1e-15!r}"
     (folder / "events.csv").write_text("\n".join(lines) + "\n")
+    assert main(["verify", str(folder)]) == 2  # the manifest no longer matches
+    assert "events.csv" in capsys.readouterr().err
+    from etdac.model.runfolder import finish_run
+    finish_run(folder)  # a forger who also rewrote the manifest: re-simulation still catches it
     assert main(["verify", str(folder)]) == 2
     err = capsys.readouterr().err
     assert "events.csv" in err and "row 13" in err
@@ -107,4 +101,4 @@ def test_folder_with_edited_events_is_bad_input(folder, capsys):
 
 def test_folder_without_summary_is_bad_input(tmp_path, capsys):
     assert main(["verify", str(tmp_path)]) == 2
-    assert "summary.json" in capsys.readouterr().err
+    assert "manifest.json" in capsys.readouterr().err

@@ -1,0 +1,172 @@
+"""A run folder as one consistent result: atomic files and a manifest of their hashes.
+
+``etdac simulate`` writes ``summary.json``, ``events.csv`` and
+``trajectory.npz`` and, last, ``manifest.json``: a fresh run id and the
+SHA-256 of each file.  Results derived from the run (``verification.json``,
+a report built into the folder) are added to the manifest's ``derived``
+table when they are written.  So
+
+* a folder without a manifest is incomplete (an interrupted simulate) or not
+  a run folder, and is refused;
+* a file whose hash differs belongs to another run (a mixed or tampered
+  folder), and is refused;
+* a derived file not in the current manifest comes from an older run and is
+  not presented as this run's; simulate into an old folder removes the derived
+  files etdac wrote there (and only those: a hash match proves etdac wrote
+  them and nobody changed them since).
+
+This module sits below every layer that reads or writes run folders.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import tempfile
+import uuid
+from collections.abc import Iterable
+from pathlib import Path
+
+from .errors import InputError
+
+__all__ = ["MANIFEST", "RUN_FILES", "atomic_write", "file_sha256", "begin_run", "finish_run", "check_run",
+           "add_derived", "is_derived"]
+
+MANIFEST = "manifest.json"
+RUN_FILES = ("summary.json", "events.csv", "trajectory.npz")
+_FORMAT = "etdac-run/1"
+#: A manifest is small; anything larger is not ours (and is not read into memory).
+_MAX_MANIFEST_BYTES = 1 << 20
+
+
+def atomic_write(path: Path, data: bytes | str | Iterable[bytes]) -> None:
+    """Write ``data`` (or its chunks) to ``path`` via a temporary file in the same folder and a rename.
+
+    The temporary file is removed on any exception, KeyboardInterrupt included.
+    """
+    if isinstance(data, str):
+        data = data.encode("utf-8")
+    chunks = [data] if isinstance(data, bytes) else data
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            for chunk in chunks:
+                fh.write(chunk)
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(tmp, 0o666 & ~umask)  # mkstemp creates 0600; results are meant to be shared
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def file_sha256(path: Path) -> str:
+    """Hex SHA-256 of a regular file's contents."""
+    with open(path, "rb") as fh:
+        return hashlib.file_digest(fh, "sha256").hexdigest()
+
+
+def _read(folder: Path) -> dict | None:
+    """The manifest as a dict, or None when absent or not a manifest."""
+    path = folder / MANIFEST
+    try:
+        if not path.is_file() or path.stat().st_size > _MAX_MANIFEST_BYTES:
+            return None
+        data = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, ValueError):
+        return None
+    ok = (isinstance(data, dict) and data.get("format") == _FORMAT and isinstance(data.get("run_id"), str)
+          and isinstance(data.get("files"), dict) and isinstance(data.get("derived", {}), dict))
+    return data if ok else None
+
+
+def _inside(folder: Path, name: object) -> Path | None:
+    """``folder / name`` for a relative name that stays inside ``folder``, else None."""
+    if not isinstance(name, str) or not name or os.path.isabs(name) or ".." in Path(name).parts:
+        return None
+    return folder / name
+
+
+def _matches(path: Path | None, digest: object) -> bool:
+    try:
+        return path is not None and path.is_file() and not path.is_symlink() and file_sha256(path) == digest
+    except OSError:
+        return False
+
+
+def begin_run(folder: Path) -> None:
+    """Before a run is written into ``folder``: invalidate the old run and remove what etdac derived from it.
+
+    The old manifest goes first, so an interrupted write leaves a folder that
+    :func:`check_run` refuses.  Derived files are removed only when their hash
+    still matches (etdac wrote them, nobody changed them); folders they leave
+    empty are removed too.  Nothing else is touched.
+    """
+    old = _read(folder)
+    (folder / MANIFEST).unlink(missing_ok=True)
+    if old is None:
+        return
+    for name, digest in old.get("derived", {}).items():
+        path = _inside(folder, name)
+        if _matches(path, digest):
+            path.unlink()
+            parent = path.parent
+            while parent != folder and not any(parent.iterdir()):
+                parent.rmdir()
+                parent = parent.parent
+
+
+def finish_run(folder: Path, names: Iterable[str] = RUN_FILES) -> str:
+    """Record ``names`` (written into ``folder``) as one run; returns its new run id."""
+    run_id = uuid.uuid4().hex
+    files = {name: file_sha256(folder / name) for name in names}
+    _write(folder, {"format": _FORMAT, "run_id": run_id, "files": files, "derived": {}})
+    return run_id
+
+
+def _write(folder: Path, manifest: dict) -> None:
+    atomic_write(folder / MANIFEST, json.dumps(manifest, indent=2, sort_keys=True) + "\n")
+
+
+def check_run(folder: Path) -> str:
+    """Check that ``folder`` holds one complete run; returns its run id.
+
+    Raises
+    ------
+    InputError
+        No manifest (an interrupted simulate, or not a simulate output), or a
+        run file missing or changed since simulate wrote it.
+    """
+    m = _read(folder)
+    if m is None:
+        raise InputError(str(folder), f"has no valid {MANIFEST}: not a complete etdac run (simulate was "
+                         "interrupted, or the folder was not written by etdac simulate)",
+                         "run etdac simulate --out DIR again")
+    for name in RUN_FILES:
+        path = _inside(folder, name)
+        if name not in m["files"] or not _matches(path, m["files"][name]):
+            state = "is missing" if path is None or not path.exists() else "differs from the run that wrote it"
+            raise InputError(str(folder / name), f"{state}: the folder mixes files of different runs or was "
+                             "changed after simulate", "run etdac simulate --out DIR again")
+    return m["run_id"]
+
+
+def add_derived(folder: Path, paths: Iterable[Path]) -> None:
+    """Record files derived from the run in ``folder`` (written inside it) in its manifest."""
+    m = _read(folder)
+    if m is None:
+        return
+    root = folder.resolve()
+    for p in paths:
+        rel = Path(p).resolve().relative_to(root).as_posix()
+        m["derived"][rel] = file_sha256(Path(p))
+    _write(folder, m)
+
+
+def is_derived(folder: Path, name: str) -> bool:
+    """True when ``folder/name`` is recorded as derived from the folder's current run and unchanged."""
+    m = _read(folder)
+    return m is not None and name in m["derived"] and _matches(_inside(folder, name), m["derived"][name])

@@ -9,6 +9,7 @@ which Debian packages to install.
 from __future__ import annotations
 
 import enum
+import json
 import os
 import re
 import shutil
@@ -19,6 +20,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from ..model.errors import InputError
+from ..model.runfolder import add_derived, file_sha256
 from . import figures as F
 from .context import FigureRef, build_context
 from .inputs import RunInputs, TimeWindow, load_run
@@ -232,6 +234,53 @@ def _move_into_place(src: Path, dst: Path) -> None:
     os.replace(src, dst)
 
 
+#: The record etdac leaves in every figure folder it writes: the SHA-256 of
+#: the .tex, the PDF and each figure.  A later build replaces only files that
+#: still match it, so a user's own ``thesis.tex`` or ``thesis-figures/myfig.png``
+#: is never overwritten or deleted.
+_OWNER = ".etdac-report.json"
+
+
+def _same(path: Path, digest: object) -> bool:
+    try:
+        return path.is_file() and not path.is_symlink() and file_sha256(path) == digest
+    except OSError:
+        return False
+
+
+def _owner_record(figdir: Path) -> dict | None:
+    try:
+        rec = json.loads((figdir / _OWNER).read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, ValueError):
+        return None
+    return rec if isinstance(rec, dict) and isinstance(rec.get("figures"), dict) else None
+
+
+def _check_replaceable(request: ReportRequest) -> None:
+    """Refuse, before anything is written, to replace a file or folder etdac did not write."""
+    out = request.out
+    figdir = out.parent / request.figure_dir_name
+    rec = _owner_record(figdir) if figdir.is_dir() and not figdir.is_symlink() else None
+    foreign = []
+    if figdir.exists() or figdir.is_symlink():
+        if rec is None:
+            foreign.append(figdir)
+        else:
+            foreign += [e for e in figdir.iterdir() if e.name != _OWNER and not _same(e, rec["figures"].get(e.name))]
+    for key, path in (("tex", request.tex_path), ("pdf", out)):
+        if (path.exists() or path.is_symlink()) and (rec is None or not _same(path, rec.get(key))):
+            foreign.append(path)
+    if foreign:
+        raise InputError("--out", f"{str(foreign[0])!r} was not written by this report builder (or was changed "
+                         "since); refusing to replace or delete it", "move it away or choose another --out")
+
+
+def _write_owner_record(figdir: Path, tex: Path, pdf: Path | None) -> None:
+    rec = {"tex": file_sha256(tex), "pdf": file_sha256(pdf) if pdf is not None else None,
+           "figures": {p.name: file_sha256(p) for p in sorted(figdir.iterdir())}}
+    (figdir / _OWNER).write_text(json.dumps(rec, indent=2, sort_keys=True) + "\n", encoding="utf-8")
+
+
 def build_report(request: ReportRequest, environ: Mapping[str, str] | None = None) -> BuildResult:
     """Render, compile and place a report.
 
@@ -248,7 +297,8 @@ def build_report(request: ReportRequest, environ: Mapping[str, str] | None = Non
     Raises
     ------
     InputError
-        Bad run folder (before anything is written).
+        Bad run folder, or an existing ``.tex``, PDF or figure folder at the
+        target that this builder did not write (before anything is written).
     ReportBuildError
         latexmk failed; nothing is moved into place.
     """
@@ -257,6 +307,7 @@ def build_report(request: ReportRequest, environ: Mapping[str, str] | None = Non
     out = request.out
     if not out.parent.is_dir():
         raise InputError("--out", f"folder {str(out.parent)!r} does not exist", "create it first")
+    _check_replaceable(request)
     fig_name = request.figure_dir_name
     build = Path(tempfile.mkdtemp(dir=out.parent, prefix=".etdac-report."))
     try:
@@ -266,11 +317,16 @@ def build_report(request: ReportRequest, environ: Mapping[str, str] | None = Non
         (build / f"{_JOB}.tex").write_text(tex, encoding="utf-8")
         have_tex = request.tex_only is False and tex_available_in(environ)
         pdf = _compile(build, environ) if have_tex else None
+        _write_owner_record(build / fig_name, build / f"{_JOB}.tex", pdf)
         _move_into_place(build / fig_name, out.parent / fig_name)
         _move_into_place(build / f"{_JOB}.tex", request.tex_path)
         figures = tuple(out.parent / fig_name / r.file for r in refs)
         if pdf is not None:
             _move_into_place(pdf, out)
+        if out.parent.resolve() == request.run_dir.resolve():  # removed when the folder gets a new run
+            add_derived(request.run_dir, [request.tex_path, *figures, out.parent / fig_name / _OWNER]
+                        + ([out] if pdf is not None else []))
+        if pdf is not None:
             return BuildResult(Outcome.PDF, request.tex_path, figures, out, f"wrote {out}")
     finally:
         shutil.rmtree(build, ignore_errors=True)

@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 
 from etdac.model.errors import InputError
+from etdac.model.runfolder import add_derived
 from etdac.reports import figures as F
 from etdac.reports.build import Outcome, ReportRequest, build_report
 from etdac.reports.context import PAPER_TABLE2
@@ -154,7 +155,7 @@ def test_tex_renders_and_is_reproducible(paper_run, tmp_path):
     assert "2023-11-14" in a  # SOURCE_DATE_EPOCH 1700000000
     assert a.count(r"\begin{figure}") == 6 and r"\tag{9}" in a
     assert "our reconstruction" in a and "Not verified." in a
-    figs = sorted(p.name for p in (tmp_path / "a" / "report-figures").iterdir())
+    figs = sorted(p.name for p in (tmp_path / "a" / "report-figures").iterdir() if p.name != ".etdac-report.json")
     assert figs == sorted(["topology.pdf", "references.pdf", "estimates.pdf", "errors.pdf", "gains.pdf",
                            "triggering.pdf"])
     assert (tmp_path / "a" / "report-figures" / "gains.pdf").read_bytes() == \
@@ -189,6 +190,7 @@ def test_verification_json_is_reported_defensively(paper_run, tmp_path):
     (run / "verification.json").write_text(json.dumps(
         {"checks": checks, "constants": {"components": [{"phase": 1, "agents": [1, 2, 3], "theta1": 2.5}]},
          "table2": table2, "scenario": summary["scenario"]}))
+    add_derived(run, [run / "verification.json"])  # as etdac verify records it
     tex = _tex(run, run / "report.pdf")
     assert r"thm\_\allowbreak{}x.\allowbreak{}a\_\allowbreak{}b" in tex and r"50\% \& more" in tex
     assert "1 fail" in tex and r"it \#fails" in tex and "theta1" in tex
@@ -203,7 +205,7 @@ def test_verification_json_is_reported_defensively(paper_run, tmp_path):
 def test_bad_inputs_raise_input_error(tmp_path, paper_run):
     with pytest.raises(InputError, match="not a run folder"):
         load_run(tmp_path / "missing")
-    with pytest.raises(InputError, match="summary.json"):
+    with pytest.raises(InputError, match="manifest.json"):
         load_run(tmp_path)
     for window in ((2.0, 1.0), (-1.0, 1.0), (0.0, float("nan"))):
         with pytest.raises(InputError, match="--window"):

@@ -43,7 +43,11 @@ def run_dir(tmp_path_factory) -> Path:
 
 
 def _tampered(run_dir: Path, tmp_path: Path, edit) -> Path:
-    """A copy of ``run_dir`` whose summary.json went through ``edit(dict)``."""
+    """A copy of ``run_dir`` whose summary.json went through ``edit(dict)``, with a matching manifest.
+
+    (The manifest guards against accidents, not an attacker, who can rewrite it too.)
+    """
+    from etdac.model.runfolder import finish_run
     dst = tmp_path / "tampered"
     dst.mkdir()
     for f in run_dir.iterdir():
@@ -51,6 +55,7 @@ def _tampered(run_dir: Path, tmp_path: Path, edit) -> Path:
     summ = json.loads((dst / "summary.json").read_text())
     edit(summ)
     (dst / "summary.json").write_text(json.dumps(summ))
+    finish_run(dst)
     return dst
 
 
@@ -67,13 +72,21 @@ def test_solver_settings_reject_out_of_range_values(key, value):
         SolverSettings.from_dict(d)
 
 
-@pytest.mark.parametrize("key, value", [("storm_events", 2**61), ("storm_events", 10**12), ("n_samples", 10**6)])
-def test_verify_of_a_tampered_summary_is_bad_input_not_a_crash(run_dir, tmp_path, key, value):
-    # before: free(): invalid next size (rc 134), a segfault (rc 139), or a hang for n_samples
-    folder = _tampered(run_dir, tmp_path, lambda s: s["solver"].__setitem__(key, value))
+def test_verify_of_a_tampered_summary_is_bad_input_not_a_crash(run_dir, tmp_path):
+    # before: free(): invalid next size (rc 134); in a subprocess, since that kills the process
+    folder = _tampered(run_dir, tmp_path, lambda s: s["solver"].__setitem__("storm_events", 2**61))
     proc = _cli(["verify", str(folder)], timeout=120)
     assert proc.returncode == 2, proc.stderr
-    assert key in _one_line(proc.stderr)
+    assert "storm_events" in _one_line(proc.stderr)
+
+
+@pytest.mark.parametrize("key, value", [("storm_events", 10**12), ("n_samples", 10**6), ("max_steps", -1)])
+def test_verify_of_tampered_settings_gives_2(run_dir, tmp_path, capsys, key, value):
+    # before: a segfault (rc 139) for 10**12, a hang for n_samples = 10**6
+    from etdac.cli import main
+    folder = _tampered(run_dir, tmp_path, lambda s: s["solver"].__setitem__(key, value))
+    assert main(["verify", str(folder)]) == 2
+    assert key in _one_line(capsys.readouterr().err)
 
 
 def test_compiled_loop_refuses_settings_that_bypass_validation(paper_scenario_short):
@@ -199,13 +212,40 @@ def test_corrupt_cache_entry_is_rebuilt(tmp_path, monkeypatch, damage):
 needs_tex = pytest.mark.skipif(not __import__("shutil").which("latexmk"), reason="no latexmk")
 
 
+@pytest.fixture
+def fast_figures(monkeypatch):
+    """The report's figures replaced by one tiny PDF: these tests are about files, not plots."""
+    import io
+
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from etdac.reports import build
+    from etdac.reports.context import FigureRef
+    from etdac.reports.latex import Tex
+    fig = plt.figure(figsize=(1, 1))
+    buf = io.BytesIO()
+    fig.savefig(buf, format="pdf")
+    plt.close(fig)
+
+    def fake(inputs, folder, window):
+        refs = []
+        for name in ("topology", "references", "estimates", "errors", "gains", "triggering"):
+            (folder / f"{name}.pdf").write_bytes(buf.getvalue())
+            refs.append(FigureRef(f"{name}.pdf", Tex("x"), f"fig:{name}", 0.3))
+        return refs
+    monkeypatch.setattr(build, "write_figures", fake)
+
+
 @needs_tex
-def test_report_out_name_is_not_a_latexmk_option(run_dir, tmp_path):
+def test_report_out_name_is_not_a_latexmk_option(run_dir, tmp_path, monkeypatch, fast_figures):
+    from etdac.cli import main
     out_dir = tmp_path / "x"
     out_dir.mkdir()
-    proc = _cli(["report", str(run_dir), "--out", str(out_dir / "-pdflatex=cd ..;touch P;.pdf")], cwd=tmp_path)
+    monkeypatch.chdir(tmp_path)
+    assert main(["report", str(run_dir), "--out", str(out_dir / "-pdflatex=cd ..;touch P;.pdf")]) == 0
     assert not (tmp_path / "P").exists() and not (out_dir / "P").exists()
-    assert proc.returncode == 0, proc.stderr
     assert (out_dir / "-pdflatex=cd ..;touch P;.pdf").read_bytes().startswith(b"%PDF")
 
 
@@ -217,3 +257,148 @@ def test_tex_runs_without_shell_escape_even_when_the_environment_enables_it(tmp_
     build._compile(tmp_path, dict(os.environ, shell_escape="t"))  # texmf.cnf's switch, as an env var
     assert (tmp_path / "report.pdf").exists()
     assert not (tmp_path / "marker").exists()
+
+
+# --------------------------------------------------------------------------
+# 4. a scenario name never chooses a folder outside the output root
+# --------------------------------------------------------------------------
+def test_folder_name_is_one_harmless_component():
+    from etdac.run import folder_name
+    assert folder_name("paper") == "paper"
+    for hostile in ("/abs/path", "../../x", "..", ".hidden", "-rf", "a/../../b", "x\\..\\y", "é"):
+        name = folder_name(hostile, "stem")
+        assert "/" not in name and "\\" not in name and not name.startswith((".", "-")) and name, (hostile, name)
+    assert folder_name("..", "my-file") == "my-file"
+
+
+@pytest.mark.parametrize("name", ["/abs/path", "../../x"])
+def test_scenario_name_cannot_escape_the_output_root(tmp_path, monkeypatch, name):
+    from etdac.cli import main
+    from etdac.model.scenario import paper_scenario, scenario_from_dict
+    d = paper_scenario().with_t_final(T_RUN).to_dict()
+    d["name"] = name
+    work = tmp_path / "a" / "b"
+    work.mkdir(parents=True)
+    (work / "s.toml").write_text(scenario_from_dict(d).to_toml())
+    monkeypatch.chdir(work)
+    main(["verify", "s.toml", "--require", "thm1.invariants"])
+    written = sorted(p.relative_to(tmp_path) for p in tmp_path.rglob("verification.json"))
+    assert len(written) == 1 and written[0].parts[:3] == ("a", "b", "out"), written
+    assert not Path("/abs/path").exists()
+
+
+# --------------------------------------------------------------------------
+# 5. report replaces only what it wrote itself
+# --------------------------------------------------------------------------
+def _report(run: Path, out: Path) -> int:
+    from etdac.cli import main
+    return main(["report", str(run), "--out", str(out), "--tex-only"])
+
+
+def test_report_refuses_to_overwrite_user_files(run_dir, tmp_path, capsys, fast_figures):
+    # before: doc/thesis.tex was overwritten and doc/thesis-figures/ (with myfig.png) deleted
+    doc = tmp_path / "doc"
+    (doc / "thesis-figures").mkdir(parents=True)
+    (doc / "thesis.tex").write_text("my thesis")
+    (doc / "thesis-figures" / "myfig.png").write_bytes(b"mine")
+    assert _report(run_dir, doc / "thesis.pdf") == 2
+    assert "thesis" in _one_line(capsys.readouterr().err)
+    assert (doc / "thesis.tex").read_text() == "my thesis"
+    assert (doc / "thesis-figures" / "myfig.png").read_bytes() == b"mine"
+    assert sorted(p.name for p in doc.iterdir()) == ["thesis-figures", "thesis.tex"]
+
+
+def test_report_replaces_its_own_output_but_not_a_file_added_to_it(run_dir, tmp_path, capsys, fast_figures):
+    out = tmp_path / "r.pdf"
+    assert _report(run_dir, out) == 0
+    first = out.with_suffix(".tex").read_text()
+    assert _report(run_dir, out) == 0  # its own files: replaced
+    assert out.with_suffix(".tex").read_text() == first
+    (tmp_path / "r-figures" / "mine.png").write_bytes(b"mine")
+    capsys.readouterr()
+    assert _report(run_dir, out) == 2
+    assert "mine.png" in _one_line(capsys.readouterr().err)
+    assert (tmp_path / "r-figures" / "mine.png").read_bytes() == b"mine"
+    (tmp_path / "r-figures" / "mine.png").unlink()
+    out.with_suffix(".tex").write_text(first + "% my edit\n")  # an edited .tex is the user's now
+    assert _report(run_dir, out) == 2
+    assert out.with_suffix(".tex").read_text().endswith("% my edit\n")
+
+
+# --------------------------------------------------------------------------
+# 6. a run folder is one consistent result
+# --------------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def short_run():
+    from etdac.model.scenario import paper_scenario
+    from etdac.run import run_scenario
+    return run_scenario(paper_scenario().with_t_final(T_RUN))
+
+
+def test_new_run_removes_results_derived_from_the_old_one(short_run, tmp_path, fast_figures):
+    from etdac.cli import main
+    from etdac.run import write_outputs
+    folder = tmp_path / "run"
+    write_outputs(short_run, folder, 1.0)
+    assert main(["verify", str(folder), "--require", "thm1.invariants"]) == 0
+    assert _report(folder, folder / "report.pdf") == 0
+    (folder / "notes.txt").write_text("mine")
+    derived = ["verification.json", "report.tex", "report-figures"]
+    assert all((folder / n).exists() for n in derived)
+    write_outputs(short_run, folder, 1.0)  # before: the old verification was reported as this run's
+    assert not any((folder / n).exists() for n in derived)
+    assert (folder / "notes.txt").read_text() == "mine"
+
+
+def test_verification_of_an_older_run_is_not_reported(short_run, tmp_path):
+    from etdac.reports import load_run
+    from etdac.run import write_outputs
+    folder = tmp_path / "run"
+    write_outputs(short_run, folder, 1.0)
+    from etdac.cli import main
+    assert main(["verify", str(folder), "--require", "thm1.invariants"]) == 0
+    keep = (folder / "verification.json").read_bytes()
+    assert load_run(folder).verification is not None
+    write_outputs(short_run, folder, 1.0)
+    (folder / "verification.json").write_bytes(keep)  # put back: same scenario, but another run
+    inputs = load_run(folder)
+    assert inputs.verification is None and "another run" in inputs.verification_problem
+
+
+def test_interrupted_write_leaves_a_folder_that_is_refused(short_run, tmp_path, monkeypatch, capsys, fast_figures):
+    # before: Ctrl-C left a new trajectory.npz beside the old summary.json and report used the mix (rc 0)
+    from etdac import run as run_mod
+    from etdac.model import runfolder
+    folder = tmp_path / "run"
+    run_mod.write_outputs(short_run, folder, 1.0)
+    real = runfolder.atomic_write
+
+    def interrupted(path, data):
+        if path.name == "events.csv":
+            raise KeyboardInterrupt
+        real(path, data)
+    monkeypatch.setattr(run_mod, "atomic_write", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        run_mod.write_outputs(short_run, folder, 1.0)
+    monkeypatch.undo()
+    assert not list(folder.glob(".*.tmp"))
+    capsys.readouterr()
+    assert _report(folder, folder / "report.pdf") == 2
+    assert "manifest.json" in _one_line(capsys.readouterr().err)
+
+
+def test_mixed_folder_is_refused(run_dir, tmp_path, capsys, fast_figures):
+    from etdac.cli import main
+    from etdac.model.scenario import paper_scenario
+    from etdac.run import run_scenario, write_outputs
+    other = tmp_path / "other"
+    write_outputs(run_scenario(paper_scenario().with_t_final(0.04)), other, 1.0)
+    mixed = tmp_path / "mixed"
+    mixed.mkdir()
+    for f in run_dir.iterdir():
+        (mixed / f.name).write_bytes(f.read_bytes())
+    (mixed / "trajectory.npz").write_bytes((other / "trajectory.npz").read_bytes())
+    assert _report(mixed, tmp_path / "r.pdf") == 2
+    assert "trajectory.npz" in _one_line(capsys.readouterr().err)
+    assert main(["verify", str(mixed)]) == 2
+    assert "trajectory.npz" in _one_line(capsys.readouterr().err)

@@ -48,9 +48,9 @@ def load_target_scenario(path: str | None, t_final: float | None):
 
 
 def cmd_simulate(args: argparse.Namespace) -> int:
-    from .integrators.hybrid import Backend, Record, SolverSettings
+    from .integrators.settings import Backend, Record, SolverSettings
     from .integrators.tableau import TABLEAUS
-    from .run import prepare_out_dir, run_scenario, write_outputs
+    from .run import TrajectoryContent, prepare_out_dir, run_scenario, write_outputs
     sc = load_target_scenario(args.scenario, args.t_final)
     out = prepare_out_dir(args.out)
     record = Record(args.record)
@@ -62,7 +62,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     run = run_scenario(sc, settings, progress=prog)
     wall = time.perf_counter() - w0
     prog.close()
-    summ = write_outputs(run, out, wall, sample_dt=args.sample_dt)
+    summ = write_outputs(run, out, wall, sample_dt=args.sample_dt, content=TrajectoryContent(args.trajectory))
     sol = run.solution
     print(f"{sc.name}: t in [0, {sol.t_end:g}] s, {len(sol.jumps)} jumps, {sol.stats.steps} steps, "
           f"{wall:.1f} s wall; {sol.termination.value}")
@@ -76,7 +76,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
 
 def build_parser() -> argparse.ArgumentParser:
     from . import __version__
-    from .integrators.hybrid import Backend, Record
+    from .integrators.settings import Backend, Record  # light: no CasADi, so --help stays fast
     p = _Parser(prog="etdac", description="Event-triggered dynamic average consensus: "
                 "simulate, verify and report the scheme of Xu, Duan, Wen and Sun.")
     p.add_argument("--version", action="version", version=f"etdac {__version__}")
@@ -98,6 +98,10 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--record", choices=[r.value for r in Record], default="dense",
                    help="keep every step's dense output (dense, needed by verify) or only the event log "
                         "and --sample-dt samples (events: for long horizons)")
+    s.add_argument("--trajectory", choices=("report", "full"), default="report",
+                   help="what trajectory.npz keeps: the arrays the report draws on the --sample-dt grid and "
+                        "both sides of every jump (report, a few MB), or also z, x_hat, e, eta, u at every "
+                        "step boundary (full)")
     s.add_argument("--quiet", action="store_true", help="no progress bar")
     s.set_defaults(func=cmd_simulate)
     from . import cli_report, cli_scenario, cli_sweep, cli_verify

@@ -8,12 +8,14 @@ name in the target folder and is renamed into place only once complete.
 from __future__ import annotations
 
 import dataclasses
+import enum
 import io
 import json
 import math
 import os
 import platform
 import re
+import zipfile
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -25,6 +27,7 @@ from .integrators.solution import EventLog, HybridSolution
 from .model.closed_loop import ClosedLoop, build_closed_loop
 from .model.errors import InputError
 from .model.runfolder import RUN_FILES, add_derived, atomic_write, begin_run, finish_run  # noqa: F401 (re-exported)
+from .model.outputs_numpy import numpy_outputs
 from .model.scenario import Scenario
 
 
@@ -80,28 +83,58 @@ def broadcasts(sol: HybridSolution, n_agents: int) -> tuple[np.ndarray, np.ndarr
 
 
 def agent_summary(sol: HybridSolution, n_agents: int) -> list[dict]:
-    """Per agent (numbered from 1): events after t = 0, min and mean inter-event interval."""
-    out = []
-    for i in range(n_agents):
-        times = np.concatenate([[sol.t_start], sol.event_times(i)])
-        gaps = np.diff(times)
-        out.append({
-            "agent": i + 1,
-            "events": int(gaps.size),
-            "min_interval": float(gaps.min()) if gaps.size else None,
-            "mean_interval": float(gaps.mean()) if gaps.size else None,
-        })
-    return out
+    """Per agent (numbered from 1): events after t = 0, min and mean inter-event interval.
+
+    One stable sort of the event log by agent (times are already in order), so
+    the cost is that of the sort, not agents x events.
+    """
+    agents, times = broadcasts(sol, n_agents)
+    order = np.argsort(agents, kind="stable")
+    a, tt = agents[order], times[order]
+    gaps = np.diff(tt)
+    same = a[1:] == a[:-1]  # a gap within one agent's own sequence
+    owner = a[1:][same]
+    gaps = gaps[same]
+    count = np.bincount(owner, minlength=n_agents)
+    total = np.bincount(owner, weights=gaps, minlength=n_agents)
+    low = np.full(n_agents, np.inf)
+    np.minimum.at(low, owner, gaps)
+    return [{"agent": i + 1, "events": int(count[i]),
+             "min_interval": float(low[i]) if count[i] else None,
+             "mean_interval": float(total[i] / count[i]) if count[i] else None} for i in range(n_agents)]
 
 
-def _sample_points(sol: HybridSolution, sample_dt: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Sample times: every step start, the end of a step before a jump or the end, and a grid."""
+class TrajectoryContent(enum.Enum):
+    """What ``trajectory.npz`` holds."""
+
+    #: what ``report`` draws and ``compare`` reads: ``t, j, phase, x, xtilde, rbar, r, c, c_hat, f``
+    #: on the ``sample_dt`` grid and on both sides of every jump (the sawtooth of f_i), a few MB.
+    REPORT = "report"
+    #: every step boundary and every named output (adds ``z, x_hat, e, eta, u``): tens of MB.
+    FULL = "full"
+
+
+_REPORT_KEYS = ("x", "xtilde", "rbar", "r")
+_FULL_KEYS = ("x", "xtilde", "rbar", "r", "e", "u", "eta")
+
+
+def _sample_points(sol: HybridSolution, sample_dt: float, every_step: bool
+                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Sample points ``(step, theta, t, j)`` in time order.
+
+    Always both sides of every jump (the first step of each ``j`` starts just
+    after it, the last one ends just before it) and a ``sample_dt`` grid;
+    with ``every_step`` also every step start.
+    """
     N = sol.n_steps
     ends = sol.t0 + sol.h
     last_of_j = np.ones(N, dtype=bool)
     last_of_j[:-1] = sol.j[1:] != sol.j[:-1]
-    step_idx = [np.arange(N), np.nonzero(last_of_j)[0]]
-    theta = [np.zeros(N), np.ones(int(last_of_j.sum()))]
+    first_of_j = np.ones(N, dtype=bool)
+    first_of_j[1:] = last_of_j[:-1]
+    starts = np.arange(N) if every_step else np.nonzero(first_of_j)[0]
+    step_idx = [starts, np.nonzero(last_of_j)[0]]
+    theta = [np.zeros(starts.size), np.ones(int(last_of_j.sum()))]
     if sample_dt > 0:
         grid = np.arange(sol.t_start, sol.t_end, sample_dt)
         s = np.clip(np.searchsorted(sol.t0, grid, side="right") - 1, 0, N - 1)
@@ -117,52 +150,77 @@ def _sample_points(sol: HybridSolution, sample_dt: float) -> tuple[np.ndarray, n
     return s_all[order], th_all[order], t_all[order], sol.j[s_all[order]]
 
 
-def trajectory(run: Run, sample_dt: float = 1e-3) -> dict[str, np.ndarray]:
-    """Dense samples of the run for plots and verification without re-simulating.
+def trajectory(run: Run, sample_dt: float = 1e-3,
+               content: TrajectoryContent = TrajectoryContent.REPORT) -> dict[str, np.ndarray]:
+    """Samples of the run for plots and comparisons without re-simulating.
 
-    Samples are every step boundary (both sides of each jump) plus a uniform
-    grid of ``sample_dt``; named outputs come from the closed loop's Functions.
-    A run that kept only its event log (``Record.EVENTS``) gives its own grid
-    samples (``SolverSettings.sample_dt``) instead.
+    Samples are both sides of each jump plus a uniform grid of ``sample_dt``
+    (``TrajectoryContent.FULL``: also every step start); the state comes from
+    each step's dense output, the named outputs from
+    :func:`~etdac.model.outputs_numpy.numpy_outputs`.  A run that kept only its
+    event log (``Record.EVENTS``) gives its own grid samples
+    (``SolverSettings.sample_dt``) and the final state instead.
     """
     sol, cl = run.solution, run.closed_loop
+    full = content is TrajectoryContent.FULL
     if sol.has_dense:
-        s, th, t, j = _sample_points(sol, sample_dt)
-        powers = th[:, None] ** np.arange(1, sol.G.shape[2] + 1)[None, :]
-        X = sol.y0[s] + np.einsum("pk,pnk->pn", powers, sol.G[s])
+        s, th, t, j = _sample_points(sol, sample_dt, every_step=full)
+        X = np.zeros((s.size, sol.y0.shape[1]))
+        for k in range(sol.G.shape[2] - 1, -1, -1):  # Horner in theta; no (samples, n, d) temporary
+            X += sol.G[s, :, k]
+            X *= th[:, None]
+        X += sol.y0[s]
         phase = sol.phase[s]
     else:  # event log only: the solver's grid samples (if any) and the final state
         t = np.append(sol.samples_t, sol.t_end)
         j = np.append(sol.samples_j, sol.final_j)
         X = np.vstack([sol.samples_x.reshape(-1, sol.x_end.size), sol.x_end[None, :]])
-        phase = np.array([run.scenario.phase_at(min(tt, run.scenario.t_final)) for tt in t], dtype=np.int64)
-    outs: dict[str, np.ndarray] = {}
+        starts = [p.start for p in run.scenario.phases]
+        phase = np.searchsorted(starts, np.minimum(t, run.scenario.t_final), side="right") - 1
+    names = _FULL_KEYS if full else _REPORT_KEYS
+    outs = {name: np.empty((t.size, run.scenario.n_agents)) for name in names}
     for k in np.unique(phase):
         sel = phase == k
-        vals = cl.evaluate_outputs(int(k), t[sel], X[sel])
-        for name, v in vals.items():
-            if name not in outs:
-                outs[name] = np.zeros((t.size, v.shape[1]))
+        for name, v in numpy_outputs(cl, int(k), t[sel], X[sel], names).items():
             outs[name][sel] = v
     lay = cl.layout
     parts = lay.unpack(X)
     ev_agent, ev_time = broadcasts(sol, run.scenario.n_agents)
-    return {
-        "t": t, "j": j, "phase": phase,
-        "x": outs["x"], "xtilde": outs["xtilde"], "rbar": outs["rbar"], "r": outs["r"],
-        "z": parts["z"], "c": parts["c"], "c_hat": parts["c_hat"], "f": parts["f"],
-        "x_hat": parts["x_hat"], "eta": outs["eta"], "e": outs["e"], "u": outs["u"],
-        "pairs": np.array(lay.pairs, dtype=np.int64).reshape(-1, 2) + 1,
-        "event_agent": ev_agent + 1,
-        "event_time": ev_time,
-    }
+    arrays = {"t": t, "j": j, "phase": phase, **outs,
+              "c": parts["c"], "c_hat": parts["c_hat"], "f": parts["f"]}
+    if full:
+        arrays.update(z=parts["z"], x_hat=parts["x_hat"])
+    arrays.update(pairs=np.array(lay.pairs, dtype=np.int64).reshape(-1, 2) + 1,
+                  event_agent=ev_agent + 1, event_time=ev_time)
+    return arrays
+
+
+def npz_bytes(arrays: dict[str, np.ndarray], level: int = 1) -> bytes:
+    """``arrays`` as ``.npz`` bytes (what ``numpy.load`` reads), deflated at zlib ``level``.
+
+    Level 1 gives nearly the size of ``savez_compressed``'s level 6 on these
+    float arrays in about half the time (measured on the paper run).
+    """
+    buf = io.BytesIO()
+    with zipfile.ZipFile(buf, "w", compression=zipfile.ZIP_DEFLATED, compresslevel=level) as zf:
+        for name, value in arrays.items():
+            with zf.open(f"{name}.npy", "w", force_zip64=True) as fh:
+                np.lib.format.write_array(fh, np.ascontiguousarray(value), allow_pickle=False)
+    return buf.getvalue()
 
 
 def versions() -> dict:
+    from importlib.metadata import PackageNotFoundError, version
+
     import casadi
-    import scipy
+
+    def installed(name: str) -> str | None:  # from the metadata: importing scipy costs 0.1-0.4 s
+        try:
+            return version(name)
+        except PackageNotFoundError:
+            return None
     return {"etdac": __version__, "casadi": casadi.__version__, "numpy": np.__version__,
-            "scipy": scipy.__version__, "python": platform.python_version()}
+            "scipy": installed("scipy"), "python": platform.python_version()}
 
 
 def summary(run: Run, wall_time: float) -> dict:
@@ -230,7 +288,8 @@ def prepare_out_dir(out: str | os.PathLike) -> Path:
     return p
 
 
-def write_outputs(run: Run, out: Path, wall_time: float, sample_dt: float = 1e-3) -> dict:
+def write_outputs(run: Run, out: Path, wall_time: float, sample_dt: float = 1e-3,
+                  content: TrajectoryContent = TrajectoryContent.REPORT) -> dict:
     """Write events.csv, summary.json and trajectory.npz into ``out`` as one run (:mod:`..model.runfolder`).
 
     Each file is written atomically and the manifest last, so an interrupted
@@ -239,12 +298,12 @@ def write_outputs(run: Run, out: Path, wall_time: float, sample_dt: float = 1e-3
     """
     sc = run.scenario
     summ = summary(run, wall_time)
+    summ["trajectory"] = content.value
     summary_bytes = (json.dumps(summ, indent=2, allow_nan=False, default=_json_default) + "\n").encode()
-    buf = io.BytesIO()
-    np.savez_compressed(buf, **trajectory(run, sample_dt))
+    npz = npz_bytes(trajectory(run, sample_dt, content))
     out.mkdir(parents=True, exist_ok=True)
     begin_run(out)  # from here until finish_run the folder is refused as incomplete
-    atomic_write(out / "trajectory.npz", buf.getvalue())
+    atomic_write(out / "trajectory.npz", npz)
     atomic_write(out / "events.csv", _events_csv(*broadcasts(run.solution, sc.n_agents)))
     atomic_write(out / "summary.json", summary_bytes)
     finish_run(out, RUN_FILES)

@@ -72,9 +72,44 @@ def test_summary_agrees_with_events_csv(paper_run):
     assert {"etdac", "casadi", "numpy", "scipy", "python"} <= set(summ["versions"])
 
 
-def test_trajectory_samples_are_consistent(paper_run):
+@pytest.fixture(scope="module")
+def paper_run_full(tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("run") / "paper-full"
+    proc = _run(["simulate", "--out", str(out), "--t-final", str(T_SHORT), "--quiet", "--trajectory", "full"])
+    assert proc.returncode == 0, proc.stderr
+    return out
+
+
+REPORT_KEYS = {"t", "j", "phase", "x", "xtilde", "rbar", "r", "c", "c_hat", "f", "pairs", "event_agent", "event_time"}
+
+
+def test_default_trajectory_is_the_report_subset_of_the_full_one(paper_run, paper_run_full):
+    """The default keeps the report's arrays on the grid and at both sides of every jump, nothing else."""
     out, _ = paper_run
-    z = np.load(out / "trajectory.npz")
+    small, full = np.load(out / "trajectory.npz"), np.load(paper_run_full / "trajectory.npz")
+    assert set(small.files) == REPORT_KEYS and set(full.files) == REPORT_KEYS | {"z", "x_hat", "e", "eta", "u"}
+    assert json.loads((out / "summary.json").read_text())["trajectory"] == "report"
+    t, tf = small["t"], full["t"]
+    assert 0 < t.size < tf.size
+    # every default sample is a sample of the full file, with the same values (same deterministic run)
+    key = lambda z: list(zip(z["t"].tolist(), z["j"].tolist()))  # noqa: E731
+    where = {k: i for i, k in enumerate(key(full))}
+    idx = np.array([where[k] for k in key(small)])
+    for name in REPORT_KEYS - {"pairs", "event_agent", "event_time"}:
+        np.testing.assert_array_equal(small[name], full[name][idx], err_msg=name)
+    # the grid: every multiple of the default 1 ms inside the run
+    grid = np.arange(0.0, T_SHORT, 1e-3)
+    assert np.all(np.min(np.abs(t[:, None] - grid[None, :]), axis=0) < 1e-15)
+    # both sides of every jump: the triggering agent's f at its fbar after it, at (about) zero before it
+    ev_t, ev_a = small["event_time"][8:], small["event_agent"][8:] - 1
+    for tk, a in zip(ev_t[:50], ev_a[:50]):
+        at = np.nonzero(t == tk)[0]
+        assert at.size >= 2
+        assert abs(small["f"][at[0], a]) < 1e-9 and small["f"][at[-1], a] == 10.0
+
+
+def test_trajectory_samples_are_consistent(paper_run_full):
+    z = np.load(paper_run_full / "trajectory.npz")
     sc = paper_scenario()
     t = z["t"]
     assert np.all(np.diff(t) >= 0) and t[0] == 0.0 and t[-1] == pytest.approx(T_SHORT, abs=0)
@@ -91,6 +126,32 @@ def test_trajectory_samples_are_consistent(paper_run):
     assert np.all(z["f"] >= -slope * SolverSettings().root_tol) and np.all(z["f"] <= 10.0 + 1e-12)
     ev_t, ev_a = z["event_time"], z["event_agent"]
     assert ev_t.size == ev_a.size and np.all(ev_t[: sc.n_agents] == 0.0)
+
+
+_IMPORT_PROBE = """
+import sys
+from etdac.cli import main
+try:
+    rc = main(sys.argv[1:])
+except SystemExit as e:
+    rc = e.code
+heavy = ("sympy", "networkx", "scipy.sparse", "scipy.spatial", "matplotlib", "jinja2")
+print("casadi" in sys.modules)
+print(",".join(h for h in heavy if any(m == h or m.startswith(h + ".") for m in sys.modules)))
+sys.exit(rc)
+"""
+
+
+@pytest.mark.parametrize("argv", [["--help"], ["simulate", "--help"],
+                                  ["simulate", "--out", "OUT", "--quiet", "--t-final", "0.02", "--record", "events"]])
+def test_start_up_imports_only_what_the_command_needs(argv, tmp_path):
+    """``--help`` loads no CasADi; ``simulate`` no SymPy, networkx, SciPy's sparse/spatial, matplotlib or jinja2."""
+    args = [str(tmp_path / "out") if a == "OUT" else a for a in argv]
+    proc = subprocess.run([sys.executable, "-c", _IMPORT_PROBE, *args], capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr
+    casadi_loaded, heavy = proc.stdout.splitlines()[-2:]
+    assert heavy == ""
+    assert casadi_loaded == str("--help" not in argv)
 
 
 def test_table2_printed(paper_run):

@@ -23,8 +23,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from .model.errors import InputError
-from .run import atomic_write, default_out_dir
-from .verification.ids import CHECK_IDS
+from .model.runfolder import add_derived, atomic_write  # light: no NumPy/CasADi at parser build
 
 from .exitcodes import EXIT_INPUT, EXIT_INTERNAL, EXIT_OK, EXIT_REQUIRED
 
@@ -86,7 +85,8 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _job(args) -> _Job:
-    from .verification import DEFAULT_REQUIRED
+    from .run import default_out_dir
+    from .verification import CHECK_IDS, DEFAULT_REQUIRED
     required = tuple(args.require) if args.require else DEFAULT_REQUIRED
     for cid in required:
         if cid not in CHECK_IDS:
@@ -191,7 +191,6 @@ def _compare_events(path: Path, sol, n_agents: int) -> None:
 
 
 def _write(job: _Job, report) -> None:
-    from .model.runfolder import add_derived
     job.out.mkdir(parents=True, exist_ok=True)
     atomic_write(job.out / "verification.json", report.to_json() + "\n")
     if job.run_folder is not None and job.out.resolve() == job.run_folder.resolve():

@@ -5,9 +5,12 @@ from __future__ import annotations
 import enum
 import math
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
-from ..model.system import HybridSystem
 from .tableau import DOP853, DP5, TABLEAUS, ButcherTableau
+
+if TYPE_CHECKING:  # settings are imported by the CLI's parser: no CasADi here
+    from ..model.system import HybridSystem
 
 
 class Record(enum.Enum):

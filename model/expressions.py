@@ -32,13 +32,15 @@ import operator
 import warnings
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
-from typing import Any, Union
+from typing import TYPE_CHECKING, Any, Union
 
 import casadi as ca
 import numpy as np
-import sympy
 
 from .errors import ExpressionError
+
+if TYPE_CHECKING:
+    import sympy
 
 __all__ = [
     "MAX_SOURCE_LENGTH",
@@ -228,19 +230,24 @@ def _casadi_backend(lift: Callable[[float], Any]) -> _Backend:
     )
 
 
-_SYMPY_BACKEND = _Backend(
-    const=lambda v: sympy.Integer(v) if isinstance(v, int) else sympy.Float(v),
-    named={"pi": sympy.pi, "e": sympy.E},
-    functions={
-        "sin": sympy.sin, "cos": sympy.cos, "tan": sympy.tan, "exp": sympy.exp,
-        "log": sympy.log, "sqrt": sympy.sqrt, "abs": sympy.Abs, "tanh": sympy.tanh,
-        "sinh": sympy.sinh, "cosh": sympy.cosh, "atan2": sympy.atan2,
-        "min": sympy.Min, "max": sympy.Max,
-    },
-    power=lambda x, p: sympy.Pow(x, sympy.Integer(p) if isinstance(p, int) else sympy.Float(p)),
-    conjunction=sympy.And,
-    where=lambda c, a, b: sympy.Piecewise((a, c), (b, True)),
-)
+@functools.lru_cache(maxsize=None)
+def _sympy_backend() -> _Backend:
+    """SymPy only for typesetting (reports): imported here, not on every scenario load (0.3-0.5 s)."""
+    import sympy
+    return _Backend(
+        const=lambda v: sympy.Integer(v) if isinstance(v, int) else sympy.Float(v),
+        named={"pi": sympy.pi, "e": sympy.E},
+        functions={
+            "sin": sympy.sin, "cos": sympy.cos, "tan": sympy.tan, "exp": sympy.exp,
+            "log": sympy.log, "sqrt": sympy.sqrt, "abs": sympy.Abs, "tanh": sympy.tanh,
+            "sinh": sympy.sinh, "cosh": sympy.cosh, "atan2": sympy.atan2,
+            "min": sympy.Min, "max": sympy.Max,
+        },
+        power=lambda x, p: sympy.Pow(x, sympy.Integer(p) if isinstance(p, int) else sympy.Float(p)),
+        conjunction=sympy.And,
+        where=lambda c, a, b: sympy.Piecewise((a, c), (b, True)),
+    )
+
 
 _NUMPY_BACKEND = _Backend(
     const=lambda v: np.float64(v),
@@ -330,7 +337,7 @@ class Expression:
         -----
         For typesetting the references of Section IV in reports.
         """
-        return _fold(self.tree, t_symbol, _SYMPY_BACKEND)
+        return _fold(self.tree, t_symbol, _sympy_backend())
 
     def __call__(self, t: float | np.ndarray) -> float | np.ndarray:
         """Evaluate :math:`r_i(t)` with NumPy.

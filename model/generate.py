@@ -37,14 +37,14 @@ import enum
 import math
 import numbers
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
-from scipy.sparse import coo_matrix
-from scipy.sparse.csgraph import connected_components
-from scipy.spatial import cKDTree
 
 from .errors import InputError
+
+if TYPE_CHECKING:  # SciPy is imported where the random geometric graph needs it (0.3 s)
+    from scipy.spatial import cKDTree
 
 __all__ = ["GraphKind", "GeneratorSpec", "RandomGeometricGraph", "generate_scenario", "ring_lattice_edges",
            "random_geometric_edges", "rgg_radius", "MAX_AGENTS", "PAPER_PARAMETERS"]
@@ -236,6 +236,7 @@ def random_geometric_edges(n: int, degree: float, seed: int) -> RandomGeometricG
     by point order); components are recomputed after each round.  Each round
     at least halves the number of components other than the largest.
     """
+    from scipy.spatial import cKDTree
     points = np.random.default_rng([seed, _POINT_STREAM]).uniform(0.0, 1.0, size=(n, 2))
     radius = rgg_radius(n, degree)
     tree = cKDTree(points)
@@ -247,6 +248,8 @@ def random_geometric_edges(n: int, degree: float, seed: int) -> RandomGeometricG
 
 
 def _components(n: int, pairs: np.ndarray) -> tuple[int, np.ndarray]:
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
     pairs = pairs.reshape(-1, 2)
     adj = coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(n, n))
     return connected_components(adj, directed=False)
@@ -279,6 +282,7 @@ def _nearest_outside(points: np.ndarray, tree: cKDTree, labels: np.ndarray, comp
         first = np.argmax(outside, axis=1)
         best_d, best_j = dist[np.arange(len(inside)), first], idx[np.arange(len(inside)), first]
     else:
+        from scipy.spatial import cKDTree
         others = np.flatnonzero(labels != comp)
         best_d, pos = cKDTree(points[others]).query(points[inside], k=1)
         best_j = others[pos]

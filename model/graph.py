@@ -10,7 +10,6 @@ from __future__ import annotations
 
 from collections.abc import Iterable, Sequence
 
-import networkx as nx
 import numpy as np
 
 __all__ = ["laplacian", "components", "algebraic_connectivity", "component_edges"]
@@ -38,13 +37,6 @@ def _check(n: int, edges: Iterable[Sequence[int]]) -> list[Edge]:
         seen.add(pair)
         pairs.append(pair)
     return pairs
-
-
-def _graph(n: int, edges: Iterable[Sequence[int]]) -> nx.Graph:
-    graph = nx.Graph()
-    graph.add_nodes_from(range(n))
-    graph.add_edges_from(_check(n, edges))
-    return graph
 
 
 def laplacian(n: int, edges: Iterable[Sequence[int]]) -> np.ndarray:
@@ -97,8 +89,24 @@ def components(n: int, edges: Iterable[Sequence[int]]) -> tuple[tuple[int, ...],
     With a disconnected graph Assumption 1 fails and each component tracks
     its own average (Section IV after 6 s: :math:`\\bar r_1`, :math:`\\bar r_2`).
     """
-    parts = (tuple(sorted(c)) for c in nx.connected_components(_graph(n, edges)))
-    return tuple(sorted(parts))
+    # union-find with path halving: linear in the edges, and no graph library
+    # to import on every scenario load (networkx costs ~0.2 s; the tests use it as the reference)
+    root = list(range(n))
+
+    def find(a: int) -> int:
+        while root[a] != a:
+            root[a] = root[root[a]]
+            a = root[a]
+        return a
+
+    for i, j in _check(n, edges):
+        ri, rj = find(i), find(j)
+        if ri != rj:
+            root[max(ri, rj)] = min(ri, rj)
+    parts: dict[int, list[int]] = {}
+    for a in range(n):  # ascending, so every part is sorted
+        parts.setdefault(find(a), []).append(a)
+    return tuple(sorted(tuple(p) for p in parts.values()))
 
 
 def algebraic_connectivity(n: int, edges: Iterable[Sequence[int]]) -> float:

@@ -107,3 +107,5 @@ def test_spectrum_counts_components(case):
     assert list(parts) == sorted(parts)
     assert (algebraic_connectivity(n, edges) > 0) == (len(parts) == 1 and n > 1)
     assert sum(len(component_edges(p, edges)) for p in parts) == len(edges)
+    # our union-find against networkx as the independent reference
+    assert set(parts) == {tuple(sorted(c)) for c in nx.connected_components(graph)}

@@ -134,8 +134,19 @@ class NativeModel:
 
     def __init__(self, cs: CompiledSystem) -> None:
         self.cs = cs
-        source = _source(cs)
-        self.so_path = build_library(source, "etdac", _cflags(len(source)))
+        fns = _functions(cs)
+        head, loop = _header(cs), resources.files("etdac.integrators").joinpath("native_loop.c").read_text()
+        # The library's name hashes what determines its content (the serialised
+        # Functions, the loop and the flag policy: the flags follow from the
+        # source, hence from the key, unless $ETDAC_CFLAGS sets them), so a
+        # cached build is found without running CasADi's code generator
+        # (0.1-0.3 s per run on the paper model).
+        key = "\0".join([ca.__version__, os.environ.get("ETDAC_CFLAGS", ""), _CFLAGS_POLICY, head,
+                         expand_includes(loop)] + [f.serialize() for f in fns])
+        self.so_path = cached_library("etdac", key)
+        if self.so_path is None:
+            source = _source(fns, head, loop)
+            self.so_path = build_library(source, "etdac", _cflags(len(source)), key=key)
         self.lib = load_library(self.so_path)
         nx = cs.system.n_state
         self.Result = _result_type(nx)
@@ -228,23 +239,23 @@ def _dense_fn(f: ca.Function, name: str) -> ca.Function:
     return ca.Function(name, ins, outs)
 
 
-def _source(cs: CompiledSystem) -> str:
-    sysm, tab = cs.system, cs.tableau
-    nph = len(sysm.phases)
+def _functions(cs: CompiledSystem) -> list[ca.Function]:
+    """The Functions the loop calls, densified, under the names ``native_loop.c`` expects."""
+    sysm = cs.system
     fns = []
-    for k in range(nph):
+    for k in range(len(sysm.phases)):
         fns += [_dense_fn(cs.steps[k], f"m_step_{k}"), _dense_fn(cs.indicators[k], f"m_ind_{k}"),
                 _dense_fn(cs.switch_rates[k], f"m_rate_{k}"), _dense_fn(cs.rhs[k], f"m_rhs_{k}")]
     fns.append(_dense_fn(cs.guard_fn, "m_guards"))
     J = ca.horzcat(*sysm.jumps) if sysm.jumps else ca.SX(sysm.n_state, 0)
     fns.append(ca.Function("m_jumps", [sysm.t, sysm.x], [ca.densify(J)]))
-    with tempfile.TemporaryDirectory() as tmp:
-        cg = ca.CodeGenerator("model.c", {"with_header": False, "casadi_real": "double",
-                                          "casadi_int": "long long"})
-        for f in fns:
-            cg.add(f)
-        cg.generate(tmp + os.sep)
-        gen = Path(tmp, "model.c").read_text()
+    return fns
+
+
+def _header(cs: CompiledSystem) -> str:
+    """The sizes ``native_loop.c`` is compiled with, then (after a NUL) its per-phase dispatch tables."""
+    sysm, tab = cs.system, cs.tableau
+    nph = len(sysm.phases)
     defs = {
         "NX": sysm.n_state, "NG": sysm.n_guards, "NM": sysm.n_modes, "NPH": nph,
         "ND": tab.dense.shape[1], "NS": cs.n_samples, "NERR": len(tab.errors),
@@ -261,7 +272,19 @@ def _source(cs: CompiledSystem) -> str:
     tables = (table("STEP", "m_step") + table("IND", "m_ind") + table("RATE", "m_rate") + table("RHS", "m_rhs")
               + "#define GUARD m_guards\n#define GUARD_WORK m_guards_work\n"
                 "#define JUMPS m_jumps\n#define JUMPS_WORK m_jumps_work\n")
-    loop = resources.files("etdac.integrators").joinpath("native_loop.c").read_text()
+    return head + "\0" + tables
+
+
+def _source(fns: list[ca.Function], header: str, loop: str) -> str:
+    """CasADi-generated C of ``fns`` between the defines and the dispatch tables, then the loop."""
+    head, tables = header.split("\0")
+    with tempfile.TemporaryDirectory() as tmp:
+        cg = ca.CodeGenerator("model.c", {"with_header": False, "casadi_real": "double",
+                                          "casadi_int": "long long"})
+        for f in fns:
+            cg.add(f)
+        cg.generate(tmp + os.sep)
+        gen = Path(tmp, "model.c").read_text()
     return head + gen + "\n" + tables + "\n" + loop
 
 
@@ -269,6 +292,10 @@ def _source(cs: CompiledSystem) -> str:
 #: superlinear on these long straight-line functions (100 agents: > 15 min at
 #: -O1, ~60 s at -O0), while the paper model (0.6 MB with DP5) builds in ~8 s at -O1.
 OPTIMISE_MAX_SOURCE = 1_600_000
+
+
+#: Changes whenever :func:`_cflags` chooses differently, so cached builds are not reused across policies.
+_CFLAGS_POLICY = f"-O1 up to {OPTIMISE_MAX_SOURCE} bytes, else -O0"
 
 
 def _cflags(source_size: int = 0) -> list[str]:
@@ -322,19 +349,29 @@ def load_library(so: Path) -> ctypes.CDLL:
     return ctypes.CDLL(str(so))
 
 
-def build_library(source: str, prefix: str, cflags: list[str]) -> Path:
+def _library_path(prefix: str, key: str) -> Path:
+    return private_cache_dir() / f"{prefix}_{hashlib.sha256(key.encode()).hexdigest()[:20]}.so"
+
+
+def cached_library(prefix: str, key: str) -> Path | None:
+    """The authentic library :func:`build_library` built under ``key``, or None."""
+    so = _library_path(prefix, key)
+    return so if _authentic(so) else None
+
+
+def build_library(source: str, prefix: str, cflags: list[str], key: str | None = None) -> Path:
     """Compile ``source`` into a shared library in the cache, once per content and flags.
 
-    The name carries a hash of the (expanded) source and the flags, so a
+    The name carries a hash of ``key`` (default: the expanded source and the flags), so a
     second run of the same model loads in milliseconds and a changed model or
     kernel never picks up a stale build.  A cached library is used only when
     it is authentic (:func:`_authentic`: the SHA-256 of the file recorded
     beside it at build time); anything else in its place is rebuilt.
     """
     source = expand_includes(source)
-    digest = hashlib.sha256((source + " ".join(cflags)).encode()).hexdigest()[:20]
-    out_dir = private_cache_dir()
-    so = out_dir / f"{prefix}_{digest}.so"
+    # ``key``: the caller names what determines the source and the flags (NativeModel)
+    so = _library_path(prefix, key if key is not None else source + " ".join(cflags))
+    out_dir = so.parent
     if _authentic(so):
         return so
     cc = compiler()

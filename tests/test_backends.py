@@ -80,3 +80,25 @@ def test_native_and_python_loops_agree_on_a_generated_graph():
     assert len(ep) > 50 and [g for _, g in ep] == [g for _, g in ec]
     # generated graphs amplify faster than the paper's (async tests: 1e-10 s by 0.1 s)
     assert max(abs(a - b) for (a, _), (b, _) in zip(ep, ec)) < 1e-9
+
+
+@needs_cc
+def test_cached_library_is_found_without_code_generation(paper_loop, monkeypatch):
+    """A second model of the same structure loads the cached build; CasADi's code generator does not run."""
+    from etdac.integrators import native
+    from etdac.integrators.compiled import compile_system
+
+    first = native.NativeModel(compile_system(paper_loop.system, DP5))
+    rebuilt = build_closed_loop(paper_scenario().with_t_final(T))  # new CasADi objects, same expressions
+
+    def no_codegen(*args, **kwargs):
+        raise AssertionError("code generation ran although the library is cached")
+    monkeypatch.setattr(native, "_source", no_codegen)
+    second = native.NativeModel(compile_system(rebuilt.system, DP5))
+    assert second.so_path == first.so_path
+    # a different model (another gamma) is a different key: it would need its own build
+    import dataclasses
+    sc = paper_scenario().with_t_final(T)
+    other = build_closed_loop(dataclasses.replace(sc, parameters=dataclasses.replace(sc.parameters, gamma=2.0)))
+    with pytest.raises(AssertionError, match="code generation ran"):
+        native.NativeModel(compile_system(other.system, DP5))

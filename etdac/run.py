@@ -175,8 +175,7 @@ def trajectory(run: Run, sample_dt: float = 1e-3,
         t = np.append(sol.samples_t, sol.t_end)
         j = np.append(sol.samples_j, sol.final_j)
         X = np.vstack([sol.samples_x.reshape(-1, sol.x_end.size), sol.x_end[None, :]])
-        starts = [p.start for p in run.scenario.phases]
-        phase = np.searchsorted(starts, np.minimum(t, run.scenario.t_final), side="right") - 1
+        phase = np.array([cl.layout.phase_at(tt) for tt in t], dtype=np.int64)
     names = _FULL_KEYS if full else _REPORT_KEYS
     outs = {name: np.empty((t.size, run.scenario.n_agents)) for name in names}
     for k in np.unique(phase):

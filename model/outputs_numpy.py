@@ -65,7 +65,7 @@ def numpy_outputs(cl: ClosedLoop, phase: int, t: np.ndarray, X: np.ndarray,
     out["r"], out["x"] = r, x
     if {"rbar", "xtilde"} & set(names):
         rbar = np.empty_like(r)
-        for comp in cl.components[phase]:
+        for comp in lay.components(phase):
             idx = list(comp)
             rbar[:, idx] = r[:, idx].mean(axis=1, keepdims=True)
         out["rbar"], out["xtilde"] = rbar, x - rbar
@@ -75,9 +75,7 @@ def numpy_outputs(cl: ClosedLoop, phase: int, t: np.ndarray, X: np.ndarray,
     mu = par.mu1 * np.exp(-par.mu2 * t)
     out["mu"] = mu[:, None]
     if {"u", "eta", "q"} & set(names):
-        pairs = np.array(lay.pairs, dtype=np.int64).reshape(-1, 2)
-        active = set(sc.phases[phase].edges)
-        a = np.array([float((min(i, j), max(i, j)) in active) for i, j in lay.pairs])
+        pairs, a = lay.pair_array, lay.adjacency[phase]
         d = xh[:, pairs[:, 0]] - xh[:, pairs[:, 1]]
         w = a * d / (np.abs(d) + mu[:, None])
         c = X[:, lay.c]

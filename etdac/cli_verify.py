@@ -24,7 +24,6 @@ from pathlib import Path
 
 from .model.errors import InputError
 from .model.runfolder import add_derived, atomic_write  # light: no NumPy/CasADi at parser build
-
 from .exitcodes import EXIT_INPUT, EXIT_INTERNAL, EXIT_OK, EXIT_REQUIRED
 
 

@@ -44,6 +44,7 @@ typedef struct {
   long long record_states;
   long long restart_step; /* restart neighbours from a fresh RK step to T, not the dense output */
   long long restart_h;    /* a truncated step does not grow the next step */
+  double sample_dt;       /* > 0: also record every agent's state on the grid k * sample_dt */
 } ASettings;
 
 typedef struct {
@@ -79,6 +80,10 @@ typedef struct {
   double *x_end; /* caller's buffer of gx_size */
   int termination; /* 0 t_final, 1 storm, 2 underflow, 3 max steps, 4 non-finite / no memory */
   AStats stats;
+  /* grid samples (sample_dt > 0): time, jumps so far, state in StateLayout order */
+  long long n_samples, cap_samples;
+  double *st, *sx;
+  long long *sj;
 } AResult;
 
 typedef struct {
@@ -102,6 +107,7 @@ typedef struct {
   double *K, *ytmp, *ytmp2, *err, *Gtmp; /* scratch */
   double exponent;
   int term;
+  long long next_sample; /* index k of the next grid time k * sample_dt */
 } Sim;
 
 /* ---- references ------------------------------------------------------- */
@@ -566,6 +572,36 @@ static int reserve_jump(Sim *S, long long nf) {
   return 0;
 }
 
+/* Grid samples k * sample_dt before ``tk``, the time of the next action: every
+ * agent's current step covers [t0_i, key_i] with t0_i <= (last action) and
+ * key_i >= tk, so each state there comes from its own dense output.  A grid
+ * time on a jump is taken after it (as the global loop does).  -1 on no memory. */
+static int sample_until(Sim *S, double tk) {
+  AResult *r = S->r;
+  double dt = S->s->sample_dt;
+  long long gxs = S->M->gx_size;
+  if (dt <= 0) return 0;
+  for (;;) {
+    double ts = S->next_sample * dt;
+    if (ts >= tk) return 0;
+    if (ts >= S->M->phase_start[0]) {
+      long long n = r->n_samples;
+      if (n + 1 > r->cap_samples) {
+        long long nc = next_cap(r->cap_samples, n + 1);
+        if (grow((void **)&r->st, sizeof(double), nc) || grow((void **)&r->sj, sizeof(long long), nc) ||
+            grow((void **)&r->sx, sizeof(double) * gxs, nc))
+          return -1;
+        r->cap_samples = nc;
+      }
+      r->st[n] = ts;
+      r->sj[n] = r->n_jumps;
+      export_state(S, ts, r->sx + n * gxs, NULL, 0);
+      r->n_samples = n + 1;
+    }
+    S->next_sample++;
+  }
+}
+
 /* Fire ``fired`` (sorted, nf) at T; ``src`` (or -1) is the agent whose stop
  * it is, evaluated at its own theta.  Restarts the fired agents and their
  * active neighbours.  Returns 0 on a storm, -1 on no memory, 1 otherwise. */
@@ -814,6 +850,7 @@ int etdac_async_simulate(const AModel *M, const ASettings *s, AResult *r) {
   while (term < 0) {
     long long k = S.heap[0];
     int ok = 1;
+    if (sample_until(&S, S.key[k])) { term = 4; break; }
     switch (S.kind[k]) {
       case K_PARK:
         ok = time_event(&S);
@@ -856,9 +893,12 @@ cleanup:
 void etdac_async_free(AResult *r) {
   free(r->jt); free(r->jbracket); free(r->jx_before); free(r->jx_after);
   free(r->jstart); free(r->jcount); free(r->fired);
+  free(r->st); free(r->sx); free(r->sj);
   r->jt = r->jbracket = r->jx_before = r->jx_after = NULL;
   r->jstart = r->jcount = r->fired = NULL;
+  r->st = r->sx = NULL; r->sj = NULL;
   r->n_jumps = r->cap_jumps = r->n_fired = r->cap_fired = 0;
+  r->n_samples = r->cap_samples = 0;
 }
 
 long long etdac_async_sizes(long long which) {

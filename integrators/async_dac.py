@@ -227,7 +227,7 @@ class _ASettings(ctypes.Structure):
         ("max_steps", ctypes.c_longlong), ("storm_window", ctypes.c_double),
         ("storm_events", ctypes.c_longlong), ("n_samples", ctypes.c_longlong),
         ("record_states", ctypes.c_longlong), ("restart_step", ctypes.c_longlong),
-        ("restart_h", ctypes.c_longlong)]
+        ("restart_h", ctypes.c_longlong), ("sample_dt", ctypes.c_double)]
 
 
 _STAT_FIELDS = ("steps", "rejected_steps", "flow_evaluations", "function_calls", "jumps", "guard_firings",
@@ -244,7 +244,9 @@ class _AResult(ctypes.Structure):
                 ("jt", _D), ("jbracket", _D), ("jx_before", _D), ("jx_after", _D),
                 ("jstart", _L), ("jcount", _L), ("fired", _L),
                 ("t_end", ctypes.c_double), ("x_end", _D), ("termination", ctypes.c_int),
-                ("stats", _AStats)]
+                ("stats", _AStats),
+                ("n_samples", ctypes.c_longlong), ("cap_samples", ctypes.c_longlong),
+                ("st", _D), ("sx", _D), ("sj", _L)]
 
 
 def _cflags() -> list[str]:
@@ -346,7 +348,10 @@ def simulate_async(scenario: Scenario, settings: SolverSettings | None = None, *
         ``simultaneity``, ``switch_tol``, ``n_samples``, ``max_step``,
         ``first_step``, ``max_steps`` (total local step attempts),
         ``storm_window``/``storm_events`` as in :func:`~.hybrid.simulate`;
-        ``tableau`` must be DP5; ``backend`` and ``progress_every`` are ignored.
+        ``tableau`` must be DP5; ``backend`` and ``progress_every`` are ignored;
+        ``sample_dt`` records every agent's state on the grid ``k * sample_dt``
+        (from each agent's own dense output, as accurate as its steps) in
+        ``samples_t``/``samples_j``/``samples_x``, at ``O(n)`` per sample.
     record_states : bool, optional
         Store ``x_before``/``x_after`` of every jump in
         :class:`~etdac.model.layout.StateLayout` order.  That is an ``O(n)``
@@ -405,7 +410,7 @@ def simulate_async(scenario: Scenario, settings: SolverSettings | None = None, *
     s = _ASettings(settings.rtol, settings.atol, settings.root_tol, settings.simultaneity, settings.switch_tol,
                    max_step, settings.first_step or 0.0, settings.max_steps, settings.storm_window,
                    settings.storm_events or 2 * sc.n_agents + 8, settings.n_samples, int(bool(record_states)),
-                   _RESTART[restart], 1)
+                   _RESTART[restart], 1, settings.sample_dt or 0.0)
     if settings.n_samples > 64:
         raise ValueError("the asynchronous integrator supports at most 64 samples per step")
     x_end = np.zeros(lay.size)
@@ -442,6 +447,7 @@ def _solution(res, sc, lay, settings, wall, x_end, record_states) -> HybridSolut
     info = settings.as_dict()
     info.update(integrator="async", record_states=record_states, backend="async",
                 record="events")  # no global dense output: verification must say so
+    M = res.n_samples
     return HybridSolution(
         t0=np.zeros(0), h=np.zeros(0), y0=np.zeros((0, nx)), G=np.zeros((0, nx, d)),
         j=np.zeros(0, np.int64), phase=np.zeros(0, np.int64), mode=np.zeros((0, 2 * sc.n_agents), np.int8),
@@ -449,4 +455,5 @@ def _solution(res, sc, lay, settings, wall, x_end, record_states) -> HybridSolut
         x_start=lay.pack(sc.z0, sc.c0, sc.c_hat0, sc.parameters.fbar,
                          np.asarray(sc.z0) + np.array([float(r(sc.phases[0].start)) for r in sc.references])),
         x_end=x_end, termination=_TERMINATION[res.termination], stats=stats, settings=info,
-        state_names=lay.names(), guard_names=tuple(f"agent {i + 1}" for i in range(sc.n_agents)))
+        state_names=lay.names(), guard_names=tuple(f"agent {i + 1}" for i in range(sc.n_agents)),
+        samples_t=arr(res.st, (M,)), samples_j=arr(res.sj, (M,), np.int64), samples_x=arr(res.sx, (M, nx)))

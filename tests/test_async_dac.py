@@ -25,7 +25,7 @@ pytestmark = pytest.mark.skipif(native.compiler() is None, reason="the asynchron
 
 from etdac.integrators.async_dac import (  # noqa: E402
     AsyncStats, UnsupportedReference, reference_terms, simulate_async)
-from etdac.integrators.hybrid import Backend, SolverSettings, simulate  # noqa: E402
+from etdac.integrators.hybrid import Backend, Record, SolverSettings, simulate  # noqa: E402
 
 EVENT_TOL = 1e-9
 
@@ -158,3 +158,24 @@ def test_unsupported_reference_is_a_clear_error():
     sc = ring_scenario(4, k=1, refs=["sin(t)", "cos(t)", "sin(t)**2", "1"])
     with pytest.raises(UnsupportedReference):
         simulate_async(sc)
+
+
+def test_grid_samples_match_the_global_loop():
+    """``sample_dt``: every agent's state on the grid, from its own dense output.
+
+    Over 0.2 s both integrators give the same events (to < 1e-10 s), so their
+    grid samples must agree to the integration accuracy: the same times, the
+    same jump counts (a grid time on a jump is taken after it in both), and
+    states within 1e-6 (as ``x_end``).  A sample taken from a stale step or
+    before a restart would be off by O(1) in f_i or x_hat_i.
+    """
+    sc = paper_scenario().with_t_final(0.2)
+    st = SolverSettings(sample_dt=0.01, record=Record.EVENTS)
+    glob = simulate(build_closed_loop(sc).system, st)
+    asyn = simulate_async(sc, st)
+    assert asyn.samples_t.size == 20
+    np.testing.assert_array_equal(asyn.samples_t, glob.samples_t)
+    np.testing.assert_array_equal(asyn.samples_j, glob.samples_j)
+    assert np.max(np.abs(asyn.samples_x - glob.samples_x)) < 1e-6
+    assert np.ptp(asyn.samples_x[:, 0]) > 0.1  # the samples move: not the initial state repeated
+    assert simulate_async(sc).samples_t.size == 0  # no sample_dt, no samples

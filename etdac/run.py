@@ -22,7 +22,8 @@ from pathlib import Path
 import numpy as np
 
 from . import __version__
-from .integrators.hybrid import Backend, SolverSettings, resolve_backend, simulate
+from .integrators.auto import BackendChoice, choose_backend
+from .integrators.hybrid import Backend, Record, SolverSettings, simulate
 from .integrators.solution import EventLog, HybridSolution
 from .model.closed_loop import ClosedLoop, build_closed_loop
 from .model.errors import InputError
@@ -39,26 +40,43 @@ class Run:
     closed_loop: ClosedLoop
     solution: HybridSolution
     settings: SolverSettings
+    choice: BackendChoice | None = None
 
 
-def run_scenario(scenario: Scenario, settings: SolverSettings | None = None, progress=None) -> Run:
-    """Build the closed loop of ``scenario`` and simulate it to ``t_final``.
+def choose(scenario: Scenario, settings: SolverSettings | None = None, dense: bool | None = None
+           ) -> tuple[ClosedLoop, SolverSettings, BackendChoice]:
+    """The closed loop of ``scenario`` and the settings with backend and record resolved.
 
-    ``Backend.AUTO`` is resolved first, so the settings recorded with the run
-    name the loop that actually ran (re-simulation then reproduces it bit for bit).
+    ``dense`` as in :func:`~etdac.integrators.auto.choose_backend` (None: not
+    said); the settings recorded with the run then name the loop that actually
+    ran and what it kept (re-simulation reproduces it bit for bit).
     """
     settings = settings or SolverSettings()
     cl = build_closed_loop(scenario)
-    settings = dataclasses.replace(settings, backend=resolve_backend(settings.backend, cl.system, settings.tableau))
+    choice = choose_backend(scenario, cl.system, settings, dense)
+    settings = dataclasses.replace(settings, backend=choice.backend, record=choice.record)
+    return cl, settings, choice
+
+
+def run_scenario(scenario: Scenario, settings: SolverSettings | None = None, progress=None,
+                 resolved: tuple | None = None) -> Run:
+    """Build the closed loop of ``scenario`` and simulate it to ``t_final``.
+
+    ``settings.record`` says what is needed (``Record.DENSE``, the default,
+    can be verified); ``Backend.AUTO`` picks the fastest loop that keeps it.
+    ``resolved`` is the result of :func:`choose` when the caller already has
+    it (the CLI, to let AUTO also choose the record).
+    """
+    if resolved is None:
+        settings = settings or SolverSettings()
+        resolved = choose(scenario, settings, settings.record is Record.DENSE)
+    cl, settings, choice = resolved
     if settings.backend is Backend.ASYNC:
-        from .integrators.async_dac import UnsupportedReference, simulate_async
-        try:
-            sol = simulate_async(scenario, settings)
-        except UnsupportedReference as err:
-            raise InputError("--backend", f"async: {err}", "use --backend auto") from None
+        from .integrators.async_dac import simulate_async
+        sol = simulate_async(scenario, settings)
     else:
         sol = simulate(cl.system, settings, progress=progress)
-    return Run(scenario, cl, sol, settings)
+    return Run(scenario, cl, sol, settings, choice)
 
 
 def broadcasts(sol: HybridSolution, n_agents: int) -> tuple[np.ndarray, np.ndarray]:

@@ -8,12 +8,11 @@ adds 3 for a required check that fails).
 from __future__ import annotations
 
 import argparse
-import math
 import os
 import sys
-import time
 
-from .console import Progress, print_table2, progress_wanted
+from .cli_common import _positive, add_set_option, simulate_and_write
+from .cli_common import load_target_scenario
 from .model.errors import InputError
 
 from .exitcodes import EXIT_INPUT, EXIT_INTERNAL, EXIT_OK
@@ -26,50 +25,23 @@ class _Parser(argparse.ArgumentParser):
         self.exit(EXIT_INPUT, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
 
 
-def _positive(name: str):
-    def parse(text: str) -> float:
-        try:
-            v = float(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"{name} must be a number, got {text!r}") from None
-        if not (v > 0 and math.isfinite(v)):
-            raise argparse.ArgumentTypeError(f"{name} must be a positive finite number, got {text!r}")
-        return v
-    return parse
-
-
-def load_target_scenario(path: str | None, t_final: float | None):
-    """The scenario of a file, or the embedded paper scenario when ``path`` is None."""
-    from .model.scenario import load_scenario, paper_scenario
-    sc = paper_scenario() if path is None else load_scenario(path)
-    if t_final is not None:
-        sc = sc.with_t_final(t_final)
-    return sc
-
-
 def cmd_simulate(args: argparse.Namespace) -> int:
-    from .integrators.settings import Backend, Record, SolverSettings
+    from .integrators.settings import Backend, SolverSettings
     from .integrators.tableau import TABLEAUS
-    from .run import TrajectoryContent, prepare_out_dir, run_scenario, write_outputs
-    sc = load_target_scenario(args.scenario, args.t_final)
+    from .progress import Stages, interactive
+    from .run import TrajectoryContent, prepare_out_dir
+    sc = load_target_scenario(args.scenario, args.t_final, getattr(args, "set", None))
     out = prepare_out_dir(args.out)
-    record = Record(args.record)
     settings = SolverSettings(rtol=args.rtol, atol=args.atol, backend=Backend(args.backend),
-                              tableau=TABLEAUS[args.method], record=record,
-                              sample_dt=args.sample_dt if record is Record.EVENTS else None)
-    prog = Progress(sc.t_final, progress_wanted(args.quiet))
-    w0 = time.perf_counter()
-    run = run_scenario(sc, settings, progress=prog)
-    wall = time.perf_counter() - w0
-    prog.close()
-    summ = write_outputs(run, out, wall, sample_dt=args.sample_dt, content=TrajectoryContent(args.trajectory))
+                              tableau=TABLEAUS[args.method])
+    dense = None if args.record is None else args.record == "dense"
+    stages = Stages(interactive(args.quiet))
+    run, _ = simulate_and_write(sc, settings, out, stages, args.quiet, dense, args.sample_dt,
+                                TrajectoryContent(args.trajectory))
+    print(f"wrote {out}/events.csv, summary.json, trajectory.npz; {stages.line()}")
     sol = run.solution
-    print(f"{sc.name}: t in [0, {sol.t_end:g}] s, {len(sol.jumps)} jumps, {sol.stats.steps} steps, "
-          f"{wall:.1f} s wall; {sol.termination.value}")
-    print_table2(summ["agents"])
-    print(f"wrote {out}/events.csv, summary.json, trajectory.npz")
     if not sol.termination.success:
-        print(f"etdac: error: run ended early at t = {sol.t_end!r}: {sol.termination.value}", file=sys.stderr)
+        print(f"etdac: error: run ended early at t = {sol.t_end!r} s: {sol.termination.value}", file=sys.stderr)
         return EXIT_INTERNAL
     return EXIT_OK
 
@@ -88,21 +60,24 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--rtol", type=_positive("--rtol"), default=1e-12, help="relative tolerance (default 1e-12)")
     s.add_argument("--atol", type=_positive("--atol"), default=1e-12, help="absolute tolerance (default 1e-12)")
     s.add_argument("--sample-dt", type=_positive("--sample-dt"), default=1e-3,
-                   help="grid of trajectory.npz samples in addition to every step boundary [s]")
+                   help="grid of trajectory.npz samples [s] (default 1e-3), in addition to every step "
+                        "boundary when the dense output is kept")
     s.add_argument("--method", choices=("DP5", "DOP853"), default="DP5",
                    help="Runge-Kutta pair (default DP5: on this model as accurate as DOP853 and faster)")
     s.add_argument("--backend", choices=[b.value for b in Backend], default="auto",
-                   help="event loop: compiled C (native), Python, native when a C compiler exists and the "
-                        "model is small enough to build (auto), or one integrator per agent (async: large "
-                        "networks, event log only)")
-    s.add_argument("--record", choices=[r.value for r in Record], default="dense",
+                   help="event loop (default auto: the fastest one that keeps what --record asks, and it "
+                        "says which): compiled C (native), Python, or one integrator per agent (async: large "
+                        "networks, event log and grid samples only)")
+    s.add_argument("--record", choices=[r.value for r in Record], default=None,
                    help="keep every step's dense output (dense, needed by verify) or only the event log "
-                        "and --sample-dt samples (events: for long horizons)")
+                        "and --sample-dt samples (events: for long horizons); default: dense where the "
+                        "compiled loop can run, else events (the asynchronous integrator)")
     s.add_argument("--trajectory", choices=("report", "full"), default="report",
                    help="what trajectory.npz keeps: the arrays the report draws on the --sample-dt grid and "
                         "both sides of every jump (report, a few MB), or also z, x_hat, e, eta, u at every "
                         "step boundary (full)")
-    s.add_argument("--quiet", action="store_true", help="no progress bar")
+    s.add_argument("--quiet", action="store_true", help="no progress display and no backend line")
+    add_set_option(s)
     s.set_defaults(func=cmd_simulate)
     from . import cli_report, cli_scenario, cli_sweep, cli_verify
     cli_verify.add_parser(sub)

@@ -13,9 +13,9 @@ from __future__ import annotations
 
 import argparse
 import sys
-import time
 from pathlib import Path
 
+from .cli_common import _positive, add_set_option
 from .model.errors import InputError
 
 from .exitcodes import EXIT_INPUT, EXIT_INTERNAL, EXIT_OK, EXIT_REQUIRED
@@ -42,11 +42,14 @@ def add_parser(subparsers) -> None:
     r.add_argument("--out", default=None, help="PDF to write (default DIR/report.pdf); the .tex goes next to it")
     _add_report_options(r)
     r.set_defaults(func=run_report)
-    p = subparsers.add_parser("paper", help="simulate, verify and report the paper's Section IV scenario",
-                              description="Run simulate -> verify -> report for the embedded paper scenario.")
+    p = subparsers.add_parser("paper", help="simulate, verify and report a scenario (default: the paper's Section IV)",
+                              description="Run simulate -> verify -> report in one go, on the embedded paper "
+                                          "scenario or SCENARIO.toml, with the dense output verify needs.")
+    p.add_argument("scenario", nargs="?", metavar="SCENARIO", help="scenario TOML file (default: the paper's)")
     p.add_argument("--out", required=True, help="output folder (run files, verification.json, report.pdf)")
-    p.add_argument("--t-final", type=float, default=None, help="override the horizon [s] (default 20)")
-    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument("--t-final", type=_positive("--t-final"), default=None, help="override the horizon [s] (default 20)")
+    p.add_argument("--quiet", action="store_true", help="no progress display and no backend line")
+    add_set_option(p)
     _add_report_options(p)
     p.set_defaults(func=run_paper)
 
@@ -92,35 +95,31 @@ def _verify(run, out: Path) -> int | None:
 
 
 def run_paper(args: argparse.Namespace) -> int:
-    """``etdac paper --out DIR``: simulate -> verify -> report; returns the exit code."""
-    from .console import Progress, print_table2, progress_wanted
+    """``etdac paper [SCENARIO] --out DIR``: simulate -> verify -> report; returns the exit code."""
+    from .cli_common import load_target_scenario, simulate_and_write
     from .integrators.hybrid import SolverSettings
-    from .model.scenario import paper_scenario
-    from .run import prepare_out_dir, run_scenario, write_outputs
+    from .progress import Stages, interactive
+    from .run import prepare_out_dir
     _window(args)
-    sc = paper_scenario()
-    if args.t_final is not None:
-        sc = sc.with_t_final(args.t_final)
+    sc = load_target_scenario(args.scenario, args.t_final, args.set)
     out = prepare_out_dir(args.out)
     if (out / "report.pdf").is_dir():
         raise InputError("--out", f"{str(out / 'report.pdf')!r} is a folder", "remove it or choose another --out")
-    prog = Progress(sc.t_final, progress_wanted(args.quiet))
-    w0 = time.perf_counter()
-    run = run_scenario(sc, SolverSettings(), progress=prog)
-    wall = time.perf_counter() - w0
-    prog.close()
-    summ = write_outputs(run, out, wall)  # removes what etdac derived from a previous run in out
-    print(f"{sc.name}: t in [0, {run.solution.t_end:g}] s, {len(run.solution.jumps)} jumps, {wall:.1f} s wall")
-    print_table2(summ["agents"])
+    stages = Stages(interactive(args.quiet))
+    run, _ = simulate_and_write(  # write_outputs removes what etdac derived from a previous run in out
+        sc, SolverSettings(), out, stages, args.quiet, True, 1e-3)
     if not run.solution.termination.success:
         print(f"etdac: error: run ended early: {run.solution.termination.value}", file=sys.stderr)
-    try:
-        verified = _verify(run, out)
-    except Exception as err:  # noqa: BLE001 - a verification bug must not cost the report
-        print(f"etdac: verification failed internally ({type(err).__name__}: {err}); "
-              "the report says 'not verified'", file=sys.stderr)
-        verified = EXIT_INTERNAL
-    code = _report(out, out / "report.pdf", args)
+    with stages.stage("verify"):
+        try:
+            verified = _verify(run, out)
+        except Exception as err:  # noqa: BLE001 - a verification bug must not cost the report
+            print(f"etdac: verification failed internally ({type(err).__name__}: {err}); "
+                  "the report says 'not verified'", file=sys.stderr)
+            verified = EXIT_INTERNAL
+    with stages.stage("report"):
+        code = _report(out, out / "report.pdf", args)
+    print(stages.line())
     if code != EXIT_OK:
         return code
     if not run.solution.termination.success:

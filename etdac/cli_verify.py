@@ -42,6 +42,8 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--junit", metavar="FILE", default=None, help="also write JUnit XML, one test case per check")
     p.add_argument("--out", metavar="DIR", default=None,
                    help="where verification.json goes (default: the folder itself; for a .toml: ./out/<name>)")
+    from .cli_common import add_set_option
+    add_set_option(p)
     p.set_defaults(func=run)
     return p
 
@@ -99,10 +101,13 @@ def _job(args) -> _Job:
         raise InputError("--require", "user.min_interval needs --require-min-interval SECONDS")
     target = Path(args.target)
     if target.is_dir():
+        if args.set:
+            raise InputError("--set", "a run folder is verified as it was simulated",
+                             "give --set to `etdac simulate` (or verify a SCENARIO.toml with --set)")
         scenario, settings = _from_folder(target)
         events, default_out = target / "events.csv", target
     elif target.suffix == ".toml" or target.is_file():
-        scenario, settings = _from_toml(target)
+        scenario, settings = _from_toml(target, args.set)
         events, default_out = None, default_out_dir(scenario.name, target.stem)
     else:
         raise InputError("TARGET", f"{str(target)!r} is neither a run folder nor a scenario file",
@@ -114,10 +119,10 @@ def _job(args) -> _Job:
                 target if target.is_dir() else None)
 
 
-def _from_toml(path: Path):
+def _from_toml(path: Path, sets: list[str] | None = None):
+    from .cli_common import load_target_scenario
     from .integrators.hybrid import SolverSettings
-    from .model.scenario import load_scenario
-    return load_scenario(path), SolverSettings()
+    return load_target_scenario(str(path), None, sets), SolverSettings()
 
 
 def _from_folder(folder: Path):

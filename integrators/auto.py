@@ -5,7 +5,7 @@ they can record and in what they cost:
 
 * the compiled global loop (``NATIVE``) keeps every step's dense output, but
   its generated C grows with the network and gcc's build time with it, so it
-  is used up to :data:`~.settings.NATIVE_MAX_INSTRUCTIONS`;
+  is used up to :data:`~.hybrid.NATIVE_MAX_INSTRUCTIONS`;
 * the asynchronous per-agent kernel (``ASYNC``) costs the same per event for
   any network, needs no model build, but keeps only the event log and grid
   samples, and supports the references of :func:`.async_dac.reference_terms`;
@@ -22,7 +22,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
-from .settings import NATIVE_MAX_INSTRUCTIONS, Backend, Record, SolverSettings
+from .hybrid import NATIVE_MAX_INSTRUCTIONS
+from .settings import Backend, Record, SolverSettings
 
 if TYPE_CHECKING:
     from ..model.scenario import Scenario

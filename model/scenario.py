@@ -487,6 +487,11 @@ def load_scenario(path: str | PathLike[str]) -> Scenario:
     ExpressionError
         A reference formula outside the allowed grammar.
     """
+    return scenario_from_dict(read_scenario_file(path), source=str(path))
+
+
+def read_scenario_file(path: str | PathLike[str]) -> dict[str, Any]:
+    """The mapping of a TOML scenario file, not yet validated (see :func:`load_scenario`)."""
     where = str(path)
     try:
         text = Path(path).read_bytes().decode("utf-8")
@@ -499,10 +504,15 @@ def load_scenario(path: str | PathLike[str]) -> Scenario:
     except UnicodeDecodeError as err:
         raise ScenarioError(where, f"is not UTF-8 text (byte {err.start})", "save the file as UTF-8") from None
     try:
-        data = tomllib.loads(text)
+        return tomllib.loads(text)
     except tomllib.TOMLDecodeError as err:
         raise ScenarioError(where, f"is not valid TOML: {' '.join(str(err).split())}", "fix the syntax") from None
-    return scenario_from_dict(data, source=where)
+
+
+def paper_scenario_data() -> dict[str, Any]:
+    """The mapping of ``etdac/data/paper.toml`` (a fresh copy; see :func:`paper_scenario`)."""
+    text = resources.files("etdac").joinpath("data", "paper.toml").read_text(encoding="utf-8")
+    return tomllib.loads(text)
 
 
 @functools.cache
@@ -514,5 +524,4 @@ def paper_scenario() -> Scenario:
     Scenario
         Cached; scenarios are immutable.
     """
-    text = resources.files("etdac").joinpath("data", "paper.toml").read_text(encoding="utf-8")
-    return scenario_from_dict(tomllib.loads(text), source="etdac/data/paper.toml")
+    return scenario_from_dict(paper_scenario_data(), source="etdac/data/paper.toml")

@@ -1,0 +1,82 @@
+"""What the commands share: scenario loading with ``--set``, the Table 2 print, simulate-and-write.
+
+Kept apart from :mod:`etdac.cli` so that every subcommand module imports it
+and none imports ``cli`` (no import cycle).
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+
+from .console import print_table2
+
+def _positive(name: str):
+    def parse(text: str) -> float:
+        try:
+            v = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{name} must be a number, got {text!r}") from None
+        if not (v > 0 and math.isfinite(v)):
+            raise argparse.ArgumentTypeError(f"{name} must be a positive finite number, got {text!r}")
+        return v
+    return parse
+
+
+def load_target_scenario(path: str | None, t_final: float | None, sets: list[str] | None = None):
+    """The scenario of a file, or the embedded paper scenario when ``path`` is None.
+
+    ``sets`` are ``--set KEY=VALUE`` overrides of the file's keys (validated
+    with the file; a new ``seed`` redraws the random initial values).
+    """
+    from .model.scenario import load_scenario, paper_scenario, paper_scenario_data, read_scenario_file
+    if sets:
+        from .model.variants import scenario_with_sets
+        data = paper_scenario_data() if path is None else read_scenario_file(path)
+        sc = scenario_with_sets(data, sets, source="--set" if path is None else f"{path} with --set")
+    else:
+        sc = paper_scenario() if path is None else load_scenario(path)
+    if t_final is not None:
+        sc = sc.with_t_final(t_final)
+    return sc
+
+
+def add_set_option(p: argparse.ArgumentParser) -> None:
+    """``--set KEY=VALUE`` (repeatable) on a command that reads a scenario."""
+    p.add_argument("--set", metavar="KEY=VALUE", action="append", default=None,
+                   help="override a scenario key, e.g. --set parameters.fbar=5 --set seed=3 (repeatable; "
+                        "VALUE is TOML; validated like the file)")
+
+
+def simulate_and_write(sc, settings, out, stages, quiet: bool, dense: bool | None, sample_dt: float,
+                       content=None):
+    """Choose the loop (and say which), simulate with a progress bar, write the run folder.
+
+    Returns ``(run, summary)``.  ``dense`` as in
+    :func:`etdac.integrators.auto.choose_backend`; grid samples at
+    ``sample_dt`` are kept whenever the dense output is not; ``content`` is
+    what ``trajectory.npz`` holds (default :attr:`~etdac.run.TrajectoryContent.REPORT`).
+    """
+    import dataclasses
+    from .integrators.hybrid import Record
+    from .run import TrajectoryContent, choose, run_scenario, write_outputs
+    with stages.stage("prepare"):
+        cl, settings, choice = choose(sc, settings, dense)
+        if settings.record is Record.EVENTS:
+            settings = dataclasses.replace(settings, sample_dt=sample_dt)
+    if not quiet:
+        print(f"backend: {choice.reason}")
+    if choice.notice:
+        print(f"etdac: note: {choice.notice}", file=sys.stderr)
+    with stages.simulation(sc.phases[0].start, sc.t_final) as progress:
+        run = run_scenario(sc, progress=progress, resolved=(cl, settings, choice))
+        progress(run.solution.t_end)
+    with stages.stage("write"):
+        summ = write_outputs(run, out, stages.times["simulate"], sample_dt=sample_dt,
+                             content=content or TrajectoryContent.REPORT)
+    sol = run.solution
+    print(f"{sc.name}: t in [0, {sol.t_end:g}] s, {len(sol.jumps)} jumps, {sol.stats.steps} steps, "
+          f"simulation {stages.times['simulate']:.1f} s wall; {sol.termination.value}")
+    print_table2(summ["agents"])
+    return run, summ

@@ -1,0 +1,132 @@
+"""A user's first hour: the backend AUTO picks and says, async runs record what they keep, --set, paper SCENARIO."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from etdac.integrators import native
+from etdac.integrators.auto import choose_backend
+from etdac.integrators.hybrid import Backend, Record, SolverSettings
+from etdac.model.closed_loop import build_closed_loop
+from etdac.model.errors import InputError
+from etdac.model.generate import generate_scenario
+from etdac.model.scenario import paper_scenario, paper_scenario_data, scenario_from_dict
+from etdac.model.variants import scenario_with_sets, with_overrides
+
+needs_cc = pytest.mark.skipif(native.compiler() is None, reason="needs a C compiler")
+
+
+def _run(args: list[str]) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "etdac.cli", *args], capture_output=True, text=True, timeout=600)
+
+
+@pytest.fixture(scope="module")
+def ring40():
+    sc = scenario_from_dict(generate_scenario(40, degree=4, t_final=0.05))
+    return sc, build_closed_loop(sc).system
+
+
+# -- item 1: AUTO --------------------------------------------------------------
+@needs_cc
+def test_auto_small_model_is_the_compiled_loop_with_dense_output():
+    sc = paper_scenario()
+    ch = choose_backend(sc, build_closed_loop(sc).system, SolverSettings(), dense=None)
+    assert (ch.backend, ch.record, ch.notice) == (Backend.NATIVE, Record.DENSE, None)
+    assert "compiled" in ch.reason
+
+
+@needs_cc
+def test_auto_large_network_is_async_when_dense_output_is_not_needed(ring40):
+    sc, system = ring40
+    ch = choose_backend(sc, system, SolverSettings(), dense=None)
+    assert (ch.backend, ch.record) == (Backend.ASYNC, Record.EVENTS)
+    assert "too large" in ch.reason and ch.notice is None
+
+
+@needs_cc
+def test_auto_large_network_needing_dense_output_falls_back_with_a_notice(ring40):
+    sc, system = ring40
+    ch = choose_backend(sc, system, SolverSettings(), dense=True)
+    assert (ch.backend, ch.record) == (Backend.PYTHON, Record.DENSE)
+    assert "--record events" in ch.notice and "async" in ch.notice
+
+
+@needs_cc
+def test_auto_large_network_with_unsupported_references_says_why(ring40):
+    sc, system = ring40
+    data = sc.to_dict()
+    data["references"]["r"] = ["exp(-t)"] * sc.n_agents
+    sc2 = scenario_from_dict(data)
+    ch = choose_backend(sc2, system, SolverSettings(), dense=None)
+    assert ch.backend is Backend.PYTHON and "cannot run this" in ch.notice and "exp(-t)" in ch.notice
+
+
+def test_auto_without_a_compiler_is_python_with_a_notice(monkeypatch):
+    monkeypatch.setattr(native, "compiler", lambda: None)
+    sc = paper_scenario()
+    ch = choose_backend(sc, build_closed_loop(sc).system, SolverSettings(), dense=None)
+    assert ch.backend is Backend.PYTHON and "gcc" in ch.notice
+
+
+def test_async_cannot_keep_dense_output():
+    sc = paper_scenario()
+    with pytest.raises(InputError, match="dense output"):
+        choose_backend(sc, build_closed_loop(sc).system, SolverSettings(backend=Backend.ASYNC), dense=True)
+
+
+# -- item 2: async runs record their samples and say what they kept ------------
+@needs_cc
+def test_simulate_large_network_runs_async_with_grid_samples(tmp_path):
+    scen = tmp_path / "g.toml"
+    assert _run(["scenario", "generate", "--agents", "40", "--degree", "4", "--t-final", "0.05",
+                 "--out", str(scen)]).returncode == 0
+    out = tmp_path / "run"
+    proc = _run(["simulate", str(scen), "--out", str(out), "--sample-dt", "0.01"])
+    assert proc.returncode == 0, proc.stderr
+    assert "backend: asynchronous" in proc.stdout
+    solver = json.loads((out / "summary.json").read_text())["solver"]
+    assert (solver["backend"], solver["record"], solver["sample_dt"]) == ("async", "events", 0.01)
+    with np.load(out / "trajectory.npz") as tr:
+        t, x = tr["t"], tr["x"]
+    # the grid 0, 0.01, ..., 0.04 and the final state at 0.05
+    np.testing.assert_allclose(t, [0, 0.01, 0.02, 0.03, 0.04, 0.05], atol=1e-15)
+    assert x.shape == (6, 40) and np.all(np.ptp(x, axis=0) > 0)
+
+
+# -- item 8: --set ---------------------------------------------------------------
+def test_set_overrides_are_validated_like_the_file():
+    sc = scenario_with_sets(paper_scenario_data(), ["parameters.fbar=5", "seed=3"])
+    base = paper_scenario()
+    assert sc.parameters.fbar == (5.0,) * 8 and sc.seed == 3
+    assert sc.z0 != base.z0  # a new seed draws z(0) again, as the file would
+    with pytest.raises(InputError, match="parameters.delta"):
+        scenario_with_sets(paper_scenario_data(), ["parameters.delta=-1"])
+    with pytest.raises(InputError, match="KEY=VALUE"):
+        scenario_with_sets(paper_scenario_data(), ["parameters.fbar"])
+    with pytest.raises(InputError, match="not a table"):
+        scenario_with_sets(paper_scenario_data(), ["nosuch.key=1"])
+
+
+def test_overriding_t_final_drops_later_phases():
+    base = paper_scenario()
+    short = with_overrides(base, {"t_final": 2, "parameters.beta": 50})
+    assert short.t_final == 2 and len(short.phases) == 1 and short.parameters.beta == (50.0,) * 8
+    assert short.z0 == base.z0  # a resolved scenario keeps its draws
+    assert with_overrides(base, {"t_final": 2}) == base.with_t_final(2)
+
+
+def test_simulate_set_reaches_the_run_and_bad_values_exit_2(tmp_path):
+    out = tmp_path / "r"
+    proc = _run(["simulate", "--out", str(out), "--t-final", "0.02", "--quiet", "--set", "parameters.fbar=12"])
+    assert proc.returncode == 0, proc.stderr
+    assert json.loads((out / "summary.json").read_text())["scenario"]["parameters"]["fbar"] == [12.0] * 8
+    bad = _run(["simulate", "--out", str(tmp_path / "b"), "--quiet", "--set", "parameters.fbar=-1"])
+    assert bad.returncode == 2 and "fbar" in bad.stderr and len(bad.stderr.strip().splitlines()) == 1
+    assert not (tmp_path / "b").exists()
+    folder = _run(["verify", str(out), "--set", "seed=2"])
+    assert folder.returncode == 2 and "--set" in folder.stderr

@@ -205,3 +205,17 @@ def _cluster_phases(sw, sw_err, out, client, execute, run_sweep):
     pq.write_table(t.take(keep), part)
     third = run_sweep(sw_err, "", out, client=client, log=lambda *_: None)
     assert third.computed == 2 and {r["key"] for r in read_table(out).to_pylist()} == {r.key for r in sw_err.runs}
+
+
+def test_verified_row_carries_table2_and_theorem2_holds():
+    """With verify = true a row has low_i of Table 2 and every check; Theorem 2: min_i >= low_i for every agent."""
+    from etdac.sweep.worker import execute
+    sw = _sweep(verify=True, seeds=1, axes={"fbar": [10.0]})
+    row = execute(sw.runs[0])
+    assert row["verified"] and row["check_thm2_min_interval_bound_status"] == "pass"
+    low, mins, total = np.array(row["low_i"]), np.array(row["min_i"]), np.array(row["total_i"])
+    assert np.all(low > 0) and np.all(mins >= low)
+    # low_i <= fbar_i/delta_i (eta_bar >= 0) and the rates are the counts over the horizon
+    assert np.all(low <= 10.0 / 1.0)
+    assert row["broadcasts_per_agent_s"] == pytest.approx(total.mean() / 0.05)
+    assert 0 < row["err_final_rms"] <= row["err_final_max"]

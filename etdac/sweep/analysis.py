@@ -26,9 +26,9 @@ CLAIMS = (
     ("err_final_max", "fbar", +1, "a larger fbar slows convergence (larger final-window error)"),
     ("err_final_max", "delta", -1, "a smaller delta slows convergence (larger final-window error)"),
 )
-RESPONSES = {"min_interval": "smallest inter-event interval [s]",
-             "err_final_max": "final-window max |x~| [units of r]",
-             "broadcasts_per_agent_s": "broadcasts per agent per second [1/s]"}
+RESPONSES = {"min_interval": "min interval [s]",
+             "err_final_max": "final max |x~| [r units]",
+             "broadcasts_per_agent_s": "broadcasts/(agent s) [1/s]"}
 
 
 def t_interval(x: np.ndarray, level: float = 0.95) -> tuple[float, float, int]:

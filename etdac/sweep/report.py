@@ -23,8 +23,8 @@ from .analysis import RESPONSES, Columns, columns, pareto_mask, point_stats, tra
 from .store import read_meta, read_table
 
 FIGURES = "sweep-figures"
-_LABEL = {"total_i": "broadcasts per agent, total_i", "min_i": "agent-mean of min_i [s]",
-          "low_i": "agent-mean of low_i [s]", **RESPONSES}
+_LABEL = {"total_i": "total_i (agent mean)", "min_i": "min_i [s] (agent mean)",
+          "low_i": "low_i [s] (agent mean)", **RESPONSES}
 
 
 @dataclass(frozen=True)

@@ -205,6 +205,15 @@ def _cluster_phases(sw, sw_err, out, client, execute, run_sweep):
     pq.write_table(t.take(keep), part)
     third = run_sweep(sw_err, "", out, client=client, log=lambda *_: None)
     assert third.computed == 2 and {r["key"] for r in read_table(out).to_pylist()} == {r.key for r in sw_err.runs}
+    # the report of the table: figures and the trade-off table (fbar swept, delta not)
+    from etdac.sweep.report import build_sweep_report
+    rep = build_sweep_report(out, tex_only=True)
+    assert rep.pdf is None and all(f.stat().st_size > 0 for f in rep.figures)
+    tex = rep.tex.read_text()
+    assert "not swept" in tex and "a larger fbar raises the smallest inter-event interval" in tex
+    (out / "sweep-report-figures" / "mine.png").write_text("user file")
+    with pytest.raises(Exception, match="was not written by this report builder"):
+        build_sweep_report(out, tex_only=True)
 
 
 def test_verified_row_carries_table2_and_theorem2_holds():

@@ -27,7 +27,7 @@ CLAIMS = (
     ("err_final_max", "delta", -1, "a smaller delta slows convergence (larger final-window error)"),
 )
 RESPONSES = {"min_interval": "min interval [s]",
-             "err_final_max": "final max |x~| [r units]",
+             "err_final_max": r"final max $|\tilde x_i|$ [unit of $r$]",
              "broadcasts_per_agent_s": "broadcasts/(agent s) [1/s]"}
 
 

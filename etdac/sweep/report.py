@@ -22,9 +22,8 @@ from ..model.errors import InputError
 from .analysis import RESPONSES, Columns, columns, pareto_mask, point_stats, tradeoff
 from .store import read_meta, read_table
 
-FIGURES = "sweep-figures"
-_LABEL = {"total_i": "total_i (agent mean)", "min_i": "min_i [s] (agent mean)",
-          "low_i": "low_i [s] (agent mean)", **RESPONSES}
+_LABEL = {"total_i": r"mean$_i$ total$_i$ [events]", "min_i": r"mean$_i$ min$_i$ [s]",
+          "low_i": r"mean$_i$ low$_i$ [s]", **RESPONSES}
 
 
 @dataclass(frozen=True)
@@ -69,13 +68,14 @@ def pareto_figure(c: Columns, axes_names: list[str]):
             order = np.argsort(b[front])
             a.step(b[front][order], y[front][order], where="post", color="k", lw=0.8,
                    label="Pareto front (runs)")
-            a.set_xlabel("broadcasts per agent per second [1/s]")
+            a.set_xlabel(RESPONSES["broadcasts_per_agent_s"])
             a.set_ylabel(RESPONSES[resp])
             a.set_yscale("log")
-            if r == 0:
-                a.legend(loc="best", frameon=False)
             if name and k == 1:
-                fig.colorbar(sc, ax=a, label=name)
+                cb = fig.colorbar(sc, ax=a, label=name)
+                _value_ticks(cb.ax.yaxis, sorted(set(colour.tolist())))
+    handles, labels = ax[0, 0].get_legend_handles_labels()
+    fig.legend(handles[:1], labels[:1], loc="outside upper center", frameon=False)
     return fig
 
 
@@ -98,6 +98,17 @@ def _grouped(ax, stats, x_axis: str, group_axis: str | None, key: str) -> None:
     ax.set_ylabel(_LABEL[key])
     if np.all([s.values[x_axis] > 0 for s in stats]):
         ax.set_xscale("log")
+    _value_ticks(ax.xaxis, sorted({s.values[x_axis] for s in stats}))
+
+
+def _value_ticks(axis, values) -> None:
+    """Ticks at the swept values (at most 8), printed as plain numbers."""
+    from matplotlib.ticker import FixedLocator, FuncFormatter, NullLocator
+    if len(values) > 8:
+        values = values[::math.ceil(len(values) / 8)]
+    axis.set_major_locator(FixedLocator(values))
+    axis.set_major_formatter(FuncFormatter(lambda v, _: f"{v:g}"))
+    axis.set_minor_locator(NullLocator())
 
 
 def effect_figure(stats, axes_names: list[str], keys: list[str]):
@@ -119,15 +130,19 @@ def _context(meta: dict, table, c: Columns, stats, effects, fig_dir: str, figure
     status = {s: sum(r["status"] == s for r in rows) for s in ("ok", "ended_early", "error")}
     axes = meta.get("axes", [])
 
-    def pm(v):
-        m, h = v
+    def pm(v, scale=1.0):
+        m, h = v[0] * scale, v[1] * scale
         if not math.isfinite(m):
             return Tex("--")
-        return Tex(f"{num(m, 4)} $\\pm$ {num(h, 2)}") if math.isfinite(h) else num(m, 4)
+        if not (math.isfinite(h) and h > 0):
+            return num(m, 4)
+        dec = max(0, 1 - math.floor(math.log10(h)))  # two significant digits of the half-width
+        return Tex(f"{m:.{dec}f} $\\pm$ {h:.{dec}f}")
 
-    point_rows = [{"values": Tex(", ".join(f"{escape(k)} = {num(v, 4)}" for k, v in s.values.items())),
-                   "seeds": s.seeds, **{k: pm(s.stats[k]) for k in ("total_i", "min_i", "low_i",
-                                                                      "broadcasts_per_agent_s", "err_final_max")}}
+    ms = {"min_i": 1e3, "low_i": 1e3}  # the table gives intervals in ms
+    point_rows = [{"label": Tex(", ".join(f"{escape(k)} = {num(v, 4)}" for k, v in s.values.items())),
+                   "seeds": s.seeds, **{k: pm(s.stats[k], ms.get(k, 1.0)) for k in
+                                        ("total_i", "min_i", "low_i", "broadcasts_per_agent_s", "err_final_max")}}
                   for s in stats]
     eff_rows = [{"claim": escape(e.claim), "resp": escape(e.response), "param": escape(e.parameter),
                  "slope": Tex("--") if not math.isfinite(e.slope) else Tex(f"{e.slope:+.3f}"),
@@ -155,17 +170,25 @@ def _render(context: dict) -> str:
 
 def build_sweep_report(folder: Path, pdf: Path | None = None, tex_only: bool = False,
                        environ: dict | None = None) -> SweepReport:
-    """Figures (``DIR/sweep-figures/``), ``.tex`` and PDF of a sweep folder (default ``DIR/sweep-report.pdf``)."""
-    from ..reports.build import _compile, _move_into_place, tex_available_in
+    """Figures (``<stem>-figures/``), ``.tex`` and PDF of a sweep folder (default ``DIR/sweep-report.pdf``).
+
+    Uses :mod:`etdac.reports.build`'s rules: nothing is replaced that the report
+    builder did not write (its owner record), and everything is moved into place
+    only when complete.
+    """
+    from ..reports import build as B
     from ..reports.figures import save_pdf
     environ = dict(os.environ if environ is None else environ)
+    folder = Path(folder)
     meta = read_meta(folder)
     table = read_table(folder)
     if table is None:
         raise InputError(str(folder), "has no result rows yet", "run the sweep first")
-    pdf = pdf or folder / "sweep-report.pdf"
+    request = B.ReportRequest(folder, pdf or folder / "sweep-report.pdf", tex_only=tex_only)
+    pdf, figdir = request.out, request.out.parent / request.figure_dir_name
     if not pdf.parent.is_dir():
         raise InputError("--out", f"folder {str(pdf.parent)!r} does not exist", "create it first")
+    B._check_replaceable(request)
     axes = [a["name"] for a in meta.get("axes", [])]
     c = columns(table, axes)
     if c.size == 0:
@@ -173,25 +196,25 @@ def build_sweep_report(folder: Path, pdf: Path | None = None, tex_only: bool = F
     stats, effects = point_stats(c), tradeoff(c)
     keys = ["total_i", "min_i"] + (["low_i"] if np.any(np.isfinite(c.per_agent["low_i"])) else [])
     build = Path(tempfile.mkdtemp(dir=pdf.parent, prefix=".etdac-sweep-report."))
+    fig_name = request.figure_dir_name
     try:
-        (build / FIGURES).mkdir()
+        (build / fig_name).mkdir()
         figs = {"pareto.pdf": pareto_figure(c, axes), "seeds.pdf": effect_figure(stats, axes, keys),
                 "tradeoff.pdf": effect_figure(stats, axes, ["min_interval", "err_final_max", "broadcasts_per_agent_s"])}
         for name, fig in figs.items():
-            save_pdf(fig, build / FIGURES / name)
-        tex = _render(_context(meta, table, c, stats, effects, FIGURES, list(figs)))
-        stem = pdf.stem
-        (build / f"{stem}.tex").write_text(tex, encoding="utf-8")
-        made = _compile(build, stem, environ) if not tex_only and tex_available_in(environ) else None
-        _move_into_place(build / FIGURES, pdf.parent / FIGURES)
-        _move_into_place(build / f"{stem}.tex", pdf.with_suffix(".tex"))
-        figures = tuple(pdf.parent / FIGURES / n for n in figs)
+            save_pdf(fig, build / fig_name / name)
+        tex = build / f"{B._JOB}.tex"
+        tex.write_text(_render(_context(meta, table, c, stats, effects, fig_name, list(figs))), encoding="utf-8")
+        made = B._compile(build, environ) if not tex_only and B.tex_available_in(environ) else None
+        B._write_owner_record(build / fig_name, tex, made)
+        B._move_into_place(build / fig_name, figdir)
+        B._move_into_place(tex, request.tex_path)
+        figures = tuple(figdir / n for n in figs)
         if made is not None:
-            _move_into_place(made, pdf)
-            return SweepReport(pdf, pdf.with_suffix(".tex"), figures,
-                               f"wrote {pdf} and the figures {', '.join(str(f) for f in figures)}")
+            B._move_into_place(made, pdf)
+            return SweepReport(pdf, request.tex_path, figures, f"wrote {pdf} (figures in {figdir}/)")
     finally:
         shutil.rmtree(build, ignore_errors=True)
-    return SweepReport(None, pdf.with_suffix(".tex"), figures,
-                       f"wrote {pdf.with_suffix('.tex')} and {pdf.parent / FIGURES}/ (PDF not built: "
-                       f"{'--tex-only' if tex_only else 'TeX not found'})", tex_only)
+    return SweepReport(None, request.tex_path, figures,
+                       f"wrote {request.tex_path} and {figdir}/ (PDF not built: "
+                       f"{'--tex-only' if tex_only else 'TeX not found; install ' + B.TEX_PACKAGES})", tex_only)

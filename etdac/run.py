@@ -34,28 +34,37 @@ from .model.scenario import Scenario
 
 @dataclass(frozen=True, eq=False)
 class Run:
-    """A finished simulation: the closed loop it solved and its solution."""
+    """A finished simulation: the closed loop it solved (None for the asynchronous
+    integrator, which never builds the global one) and its solution."""
 
     scenario: Scenario
-    closed_loop: ClosedLoop
+    closed_loop: ClosedLoop | None
     solution: HybridSolution
     settings: SolverSettings
     choice: BackendChoice | None = None
 
 
 def choose(scenario: Scenario, settings: SolverSettings | None = None, dense: bool | None = None
-           ) -> tuple[ClosedLoop, SolverSettings, BackendChoice]:
-    """The closed loop of ``scenario`` and the settings with backend and record resolved.
+           ) -> tuple[ClosedLoop | None, SolverSettings, BackendChoice]:
+    """The closed loop of ``scenario`` (None for the asynchronous kernel) and the settings with backend and
+    record resolved.
 
     ``dense`` as in :func:`~etdac.integrators.auto.choose_backend` (None: not
     said); the settings recorded with the run then name the loop that actually
     ran and what it kept (re-simulation reproduces it bit for bit).
     """
     settings = settings or SolverSettings()
-    cl = build_closed_loop(scenario)
-    choice = choose_backend(scenario, cl.system, settings, dense)
+    built: list[ClosedLoop] = []
+
+    def system():  # built only when the choice needs it: the async kernel never does
+        if not built:
+            built.append(build_closed_loop(scenario))
+        return built[0].system
+    choice = choose_backend(scenario, system, settings, dense)
     settings = dataclasses.replace(settings, backend=choice.backend, record=choice.record)
-    return cl, settings, choice
+    if choice.backend is not Backend.ASYNC:
+        system()
+    return (built[0] if built else None), settings, choice
 
 
 def run_scenario(scenario: Scenario, settings: SolverSettings | None = None, progress=None,
@@ -72,6 +81,8 @@ def run_scenario(scenario: Scenario, settings: SolverSettings | None = None, pro
         resolved = choose(scenario, settings, settings.record is Record.DENSE)
     cl, settings, choice = resolved
     if settings.backend is Backend.ASYNC:
+        # per-agent integration from the scenario: the global CasADi closed loop
+        # (seconds to build for 10^3 agents) is not built
         from .integrators.async_dac import simulate_async
         sol = simulate_async(scenario, settings)
     else:
@@ -179,7 +190,7 @@ def trajectory(run: Run, sample_dt: float = 1e-3,
     event log (``Record.EVENTS``) gives its own grid samples
     (``SolverSettings.sample_dt``) and the final state instead.
     """
-    sol, cl = run.solution, run.closed_loop
+    sol, sc = run.solution, run.scenario
     full = content is TrajectoryContent.FULL
     if sol.has_dense:
         s, th, t, j = _sample_points(sol, sample_dt, every_step=full)
@@ -193,16 +204,16 @@ def trajectory(run: Run, sample_dt: float = 1e-3,
         t = np.append(sol.samples_t, sol.t_end)
         j = np.append(sol.samples_j, sol.final_j)
         X = np.vstack([sol.samples_x.reshape(-1, sol.x_end.size), sol.x_end[None, :]])
-        phase = np.array([cl.layout.phase_at(tt) for tt in t], dtype=np.int64)
+        phase = np.array([sc.layout.phase_at(tt) for tt in t], dtype=np.int64)
     names = _FULL_KEYS if full else _REPORT_KEYS
-    outs = {name: np.empty((t.size, run.scenario.n_agents)) for name in names}
+    outs = {name: np.empty((t.size, sc.n_agents)) for name in names}
     for k in np.unique(phase):
         sel = phase == k
-        for name, v in numpy_outputs(cl, int(k), t[sel], X[sel], names).items():
+        for name, v in numpy_outputs(sc, int(k), t[sel], X[sel], names).items():
             outs[name][sel] = v
-    lay = cl.layout
+    lay = sc.layout
     parts = lay.unpack(X)
-    ev_agent, ev_time = broadcasts(sol, run.scenario.n_agents)
+    ev_agent, ev_time = broadcasts(sol, sc.n_agents)
     arrays = {"t": t, "j": j, "phase": phase, **outs,
               "c": parts["c"], "c_hat": parts["c_hat"], "f": parts["f"]}
     if full:
@@ -248,7 +259,7 @@ def summary(run: Run, wall_time: float) -> dict:
         "termination": sol.termination.name,
         "termination_message": sol.termination.value,
         "t_end": sol.t_end,
-        "components": [[[i + 1 for i in comp] for comp in comps] for comps in run.closed_loop.components],
+        "components": [[[i + 1 for i in comp] for comp in sc.layout.components(k)] for k in range(len(sc.phases))],
         "scenario": sc.to_dict(),
         "scenario_hash": sc.content_hash(),
         "solver": run.settings.as_dict(),

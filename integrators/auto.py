@@ -19,6 +19,7 @@ that actually ran.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
@@ -68,23 +69,27 @@ def async_unsupported(scenario: Scenario) -> str | None:
     return None
 
 
-def _native_size(system: HybridSystem, settings: SolverSettings) -> tuple[int, str]:
+def _native_size(scenario: Scenario, system: Callable[[], HybridSystem], settings: SolverSettings
+                 ) -> tuple[int, str]:
     """The step Function's size in CasADi instructions, and how it is known ("" or "about ")."""
-    estimate = _INSTRUCTIONS_PER_STATE * system.n_state
+    estimate = _INSTRUCTIONS_PER_STATE * scenario.layout.size
     if estimate > 2 * NATIVE_MAX_INSTRUCTIONS:
         return estimate, "about "
     from .compiled import compile_system
-    return compile_system(system, settings.tableau).steps[0].n_instructions(), ""
+    return compile_system(system(), settings.tableau).steps[0].n_instructions(), ""
 
 
-def choose_backend(scenario: Scenario, system: HybridSystem, settings: SolverSettings,
+def choose_backend(scenario: Scenario, system: HybridSystem | Callable[[], HybridSystem], settings: SolverSettings,
                    dense: bool | None = None) -> BackendChoice:
     """Resolve ``settings.backend`` (and, with ``dense=None``, the record) for ``scenario``.
 
     Parameters
     ----------
-    scenario, system : Scenario, HybridSystem
-        The scenario and its closed loop's hybrid system.
+    scenario, system : Scenario, HybridSystem or callable
+        The scenario and its closed loop's hybrid system, or a function
+        building it: it is called only when the size of the compiled model
+        must be measured (never for the asynchronous kernel, whose runs
+        should not pay for the global CasADi model of 10^3 agents).
     settings : SolverSettings
         ``backend`` (``AUTO`` is resolved), ``tableau``.
     dense : bool or None
@@ -116,7 +121,7 @@ def choose_backend(scenario: Scenario, system: HybridSystem, settings: SolverSet
     if compiler() is None:
         return BackendChoice(Backend.PYTHON, rec_default, "Python loop: no C compiler found",
                              "the compiled loop is ~80x faster: install gcc (or set CC)")
-    size, about = _native_size(system, settings)
+    size, about = _native_size(scenario, system if callable(system) else (lambda: system), settings)
     if size <= NATIVE_MAX_INSTRUCTIONS:
         return BackendChoice(Backend.NATIVE, rec_default,
                              f"compiled global loop (step Function of {size:,} instructions)".replace(",", " "))

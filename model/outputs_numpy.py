@@ -16,19 +16,20 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 if TYPE_CHECKING:
-    from .closed_loop import ClosedLoop
+    from .scenario import Scenario
 
 #: Outputs this module evaluates (a subset of ``closed_loop.OUTPUT_NAMES``).
 NUMPY_OUTPUTS = ("x", "xtilde", "rbar", "r", "e", "u", "eta", "q", "mu")
 
 
-def numpy_outputs(cl: ClosedLoop, phase: int, t: np.ndarray, X: np.ndarray,
+def numpy_outputs(sc: Scenario, phase: int, t: np.ndarray, X: np.ndarray,
                   names: tuple[str, ...] = NUMPY_OUTPUTS) -> dict[str, np.ndarray]:
     """Named outputs of ``phase`` at the samples ``(t[k], X[k])``.
 
     Parameters
     ----------
-    cl : ClosedLoop
+    sc : Scenario
+        Its references, parameters and layout (``a_ij``, components) define the outputs.
     phase : int
         Topology phase whose graph ``a_ij`` and components apply.
     t : numpy.ndarray
@@ -55,7 +56,7 @@ def numpy_outputs(cl: ClosedLoop, phase: int, t: np.ndarray, X: np.ndarray,
     unknown = set(names) - set(NUMPY_OUTPUTS)
     if unknown:
         raise ValueError(f"not evaluated with NumPy: {', '.join(sorted(unknown))}")
-    sc, lay = cl.scenario, cl.layout
+    lay = sc.layout
     par = sc.parameters
     t = np.asarray(t, dtype=float).reshape(-1)
     X = np.asarray(X, dtype=float).reshape(t.size, lay.size)

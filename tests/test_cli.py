@@ -249,3 +249,20 @@ def test_async_backend_gives_the_same_broadcasts_and_verify_refuses_it(paper_run
     assert max(abs(t1 - t2) for (_, t1), (_, t2) in zip(got, ref)) < 1e-9
     proc = _run(["verify", str(out_async)])
     assert proc.returncode == 2 and "dense output" in proc.stderr
+
+
+def test_async_run_builds_no_global_closed_loop(monkeypatch):
+    """The per-agent integrator works from the scenario; the global CasADi loop (seconds for 10^3 agents) is never built."""
+    import etdac.run as run_mod
+    from etdac.integrators.settings import Backend, Record
+
+    def refuse(*args, **kwargs):
+        raise AssertionError("build_closed_loop called for an async run")
+    monkeypatch.setattr(run_mod, "build_closed_loop", refuse)
+    sc = paper_scenario().with_t_final(0.05)
+    run = run_mod.run_scenario(sc, SolverSettings(backend=Backend.ASYNC, record=Record.EVENTS, sample_dt=0.01))
+    assert run.closed_loop is None and run.solution.termination.success
+    summ = run_mod.summary(run, 0.0)
+    assert summ["components"] == [[list(range(1, 9))]]
+    traj = run_mod.trajectory(run)
+    assert traj["x"].shape == (traj["t"].size, 8) and np.all(np.isfinite(traj["xtilde"]))

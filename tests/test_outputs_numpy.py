@@ -31,7 +31,7 @@ def test_numpy_outputs_equal_casadi_to_round_off(phase):
     """Both phases of the paper scenario: connected (one average) and two rings after 6 s (two averages)."""
     cl = build_closed_loop(paper_scenario())
     t, X = _random_states(cl, phase, 400, np.random.default_rng(20261215 + phase))
-    ours = numpy_outputs(cl, phase, t, X)
+    ours = numpy_outputs(cl.scenario, phase, t, X)
     ref = cl.evaluate_outputs(phase, t, X)
     assert set(ours) == set(NUMPY_OUTPUTS)
     for name in NUMPY_OUTPUTS:
@@ -39,12 +39,12 @@ def test_numpy_outputs_equal_casadi_to_round_off(phase):
         np.testing.assert_allclose(ours[name], ref[name], rtol=0, atol=1e-14 * scale, err_msg=name)
     # the test is not vacuous: every output varies, and after the link failure rbar has two values
     assert all(np.ptp(ref[name]) > 0 for name in NUMPY_OUTPUTS)
-    assert len(np.unique(np.round(ref["rbar"][0], 12))) == len(cl.components[phase])
+    assert len(np.unique(np.round(ref["rbar"][0], 12))) == len(cl.scenario.layout.components(phase))
 
 
 def test_only_the_requested_outputs():
     cl = build_closed_loop(paper_scenario())
     t, X = _random_states(cl, 0, 10, np.random.default_rng(1))
-    assert set(numpy_outputs(cl, 0, t, X, ("x", "rbar"))) == {"x", "rbar"}
+    assert set(numpy_outputs(cl.scenario, 0, t, X, ("x", "rbar"))) == {"x", "rbar"}
     with pytest.raises(ValueError, match="rdot"):
-        numpy_outputs(cl, 0, t, X, ("rdot",))
+        numpy_outputs(cl.scenario, 0, t, X, ("rdot",))

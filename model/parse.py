@@ -230,7 +230,7 @@ def _initial(value: object, n: int, edges: Sequence[Edge], seed: int, names: dic
     _check_gain_ranges(c, c_hat, edges)
     for key, spec in (("c", c), ("c_hat", c_hat)):
         fields = (spec.field,) * len(edges) if isinstance(spec, _Uniform) else spec.fields
-        names.update({f"initial.{key}[{json.dumps(edge_label(e))}]": f for e, f in zip(edges, fields)})
+        names.update({f'initial.{key}["{edge_label(e)}"]': f for e, f in zip(edges, fields)})  # JSON form of "i-j"
     rng = np.random.default_rng(seed)
     return _draw(z, n, rng), _draw(c, len(edges), rng), _draw(c_hat, len(edges), rng)
 

@@ -350,7 +350,8 @@ class Scenario:
         t_final = final_time(t_final, "t_final")
         phases = tuple(p for p in self.phases if p.start < t_final)
         edges = union([p.edges for p in phases])
-        keep = [self.edges.index(e) for e in edges]
+        position = {e: k for k, e in enumerate(self.edges)}  # not edges.index: quadratic for 10^4 agents
+        keep = [position[e] for e in edges]
         p = self.parameters
         parameters = Parameters(
             p.gamma, p.mu1, p.mu2, p.fbar, p.delta, p.alpha, p.beta,

@@ -262,6 +262,11 @@ def summary(run: Run, wall_time: float) -> dict:
         "components": [[[i + 1 for i in comp] for comp in sc.layout.components(k)] for k in range(len(sc.phases))],
         "scenario": sc.to_dict(),
         "scenario_hash": sc.content_hash(),
+        # the closed loop's input p (every CasADi Function takes it; compiled
+        # code is keyed by the structure alone, so p is what a rerun needs)
+        "parameters": {"structure": run.closed_loop.system.structure,
+                       "names": list(run.closed_loop.system.p_names),
+                       "values": [float(v) for v in run.closed_loop.system.p_value]},
         "solver": run.settings.as_dict(),
         "stats": {k: (float(v) if isinstance(v, (np.floating, float)) else v)
                   for k, v in sol.stats.as_dict().items()},

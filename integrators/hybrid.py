@@ -65,6 +65,7 @@ class _Run:
         self.stats = SolverStats()
         self.t = system.t0
         self.x = system.x0.copy()
+        self.p = system.p_value  # the parameters: an input of every Function, never in the code
         self.j = 0
         self.phase = system.phase_at(self.t)
         self.mode = np.ones(system.n_modes)
@@ -91,8 +92,8 @@ class _Run:
         tol = self.set.switch_tol
         m = self.mode.copy()
         for _ in range(4):  # switching functions may depend on the mode itself
-            ind = np.asarray(self.cs.indicators[self.phase](self.t, self.x, m)).reshape(-1)[self.ng:]
-            rate = np.asarray(self.cs.switch_rates[self.phase](self.t, self.x, m)).reshape(-1)
+            ind = np.asarray(self.cs.indicators[self.phase](self.t, self.x, m, self.p)).reshape(-1)[self.ng:]
+            rate = np.asarray(self.cs.switch_rates[self.phase](self.t, self.x, m, self.p)).reshape(-1)
             self.stats.function_calls += 2
             new = np.where(np.abs(ind) > tol, np.sign(ind), np.sign(rate))
             new = np.where(new == 0, m, new)
@@ -107,7 +108,7 @@ class _Run:
         before = self.x.copy()
         x = self.x
         for k in sorted(fired):
-            x = np.asarray(self.cs.jump(k)(self.t, x)).reshape(-1)
+            x = np.asarray(self.cs.jump(k)(self.t, x, self.p)).reshape(-1)
             self.stats.function_calls += 1
         self.x = x
         self.j += 1
@@ -123,7 +124,7 @@ class _Run:
 
     def guards_now(self) -> np.ndarray:
         self.stats.function_calls += 1
-        return np.asarray(self.cs.guard_fn(self.t, self.x)).reshape(-1)
+        return np.asarray(self.cs.guard_fn(self.t, self.x, self.p)).reshape(-1)
 
     # -- steps ------------------------------------------------------------
     def error_norm(self, y1: np.ndarray, err: np.ndarray) -> float:
@@ -142,13 +143,13 @@ class _Run:
         if self.set.first_step is not None:
             return self.set.first_step
         f = self.cs.rhs[self.phase]
-        f0 = np.asarray(f(self.t, self.x, self.mode)).reshape(-1)
+        f0 = np.asarray(f(self.t, self.x, self.mode, self.p)).reshape(-1)
         scale = self.set.atol + self.set.rtol * np.abs(self.x)
         d0 = np.linalg.norm(self.x / scale) / math.sqrt(self.x.size)
         d1 = np.linalg.norm(f0 / scale) / math.sqrt(self.x.size)
         h0 = 1e-6 if d0 < 1e-5 or d1 < 1e-5 else 0.01 * d0 / d1
         h0 = min(h0, self.sys.t_final - self.t)
-        f1 = np.asarray(f(self.t + h0, self.x + h0 * f0, self.mode)).reshape(-1)
+        f1 = np.asarray(f(self.t + h0, self.x + h0 * f0, self.mode, self.p)).reshape(-1)
         d2 = np.linalg.norm((f1 - f0) / scale) / math.sqrt(self.x.size) / h0
         self.stats.function_calls += 2
         if d1 <= 1e-15 and d2 <= 1e-15:
@@ -220,18 +221,15 @@ class _Locator:
         itself and not at the zero of ``s_k`` just before it.
         """
         run = self.run
-        lg = run.cs.linear_guards
-        if idx < run.ng and lg is not None:
-            # Evaluated on the same dense state the stop will use, so a guard is
-            # <= 0 at the reported event exactly as the root finder saw it.
-            row, d = lg.C[idx], float(lg.d[idx])
-            return lambda th: float(row @ _dense(self.y0, self.G, th) + d)
         sign, shift = self._shift(idx)
 
+        # Every indicator, guards included, is the model's Function on the
+        # dense-output state: the state the stop uses, so a guard is <= 0 at
+        # the reported event exactly as the root finder saw it.
         def value(th: float) -> float:
             run.stats.function_calls += 1
             y = _dense(self.y0, self.G, th)
-            v = float(np.asarray(run.cs.indicators[run.phase](self.t + th * self.h, y, run.mode))[idx, 0])
+            v = float(np.asarray(run.cs.indicators[run.phase](self.t + th * self.h, y, run.mode, run.p))[idx, 0])
             return sign * v + shift
         return value
 
@@ -287,10 +285,7 @@ class _Locator:
         run = self.run
         run.stats.function_calls += 1
         y = _dense(self.y0, self.G, th)
-        v = np.asarray(run.cs.indicators[run.phase](self.t + th * self.h, y, run.mode)).reshape(-1)
-        lg = run.cs.linear_guards
-        if lg is not None:  # the same arithmetic the guards' refinement uses
-            v[: run.ng] = lg.C @ y + lg.d
+        v = np.asarray(run.cs.indicators[run.phase](self.t + th * self.h, y, run.mode, run.p)).reshape(-1)
         v[run.ng:] = run.mode * v[run.ng:] + run.set.switch_tol
         return v
 
@@ -331,7 +326,7 @@ def simulate(system: HybridSystem, settings: SolverSettings | None = None, *,
                          "etdac.integrators.async_dac.simulate_async(scenario, settings)")
     if resolve_backend(settings.backend, system, settings.tableau) is Backend.NATIVE:
         cs = compile_system(system, settings.tableau, settings.n_samples)
-        return native.native_model(cs).run(settings, np.array(time_events(system)), progress)
+        return native.native_model(cs).run(system, settings, np.array(time_events(system)), progress)
     run = _Run(system, settings, progress)
     wall0 = time.perf_counter()
     run.determine_modes()
@@ -366,7 +361,7 @@ def _loop(run: _Run, h: float) -> Termination:
         n_attempts += 1
         if n_attempts > s.max_steps:
             return Termination.MAX_STEPS
-        out = run.cs.steps[run.phase](run.t, run.x, run.mode, h)
+        out = run.cs.steps[run.phase](run.t, run.x, run.mode, h, run.p)
         run.stats.function_calls += 1
         run.stats.flow_evaluations += s.tableau.n_all_stages
         y1 = np.asarray(out[0]).reshape(-1)
@@ -411,7 +406,7 @@ def _finish(run: _Run) -> Termination:
         h, G = run.last_step
         x_w = _dense(run.last_x0, G, 1.0 + run.set.simultaneity / h)
         run.stats.function_calls += 1
-        fired |= np.asarray(run.cs.guard_fn(run.t + run.set.simultaneity, x_w)).reshape(-1) <= 0.0
+        fired |= np.asarray(run.cs.guard_fn(run.t + run.set.simultaneity, x_w, run.p)).reshape(-1) <= 0.0
     if np.any(fired):
         run.apply_jump(list(np.nonzero(fired)[0]), 0.0)
     return Termination.REACHED_T_FINAL
@@ -441,7 +436,7 @@ def _stop_inside(run: _Run, h: float, G: np.ndarray, theta: float, bracket: floa
     run.t, run.x = t_s, x_s
     g_s = run.guards_now()
     run.stats.function_calls += 1
-    g_w = np.asarray(run.cs.guard_fn(t_s + (th_w - theta) * h, x_w)).reshape(-1)
+    g_w = np.asarray(run.cs.guard_fn(t_s + (th_w - theta) * h, x_w, run.p)).reshape(-1)
     fired = list(np.nonzero((g_s <= 0.0) | (g_w <= 0.0))[0])
     run.stats.max_root_bracket = max(run.stats.max_root_bracket, bracket)
     if fired:
@@ -478,4 +473,5 @@ def _solution(run: _Run, termination: Termination) -> HybridSolution:
         samples_t=np.array(smp["t"], dtype=float), samples_j=np.array(smp["j"], dtype=np.int64),
         samples_x=np.array(smp["x"], dtype=float).reshape(-1, nx),
         x_start=run.sys.x0.copy(), x_end=run.x.copy(), termination=termination, stats=run.stats,
-        settings=run.set.as_dict(), state_names=run.sys.state_names, guard_names=run.sys.guard_names)
+        settings=run.set.as_dict(), state_names=run.sys.state_names, guard_names=run.sys.guard_names,
+        p=run.p.copy(), p_names=run.sys.p_names)

@@ -156,9 +156,16 @@ class NativeModel:
         self.lib.etdac_simulate.restype = ctypes.c_int
         self.lib.etdac_free.restype = None
 
-    def run(self, settings, time_events: np.ndarray, progress=None) -> HybridSolution:
-        """Simulate with ``settings`` (a SolverSettings); see :func:`.hybrid.simulate`."""
-        sysm = self.cs.system
+    def run(self, system, settings, time_events: np.ndarray, progress=None) -> HybridSolution:
+        """Simulate ``system`` (of this model's structure) with ``settings``; see :func:`.hybrid.simulate`.
+
+        The values -- ``x0``, ``p_value``, phase starts, time events -- are
+        arguments of the compiled loop, so one library runs every system of
+        the structure.
+        """
+        if system.structure != self.cs.system.structure or (not system.structure and system is not self.cs.system):
+            raise ValueError("the system's structure differs from the compiled model's")
+        sysm = system
         s = _Settings(settings.rtol, settings.atol, settings.root_tol, settings.simultaneity,
                       settings.switch_tol, settings.step_limit(sysm), settings.first_step or 0.0,
                       settings.max_steps, settings.storm_window,
@@ -166,25 +173,25 @@ class NativeModel:
                       int(settings.record is Record.DENSE), settings.progress_every, settings.sample_dt or 0.0)
         res = self.Result()
         x0 = np.ascontiguousarray(sysm.x0, dtype=float)
+        pv = np.ascontiguousarray(np.append(sysm.p_value, 0.0), dtype=float)  # never a NULL pointer
         starts = np.ascontiguousarray([p.start for p in sysm.phases], dtype=float)
         tev = np.ascontiguousarray(time_events, dtype=float)
         cb = _PROGRESS(progress) if progress is not None else _PROGRESS()
         dptr = lambda a: a.ctypes.data_as(ctypes.POINTER(ctypes.c_double))  # noqa: E731
         w0 = time.perf_counter()
-        self.lib.etdac_simulate(dptr(x0), dptr(starts), ctypes.c_longlong(starts.size), dptr(tev),
+        self.lib.etdac_simulate(dptr(x0), dptr(pv), dptr(starts), ctypes.c_longlong(starts.size), dptr(tev),
                                 ctypes.c_longlong(tev.size), ctypes.byref(s), ctypes.byref(res), cb)
         wall = time.perf_counter() - w0
         try:
-            return self._solution(res, settings, wall)
+            return self._solution(sysm, res, settings, wall)
         finally:
             self.lib.etdac_free(ctypes.byref(res))
 
-    def _solution(self, res, settings, wall: float) -> HybridSolution:
+    def _solution(self, sysm, res, settings, wall: float) -> HybridSolution:
         if res.termination == -1:
             raise ValueError("the native event loop refused settings outside their range")
         if res.termination not in _TERMINATION:
             raise MemoryError("the native event loop could not allocate its result buffers")
-        sysm = self.cs.system
         nx, nm, d = sysm.n_state, sysm.n_modes, settings.tableau.dense.shape[1]
         N, K = res.n_steps, res.n_jumps
 
@@ -210,7 +217,8 @@ class NativeModel:
             mode=arr(res.mode, (N, nm), np.int8), jumps=jumps, t_start=sysm.t0, t_end=float(res.t_end),
             x_start=sysm.x0.copy(), x_end=np.array(res.x_end[:nx]), termination=_TERMINATION[res.termination],
             stats=stats, settings=settings.as_dict(), state_names=sysm.state_names, guard_names=sysm.guard_names,
-            samples_t=arr(res.st, (M,)), samples_j=arr(res.sj, (M,), np.int64), samples_x=arr(res.sx, (M, nx)))
+            samples_t=arr(res.st, (M,)), samples_j=arr(res.sj, (M,), np.int64), samples_x=arr(res.sx, (M, nx)),
+            p=sysm.p_value.copy(), p_names=sysm.p_names)
 
 
 def copy_array(ptr, shape: tuple, dtype=float) -> np.ndarray:
@@ -248,7 +256,7 @@ def _functions(cs: CompiledSystem) -> list[ca.Function]:
                 _dense_fn(cs.switch_rates[k], f"m_rate_{k}"), _dense_fn(cs.rhs[k], f"m_rhs_{k}")]
     fns.append(_dense_fn(cs.guard_fn, "m_guards"))
     J = ca.horzcat(*sysm.jumps) if sysm.jumps else ca.SX(sysm.n_state, 0)
-    fns.append(ca.Function("m_jumps", [sysm.t, sysm.x], [ca.densify(J)]))
+    fns.append(ca.Function("m_jumps", [sysm.t, sysm.x, sysm.p], [ca.densify(J)]))
     return fns
 
 
@@ -257,7 +265,7 @@ def _header(cs: CompiledSystem) -> str:
     sysm, tab = cs.system, cs.tableau
     nph = len(sysm.phases)
     defs = {
-        "NX": sysm.n_state, "NG": sysm.n_guards, "NM": sysm.n_modes, "NPH": nph,
+        "NX": sysm.n_state, "NG": sysm.n_guards, "NM": sysm.n_modes, "NP": sysm.n_params, "NPH": nph,
         "ND": tab.dense.shape[1], "NS": cs.n_samples, "NERR": len(tab.errors),
         "ERRNORM_DOP853": int(tab.error_norm is ErrorNorm.DOP853), "ORDER": tab.order,
         "ERROR_ORDER": tab.error_order, "N_ALL_STAGES": tab.n_all_stages,

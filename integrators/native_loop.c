@@ -2,7 +2,7 @@
  *
  * This file is compiled together with CasADi-generated code for one
  * HybridSystem (see native.py), which defines before this point:
- *   NX NG NM NPH ND NS NERR ERRNORM_DOP853 ORDER ERROR_ORDER N_ALL_STAGES
+ *   NX NG NM NP NPH ND NS NERR ERRNORM_DOP853 ORDER ERROR_ORDER N_ALL_STAGES
  *   and the tables STEP[], IND[], RATE[], RHS[] (one per phase), GUARD, JUMPS
  *   with their *_WORK counterparts.
  * The algorithm mirrors hybrid.py step for step (same detection, the same
@@ -98,6 +98,7 @@ static int call(ca_fun f, const double **arg, double **res) {
 typedef struct {
   const Settings *s;
   Result *r;
+  const double *p; /* NP parameters: an input of every generated function */
   double t, x[NX > 0 ? NX : 1], mode[NM > 0 ? NM : 1];
   long long j, phase;
   const double *tev; long long n_tev, tev_idx;
@@ -128,14 +129,14 @@ static long long phase_at(Run *run, double t) {
 }
 
 static void indicators(Run *run, double t, const double *x, const double *m, double *out) {
-  const double *arg[4] = {&t, x, m, NULL};
+  const double *arg[5] = {&t, x, m, run->p, NULL};
   double *res[2] = {out, NULL};
   call(IND[run->phase], arg, res);
   run->r->stats.function_calls++;
 }
 
 static void guards(Run *run, double t, const double *x, double *out) {
-  const double *arg[3] = {&t, x, NULL};
+  const double *arg[4] = {&t, x, run->p, NULL};
   double *res[2] = {out, NULL};
   call(GUARD, arg, res);
   run->r->stats.function_calls++;
@@ -149,7 +150,7 @@ static void determine_modes(Run *run) {
   if (NM == 0) return;
   memcpy(m, run->mode, sizeof(double) * NM);
   for (it = 0; it < 4; it++) {
-    const double *arg[4] = {&run->t, run->x, m, NULL};
+    const double *arg[5] = {&run->t, run->x, m, run->p, NULL};
     double *res[2] = {rate, NULL};
     indicators(run, run->t, run->x, m, ind);
     call(RATE[run->phase], arg, res);
@@ -245,7 +246,7 @@ static int apply_jump(Run *run, const int *fired, int nf, double bracket) {
   int q;
   memcpy(before, run->x, sizeof(double) * NX);
   for (q = 0; q < nf; q++) {
-    const double *arg[3] = {&run->t, run->x, NULL};
+    const double *arg[4] = {&run->t, run->x, run->p, NULL};
     double *res[2] = {J, NULL};
     call(JUMPS, arg, res);
     r->stats.function_calls++;
@@ -312,7 +313,7 @@ static double initial_step(Run *run) {
   double d0 = 0, d1 = 0, d2 = 0, h0, h1, sc, tt;
   int i;
   if (run->s->first_step > 0) return run->s->first_step;
-  const double *arg[4] = {&run->t, run->x, run->mode, NULL};
+  const double *arg[5] = {&run->t, run->x, run->mode, run->p, NULL};
   double *res[2] = {f0, NULL};
   call(RHS[run->phase], arg, res);
   for (i = 0; i < NX; i++) {
@@ -325,7 +326,7 @@ static double initial_step(Run *run) {
   if (h0 > run->tev[run->n_tev - 1] - run->t) h0 = run->tev[run->n_tev - 1] - run->t;
   for (i = 0; i < NX; i++) y[i] = run->x[i] + h0 * f0[i];
   tt = run->t + h0;
-  const double *arg2[4] = {&tt, y, run->mode, NULL};
+  const double *arg2[5] = {&tt, y, run->mode, run->p, NULL};
   double *res2[2] = {f1, NULL};
   call(RHS[run->phase], arg2, res2);
   for (i = 0; i < NX; i++) {
@@ -472,7 +473,7 @@ static int all_finite(const double *v, int n) {
   return 1;
 }
 
-int etdac_simulate(const double *x0, const double *phase_starts, long long n_phases,
+int etdac_simulate(const double *x0, const double *p, const double *phase_starts, long long n_phases,
                    const double *tev, long long n_tev, const Settings *s, Result *r,
                    progress_cb progress) {
   Run run;
@@ -482,7 +483,7 @@ int etdac_simulate(const double *x0, const double *phase_starts, long long n_pha
   long long attempts = 0;
   const double SAFETY = 0.9, MIN_F = 0.2, MAX_F = 10.0;
   memset(&run, 0, sizeof(run));
-  run.s = s; run.r = r;
+  run.s = s; run.r = r; run.p = p;
   run.t = phase_starts[0];
   memcpy(run.x, x0, sizeof(double) * NX);
   for (k = 0; k < NM; k++) run.mode[k] = 1.0;
@@ -530,7 +531,7 @@ int etdac_simulate(const double *x0, const double *phase_starts, long long n_pha
     }
     if (++attempts > s->max_steps) { term = 3; break; }
     {
-      const double *arg[5] = {&run.t, run.x, run.mode, &h, NULL};
+      const double *arg[6] = {&run.t, run.x, run.mode, &h, run.p, NULL};
       double *res[5] = {y1, err, G, S, NULL};
       call(STEP[run.phase], arg, res);
     }

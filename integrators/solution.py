@@ -156,6 +156,8 @@ class HybridSolution:
     samples_t: np.ndarray = field(default_factory=lambda: np.zeros(0))
     samples_j: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
     samples_x: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
+    p: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    p_names: tuple = ()
 
     @property
     def has_dense(self) -> bool:

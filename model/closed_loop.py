@@ -1,23 +1,30 @@
 """The closed loop of eqs. (1)-(9) as CasADi expressions.
 
-Built once from a :class:`~etdac.model.scenario.Scenario`; everything numeric
-downstream (integration, verification, plots) calls the cached Functions here.
+The expressions are written in ``(t, x, m, p)``: the numeric parameters (gains
+and the references' literals, :mod:`.pvector`) are the input ``p``, so they
+depend on the scenario's structure only and are built once per structure and
+process (:func:`structure_key`).  A :class:`ClosedLoop` binds them to one
+scenario's values: its :class:`HybridSystem` carries ``p`` for the
+integrators, its analysis Functions (``flows``, ``outputs``, ``lyapunov``)
+have ``p`` substituted, for verification and plots.
 """
 
 from __future__ import annotations
 
+import collections
 import functools
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import casadi as ca
 import numpy as np
 
 from .layout import StateLayout
-from typing import TYPE_CHECKING
+from .pvector import ParameterLayout, structure_key
+from .system import FlowPhase, HybridSystem
 
 if TYPE_CHECKING:  # the scenario is only read here
     from .scenario import Scenario
-from .system import FlowPhase, HybridSystem
 
 #: Named outputs of :attr:`ClosedLoop.outputs`, in order.
 OUTPUT_NAMES = ("x", "xtilde", "rbar", "r", "rdot", "e", "u", "eta", "q", "mu")
@@ -56,6 +63,8 @@ class ClosedLoop:
         Per phase, ``(t, state) ->`` the named outputs :data:`OUTPUT_NAMES`.
     components : tuple of tuple of tuple of int
         Connected components of each phase (0-based agents).
+    p_layout : ParameterLayout
+        Where each parameter sits in ``system.p_value``.
     """
 
     scenario: Scenario
@@ -66,6 +75,7 @@ class ClosedLoop:
     flows: tuple
     outputs: tuple
     components: tuple
+    p_layout: ParameterLayout
     _flow_exprs: tuple
 
     def lyapunov(self, phase: int) -> ca.Function:
@@ -97,7 +107,7 @@ class ClosedLoop:
         lay, par = self.layout, self.scenario.parameters
         xt = self.outputs_expr(phase)["xtilde"]
         c, ch, f = self.xs[lay.c], self.xs[lay.c_hat], self.xs[lay.f]
-        ratio = lay.per_pair(par.sigma) / lay.per_pair(par.nu)
+        ratio = lay.per_pair(par.sigma) / lay.per_pair(par.nu)  # numeric: V is an analysis Function
         V1, V2, V3 = [], [], []
         for k, comp in enumerate(comps):
             members = set(comp)
@@ -130,15 +140,31 @@ class ClosedLoop:
         return {k: np.asarray(res[i]).T for i, k in enumerate(OUTPUT_NAMES)}
 
 
-def _terms(sc: Scenario, lay: StateLayout, t: ca.SX, xs: ca.SX, me: ca.SX, adjacency: np.ndarray) -> _Terms:
-    par = sc.parameters
+class _Params:
+    """The parameter symbols, split by name (per-pair copies of sigma and nu)."""
+
+    def __init__(self, pl: ParameterLayout, lay: StateLayout, p: ca.SX) -> None:
+        self.p = p
+        self.gamma, self.mu1, self.mu2 = (p[pl.slice(k)] for k in ("gamma", "mu1", "mu2"))
+        self.fbar, self.delta, self.alpha, self.beta = (p[pl.slice(k)] for k in ("fbar", "delta", "alpha", "beta"))
+        # pair 2e and 2e+1 are the two directions of edge e (StateLayout)
+        self.sigma = ca.vertcat(*[p[pl.slice("sigma").start + k // 2] for k in range(2 * lay.n_edges)])
+        self.nu = ca.vertcat(*[p[pl.slice("nu").start + k // 2] for k in range(2 * lay.n_edges)])
+        self.refs = [[p[j] for j in range(pl.reference(i).start, pl.reference(i).stop)]
+                     for i in range(lay.n_agents)]
+
+
+def _references(sc: Scenario, t: ca.SX, P: _Params) -> ca.SX:
+    return ca.vertcat(*[ref.to_casadi(t, P.refs[i]) for i, ref in enumerate(sc.references)])
+
+
+def _terms(sc: Scenario, lay: StateLayout, t: ca.SX, xs: ca.SX, me: ca.SX, adjacency: np.ndarray,
+           P: _Params) -> _Terms:
     n = sc.n_agents
     z, c, ch, xh = xs[lay.z], xs[lay.c], xs[lay.c_hat], xs[lay.x_hat]
-    mu = par.mu1 * ca.exp(-par.mu2 * t)
-    r = ca.vertcat(*[ref.to_casadi(t) for ref in sc.references])
-    x = z + r
+    mu = P.mu1 * ca.exp(-P.mu2 * t)
+    x = z + _references(sc, t, P)
     e = xh - x
-    sigma, nu = lay.per_pair(par.sigma), lay.per_pair(par.nu)
     q, u_terms, adapt = [], [[] for _ in range(n)], [[] for _ in range(n)]
     for p, (i, j) in enumerate(lay.pairs):
         a = float(adjacency[p])
@@ -154,31 +180,90 @@ def _terms(sc: Scenario, lay: StateLayout, t: ca.SX, xs: ca.SX, me: ca.SX, adjac
     for i in range(n):
         direct = sum((qp for qp, _ in adapt[i]), ca.SX(0))
         gain = sum((cp for _, cp in adapt[i]), ca.SX(0))
-        eta.append(par.alpha[i] * direct - par.beta[i] * gain * ca.fabs(e[i]))
-        eta_l.append(par.alpha[i] * direct - par.beta[i] * gain * me[i] * e[i])
-    cdot = q - sigma * (c - ch)
-    chatdot = nu * (c - ch)
+        eta.append(P.alpha[i] * direct - P.beta[i] * gain * ca.fabs(e[i]))
+        eta_l.append(P.alpha[i] * direct - P.beta[i] * gain * me[i] * e[i])
+    if lay.n_edges:
+        cdot = q - P.sigma * (c - ch)
+        chatdot = P.nu * (c - ch)
+    else:
+        cdot = chatdot = ca.SX(0, 1)
     return _Terms(x, e, q, u, ca.vertcat(*eta), ca.vertcat(*eta_l), cdot, chatdot)
 
 
-def _flow(sc: Scenario, tm: _Terms, xs: ca.SX, lay: StateLayout, locked_min: ca.SX | None) -> ca.SX:
+def _flow(sc: Scenario, tm: _Terms, xs: ca.SX, lay: StateLayout, locked_min: ca.SX | None, P: _Params) -> ca.SX:
     """Eqs. (2), (5), (8), (9) stacked; ``x_hat`` is constant between events."""
-    par = sc.parameters
     z = xs[lay.z]
-    zdot = -par.gamma * z + tm.u
+    zdot = -P.gamma * z + tm.u
     eta = tm.eta if locked_min is None else tm.eta_locked
     mins = ca.fmin(eta, 0) if locked_min is None else locked_min
-    fdot = mins - ca.DM(par.delta)
+    fdot = mins - P.delta
     return ca.vertcat(zdot, tm.cdot, tm.chatdot, fdot, ca.SX.zeros(sc.n_agents))
 
 
-def _rbar(sc: Scenario, r: ca.SX, comps: tuple) -> ca.SX:
-    out = [None] * sc.n_agents
+def _rbar(n: int, r: ca.SX, comps: tuple) -> ca.SX:
+    out = [None] * n
     for comp in comps:
         avg = ca.sum1(ca.vertcat(*[r[i] for i in comp])) / len(comp)
         for i in comp:
             out[i] = avg
     return ca.vertcat(*out)
+
+
+@dataclass(frozen=True, eq=False)
+class _Symbolic:
+    """The closed loop of one structure, in ``(t, x, m, p)``; shared by all scenarios of that structure."""
+
+    t: ca.SX
+    xs: ca.SX
+    m: ca.SX
+    p: ca.SX
+    locked: tuple       # per phase: mode-locked flow
+    switches: tuple     # per phase: (e, eta locked)
+    flows: tuple        # per phase: the true flow
+    outputs: tuple      # per phase: the named outputs, OUTPUT_NAMES order
+    guards: ca.SX
+    jumps: tuple
+
+
+#: Symbolic closed loops of the structures built in this process (a sweep
+#: builds each structure once, whatever the number of parameter values).
+_STRUCTURES: collections.OrderedDict = collections.OrderedDict()
+_STRUCTURES_MAX = 8
+
+
+def _symbolic(sc: Scenario, pl: ParameterLayout) -> _Symbolic:
+    key = structure_key(sc)
+    if key in _STRUCTURES:
+        _STRUCTURES.move_to_end(key)
+        return _STRUCTURES[key]
+    n, lay = sc.n_agents, sc.layout
+    t, xs, m, p = ca.SX.sym("t"), ca.SX.sym("x", lay.size), ca.SX.sym("m", 2 * n), pl.symbols()
+    P = _Params(pl, lay, p)
+    meta = m[n:]
+    r = _references(sc, t, P)
+    rdot = ca.jacobian(r, t)
+    mu = P.mu1 * ca.exp(-P.mu2 * t)
+    locked, switches, flows, outputs = [], [], [], []
+    for k in range(len(sc.phases)):
+        tm = _terms(sc, lay, t, xs, m[:n], lay.adjacency[k], P)
+        locked.append(_flow(sc, tm, xs, lay, (1 - meta) / 2 * tm.eta_locked, P))
+        switches.append(ca.vertcat(tm.e, tm.eta_locked))
+        flows.append(_flow(sc, tm, xs, lay, None, P))
+        rbar = _rbar(n, r, lay.components(k))
+        outputs.append((tm.x, tm.x - rbar, rbar, r, rdot, tm.e, tm.u, tm.eta, tm.q, mu))
+    x_now = xs[lay.z] + r
+    jumps = []
+    for i in range(n):
+        xp = ca.SX(xs)
+        xp[lay.x_hat.start + i] = x_now[i]
+        xp[lay.f.start + i] = P.fbar[i]
+        jumps.append(xp)
+    sym = _Symbolic(t, xs, m, p, tuple(locked), tuple(switches), tuple(flows), tuple(outputs),
+                    xs[lay.f], tuple(jumps))
+    _STRUCTURES[key] = sym
+    while len(_STRUCTURES) > _STRUCTURES_MAX:
+        _STRUCTURES.popitem(last=False)
+    return sym
 
 
 def build_closed_loop(scenario: Scenario) -> ClosedLoop:
@@ -190,49 +275,39 @@ def build_closed_loop(scenario: Scenario) -> ClosedLoop:
     (9).  Guards: ``f_i`` (eq. 7, an event when ``f_i <= 0``).  Jump of agent
     ``i``: ``x_hat_i <- x_i(t)`` (so ``e_i <- 0``) and ``f_i <- fbar_i`` (eq. 5).
     The kinks of ``|e_i|`` and ``min{eta_i, 0}`` are switching functions, so
-    the integrator steps onto them rather than across.
+    the integrator steps onto them rather than across.  The expressions take
+    the parameters as the input ``p`` (:mod:`.pvector`) and are shared by every
+    scenario of the same :func:`~.pvector.structure_key`; this closed loop's
+    ``system.p_value`` holds ``scenario``'s values.
     """
     sc = scenario
-    n = sc.n_agents
-    lay = sc.layout
-    t = ca.SX.sym("t")
-    xs = ca.SX.sym("x", lay.size)
-    m = ca.SX.sym("m", 2 * n)
-    me, meta = m[:n], m[n:]
-    r = ca.vertcat(*[ref.to_casadi(t) for ref in sc.references])
-    rdot = ca.jacobian(r, t)
-    phases, flows, outputs, comps_all, flow_exprs = [], [], [], [], []
+    n, lay = sc.n_agents, sc.layout
+    pl = ParameterLayout.of(sc)
+    pv = pl.values(sc)
+    sym = _symbolic(sc, pl)
+    t, xs, p = sym.t, sym.xs, sym.p
+    p_dm = ca.DM(pv)
+
+    def bind(expr: ca.SX) -> ca.SX:  # this scenario's values into an analysis expression
+        return ca.substitute(expr, p, p_dm) if pl.size else expr
+    phases, flows, outputs, flow_exprs = [], [], [], []
     for k, ph in enumerate(sc.phases):
-        tm = _terms(sc, lay, t, xs, me, lay.adjacency[k])
-        locked = (1 - meta) / 2 * tm.eta_locked
-        phases.append(FlowPhase(float(ph.start), _flow(sc, tm, xs, lay, locked),
-                                ca.vertcat(tm.e, tm.eta_locked), f"phase {k + 1} (t >= {ph.start:g} s)"))
-        true_flow = _flow(sc, tm, xs, lay, None)
+        phases.append(FlowPhase(float(ph.start), sym.locked[k], sym.switches[k],
+                                f"phase {k + 1} (t >= {ph.start:g} s)"))
+        true_flow = bind(sym.flows[k])
         flow_exprs.append(true_flow)
         flows.append(ca.Function(f"flow_{k}", [t, xs], [true_flow], ["t", "x"], ["dxdt"]))
-        comps = lay.components(k)
-        comps_all.append(comps)
-        rbar = _rbar(sc, r, comps)
-        mu = sc.parameters.mu1 * ca.exp(-sc.parameters.mu2 * t)
-        outputs.append(ca.Function(
-            f"outputs_{k}", [t, xs],
-            [tm.x, tm.x - rbar, rbar, r, rdot, tm.e, tm.u, tm.eta, tm.q, mu],
-            ["t", "state"], list(OUTPUT_NAMES)))
-    guards = xs[lay.f]
-    x_now = xs[lay.z] + r
-    jumps = []
-    for i in range(n):
-        xp = ca.SX(xs)
-        xp[lay.x_hat.start + i] = x_now[i]
-        xp[lay.f.start + i] = sc.parameters.fbar[i]
-        jumps.append(xp)
+        outputs.append(ca.Function(f"outputs_{k}", [t, xs], [bind(o) for o in sym.outputs[k]],
+                                   ["t", "state"], list(OUTPUT_NAMES)))
     system = HybridSystem(
-        name=sc.name, t=t, x=xs, m=m, phases=tuple(phases), guards=guards, jumps=tuple(jumps),
+        name=sc.name, t=t, x=xs, m=sym.m, phases=tuple(phases), guards=sym.guards, jumps=sym.jumps,
         x0=lay.pack(sc.z0, sc.c0, sc.c_hat0, sc.parameters.fbar, np.asarray(sc.z0) + _r0(sc)),
         t_final=float(sc.t_final), state_names=lay.names(),
         guard_names=tuple(f"agent {i + 1}" for i in range(n)),
-        switch_names=tuple([f"e[{i + 1}]" for i in range(n)] + [f"eta[{i + 1}]" for i in range(n)]))
-    return ClosedLoop(sc, lay, system, t, xs, tuple(flows), tuple(outputs), tuple(comps_all), tuple(flow_exprs))
+        switch_names=tuple([f"e[{i + 1}]" for i in range(n)] + [f"eta[{i + 1}]" for i in range(n)]),
+        p=p, p_value=pv, p_names=pl.names(sc.edges), structure=structure_key(sc))
+    comps = tuple(lay.components(k) for k in range(len(sc.phases)))
+    return ClosedLoop(sc, lay, system, t, xs, tuple(flows), tuple(outputs), comps, pl, tuple(flow_exprs))
 
 
 def _r0(sc: Scenario) -> np.ndarray:

@@ -31,6 +31,7 @@ import math
 import operator
 import warnings
 from collections.abc import Callable, Mapping
+import dataclasses
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any, Union
 
@@ -214,6 +215,51 @@ def _fold(node: Node, time: Any, backend: _Backend) -> Any:
     return go(node)
 
 
+def _walk(node: Node):
+    """Every node of the tree, in the order :func:`_fold` evaluates them (left to right)."""
+    yield node
+    children: tuple = ()
+    if isinstance(node, Neg):
+        children = (node.operand,)
+    elif isinstance(node, BinOp):
+        children = (node.left, node.right)
+    elif isinstance(node, Pow):
+        children = (node.base,)
+    elif isinstance(node, Call):
+        children = node.args
+    elif isinstance(node, Compare):
+        children = node.operands
+    elif isinstance(node, Where):
+        children = (node.cond, node.then, node.otherwise)
+    for child in children:
+        yield from _walk(child)
+
+
+def _shape(node: Node) -> str:
+    if isinstance(node, Const):
+        return "#"
+    if isinstance(node, NamedConst):
+        return node.name
+    if isinstance(node, Time):
+        return "t"
+    if isinstance(node, Neg):
+        return f"(-{_shape(node.operand)})"
+    if isinstance(node, BinOp):
+        return f"({_shape(node.left)}{node.op}{_shape(node.right)})"
+    if isinstance(node, Pow):
+        return f"({_shape(node.base)}**{node.exponent!r})"
+    if isinstance(node, Call):
+        return f"{node.func}({','.join(_shape(a) for a in node.args)})"
+    if isinstance(node, Compare):
+        parts = [_shape(node.operands[0])]
+        for op, operand in zip(node.ops, node.operands[1:]):
+            parts += [op, _shape(operand)]
+        return f"({''.join(parts)})"
+    if isinstance(node, Where):
+        return f"where({_shape(node.cond)},{_shape(node.then)},{_shape(node.otherwise)})"
+    raise TypeError(f"not an expression node: {node!r}")
+
+
 def _casadi_backend(lift: Callable[[float], Any]) -> _Backend:
     return _Backend(
         const=lambda v: lift(float(v)),
@@ -296,13 +342,32 @@ class Expression:
     def __str__(self) -> str:
         return self.source
 
-    def to_casadi(self, t: ca.SX | ca.MX | ca.DM) -> ca.SX | ca.MX | ca.DM:
+    @functools.cached_property
+    def constants(self) -> tuple[float, ...]:
+        """The numeric literals of the formula, in the order :meth:`to_casadi` uses them.
+
+        Exponents are not among them: ``t**2`` and ``t**3`` are different
+        structures (see :attr:`shape`), the ``1`` and ``0.1`` of
+        ``1*sin(0.1*t)`` are values of one structure.
+        """
+        return tuple(float(n.value) for n in _walk(self.tree) if isinstance(n, Const))
+
+    @functools.cached_property
+    def shape(self) -> str:
+        """The formula with every literal replaced by ``#``: what compiled code depends on."""
+        return _shape(self.tree)
+
+    def to_casadi(self, t: ca.SX | ca.MX | ca.DM, constants=None) -> ca.SX | ca.MX | ca.DM:
         """Build the CasADi expression :math:`r_i(t)`.
 
         Parameters
         ----------
         t : casadi.SX, casadi.MX or casadi.DM
             The time (typically a scalar symbol).
+        constants : sequence of casadi.SX, optional
+            Stand-ins for :attr:`constants`, one each and in that order (e.g.
+            entries of a parameter vector), so that the expression's structure
+            is independent of the values; default: the literals themselves.
 
         Returns
         -------
@@ -319,7 +384,13 @@ class Expression:
             raise TypeError(f"to_casadi needs a casadi SX/MX/DM, got {type(t).__name__}")
         # constants are lifted to t's type so that constant-only sub-trees
         # (e.g. where(1 < 2, ...)) stay casadi objects rather than Python bools
-        return type(t)(_fold(self.tree, t, _casadi_backend(type(t))))
+        backend = _casadi_backend(type(t))
+        if constants is not None:
+            if len(constants) != len(self.constants):
+                raise ValueError(f"{self.source!r} has {len(self.constants)} constants, got {len(constants)}")
+            stand_ins = iter(constants)
+            backend = dataclasses.replace(backend, const=lambda v: next(stand_ins))
+        return type(t)(_fold(self.tree, t, backend))
 
     def to_sympy(self, t_symbol: sympy.Symbol) -> sympy.Expr:
         """Build the SymPy expression :math:`r_i(t)` (``where`` becomes ``Piecewise``).

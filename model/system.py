@@ -32,9 +32,9 @@ class FlowPhase:
     start : float
         Time from which this phase is active (until the next phase starts).
     rhs : casadi.SX
-        ``dx/dt = rhs(t, x, m)`` in mode-locked form.
+        ``dx/dt = rhs(t, x, m, p)`` in mode-locked form.
     switches : casadi.SX or None
-        Column of switching functions ``s_k(t, x, m)`` of this phase, one per
+        Column of switching functions ``s_k(t, x, m, p)`` of this phase, one per
         mode entry (None when the system has no modes).
     label : str
         Human-readable name (``"phase 1 (t >= 0)"``).
@@ -71,6 +71,18 @@ class HybridSystem:
     time_events : tuple of float
         Extra times to step onto exactly (phase starts and ``t_final`` are added
         automatically).
+    p : casadi.SX, optional
+        Symbols of the numeric parameters the expressions are written in
+        (default: none).  Every Function built from this system takes ``p``
+        as its last input, so values never enter generated code.
+    p_value : ndarray, optional
+        The values of ``p`` for this system.
+    p_names : tuple of str
+        A label per entry of ``p``.
+    structure : str
+        A key of everything the expressions depend on except ``p_value``,
+        ``x0``, the phase start times and ``t_final``; systems with equal
+        keys share compiled code.  Empty: use the system's identity.
     """
 
     name: str
@@ -86,6 +98,10 @@ class HybridSystem:
     guard_names: tuple = ()
     switch_names: tuple = ()
     time_events: tuple = field(default_factory=tuple)
+    p: ca.SX = field(default_factory=lambda: ca.SX(0, 1))
+    p_value: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    p_names: tuple = ()
+    structure: str = ""
 
     def __post_init__(self) -> None:
         nx, ng, nm = self.x.numel(), self.guards.numel(), self.m.numel()
@@ -109,6 +125,12 @@ class HybridSystem:
         if x0.shape != (nx,) or not np.all(np.isfinite(x0)):
             raise ValueError("x0 must be a finite vector of the state's length")
         object.__setattr__(self, "x0", x0)
+        pv = np.asarray(self.p_value, dtype=float).reshape(-1)
+        if not self.p.is_column() or pv.shape != (self.p.numel(),) or not np.all(np.isfinite(pv)):
+            raise ValueError("p_value must be a finite vector of p's length")
+        object.__setattr__(self, "p_value", pv)
+        if self.p_names and len(self.p_names) != pv.size:
+            raise ValueError(f"p_names has {len(self.p_names)} entries, expected {pv.size}")
         for names, n, what in ((self.state_names, nx, "state"), (self.guard_names, ng, "guard"),
                                (self.switch_names, nm, "switch")):
             if names and len(names) != n:
@@ -130,6 +152,10 @@ class HybridSystem:
     @property
     def n_modes(self) -> int:
         return int(self.m.numel())
+
+    @property
+    def n_params(self) -> int:
+        return int(self.p.numel())
 
     def phase_at(self, t: float) -> int:
         """Index of the phase active at ``t`` (phases are right-continuous)."""

@@ -139,8 +139,9 @@ def test_mode_locked_flow_equals_true_flow_with_modes_from_signs(model):
     sc, cl = model
     n = sc.n_agents
     sysm = cl.system
-    rhs = [ca.Function("r", [sysm.t, sysm.x, sysm.m], [p.rhs]) for p in sysm.phases]
-    sw = [ca.Function("s", [sysm.t, sysm.x, sysm.m], [p.switches]) for p in sysm.phases]
+    # the system's expressions take the parameters as an input p (values in p_value)
+    rhs = [ca.Function("r", [sysm.t, sysm.x, sysm.m, sysm.p], [p.rhs]) for p in sysm.phases]
+    sw = [ca.Function("s", [sysm.t, sysm.x, sysm.m, sysm.p], [p.switches]) for p in sysm.phases]
     rng = np.random.default_rng(7)
     flips_matter = 0
     for t, y in random_states(sc, rng, 40):
@@ -151,10 +152,10 @@ def test_mode_locked_flow_equals_true_flow_with_modes_from_signs(model):
             e, eta = out["e"][0], out["eta"][0]
             m = np.concatenate([np.where(e >= 0, 1.0, -1.0), np.where(eta >= 0, 1.0, -1.0)])
             # The switching functions are (e, eta) with |e| -> m_e e: the true eta.
-            s = np.asarray(sw[k](t, y, m)).reshape(-1)
+            s = np.asarray(sw[k](t, y, m, sysm.p_value)).reshape(-1)
             np.testing.assert_allclose(s[:n], e, rtol=0, atol=0)
             np.testing.assert_allclose(s[n:], eta, rtol=0, atol=float(tol[-2 * n:-n].max()))
-            got = np.asarray(rhs[k](t, y, m)).reshape(-1)
+            got = np.asarray(rhs[k](t, y, m, sysm.p_value)).reshape(-1)
             assert np.all(np.abs(got - want) <= tol)
             # A wrong eta-mode for an agent with eta < 0 changes its f-rate: the
             # comparison above is not vacuous.
@@ -162,7 +163,7 @@ def test_mode_locked_flow_equals_true_flow_with_modes_from_signs(model):
             if neg.size:
                 m2 = m.copy()
                 m2[n + neg[0]] = 1.0
-                bad = np.asarray(rhs[k](t, y, m2)).reshape(-1)
+                bad = np.asarray(rhs[k](t, y, m2, sysm.p_value)).reshape(-1)
                 f_index = sc.n_agents + 4 * len(sc.edges) + neg[0]
                 assert abs(bad[f_index] - want[f_index]) > 0.5
                 flips_matter += 1

@@ -1,0 +1,114 @@
+"""The numeric parameters of the closed loop as one vector ``p``.
+
+Every CasADi Function of the closed loop takes ``p`` as an input (as do-mpc's
+``rhs_fun(x, u, z, tvp, p)`` and diffrax's ``args`` do), so the expressions,
+and the C generated from them, depend on the scenario's *structure* only:
+the agents, the phases' edges, the shapes of the reference formulas.  Changing
+a value (a gain, a reference's amplitude, a random draw of the seed) changes
+``p``, not the code, and never calls the C compiler.
+
+Layout of ``p`` (``n`` agents, ``m`` undirected edges of ``Scenario.edges``)::
+
+    gamma, mu1, mu2                      eqs. (2), (3)
+    fbar[n], delta[n], alpha[n], beta[n] eqs. (5), (6)
+    sigma[m], nu[m]                      eqs. (8), (9)
+    the literals of r_1(t), ..., r_n(t)  in the order Expression.constants lists them
+"""
+
+from __future__ import annotations
+
+import functools
+import hashlib
+import json
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+
+from .schema import edge_label
+
+_SCALARS = ("gamma", "mu1", "mu2")
+_AGENT = ("fbar", "delta", "alpha", "beta")
+_EDGE = ("sigma", "nu")
+
+
+@dataclass(frozen=True)
+class ParameterLayout:
+    """Where each parameter lives in ``p``.
+
+    Parameters
+    ----------
+    n_agents, n_edges : int
+    ref_constants : tuple of int
+        Number of literals of each agent's reference formula.
+    """
+
+    n_agents: int
+    n_edges: int
+    ref_constants: tuple
+
+    @classmethod
+    def of(cls, scenario) -> "ParameterLayout":
+        return cls(scenario.n_agents, len(scenario.edges), tuple(len(r.constants) for r in scenario.references))
+
+    @functools.cached_property
+    def _slices(self) -> dict:
+        out, at = {}, 0
+        for key in _SCALARS:
+            out[key], at = slice(at, at + 1), at + 1
+        for key, size in [(k, self.n_agents) for k in _AGENT] + [(k, self.n_edges) for k in _EDGE]:
+            out[key], at = slice(at, at + size), at + size
+        for i, size in enumerate(self.ref_constants):
+            out[i], at = slice(at, at + size), at + size
+        out["size"] = at
+        return out
+
+    @property
+    def size(self) -> int:
+        return self._slices["size"]
+
+    def slice(self, key: str) -> slice:
+        """Entries of ``key`` (``"gamma"``, ..., ``"nu"``)."""
+        return self._slices[key]
+
+    def reference(self, i: int) -> slice:
+        """Entries holding the literals of agent ``i``'s reference (0-based)."""
+        return self._slices[i]
+
+    def names(self, edges) -> tuple:
+        """A label per entry: ``gamma``, ``fbar[3]``, ``sigma[2-7]``, ``r[1].c[2]`` (agents from 1)."""
+        out = list(_SCALARS)
+        for key in _AGENT:
+            out += [f"{key}[{i + 1}]" for i in range(self.n_agents)]
+        for key in _EDGE:
+            out += [f"{key}[{edge_label(e)}]" for e in edges]
+        for i, size in enumerate(self.ref_constants):
+            out += [f"r[{i + 1}].c[{k + 1}]" for k in range(size)]
+        return tuple(out)
+
+    def values(self, scenario) -> np.ndarray:
+        """``p`` of ``scenario`` (which must have this layout)."""
+        if ParameterLayout.of(scenario) != self:
+            raise ValueError("the scenario's structure does not match this parameter layout")
+        par = scenario.parameters
+        parts = [[par.gamma, par.mu1, par.mu2]] + [getattr(par, k) for k in _AGENT + _EDGE]
+        parts += [r.constants for r in scenario.references]
+        return np.array([v for part in parts for v in part], dtype=float)
+
+    def symbols(self) -> ca.SX:
+        return ca.SX.sym("p", self.size)
+
+
+def structure_key(scenario) -> str:
+    """Hex SHA-256 of what the closed loop's expressions depend on, and nothing else.
+
+    The agents, the undirected edges, each phase's edges, and each reference's
+    shape (:attr:`Expression.shape`).  Two scenarios with equal keys have the
+    same CasADi expressions in ``(t, x, m, p)``, hence the same generated C.
+    Values -- gains, literals, initial states, phase start times, ``t_final``,
+    the seed -- are not in it.
+    """
+    data = {"agents": scenario.n_agents, "edges": [list(e) for e in scenario.edges],
+            "phases": [[list(e) for e in ph.edges] for ph in scenario.phases],
+            "references": [r.shape for r in scenario.references]}
+    return hashlib.sha256(json.dumps(data, sort_keys=True, separators=(",", ":")).encode()).hexdigest()

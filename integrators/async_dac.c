@@ -9,15 +9,14 @@
  * switch, or the end of its current step).  A broadcast of agent k at time T
  * restarts only k and its active neighbours from their dense output at T.
  *
- * The event semantics are those of etdac.integrators.hybrid (and its C twin
- * native_loop.c), applied per agent: the same indicator sampling, the same
- * Anderson-Bjorck bracketing to root_tol with the stop at the bracket's
- * right end, the same mode rule for |e_i| and min(eta_i, 0) (locked forms
- * m e_i and (1 - m)/2 eta_i, a crossing where m s < -switch_tol, the mode
- * from the sign, or the slope when |s| <= switch_tol), the same simultaneity
- * window (guards <= 0 at the stop or at stop + simultaneity fire together,
- * ascending), topology switches and t_final as time events that every agent
- * steps onto exactly.
+ * The event semantics are those of etdac.integrators.hybrid (and of
+ * native_loop.c), applied per agent, and they are not written here: the
+ * step-size control, error norm and initial step come from step_control.h,
+ * the detection on the dense output, bracketing, re-check, mode locking,
+ * simultaneity and storm rules from event_core.h -- the same code the global
+ * C loop runs.  What is here is the per-agent model (the local flow of
+ * eqs. (2)-(9) and its indicators f_i, e_i, eta_i in the locked forms m e_i
+ * and (1 - m)/2 eta_i), the heap of next actions, and the restarts.
  *
  * The kernel is generic (no code generation): the model is given as arrays,
  * the references as sums of A sin(B t + P), A cos(B t + P) and constants.
@@ -27,6 +26,9 @@
 #include <stdint.h>
 #include <stdlib.h>
 #include <string.h>
+
+#include "step_control.h"
+#include "event_core.h"
 
 #define ND 4      /* dense-output degree of DP5 */
 #define NSTG 7    /* DP5 stages incl. FSAL */
@@ -64,6 +66,7 @@ typedef struct {
   const double *z0, *c0, *ch0, *xh0; /* n, npair, npair, n */
   long long gx_c, gx_ch, gx_f, gx_xh, gx_size; /* StateLayout offsets */
   const double *tab_a, *tab_c, *tab_e, *tab_P; /* DP5: 7x7, 7, 7, 7x4 (row-major) */
+  long long order, error_order; /* of the pair and of its error estimate (DP5: 5, 4) */
 } AModel;
 
 typedef struct {
@@ -101,7 +104,7 @@ typedef struct {
   long long *heap, *pos;
   long long *stamp; long long stamp_now;
   long long *list, *cand;
-  double *recent; long long recent_head, recent_n, recent_cap;
+  EcStorm storm;
   double thetas[MAXS];
   long long ns;
   double *K, *ytmp, *ytmp2, *err, *Gtmp; /* scratch */
@@ -181,39 +184,36 @@ static void indicators(Sim *S, long long i, double t, const double *y, double *v
   S->r->stats.function_calls++;
 }
 
-static double sgn(double v) { return (v > 0) - (v < 0); }
+/* Agent i's switching functions (e_i, eta_i) and their rates at mode m (callback of ec_lock_modes). */
+typedef struct { Sim *S; long long i; } AgentCtx;
 
-/* Lock agent i's modes at (t0, Y0): sign of the switching function, or of its
- * slope when it is within switch_tol of zero (as determine_modes). */
-static void determine_modes(Sim *S, long long i) {
+static void mode_eval(void *ctx, const double *m, double *sw, double *rate) {
+  AgentCtx *A = ctx;
+  Sim *S = A->S;
+  long long i = A->i;
   const AModel *M = S->M;
   long long nl = S->nl[i], D = (nl - 2) / 2;
   const double *y = S->Y0 + S->off[i];
-  double t = S->t0[i], tol = S->s->switch_tol;
-  double *dy = S->ytmp2;
-  for (int it = 0; it < 4; it++) {
-    double v[NI], rd, r;
-    Sums sm;
-    indicators(S, i, t, y, v);
-    rhs(S, i, t, y, dy, &sm);
-    ref(M, i, t, &r, &rd);
-    double e = v[1];
-    double edot = -dy[0] - rd;
-    double cdot = 0.0;
-    const unsigned char *act = M->active + S->phase * M->npair;
-    for (long long d = 0; d < D; d++) if (act[M->poff[i] + d]) cdot += dy[2 + d];
-    double etadot = M->alpha[i] * sm.dqdt - M->beta[i] * S->me[i] * (cdot * e + sm.gain * edot);
-    double m_old[2] = {S->me[i], S->meta[i]}, s[2] = {v[1], v[2]}, rate[2] = {edot, etadot}, nw[2];
-    int same = 1;
-    for (int k = 0; k < 2; k++) {
-      nw[k] = fabs(s[k]) > tol ? sgn(s[k]) : sgn(rate[k]);
-      if (nw[k] == 0) nw[k] = m_old[k];
-      if (nw[k] != m_old[k]) same = 0;
-    }
-    if (same) break;
-    S->me[i] = nw[0];
-    S->meta[i] = nw[1];
-  }
+  double t = S->t0[i], *dy = S->ytmp2, v[NI], rd, r;
+  Sums sm;
+  S->me[i] = m[0]; S->meta[i] = m[1];
+  indicators(S, i, t, y, v);
+  rhs(S, i, t, y, dy, &sm);
+  ref(M, i, t, &r, &rd);
+  double e = v[1], edot = -dy[0] - rd, cdot = 0.0;
+  const unsigned char *act = M->active + S->phase * M->npair;
+  for (long long d = 0; d < D; d++) if (act[M->poff[i] + d]) cdot += dy[2 + d];
+  sw[0] = v[1]; sw[1] = v[2];
+  rate[0] = edot;
+  rate[1] = M->alpha[i] * sm.dqdt - M->beta[i] * S->me[i] * (cdot * e + sm.gain * edot);
+}
+
+/* Lock agent i's modes at (t0, Y0) (event_core.h's rule). */
+static void determine_modes(Sim *S, long long i) {
+  AgentCtx A = {S, i};
+  double mode[2] = {S->me[i], S->meta[i]}, sw[2], rate[2], trial[2];
+  ec_lock_modes(2, S->s->switch_tol, mode, mode_eval, &A, sw, rate, trial);
+  S->me[i] = mode[0]; S->meta[i] = mode[1];
 }
 
 /* ---- dense output -------------------------------------------------------- */
@@ -278,123 +278,50 @@ static void step(Sim *S, long long i, double t, double h, double *y1, double *er
 }
 
 static double error_norm(Sim *S, long long i, const double *y1, const double *err) {
-  long long nl = S->nl[i];
-  const double *y0 = S->Y0 + S->off[i];
-  double e5 = 0.0;
-  for (long long c = 0; c < nl; c++) {
-    double a = fabs(y0[c]), b = fabs(y1[c]);
-    double sc = S->s->atol + S->s->rtol * (a > b ? a : b);
-    e5 += (err[c] / sc) * (err[c] / sc);
-  }
-  return sqrt(e5) / sqrt((double)nl);
+  return sc_error_norm(S->nl[i], S->Y0 + S->off[i], y1, err, NULL, S->s->atol, S->s->rtol);
+}
+
+static void rhs_cb(void *ctx, double t, const double *y, double *out) {
+  AgentCtx *A = ctx;
+  rhs(A->S, A->i, t, y, out, NULL);
 }
 
 static double initial_step(Sim *S, long long i) {
   long long nl = S->nl[i];
-  const double *y = S->Y0 + S->off[i];
-  double *f0 = S->K, *f1 = S->K + nl, *yy = S->ytmp;
-  double d0 = 0, d1 = 0, d2 = 0, h0, h1, sc, t = S->t0[i];
-  if (S->s->first_step > 0) return S->s->first_step;
-  rhs(S, i, t, y, f0, NULL);
-  for (long long c = 0; c < nl; c++) {
-    sc = S->s->atol + S->s->rtol * fabs(y[c]);
-    d0 += (y[c] / sc) * (y[c] / sc);
-    d1 += (f0[c] / sc) * (f0[c] / sc);
-  }
-  d0 = sqrt(d0 / nl); d1 = sqrt(d1 / nl);
-  h0 = (d0 < 1e-5 || d1 < 1e-5) ? 1e-6 : 0.01 * d0 / d1;
+  AgentCtx A = {S, i};
   double tf = S->M->tev[S->M->n_tev - 1];
-  if (h0 > tf - t) h0 = tf - t;
-  for (long long c = 0; c < nl; c++) yy[c] = y[c] + h0 * f0[c];
-  rhs(S, i, t + h0, yy, f1, NULL);
-  for (long long c = 0; c < nl; c++) {
-    sc = S->s->atol + S->s->rtol * fabs(y[c]);
-    d2 += ((f1[c] - f0[c]) / sc) * ((f1[c] - f0[c]) / sc);
-  }
-  d2 = sqrt(d2 / nl) / h0;
-  if (d1 <= 1e-15 && d2 <= 1e-15) h1 = fmax(1e-6, h0 * 1e-3);
-  else h1 = pow(0.01 / fmax(d1, d2), 1.0 / 6.0);
-  return fmin(fmin(100 * h0, h1), S->s->max_step);
+  return sc_initial_step(nl, S->t0[i], S->Y0 + S->off[i], tf - S->t0[i], (int)S->M->order, S->s->atol, S->s->rtol,
+                         S->s->max_step, S->s->first_step, rhs_cb, &A, S->K, S->K + nl, S->ytmp);
 }
 
-/* ---- event location inside agent i's accepted step (as earliest()) -------- */
-typedef struct { Sim *S; long long i; double t, h; const double *y0, *G; int idx; double sign, shift; } Ind;
+/* ---- event location inside agent i's accepted step (event_core.h) -------- */
+typedef struct { Sim *S; long long i; double t, h; const double *y0, *G; } AgentStep;
 
-static double ind_value(Ind *I, double th) {
-  Sim *S = I->S;
-  long long nl = S->nl[I->i];
-  if (I->idx == 0) return dense1(I->y0, I->G, 1, th); /* guard f_i: linear in the state */
+static void step_all(void *ctx, double th, double *v) {
+  AgentStep *D = ctx;
+  Sim *S = D->S;
+  dense(D->y0, D->G, S->nl[D->i], th, S->ytmp2);
+  indicators(S, D->i, D->t + th * D->h, S->ytmp2, v);
+}
+
+static double step_one(void *ctx, int idx, double th) {
+  AgentStep *D = ctx;
   double v[NI];
-  dense(I->y0, I->G, nl, th, S->ytmp2);
-  indicators(S, I->i, I->t + th * I->h, S->ytmp2, v);
-  return I->sign * v[I->idx] + I->shift;
-}
-
-static int crossed(Ind *I, double v) { return I->idx == 0 ? v <= 0.0 : v < 0.0; }
-
-#include "ab_bracket.h"
-
-static void set_ind(Ind *I, Sim *S, long long i, double t, double h, const double *y0, const double *G, int idx) {
-  I->S = S; I->i = i; I->t = t; I->h = h; I->y0 = y0; I->G = G; I->idx = idx;
-  I->sign = 1.0; I->shift = 0.0;
-  if (idx == 1) { I->sign = S->me[i]; I->shift = S->s->switch_tol; }
-  if (idx == 2) { I->sign = S->meta[i]; I->shift = S->s->switch_tol; }
-}
-
-static void refine(Sim *S, long long i, double t, double h, const double *y0, const double *G,
-                   const double *Smp, int idx, double lo0, long long mstar, double hi0, double fhi,
-                   double xtol, int *have, double *best, double *bwid, int *bidx) {
-  Ind I;
-  set_ind(&I, S, i, t, h, y0, G, idx);
-  if (*have && hi0 > *best && !crossed(&I, ind_value(&I, *best))) return; /* comes later */
-  double flo = mstar > 0 ? I.sign * Smp[idx * MAXS + mstar - 1] + I.shift : ind_value(&I, 0.0);
-  double lo, hi;
-  long long it;
-  bracket(&I, lo0, hi0, flo, fhi, xtol, &lo, &hi, &it);
-  S->r->stats.root_iterations += it;
-  if (!*have || hi < *best) { *best = hi; *bwid = (hi - lo) * h; *bidx = idx; *have = 1; }
+  if (idx == 0) return dense1(D->y0, D->G, 1, th); /* the guard f_i is the state's component 1 */
+  step_all(ctx, th, v);
+  return v[idx];
 }
 
 static int earliest(Sim *S, long long i, double t, double h, const double *y0, const double *G,
                     const double *Smp, double *theta, double *width, int *which) {
-  long long first[NI], mstar = S->ns;
-  for (int idx = 0; idx < NI; idx++) {
-    first[idx] = S->ns;
-    double mode = idx == 1 ? S->me[i] : S->meta[i];
-    for (long long m = 0; m < S->ns; m++) {
-      double v = Smp[idx * MAXS + m];
-      int c = idx == 0 ? v <= 0.0 : mode * v < -S->s->switch_tol;
-      if (c) { first[idx] = m; break; }
-    }
-    if (first[idx] < mstar) mstar = first[idx];
-  }
-  if (mstar == S->ns) return 0;
-  double lo0 = mstar == 0 ? 0.0 : S->thetas[mstar - 1], hi0 = S->thetas[mstar];
-  double xtol = S->s->root_tol / h, best = 2.0, bwid = 0.0;
-  int have = 0, bidx = -1;
-  for (int idx = 0; idx < NI; idx++) {
-    if (first[idx] != mstar) continue;
-    Ind I;
-    set_ind(&I, S, i, t, h, y0, G, idx);
-    refine(S, i, t, h, y0, G, Smp, idx, lo0, mstar, hi0, I.sign * Smp[idx * MAXS + mstar] + I.shift,
-           xtol, &have, &best, &bwid, &bidx);
-  }
-  for (int rep = 0; rep < NI; rep++) {
-    int late = 0;
-    for (int idx = 0; idx < NI; idx++) {
-      if (idx == bidx) continue;
-      Ind I;
-      set_ind(&I, S, i, t, h, y0, G, idx);
-      double sv = ind_value(&I, best);
-      if (crossed(&I, sv)) {
-        late = 1;
-        refine(S, i, t, h, y0, G, Smp, idx, lo0, mstar, best, sv, xtol, &have, &best, &bwid, &bidx);
-      }
-    }
-    if (!late) break;
-  }
-  *theta = best; *width = bwid; *which = bidx;
-  return 1;
+  AgentStep D = {S, i, t, h, y0, G};
+  double mode[2] = {S->me[i], S->meta[i]}, v[NI];
+  EcIndicators E = {NI, 1, mode, S->s->switch_tol, Smp, MAXS, 1, S->ns, S->thetas, step_one, step_all, &D};
+  EcStop stop;
+  int found = ec_earliest(&E, S->s->root_tol / h, h, v, &stop);
+  S->r->stats.root_iterations += stop.iters;
+  *theta = stop.theta; *width = stop.width; *which = stop.idx;
+  return found;
 }
 
 /* ---- indexed min-heap on (key, kind, agent) -------------------------------- */
@@ -447,21 +374,15 @@ static long long heap_collect(Sim *S, double thr, long long *out) {
 }
 
 /* ---- attempt a step for agent i from (t0, Y0); sets its action ---------- */
-static int all_finite(const double *v, long long n) {
-  for (long long c = 0; c < n; c++) if (!isfinite(v[c])) return 0;
-  return 1;
-}
-
 static void attempt(Sim *S, long long i) {
   const ASettings *s = S->s;
-  const double SAFETY = 0.9, MIN_F = 0.2, MAX_F = 10.0;
   long long nl = S->nl[i], o = S->off[i];
   double te = S->M->tev[S->tev_idx], t = S->t0[i], h = S->hnext[i];
   double Smp[NI * MAXS];
   double *y1 = S->Y1 + o, *G = S->G + o * ND, *err = S->err;
   for (;;) {
     h = fmin(fmin(h, s->max_step), te - t);
-    double big = fmax(fabs(t), 1.0), tiny = 16 * (nextafter(big, INFINITY) - big);
+    double tiny = sc_roundoff(t);
     if (h <= tiny) {
       if (te - t <= tiny) { /* within round-off of a time event: park there */
         S->h[i] = 0.0;
@@ -475,15 +396,14 @@ static void attempt(Sim *S, long long i) {
     }
     if (++S->attempts > s->max_steps) { S->term = 3; S->key[i] = t; S->kind[i] = K_PARK; return; }
     step(S, i, t, h, y1, err, G, Smp);
-    double en = all_finite(y1, nl) ? error_norm(S, i, y1, err) : INFINITY;
+    double en = error_norm(S, i, y1, err);
     if (en > 1.0) {
       S->r->stats.rejected_steps++;
-      h *= isfinite(en) ? fmax(MIN_F, SAFETY * pow(en, S->exponent)) : MIN_F;
+      h *= sc_reject_factor(en, S->exponent);
       S->prevrej[i] = 1;
       continue;
     }
-    double factor = en == 0 ? MAX_F : fmin(MAX_F, SAFETY * pow(en, S->exponent));
-    if (S->prevrej[i]) factor = fmin(1.0, factor);
+    double factor = sc_accept_factor(en, S->exponent, S->prevrej[i]);
     S->prevrej[i] = 0;
     S->r->stats.steps++;
     S->h[i] = h;
@@ -670,15 +590,7 @@ static int fire(Sim *S, long long *fired, long long nf, double T, double bracket
       xa[M->gx_f + a] = M->fbar[a];
     }
   }
-  /* storm window */
-  if (S->recent_n == S->recent_cap) { S->recent_head = (S->recent_head + 1) % S->recent_cap; S->recent_n--; }
-  S->recent[(S->recent_head + S->recent_n) % S->recent_cap] = T;
-  S->recent_n++;
-  while (S->recent_n && S->recent[S->recent_head] < T - S->s->storm_window) {
-    S->recent_head = (S->recent_head + 1) % S->recent_cap;
-    S->recent_n--;
-  }
-  int ok = S->recent_n <= S->s->storm_events;
+  int ok = ec_storm_push(&S->storm, T, S->s->storm_window, S->s->storm_events);
   for (long long q = 0; q < na; q++) {
     long long a = aff[q];
     determine_modes(S, a);
@@ -702,7 +614,7 @@ static int stop(Sim *S, long long k) {
     double *y0 = S->Y0 + S->off[a], *G = S->G + S->off[a] * ND;
     double g = th == 0.0 ? y0[1] : dense1(y0, G, 1, th);
     double gw = S->h[a] > 0 ? dense1(y0, G, 1, th + sim / S->h[a]) : g;
-    if (g <= 0.0 || gw <= 0.0) fired[nf++] = a;
+    if (ec_fires(g, gw)) fired[nf++] = a;
   }
   if (nf == 0) {
     /* a mode switch of agent k only */
@@ -735,7 +647,7 @@ static int time_event(Sim *S) {
     /* at t_final: the guards that reach zero within the window fire too */
     double gw = (last && S->full[i] && S->h[i] > 0)
                     ? dense1(S->Y0 + o, S->G + o * ND, 1, 1.0 + S->s->simultaneity / S->h[i]) : g;
-    if (g <= 0.0 || gw <= 0.0) fired[nf++] = i;
+    if (ec_fires(g, gw)) fired[nf++] = i;
     memcpy(S->Y0 + o, S->Y1 + o, sizeof(double) * S->nl[i]);
     S->t0[i] = te;
     S->h[i] = 0.0;
@@ -787,7 +699,7 @@ int etdac_async_simulate(const AModel *M, const ASettings *s, AResult *r) {
   S.M = M; S.s = s; S.r = r; S.n = n;
   S.ns = s->n_samples < MAXS ? s->n_samples : MAXS;
   for (long long m = 0; m < S.ns; m++) S.thetas[m] = (double)(m + 1) / S.ns;
-  S.exponent = -1.0 / 5.0;
+  S.exponent = -1.0 / (M->error_order + 1);
   if (n < 1 || s->storm_events < 1 || s->storm_events > 100000000) { r->termination = -1; return -1; }
   S.off = malloc(sizeof(long long) * (n + 1));
   S.nl = malloc(sizeof(long long) * (n + 1));
@@ -816,13 +728,13 @@ int etdac_async_simulate(const AModel *M, const ASettings *s, AResult *r) {
   S.ytmp2 = malloc(sizeof(double) * (maxnl + 1));
   S.err = malloc(sizeof(double) * (maxnl + 1));
   S.Gtmp = malloc(sizeof(double) * ND * (maxnl + 1));
-  S.recent_cap = s->storm_events + 2;
-  S.recent = malloc(sizeof(double) * S.recent_cap);
+  S.storm.cap = s->storm_events + 2;
+  S.storm.t = malloc(sizeof(double) * S.storm.cap);
   S.term = -1;
   {
     void *all[] = {S.Y0, S.Y1, S.G, S.t0, S.h, S.hnext, S.me, S.meta, S.xh, S.key, S.ath, S.bw, S.kind,
                    S.prevrej, S.full, S.heap, S.pos, S.stamp, S.list, S.cand, S.K, S.ytmp,
-                   S.ytmp2, S.err, S.Gtmp, S.recent};
+                   S.ytmp2, S.err, S.Gtmp, S.storm.t};
     for (size_t q = 0; q < sizeof(all) / sizeof(all[0]); q++)
       if (!all[q]) { r->termination = 4; goto cleanup; }
   }
@@ -886,7 +798,7 @@ cleanup:
   free(S.off); free(S.nl); free(S.Y0); free(S.Y1); free(S.G); free(S.t0); free(S.h); free(S.hnext);
   free(S.me); free(S.meta); free(S.xh); free(S.key); free(S.ath); free(S.bw); free(S.kind);
   free(S.prevrej); free(S.full); free(S.heap); free(S.pos); free(S.stamp); free(S.list); free(S.cand);
-  free(S.K); free(S.ytmp); free(S.ytmp2); free(S.err); free(S.Gtmp); free(S.recent);
+  free(S.K); free(S.ytmp); free(S.ytmp2); free(S.err); free(S.Gtmp); free(S.storm.t);
   return 0;
 }
 

@@ -218,7 +218,8 @@ class _AModel(ctypes.Structure):
                 ("z0", _D), ("c0", _D), ("ch0", _D), ("xh0", _D),
                 ("gx_c", ctypes.c_longlong), ("gx_ch", ctypes.c_longlong), ("gx_f", ctypes.c_longlong),
                 ("gx_xh", ctypes.c_longlong), ("gx_size", ctypes.c_longlong),
-                ("tab_a", _D), ("tab_c", _D), ("tab_e", _D), ("tab_P", _D)]
+                ("tab_a", _D), ("tab_c", _D), ("tab_e", _D), ("tab_P", _D),
+                ("order", ctypes.c_longlong), ("error_order", ctypes.c_longlong)]
 
 
 class _ASettings(ctypes.Structure):
@@ -331,7 +332,7 @@ class _ModelArrays:
             ll(self.roff), ll(self.rkind), d(self.rA), d(self.rB), d(self.rP),
             d(self.z0), d(self.c0), d(self.ch0), d(self.xh0),
             lay.c.start, lay.c_hat.start, lay.f.start, lay.x_hat.start, lay.size,
-            d(self.tab_a), d(self.tab_c), d(self.tab_e), d(self.tab_P))
+            d(self.tab_a), d(self.tab_c), d(self.tab_e), d(self.tab_P), tab.order, tab.error_order)
 
 
 def simulate_async(scenario: Scenario, settings: SolverSettings | None = None, *,

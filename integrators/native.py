@@ -315,10 +315,24 @@ def _cflags(source_size: int = 0) -> list[str]:
 
 
 def expand_includes(source: str) -> str:
-    """Insert the package's own headers (``#include "x.h"`` lines) into ``source``."""
+    """Insert the package's own headers (``#include "x.h"`` lines) into ``source``, recursively.
+
+    Each header is inserted once, where it is first included (the headers
+    have no include guards: the build hash covers the expanded text).
+    """
     pkg = resources.files("etdac.integrators")
-    return re.sub(r'^#include "([a-z_]+\.h)"$', lambda m: pkg.joinpath(m.group(1)).read_text(),
-                  source, flags=re.MULTILINE)
+    seen: set = set()
+
+    def insert(m: re.Match) -> str:
+        name = m.group(1)
+        if name in seen:
+            return ""
+        seen.add(name)
+        return expand(pkg.joinpath(name).read_text())
+
+    def expand(text: str) -> str:
+        return re.sub(r'^#include "([a-z_]+\.h)"$', insert, text, flags=re.MULTILINE)
+    return expand(source)
 
 
 def _file_digest(fd: int) -> str:

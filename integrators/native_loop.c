@@ -5,16 +5,23 @@
  *   NX NG NM NP NPH ND NS NERR ERRNORM_DOP853 ORDER ERROR_ORDER N_ALL_STAGES
  *   and the tables STEP[], IND[], RATE[], RHS[] (one per phase), GUARD, JUMPS
  *   with their *_WORK counterparts.
- * The algorithm mirrors hybrid.py step for step (same detection, the same
- * Anderson-Bjorck bracketing, the same mode rule and jump order), so both
- * paths locate the same events; it exists because a Python call into CasADi
- * costs tens of microseconds and a run makes hundreds of thousands of them.
+ * The per-step rules -- step-size control, error norm, initial step, event
+ * detection on the dense output, bracketing and re-check, mode locking, the
+ * simultaneity and storm rules -- are not written here but in step_control.h
+ * and event_core.h, which async_dac.c includes too; this file is the loop
+ * around them (records, jumps, time events) for the global state.  It mirrors
+ * hybrid.py, the readable reference, so both paths locate the same events; it
+ * exists because a Python call into CasADi costs tens of microseconds and a
+ * run makes hundreds of thousands of them.
  */
 #include <limits.h>
 #include <math.h>
 #include <stdint.h>
 #include <stdlib.h>
 #include <string.h>
+
+#include "step_control.h"
+#include "event_core.h"
 
 typedef int (*ca_fun)(const double **, double **, long long *, double *, int);
 typedef int (*ca_work)(long long *, long long *, long long *, long long *);
@@ -103,7 +110,7 @@ typedef struct {
   long long j, phase;
   const double *tev; long long n_tev, tev_idx;
   const double *phase_starts; long long n_phases;
-  double *recent; long long recent_head, recent_n, recent_cap;
+  EcStorm storm;
   double thetas[NS];
   int have_last; double last_h, last_G[NX * ND > 0 ? NX * ND : 1], last_x0[NX > 0 ? NX : 1];
   double exponent;
@@ -142,30 +149,22 @@ static void guards(Run *run, double t, const double *x, double *out) {
   run->r->stats.function_calls++;
 }
 
-static double sgn(double v) { return (v > 0) - (v < 0); }
+/* Switching functions and their rates at mode m (the callback of ec_lock_modes). */
+static void mode_eval(void *ctx, const double *m, double *sw, double *rate) {
+  Run *run = ctx;
+  double ind[NG + NM + 1];
+  const double *arg[5] = {&run->t, run->x, m, run->p, NULL};
+  double *res[2] = {rate, NULL};
+  indicators(run, run->t, run->x, m, ind);
+  call(RATE[run->phase], arg, res);
+  run->r->stats.function_calls++;
+  memcpy(sw, ind + NG, sizeof(double) * NM);
+}
 
 static void determine_modes(Run *run) {
-  double ind[NG + NM + 1], rate[NM + 1], m[NM + 1], nw[NM + 1];
-  int it, k, same;
+  double sw[NM + 1], rate[NM + 1], trial[NM + 1];
   if (NM == 0) return;
-  memcpy(m, run->mode, sizeof(double) * NM);
-  for (it = 0; it < 4; it++) {
-    const double *arg[5] = {&run->t, run->x, m, run->p, NULL};
-    double *res[2] = {rate, NULL};
-    indicators(run, run->t, run->x, m, ind);
-    call(RATE[run->phase], arg, res);
-    run->r->stats.function_calls++;
-    same = 1;
-    for (k = 0; k < NM; k++) {
-      double v = ind[NG + k];
-      nw[k] = fabs(v) > run->s->switch_tol ? sgn(v) : sgn(rate[k]);
-      if (nw[k] == 0) nw[k] = m[k];
-      if (nw[k] != m[k]) same = 0;
-    }
-    if (same) break;
-    memcpy(m, nw, sizeof(double) * NM);
-  }
-  memcpy(run->mode, m, sizeof(double) * NM);
+  ec_lock_modes(NM, run->s->switch_tol, run->mode, mode_eval, run, sw, rate, trial);
 }
 
 /* Resize every array of a table to ``cap`` rows of their row sizes. */
@@ -283,136 +282,52 @@ static int apply_jump(Run *run, const int *fired, int nf, double bracket) {
   r->n_jumps = n + 1;
   r->stats.jumps++;
   r->stats.guard_firings += nf;
-  /* storm window: a ring of recent jump times */
-  if (run->recent_n == run->recent_cap) { run->recent_head = (run->recent_head + 1) % run->recent_cap; run->recent_n--; }
-  run->recent[(run->recent_head + run->recent_n) % run->recent_cap] = run->t;
-  run->recent_n++;
-  while (run->recent_n && run->recent[run->recent_head] < run->t - run->s->storm_window) {
-    run->recent_head = (run->recent_head + 1) % run->recent_cap;
-    run->recent_n--;
-  }
-  return run->recent_n <= run->storm_events ? 1 : 0;
+  return ec_storm_push(&run->storm, run->t, run->s->storm_window, run->storm_events);
 }
 
-static double error_norm(Run *run, const double *y1, const double *err) {
-  double e5 = 0, e3 = 0, sc;
-  int i;
-  for (i = 0; i < NX; i++) {
-    double a = fabs(run->x[i]), b = fabs(y1[i]);
-    sc = run->s->atol + run->s->rtol * (a > b ? a : b);
-    e5 += (err[i] / sc) * (err[i] / sc);
-    if (NERR > 1) e3 += (err[NX + i] / sc) * (err[NX + i] / sc);
-  }
-  if (!ERRNORM_DOP853) return sqrt(e5) / sqrt((double)NX);
-  if (e5 == 0.0 && e3 == 0.0) return 0.0;
-  return e5 / sqrt((e5 + 0.01 * e3) * NX);
+static void rhs_cb(void *ctx, double t, const double *y, double *out) {
+  Run *run = ctx;
+  const double *arg[5] = {&t, y, run->mode, run->p, NULL};
+  double *res[2] = {out, NULL};
+  call(RHS[run->phase], arg, res);
 }
 
 static double initial_step(Run *run) {
   double f0[NX > 0 ? NX : 1], f1[NX > 0 ? NX : 1], y[NX > 0 ? NX : 1];
-  double d0 = 0, d1 = 0, d2 = 0, h0, h1, sc, tt;
-  int i;
-  if (run->s->first_step > 0) return run->s->first_step;
-  const double *arg[5] = {&run->t, run->x, run->mode, run->p, NULL};
-  double *res[2] = {f0, NULL};
-  call(RHS[run->phase], arg, res);
-  for (i = 0; i < NX; i++) {
-    sc = run->s->atol + run->s->rtol * fabs(run->x[i]);
-    d0 += (run->x[i] / sc) * (run->x[i] / sc);
-    d1 += (f0[i] / sc) * (f0[i] / sc);
-  }
-  d0 = sqrt(d0 / NX); d1 = sqrt(d1 / NX);
-  h0 = (d0 < 1e-5 || d1 < 1e-5) ? 1e-6 : 0.01 * d0 / d1;
-  if (h0 > run->tev[run->n_tev - 1] - run->t) h0 = run->tev[run->n_tev - 1] - run->t;
-  for (i = 0; i < NX; i++) y[i] = run->x[i] + h0 * f0[i];
-  tt = run->t + h0;
-  const double *arg2[5] = {&tt, y, run->mode, run->p, NULL};
-  double *res2[2] = {f1, NULL};
-  call(RHS[run->phase], arg2, res2);
-  for (i = 0; i < NX; i++) {
-    sc = run->s->atol + run->s->rtol * fabs(run->x[i]);
-    d2 += ((f1[i] - f0[i]) / sc) * ((f1[i] - f0[i]) / sc);
-  }
-  d2 = sqrt(d2 / NX) / h0;
-  run->r->stats.function_calls += 2;
-  if (d1 <= 1e-15 && d2 <= 1e-15) h1 = fmax(1e-6, h0 * 1e-3);
-  else h1 = pow(0.01 / fmax(d1, d2), 1.0 / (ORDER + 1));
-  return fmin(fmin(100 * h0, h1), run->s->max_step);
+  double h = sc_initial_step(NX, run->t, run->x, run->tev[run->n_tev - 1] - run->t, ORDER, run->s->atol,
+                             run->s->rtol, run->s->max_step, run->s->first_step, rhs_cb, run, f0, f1, y);
+  if (run->s->first_step <= 0) run->r->stats.function_calls += 2;
+  return h;
 }
 
-/* Indicator idx along the dense output, shifted so that "crossed" is "<= 0" for
- * guards and "< 0" for switching functions (m s + switch_tol). */
-typedef struct { Run *run; double t, h; const double *y0, *G; int idx; double sign, shift; } Ind;
+/* The indicators of one accepted step, on its dense output (callbacks of event_core.h). */
+typedef struct { Run *run; double t, h; const double *y0, *G; } StepDense;
 
-static double ind_value(Ind *I, double th) {
-  double y[NX > 0 ? NX : 1], v[NG + NM + 1];
-  dense(I->y0, I->G, th, y);
-  indicators(I->run, I->t + th * I->h, y, I->run->mode, v);
-  return I->sign * v[I->idx] + I->shift;
+static void step_all(void *ctx, double th, double *v) {
+  StepDense *D = ctx;
+  double y[NX > 0 ? NX : 1];
+  dense(D->y0, D->G, th, y);
+  indicators(D->run, D->t + th * D->h, y, D->run->mode, v);
 }
 
-static int crossed(Ind *I, double v) { return I->idx < NG ? v <= 0.0 : v < 0.0; }
-
-#include "ab_bracket.h"
-
-/* Bracket indicator idx on [lo, hi]; keep the earlier of it and the current best. */
-static void refine(Run *run, double h, const double *G, const double *S, int idx, double lo0, int mstar,
-                   double hi0, double fhi, double xtol, int *have, double *best, double *bw, int *bidx) {
-  const int NI = NG + NM;
-  Ind I = {run, run->t, h, run->x, G, idx, 1.0, 0.0};
-  if (idx >= NG) { I.sign = run->mode[idx - NG]; I.shift = run->s->switch_tol; }
-  if (*have && hi0 > *best && !crossed(&I, ind_value(&I, *best))) return; /* comes later */
-  double flo = mstar > 0 ? I.sign * S[(mstar - 1) * NI + idx] + I.shift : ind_value(&I, 0.0);
-  double lo, hi; long long it;
-  bracket(&I, lo0, hi0, flo, fhi, xtol, &lo, &hi, &it);
-  run->r->stats.root_iterations += it;
-  if (!*have || hi < *best) { *best = hi; *bw = (hi - lo) * h; *bidx = idx; *have = 1; }
+static double step_one(void *ctx, int idx, double th) {
+  double v[NG + NM + 1];
+  step_all(ctx, th, v);
+  return v[idx];
 }
 
 /* Earliest crossing in the step: returns 1 and sets theta/width if any. */
 static int earliest(Run *run, double h, const double *G, const double *S, double *theta, double *width) {
-  int first[NG + NM + 1], idx, m, mstar = NS, rep;
-  const int NI = NG + NM;
-  for (idx = 0; idx < NI; idx++) {
-    first[idx] = NS;
-    for (m = 0; m < NS; m++) {
-      double v = S[m * NI + idx]; /* S is (NI x NS), column-major */
-      int c = idx < NG ? v <= 0.0 : run->mode[idx - NG] * v < -run->s->switch_tol;
-      if (c) { first[idx] = m; break; }
-    }
-    if (first[idx] < mstar) mstar = first[idx];
-  }
-  if (mstar == NS) return 0;
-  double lo0 = mstar == 0 ? 0.0 : run->thetas[mstar - 1], hi0 = run->thetas[mstar];
-  double xtol = run->s->root_tol / h, best = 2.0, bw = 0.0;
-  int have = 0, bidx = -1;
-  for (idx = 0; idx < NI; idx++) {
-    if (first[idx] != mstar) continue;
-    Ind I = {run, run->t, h, run->x, G, idx, 1.0, 0.0};
-    if (idx >= NG) { I.sign = run->mode[idx - NG]; I.shift = run->s->switch_tol; }
-    refine(run, h, G, S, idx, lo0, mstar, hi0, I.sign * S[mstar * NI + idx] + I.shift, xtol,
-           &have, &best, &bw, &bidx);
-  }
-  /* The interpolant need not be monotone between samples: an indicator can
-   * pass zero before the stop and turn back before the next sample.  Any
-   * indicator already past zero at the stop crossed earlier: refine it too. */
-  for (rep = 0; rep < NI; rep++) {
-    double y[NX > 0 ? NX : 1], v[NG + NM + 1];
-    int late = 0;
-    dense(run->x, G, best, y);
-    indicators(run, run->t + best * h, y, run->mode, v);
-    for (idx = 0; idx < NI; idx++) {
-      if (idx == bidx) continue;
-      double sv = idx < NG ? v[idx] : run->mode[idx - NG] * v[idx] + run->s->switch_tol;
-      if (idx < NG ? sv <= 0.0 : sv < 0.0) {
-        late = 1;
-        refine(run, h, G, S, idx, lo0, mstar, best, sv, xtol, &have, &best, &bw, &bidx);
-      }
-    }
-    if (!late) break;
-  }
-  *theta = best; *width = bw;
-  return 1;
+  StepDense D = {run, run->t, h, run->x, G};
+  /* S is (NG + NM) x NS, column-major */
+  EcIndicators E = {NG + NM, NG, run->mode, run->s->switch_tol, S, 1, NG + NM, NS, run->thetas,
+                    step_one, step_all, &D};
+  double v[NG + NM + 1];
+  EcStop stop;
+  int found = ec_earliest(&E, run->s->root_tol / h, h, v, &stop);
+  run->r->stats.root_iterations += stop.iters;
+  *theta = stop.theta; *width = stop.width;
+  return found;
 }
 
 static double next_tev(Run *run) { return run->tev[run->tev_idx]; }
@@ -436,7 +351,7 @@ static int fire_at_end(Run *run) {
     guards(run, run->t + run->s->simultaneity, xw, gw);
   }
   for (k = 0; k < NG; k++)
-    if (g[k] <= 0.0 || (run->have_last && gw[k] <= 0.0)) fired[nf++] = k;
+    if (ec_fires(g[k], run->have_last ? gw[k] : 1.0)) fired[nf++] = k;
   if (nf) apply_jump(run, fired, nf, 0.0);
   return 0;
 }
@@ -456,7 +371,7 @@ static int stop_inside(Run *run, double h, const double *G, double theta, double
   memcpy(run->x, xs, sizeof(double) * NX);
   guards(run, ts, xs, g);
   guards(run, ts + (thw - theta) * h, xw, gw);
-  for (k = 0; k < NG; k++) if (g[k] <= 0.0 || gw[k] <= 0.0) fired[nf++] = k;
+  for (k = 0; k < NG; k++) if (ec_fires(g[k], gw[k])) fired[nf++] = k;
   if (width > run->r->stats.max_root_bracket) run->r->stats.max_root_bracket = width;
   if (nf) {
     int ok = apply_jump(run, fired, nf, width);
@@ -468,11 +383,6 @@ static int stop_inside(Run *run, double h, const double *G, double theta, double
   return 1;
 }
 
-static int all_finite(const double *v, int n) {
-  for (int i = 0; i < n; i++) if (!isfinite(v[i])) return 0;
-  return 1;
-}
-
 int etdac_simulate(const double *x0, const double *p, const double *phase_starts, long long n_phases,
                    const double *tev, long long n_tev, const Settings *s, Result *r,
                    progress_cb progress) {
@@ -481,7 +391,6 @@ int etdac_simulate(const double *x0, const double *p, const double *phase_starts
   double S[(NG + NM) * NS > 0 ? (NG + NM) * NS : 1], g[NG + 1];
   int prev_rejected = 0, k;
   long long attempts = 0;
-  const double SAFETY = 0.9, MIN_F = 0.2, MAX_F = 10.0;
   memset(&run, 0, sizeof(run));
   run.s = s; run.r = r; run.p = p;
   run.t = phase_starts[0];
@@ -494,17 +403,17 @@ int etdac_simulate(const double *x0, const double *p, const double *phase_starts
   if (s->storm_events < 1 || s->storm_events > 100000000 || n_tev < 1 || n_phases < 1) {
     r->termination = -1; return -1;
   }
-  run.recent_cap = s->storm_events + 2;
-  run.recent = malloc(sizeof(double) * (size_t)run.recent_cap);
+  run.storm.cap = s->storm_events + 2;
+  run.storm.t = malloc(sizeof(double) * (size_t)run.storm.cap);
   run.storm_events = s->storm_events;
   for (k = 0; k < NS; k++) run.thetas[k] = (double)(k + 1) / NS;
   run.exponent = -1.0 / (ERROR_ORDER + 1);
-  int work_failed = run.recent == NULL;
+  int work_failed = run.storm.t == NULL;
   for (k = 0; k < NPH; k++)
     work_failed |= ensure_work(STEP_WORK[k]) | ensure_work(IND_WORK[k]) | ensure_work(RATE_WORK[k])
                    | ensure_work(RHS_WORK[k]);
   work_failed |= ensure_work(GUARD_WORK) | ensure_work(JUMPS_WORK);
-  if (work_failed) { free(run.recent); r->termination = 4; return -1; }
+  if (work_failed) { free(run.storm.t); r->termination = 4; return -1; }
 
   determine_modes(&run);
   double h = initial_step(&run);
@@ -524,7 +433,7 @@ int etdac_simulate(const double *x0, const double *p, const double *phase_starts
     }
     double te = next_tev(&run);
     h = fmin(fmin(h, s->max_step), te - run.t);
-    double big = fmax(fabs(run.t), 1.0), tiny = 16 * (nextafter(big, INFINITY) - big);
+    double tiny = sc_roundoff(run.t);
     if (h <= tiny) {
       if (te - run.t <= tiny) { run.t = te; continue; }
       term = 2; break;
@@ -537,15 +446,14 @@ int etdac_simulate(const double *x0, const double *p, const double *phase_starts
     }
     r->stats.function_calls++;
     r->stats.flow_evaluations += N_ALL_STAGES;
-    double en = all_finite(y1, NX) ? error_norm(&run, y1, err) : INFINITY;
+    double en = sc_error_norm(NX, run.x, y1, err, ERRNORM_DOP853 && NERR > 1 ? err + NX : NULL, s->atol, s->rtol);
     if (en > 1.0) {
       r->stats.rejected_steps++;
-      h *= isfinite(en) ? fmax(MIN_F, SAFETY * pow(en, run.exponent)) : MIN_F;
+      h *= sc_reject_factor(en, run.exponent);
       prev_rejected = 1;
       continue;
     }
-    double factor = en == 0 ? MAX_F : fmin(MAX_F, SAFETY * pow(en, run.exponent));
-    if (prev_rejected) factor = fmin(1.0, factor);
+    double factor = sc_accept_factor(en, run.exponent, prev_rejected);
     prev_rejected = 0;
     r->stats.steps++;
     double theta, width;
@@ -568,7 +476,7 @@ int etdac_simulate(const double *x0, const double *p, const double *phase_starts
   r->termination = term;
   r->t_end = run.t;
   memcpy(r->x_end, run.x, sizeof(double) * NX);
-  free(run.recent);
+  free(run.storm.t);
   return 0;
 }
 

@@ -105,7 +105,7 @@ def test_compiled_loop_refuses_settings_that_bypass_validation(paper_scenario_sh
         s = SolverSettings()
         object.__setattr__(s, "storm_events", 2**61)
         try:
-            native_model(compile_system(cl.system, s.tableau, s.n_samples)).run(s, np.array(time_events(cl.system)))
+            native_model(compile_system(cl.system, s.tableau, s.n_samples)).run(cl.system, s, np.array(time_events(cl.system)))
         except (MemoryError, ValueError) as err:
             print("refused:", err)
     """)

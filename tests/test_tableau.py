@@ -252,7 +252,7 @@ def _fixed_step_errors(name: str, ns, T=4.0):
         y = _exact(0.0)
         emid = 0.0
         for k in range(n):
-            out = step(k * h, y, np.zeros(0), h)
+            out = step(k * h, y, np.zeros(0), h, np.zeros(0))
             G = np.asarray(out[2])
             ym = y + G @ (0.5 ** np.arange(1, G.shape[1] + 1))
             emid = max(emid, np.abs(ym - _exact((k + 0.5) * h)).max())
@@ -266,7 +266,7 @@ def _local_errors(name: str, hs, t0=0.3):
     step = _stepper(name)
     loc, dense, est = [], [], []
     for h in hs:
-        out = step(t0, _exact(t0), np.zeros(0), h)
+        out = step(t0, _exact(t0), np.zeros(0), h, np.zeros(0))
         y1, err, G = (np.asarray(o) for o in out[:3])
         loc.append(np.abs(y1.reshape(-1) - _exact(t0 + h)).max())
         ym = _exact(t0) + G @ (0.5 ** np.arange(1, G.shape[1] + 1))
@@ -329,7 +329,7 @@ def test_dense_output_endpoints_match_step(name):
     tab = TABLEAUS[name]
     step = _stepper(name)
     y0, h = _exact(0.1), 0.5
-    out = step(0.1, y0, np.zeros(0), h)
+    out = step(0.1, y0, np.zeros(0), h, np.zeros(0))
     y1, G = np.asarray(out[0]).reshape(-1), np.asarray(out[2])
     m, d = tab.dense.shape
     tol = (m + d) * EPS * h * 4.0 * np.abs(tab.dense).sum()

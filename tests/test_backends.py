@@ -96,9 +96,14 @@ def test_cached_library_is_found_without_code_generation(paper_loop, monkeypatch
     monkeypatch.setattr(native, "_source", no_codegen)
     second = native.NativeModel(compile_system(rebuilt.system, DP5))
     assert second.so_path == first.so_path
-    # a different model (another gamma) is a different key: it would need its own build
+    # other values (another gamma) are the same structure: p is an input, the build is reused
     import dataclasses
     sc = paper_scenario().with_t_final(T)
-    other = build_closed_loop(dataclasses.replace(sc, parameters=dataclasses.replace(sc.parameters, gamma=2.0)))
+    values = build_closed_loop(dataclasses.replace(sc, parameters=dataclasses.replace(sc.parameters, gamma=2.0)))
+    assert native.NativeModel(compile_system(values.system, DP5)).so_path == first.so_path
+    # a different structure (a reference of another shape) is a different key: it needs its own build
+    from etdac.model.expressions import parse_expression
+    refs = (parse_expression("1*sin(0.1*t)**2"),) + sc.references[1:]
+    other = build_closed_loop(dataclasses.replace(sc, references=refs))
     with pytest.raises(AssertionError, match="code generation ran"):
         native.NativeModel(compile_system(other.system, DP5))

@@ -29,6 +29,7 @@ from .model.closed_loop import ClosedLoop, build_closed_loop
 from .model.errors import InputError
 from .model.runfolder import RUN_FILES, add_derived, atomic_write, begin_run, finish_run  # noqa: F401 (re-exported)
 from .model.outputs_numpy import numpy_outputs
+from .model.pvector import ParameterLayout, structure_key
 from .model.scenario import Scenario
 
 
@@ -251,6 +252,17 @@ def versions() -> dict:
             "scipy": installed("scipy"), "python": platform.python_version()}
 
 
+def parameter_record(sc: Scenario) -> dict:
+    """The closed loop's input ``p`` of ``sc`` (names, values) and its structure key, for summary.json.
+
+    From the scenario alone (no closed loop is built for it: the asynchronous
+    backend has none), in the order every CasADi Function takes ``p``.
+    """
+    layout = ParameterLayout.of(sc)
+    return {"structure": structure_key(sc), "names": list(layout.names(sc.edges)),
+            "values": [float(v) for v in layout.values(sc)]}
+
+
 def summary(run: Run, wall_time: float) -> dict:
     sol, sc = run.solution, run.scenario
     return {
@@ -264,9 +276,7 @@ def summary(run: Run, wall_time: float) -> dict:
         "scenario_hash": sc.content_hash(),
         # the closed loop's input p (every CasADi Function takes it; compiled
         # code is keyed by the structure alone, so p is what a rerun needs)
-        "parameters": {"structure": run.closed_loop.system.structure,
-                       "names": list(run.closed_loop.system.p_names),
-                       "values": [float(v) for v in run.closed_loop.system.p_value]},
+        "parameters": parameter_record(sc),
         "solver": run.settings.as_dict(),
         "stats": {k: (float(v) if isinstance(v, (np.floating, float)) else v)
                   for k, v in sol.stats.as_dict().items()},

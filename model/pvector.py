@@ -22,7 +22,6 @@ import hashlib
 import json
 from dataclasses import dataclass
 
-import casadi as ca
 import numpy as np
 
 from .schema import edge_label
@@ -95,7 +94,9 @@ class ParameterLayout:
         parts += [r.constants for r in scenario.references]
         return np.array([v for part in parts for v in part], dtype=float)
 
-    def symbols(self) -> ca.SX:
+    def symbols(self):
+        """A column of ``size`` CasADi symbols named ``p`` (CasADi imported here: the layout needs none)."""
+        import casadi as ca
         return ca.SX.sym("p", self.size)
 
 

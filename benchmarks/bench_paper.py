@@ -8,6 +8,10 @@ Runs, on the paper's Section IV scenario over ``--t-final`` seconds:
   native rows are warm (the compiled model is built and cached first, cold
   build time printed separately) and the best of three;
 * scipy: ``solve_ivp(DOP853)`` restarted at each event, same tolerances;
+* cvode: SUNDIALS CVODE (Adams) with root finding on the guards, restarted at
+  each event, same NumPy model and tolerances (scikit-sundae, the optional
+  ``bench`` extra: ``pip install -e .[bench]``; skipped with a message when
+  missing);
 * euler: forward Euler, dt = 1e-4 s, trigger checked at samples (the paper's method);
 * reference: scipy at rtol = atol = 1e-13 (the tight-tolerance reference).
 
@@ -30,7 +34,7 @@ import time
 
 import numpy as np
 
-from etdac.integrators.baselines import euler_fixed_step, scipy_event_restart
+from etdac.integrators.baselines import cvode_event_restart, euler_fixed_step, scipy_event_restart
 from etdac.integrators.hybrid import Backend, Record, SolverSettings, simulate
 from etdac.integrators.tableau import DOP853, DP5
 from etdac.model.closed_loop import build_closed_loop
@@ -77,6 +81,7 @@ def main() -> None:
     ap.add_argument("--skip-reference", action="store_true", help="skip the rtol=1e-13 scipy reference")
     ap.add_argument("--skip-scipy", action="store_true", help="skip the rtol=1e-12 scipy baseline")
     ap.add_argument("--skip-python", action="store_true", help="skip our Python loop")
+    ap.add_argument("--skip-cvode", action="store_true", help="skip the SUNDIALS CVODE baseline")
     args = ap.parse_args()
     sc = paper_scenario().with_t_final(args.t_final)
 
@@ -106,6 +111,15 @@ def main() -> None:
     if not args.skip_scipy:
         b = scipy_event_restart(sc, rtol=1e-12, atol=1e-12)
         runs["scipy"] = (b.wall_time, _sequence(b.jumps))
+    if not args.skip_cvode:
+        try:
+            import sksundae  # noqa: F401
+        except ImportError:
+            print("cvode: skipped, scikit-sundae is not installed (pip install -e .[bench])")
+        else:
+            b = cvode_event_restart(sc, rtol=1e-12, atol=1e-12)
+            runs["cvode"] = (b.wall_time, _sequence(b.jumps))
+            print(f"cvode: {b.info['restarts']} restarts, {b.info['nfev']} right-hand-side evaluations")
     e = euler_fixed_step(sc, dt=1e-4)
     runs["euler"] = (e.wall_time, _sequence(e.jumps))
     ref = None
@@ -125,7 +139,7 @@ def main() -> None:
             row += (f" {a['prefix']:7d} {a['max_dt']:12.3e} {a['max_dt_below_1e-8_until']:17.4f}"
                     f" {first_events(seq, ref, sc.n_agents):17.3e}")
         print(row)
-    for base in ("scipy", "euler"):
+    for base in ("scipy", "cvode", "euler"):
         if base in runs:
             print(f"ratio {base}/ours-DP5 = {runs[base][0] / ours_wall:.1f}")
 

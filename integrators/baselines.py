@@ -8,6 +8,9 @@ integrator.
   guards ``f_i`` as terminal events, restarted after every jump.  Exact up to
   its tolerances; the flow is integrated as written (``|e|``, ``min``), so
   its steps cross the kinks and rely on error control there.
+* :func:`cvode_event_restart`: SUNDIALS CVODE (scikit-sundae, an optional
+  dependency: ``pip install etdac[bench]``) with root finding on the guards,
+  restarted after every jump; the same NumPy model and tolerances as scipy.
 * :func:`euler_fixed_step`: forward Euler with ``dt`` and the trigger checked at
   samples, as in the paper's own simulation (Section IV, ``dt = 1e-4 s``);
   event times are quantised to ``dt``.
@@ -139,6 +142,56 @@ def scipy_event_restart(scenario: Scenario, *, rtol: float = 1e-12, atol: float 
                 y, t = sol.y[:, -1], tb
     return BaselineResult(jumps, y, time.perf_counter() - w0, {"nfev": nfev, "restarts": restarts,
                                                               "rtol": rtol, "atol": atol})
+
+
+def cvode_event_restart(scenario: Scenario, *, rtol: float = 1e-12, atol: float = 1e-12, method: str = "Adams",
+                        simultaneity: float = 1e-12, max_jumps: int = 10_000_000) -> BaselineResult:
+    """SUNDIALS CVODE with root finding on the guards ``f_i``, restarted after each jump.
+
+    The peer a control engineer would reach for: the right-hand side is
+    :class:`NumpyClosedLoop` (as for :func:`scipy_event_restart`), the roots
+    are CVODE's own (direction -1, terminal), and each jump re-initialises the
+    solver.  ``method`` is ``"Adams"`` (non-stiff, variable order up to 12:
+    this closed loop is not stiff) or ``"BDF"``.  Needs ``scikit-sundae``.
+    """
+    from sksundae.cvode import CVODE  # optional dependency: ImportError names it
+
+    m = NumpyClosedLoop(scenario)
+    lay, n = m.lay, scenario.n_agents
+    fs = lay.f
+    y = m.x0()
+    jumps, nfev, restarts = [], 0, 0
+    w0 = time.perf_counter()
+    for phase, ta, tb in _phase_bounds(scenario):
+        def rhs(t, yy, yp, ph):
+            yp[:] = m.rhs(t, yy, ph)
+
+        def guards(t, yy, out, ph):
+            out[:] = yy[fs]
+        guards.terminal = [True] * n
+        guards.direction = [-1] * n
+        solver = CVODE(rhs, userdata=phase, eventsfn=guards, num_events=n, rtol=rtol, atol=atol, method=method,
+                       max_num_steps=1_000_000)
+        t = ta
+        while t < tb and len(jumps) < max_jumps:
+            sol = solver.solve(np.array([t, tb]), y)
+            nfev += int(sol.nfev)
+            restarts += 1
+            if not sol.success:
+                raise RuntimeError(f"CVODE failed at t = {t!r}: {sol.message}")
+            if sol.status == 2 and sol.t_events is not None and len(sol.t_events):
+                t_e, y_e = float(sol.t_events[-1]), np.array(sol.y_events[-1])
+                fired = set(np.nonzero(np.asarray(sol.i_events[-1]) != 0)[0].tolist())
+                slope = m.rhs(t_e, y_e, phase)[fs]
+                near = np.nonzero(y_e[fs] <= simultaneity * np.abs(slope))[0]
+                agents = sorted(fired | set(near.tolist()))
+                y = m.jump(t_e, y_e, agents)
+                jumps.append((t_e, tuple(agents)))
+                t = t_e
+            else:
+                y, t = np.array(sol.y[-1]), tb
+    return BaselineResult(jumps, y, time.perf_counter() - w0, {"nfev": nfev, "restarts": restarts,
+                                                              "rtol": rtol, "atol": atol, "method": method})
 
 
 def _guard_event(index: int):

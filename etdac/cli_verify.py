@@ -39,7 +39,9 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--require", metavar="CHECK_ID", action="append", default=None,
                    help="fail unless this check passes (repeatable; default: thm2.min_interval_bound, "
                         "thm1.invariants)")
-    p.add_argument("--junit", metavar="FILE", default=None, help="also write JUnit XML, one test case per check")
+    p.add_argument("--junit", metavar="FILE", default=None, help="also write JUnit XML, one test case per check; a required check that does not pass "
+                        "is a failure (so failures > 0 exactly when verify exits 3), any other check that "
+                        "does not pass is skipped with its reason")
     p.add_argument("--out", metavar="DIR", default=None,
                    help="where verification.json goes (default: the folder itself; for a .toml: ./out/<name>)")
     from .cli_common import add_set_option
@@ -201,6 +203,6 @@ def _write(job: _Job, report) -> None:
         add_derived(job.run_folder, [job.out / "verification.json"])  # this run's verification
     if job.junit is not None:
         job.junit.parent.mkdir(parents=True, exist_ok=True)
-        atomic_write(job.junit, report.to_junit() + "\n")
+        atomic_write(job.junit, report.to_junit(required=job.required) + "\n")
 
 

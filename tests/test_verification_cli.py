@@ -66,6 +66,26 @@ def test_required_check_failing_gives_3(toml, tmp_path, capsys):
     assert main(["verify", str(toml), "--out", str(tmp_path), "--require-min-interval", "1e-4"]) == 0
 
 
+def test_junit_agrees_with_the_exit_code(toml, tmp_path, capsys):
+    """A CI that reads the JUnit file must see what the exit code says (issue 11, item 6)."""
+    def junit(extra):
+        path = tmp_path / "j.xml"
+        code = main(["verify", str(toml), "--out", str(tmp_path), "--junit", str(path), *extra])
+        root = ET.parse(path).getroot()
+        cases = {c.get("name"): c for c in root.findall("testcase")}
+        return code, root, cases
+    code, root, cases = junit([])
+    statuses = {n: {p.get("name"): p.get("value") for p in c.iter("property")}["status"] for n, c in cases.items()}
+    assert "fail" in statuses.values()  # the paper run has failing, non-required checks (jumps of V)
+    assert code == 0 and root.get("failures") == "0"
+    for n, c in cases.items():
+        if statuses[n] != "pass":
+            assert c.find("skipped").get("message").startswith("not required: ")
+    code, root, cases = junit(["--require", "thm1.jump_nonincrease"])
+    assert code == 3 and root.get("failures") == "1"
+    assert cases["thm1.jump_nonincrease"].find("failure") is not None
+
+
 @pytest.mark.parametrize("argv, field", [
     (["verify", "nowhere.toml"], "nowhere.toml"),
     (["verify", "{toml}", "--require", "thm9.bogus"], "--require"),

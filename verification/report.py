@@ -189,17 +189,37 @@ class VerificationReport:
         """The result of check ``cid``, or None when the report does not contain it."""
         return next((c for c in self.checks if c.id == cid), None)
 
-    def to_junit(self, name: str = "etdac.verify") -> str:
-        """JUnit XML, one test case per check (fail -> failure, inconclusive -> skipped)."""
-        suite = ET.Element("testsuite", name=name, tests=str(len(self.checks)),
-                           failures=str(sum(c.status is Status.FAIL for c in self.checks)),
-                           skipped=str(sum(c.status is Status.INCONCLUSIVE for c in self.checks)))
+    def to_junit(self, name: str = "etdac.verify", required=None) -> str:
+        """JUnit XML, one test case per check, agreeing with ``etdac verify``'s exit code.
+
+        Parameters
+        ----------
+        name : str
+            Suite and class name.
+        required : iterable of str, optional
+            The checks the run requires (``etdac verify --require``; the CLI
+            passes its list).  A required check that did not pass is a
+            ``<failure>``, so ``failures > 0`` exactly when ``verify`` exits 3.
+            Any other check that did not pass is ``<skipped>`` with the reason
+            ("not required: fail ...").  Every case carries its status, margin
+            and whether it was required as ``<properties>``.  None (default)
+            requires every check: any fail or inconclusive result is a failure.
+        """
+        req = set(self.ids if required is None else required)
+        bad = [c for c in self.checks if c.status is not Status.PASS]
+        failures = [c for c in bad if c.id in req]
+        suite = ET.Element("testsuite", name=name, tests=str(len(self.checks)), failures=str(len(failures)),
+                           errors="0", skipped=str(len(bad) - len(failures)))
         for c in self.checks:
             case = ET.SubElement(suite, "testcase", classname=name, name=c.id)
-            if c.status is Status.FAIL:
+            props = ET.SubElement(case, "properties")
+            for key, value in (("status", c.status.value), ("margin", _fmt(c.margin)),
+                               ("required", str(c.id in req).lower()), ("equation", c.equation)):
+                ET.SubElement(props, "property", name=key, value=value)
+            if c in failures:
                 ET.SubElement(case, "failure", message=_describe(c)).text = c.claim
-            elif c.status is Status.INCONCLUSIVE:
-                ET.SubElement(case, "skipped", message=c.reason)
+            elif c.status is not Status.PASS:
+                ET.SubElement(case, "skipped", message=f"not required: {_describe(c)}")
             ET.SubElement(case, "system-out").text = f"{c.equation}: margin {_fmt(c.margin)}, {c.points} points"
         return ET.tostring(ET.ElementTree(suite).getroot(), encoding="unicode", xml_declaration=True)
 

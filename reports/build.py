@@ -19,6 +19,8 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import numpy as np
+
 from ..model.errors import InputError
 from ..model.runfolder import add_derived, file_sha256
 from . import figures as F
@@ -133,8 +135,8 @@ def _phases(inputs: RunInputs) -> list[tuple[float, float, list[tuple[int, int]]
 def _window_caption(window: TimeWindow, requested: TimeWindow, clipped: bool, agents: tuple[int, ...]) -> Tex:
     who = escape(", ".join(map(str, agents)))
     text = (r"Counterpart of the paper's Fig.~7: the dynamic triggering functions $f_i(t)$ (eq.~(5)) of agents "
-            f"{who} over $[{math_num(window.start)}, {math_num(window.end)}]$~s; triangles mark the events "
-            r"(eq.~(7)), the dotted line is $\bar f_i$.")
+            f"{who} over $[{math_num(window.start)}, {math_num(window.end)}]$~s; the ticks under $f_i = 0$ mark "
+            r"the events (eq.~(7)), the dotted line is $\bar f_i$.")
     if clipped:
         text += (f" The requested window $[{math_num(requested.start)}, {math_num(requested.end)}]$~s lies beyond the "
                  r"run's horizon, so the last part of the run is shown instead.")
@@ -144,9 +146,28 @@ def _window_caption(window: TimeWindow, requested: TimeWindow, clipped: bool, ag
 def _gains_caption(plot: F.Plot) -> Tex:
     facts = dict(plot.facts)
     return Tex(r"Counterpart of the paper's Fig.~6: adaptive gains $c_{ij}(t)$ (solid, eq.~(8)) and compensation "
-               r"terms $\hat c_{ij}(t)$ (dashed, eq.~(9)), one line per edge $ij$ with $i < j$; over the run "
+               r"terms $\hat c_{ij}(t)$ (dashed, eq.~(9)), one line per edge $ij$ with $i < j$, on a logarithmic "
+               r"time axis so that the first second, where they settle, is visible; over the run "
                f"$\\max_t |c_{{ij}} - c_{{ji}}| = {math_num(facts['c_asymmetry'], 3)}$ and "
                f"$\\max_t |\\hat c_{{ij}} - \\hat c_{{ji}}| = {math_num(facts['c_hat_asymmetry'], 3)}$.")
+
+
+def _samples_only(inputs: RunInputs) -> bool:
+    solver = inputs.summary.get("solver")
+    return isinstance(solver, Mapping) and solver.get("record") == "events"
+
+
+#: Fewer trajectory samples than this cannot show a trajectory (an event-log-only run without a grid).
+MIN_SAMPLES = 3
+
+
+def check_drawable(inputs: RunInputs) -> None:
+    """Refuse (InputError, exit 2) a run whose trajectory has too few samples to draw, saying what is missing."""
+    n = int(np.asarray(inputs.trajectory["t"]).size)
+    if n < MIN_SAMPLES:
+        raise InputError(str(inputs.folder / "trajectory.npz"),
+                         f"has {n} sample(s): the run kept neither dense output nor grid samples, so there is "
+                         "no trajectory to draw", "simulate again with --sample-dt DT (e.g. 1e-3)")
 
 
 def write_figures(inputs: RunInputs, folder: Path, window: TimeWindow) -> list[FigureRef]:
@@ -160,9 +181,13 @@ def write_figures(inputs: RunInputs, folder: Path, window: TimeWindow) -> list[F
     d, sc = inputs.trajectory, inputs.scenario
     shown, clipped = window.clipped(inputs.t_end)
     agents = F.default_agents(sc.n_agents)
+    transient = F.transient_end(d["t"]) - float(d["t"][0])
+    big = sc.n_agents > F.MAX_DRAWN_AGENTS
     plots = [
         ("topology", F.topology_figure(sc.n_agents, _phases(inputs)),
-         Tex(r"Communication graph of each topology phase (dotted: links of another phase that are absent)."
+         Tex((r"Adjacency of each topology phase: a dot at $(i, j)$ for every link (a node-link drawing of "
+              f"{sc.n_agents} agents would overlap)." if big else
+              r"Communication graph of each topology phase (dotted: links of another phase that are absent).")
              + (r" \emph{This is our reconstruction:} the paper's Fig.~2 is missing from its source."
                 if inputs.is_paper else ""))),
         ("references", F.references_figure(d["t"], d["r"], d["rbar"]),
@@ -170,15 +195,24 @@ def write_figures(inputs: RunInputs, folder: Path, window: TimeWindow) -> list[F
              r"over the connected components (black).")),
         ("estimates", F.estimates_figure(d["t"], d["x"], d["rbar"]),
          Tex(r"Counterpart of the paper's Fig.~4: the estimates $x_i(t)$ (eq.~(1)) and the component "
-             r"averages $\bar r(t)$ (black).")),
+             r"averages $\bar r(t)$ (black, drawn on top). The axis shows the range after the first "
+             f"${math_num(transient, 3)}$~s; the inset shows that initial transient at full scale.")),
         ("errors", F.errors_figure(d["t"], d["xtilde"]),
          Tex(r"Counterpart of the paper's Fig.~5: the estimation errors $\tilde x_i(t) = x_i(t) - \bar r(t)$ "
-             r"(eq.~(10)).")),
+             r"(eq.~(10)); top: linear, zoomed past the first "
+             f"${math_num(transient, 3)}$~s (inset: full scale); bottom: $|\\tilde x_i(t)|$ on a logarithmic "
+             r"scale, on which the residual and its decay (Theorem~1) can be read.")),
         ("gains", F.gains_figure(d["t"], d["c"], d["c_hat"], d["pairs"]), None),
         ("triggering", F.triggering_figure(d["t"], d["f"], d["event_agent"], d["event_time"],
                                            (shown.start, shown.end), agents, sc.parameters.fbar),
          _window_caption(shown, window, clipped, agents)),
     ]
+    if _samples_only(inputs):
+        dt = inputs.summary.get("solver", {}).get("sample_dt")
+        grid = f"the ${math_num(dt)}$~s grid" if isinstance(dt, (int, float)) else "its sample grid"
+        note = Tex(f" This run kept no dense output: $f_i$ is drawn on {grid} only, so its resets between "
+                   r"samples are not visible; the ticks come from the complete event log and are exact.")
+        plots[-1] = (plots[-1][0], plots[-1][1], Tex(plots[-1][2] + note))
     refs = []
     for name, plot, caption in plots:
         if caption is None:  # the gains figure states its measured symmetry
@@ -304,6 +338,7 @@ def build_report(request: ReportRequest, environ: Mapping[str, str] | None = Non
     """
     environ = dict(os.environ if environ is None else environ)
     inputs = load_run(request.run_dir)
+    check_drawable(inputs)
     out = request.out
     if not out.parent.is_dir():
         raise InputError("--out", f"folder {str(out.parent)!r} does not exist", "create it first")

@@ -15,15 +15,18 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
+from ..verification.report import VerificationReport
+from ..verification.result import CheckResult, Location, Status
 from .figures import agent_ranges
 from .equations import align_rows, closed_loop_equations, reference_equations, uniform
 from .inputs import RunInputs
-from .latex import Tex, escape, escape_code, fixed, num
+from .latex import Tex, escape, fixed, math_num, num
+from .prose import prose_tex, symbol_tex
 
 __all__ = ["PAPER_TABLE2", "FigureRef", "report_date", "git_commit", "build_context",
            "table2_rows", "verification_section", "describe_where"]
 
-# The paper's Table 2 (Section IV): low_i and min_i in 1e-4 s, total_i events.
+# The paper's Table 2 (Section IV): low_i and min_i in 1e-4 s (shown in ms), total_i events.
 PAPER_TABLE2 = {
     "low": (16, 36, 15, 31, 32, 32, 48, 15),
     "min": (35, 38, 32, 33, 33, 71, 59, 32),
@@ -93,7 +96,7 @@ def _scalar_rows(inputs: RunInputs) -> list[tuple[Tex, Tex, str]]:
         (Tex(r"$n$"), num(sc.n_agents), "number of agents"),
         (Tex(r"$t_f$"), Tex(f"{num(sc.t_final)} s"), "horizon"),
         (Tex(r"$\gamma$"), num(p.gamma), "eq. (2)"),
-        (Tex(r"$\mu_1$, $\mu_2$"), Tex(f"{num(p.mu1)}, {num(p.mu2)}"), r"eq. (3): mu(t) = mu1 exp(-mu2 t)"),
+        (Tex(r"$\mu_1$, $\mu_2$"), Tex(f"{num(p.mu1)}, {num(p.mu2)}"), Tex(r"eq. (3): $\mu(t) = \mu_1 e^{-\mu_2 t}$")),
     ]
     for sym, key, src in ((r"$\bar f_i$", "fbar", "eq. (5)"), (r"$\delta_i$", "delta", "eq. (5)"),
                           (r"$\alpha_i$", "alpha", "eq. (6)"), (r"$\beta_i$", "beta", "eq. (6)"),
@@ -129,7 +132,8 @@ def _phase_rows(inputs: RunInputs) -> list[dict]:
         start, end = sc.phase_interval(k)
         comps = sc.phase_components(k)
         out.append({
-            "index": k + 1, "start": num(start), "end": num(end),
+            "index": k + 1, "start": num(start), "end": num(end), "edges_shown": len(ph.edges) <= 40,
+            "n_edges": len(ph.edges), "n_components": len(comps),
             "edges": escape(", ".join(f"{i + 1}-{j + 1}" for i, j in ph.edges)),
             "components": escape("; ".join("{" + ", ".join(str(a + 1) for a in c) + "}" for c in comps)),
             "connected": len(comps) == 1,
@@ -138,195 +142,208 @@ def _phase_rows(inputs: RunInputs) -> list[dict]:
 
 
 # --------------------------------------------------------------------------
-# Table 2
+# Table 2 (every interval in ms: the unit of the CLI tables too)
 # --------------------------------------------------------------------------
-def _low_from_entry(entry: object) -> tuple[int | None, float | None]:
-    """(agent, low_i in 1e-4 s) of one verification table2 entry, defensively."""
-    if not isinstance(entry, Mapping):
-        return None, None
-    agent = entry.get("agent")
-    agent = int(agent) if isinstance(agent, (int, float)) and not isinstance(agent, bool) else None
-    for key, value in entry.items():
-        k = str(key).lower()
-        if not k.startswith("low") or not isinstance(value, (int, float)) or isinstance(value, bool):
-            continue
-        if not math.isfinite(value):
-            return agent, None
-        # a key naming the 1e-4 s unit carries it; plain 'low'/'low_i' is in seconds like summary.json
-        scaled = any(tag in k for tag in ("1e-4", "1e4", "e4", "_e-4"))
-        return agent, float(value) if scaled else float(value) * 1e4
-    return agent, None
-
-
-def _low_values(verification: Mapping | None, n: int) -> list[float | None]:
-    lows: list[float | None] = [None] * n
-    table = verification.get("table2") if isinstance(verification, Mapping) else None
-    entries = list(table.values()) if isinstance(table, Mapping) else table
-    if not isinstance(entries, list):
-        return lows
-    for pos, entry in enumerate(entries):
-        agent, low = _low_from_entry(entry)
-        agent = agent if agent is not None else pos + 1
-        if 1 <= agent <= n:
-            lows[agent - 1] = low
-    return lows
-
-
 def table2_rows(inputs: RunInputs) -> list[dict]:
-    """Per agent: low_i, min_i (1e-4 s) and total_i of this run, and the paper's when it applies.
+    """Per agent: low_i, min_i (ms) and total_i of this run, and the paper's when it applies.
 
     Notes
     -----
     ``min_i`` and ``total_i`` come from ``summary.json`` (events after
     t = 0); ``low_i = fbar_i / (eta_bar_i + delta_i)`` (the paper's eq. (33))
-    from ``verification.json`` when the run was verified.
+    from the verification report when the run was verified.
     """
     agents = inputs.summary.get("agents", [])
-    lows = _low_values(inputs.verification, len(agents))
+    v = inputs.verification
+    lows = {r.agent: r.low for r in v.table2} if v is not None else {}
     paper = inputs.is_paper and len(agents) == len(PAPER_TABLE2["low"])
     rows = []
     for k, a in enumerate(agents):
+        agent = int(a.get("agent", k + 1))
         mn = a.get("min_interval")
-        row = {"agent": int(a.get("agent", k + 1)), "low": fixed(lows[k], 2),
-               "min": fixed(None if mn is None else mn * 1e4, 2), "total": num(int(a.get("events", 0)))}
+        low = lows.get(agent)
+        row = {"agent": agent, "low": fixed(None if low is None else low * 1e3, 3),
+               "min": fixed(None if mn is None else mn * 1e3, 3), "total": num(int(a.get("events", 0)))}
         if paper:
-            row.update({f"paper_{key}": num(vals[k]) for key, vals in PAPER_TABLE2.items()})
+            row.update({"paper_low": fixed(PAPER_TABLE2["low"][k] / 10, 1),
+                        "paper_min": fixed(PAPER_TABLE2["min"][k] / 10, 1),
+                        "paper_total": num(PAPER_TABLE2["total"][k])})
         rows.append(row)
     return rows
 
 
+def totals_ratio(inputs: RunInputs) -> tuple[float, float] | None:
+    """Smallest and largest total_i (this run) / total_i (paper), for the paper scenario's 20 s run."""
+    agents = inputs.summary.get("agents", [])
+    if not (inputs.is_paper and len(agents) == 8 and inputs.t_end == 20.0):
+        return None
+    r = [int(a.get("events", 0)) / p for a, p in zip(agents, PAPER_TABLE2["total"])]
+    return min(r), max(r)
+
+
 # --------------------------------------------------------------------------
-# Verification
+# Verification (read through the typed VerificationReport only)
 # --------------------------------------------------------------------------
-def describe_where(where: object) -> Tex:
-    """A check's location (a ``Location.to_dict()`` mapping or a string) as escaped text."""
+def describe_where(where: Location | None) -> Tex:
+    """Where a margin is attained: time (and hybrid index), agent / edge / component, phase."""
     if where is None:
         return Tex("--")
-    if not isinstance(where, Mapping):
-        return escape(where)
     parts = []
-    if isinstance(where.get("t"), (int, float)):
-        parts.append(f"t={where['t']:.6g}")
-    if where.get("j") is not None:
-        parts.append(f"j={where['j']}")
-    if where.get("agent") is not None:
-        parts.append(f"agent {where['agent']}")
-    if isinstance(where.get("edge"), Sequence) and len(where["edge"]) == 2:
-        parts.append(f"edge {where['edge'][0]}-{where['edge'][1]}")
-    if isinstance(where.get("component"), Sequence) and where.get("agent") is None:
-        parts.append("component " + agent_ranges([a for a in where["component"] if isinstance(a, int)]))
-    if where.get("phase") is not None:
-        parts.append(f"phase {where['phase']}")
-    if where.get("step"):
-        parts.append(str(where["step"]))
-    known = {"t", "j", "agent", "edge", "component", "phase", "step"}
-    parts += [f"{k}={v}" for k, v in where.items() if k not in known]
-    return escape(", ".join(parts) or "--")
+    if where.t is not None:
+        parts.append(f"$t = {math_num(where.t, 4)}$~s" + (f" ($j = {where.j}$)" if where.j is not None else ""))
+    if where.agent is not None:
+        parts.append(f"agent {where.agent}")
+    if where.edge is not None:
+        parts.append(f"edge {where.edge[0]}--{where.edge[1]}")
+    if where.component is not None and where.agent is None:
+        parts.append("agents " + escape(agent_ranges(list(where.component))))
+    if where.phase is not None:
+        parts.append(f"phase {where.phase}")
+    return Tex(", ".join(parts) or "--")
 
 
-def _margin(value: object) -> Tex:
-    if isinstance(value, (int, float)) and not isinstance(value, bool):
-        return num(float(value), 3)
-    return Tex("--")
+def margin_tex(value: float | None) -> Tex:
+    """Every margin in one format: three significant digits, scientific (siunitx)."""
+    if value is None or not math.isfinite(value):
+        return Tex("--")
+    if value == 0:
+        return Tex(r"\num{0}")
+    mant, exp = f"{value:.2e}".split("e")
+    return Tex(r"\margin{%se%d}" % (mant, int(exp)))
 
 
-def _check_row(check: object, k: int) -> dict:
-    c = check if isinstance(check, Mapping) else {}
-    status = str(c.get("status", "unknown")).lower()
-    return {"id": escape_code(c.get("id", f"check {k}")), "claim": escape(c.get("claim", "")),
-            "equation": escape(c.get("equation", "")), "status": status, "margin": _margin(c.get("margin")),
-            "where": describe_where(c.get("where")), "points": num(c.get("points")) if c.get("points") is not None
-            else Tex("--"), "reason": escape(c.get("reason", ""))}
+def _tolerance(c: CheckResult) -> Tex:
+    tol = c.tolerance or {}
+    rtol, atol = tol.get("rtol"), tol.get("atol")
+    parts = []
+    if isinstance(rtol, (int, float)) and rtol > 0:
+        parts.append(f"${math_num(rtol, 2)}$ rel.")
+    if isinstance(atol, (int, float)) and atol > 0:
+        parts.append(f"${math_num(atol, 2)}$ abs.")
+    return Tex(" + ".join(parts) or "exact")
 
 
-def _constant_table(constants: object) -> tuple[list[Tex], list[tuple[Tex, list[Tex]]]]:
-    """Columns (components) and rows (constant, values) of the proof's constants, whatever their nesting."""
-    if isinstance(constants, Mapping):
-        nested = [v for v in constants.values() if isinstance(v, list) and any(isinstance(x, Mapping) for x in v)]
-        items = ([(_component_label(c, k), c) for k, c in enumerate(nested[0], 1)] if nested
-                 else list(constants.items()))
-    elif isinstance(constants, list):
-        items = [(_component_label(c, k), c) for k, c in enumerate(constants, 1)]
-    else:
-        return [], []
-    if items and not any(isinstance(v, Mapping) for _, v in items):
-        items = [("all", dict(items))]
-    columns, values = [], []
-    for label, body in items:
-        if not isinstance(body, Mapping):
-            continue
-        columns.append(escape(label))
-        values.append({str(k): v for k, v in body.items() if _is_number(v) or isinstance(v, bool)})
-    names = list(dict.fromkeys(name for v in values for name in v if name not in ("phase",)))
-    rows = [(escape_code(name), [num(v.get(name), 4) if name in v else Tex("--") for v in values]) for name in names]
+def _status(c: CheckResult) -> Tex:
+    if c.status is Status.FAIL:
+        return Tex(r"\textbf{fail}")
+    if c.status is Status.INCONCLUSIVE:
+        return Tex("inconclusive")
+    if c.margin is not None and c.margin < 0:
+        return Tex("pass, within tolerance")
+    return Tex("pass")
+
+
+def _check_row(c: CheckResult) -> dict:
+    return {"id": Tex(r"\texttt{" + escape(c.id).replace(".", r".\allowbreak{}") + "}"),
+            "claim": prose_tex(c.claim), "equation": escape(c.equation), "status": _status(c),
+            "failed": c.status is Status.FAIL, "margin": margin_tex(c.margin), "tolerance": _tolerance(c),
+            "where": describe_where(c.where), "reason": prose_tex(c.reason)}
+
+
+def _constant_table(v: VerificationReport) -> tuple[list[Tex], list[tuple[Tex, list[Tex]]]]:
+    """Columns (phase, component) and rows (constant symbol, values) of the proofs' constants."""
+    dicts = [c.to_dict() for phase in v.constants for c in phase]  # the numbering of the paper: from 1
+    columns = [Tex(f"phase {d['phase']}, agents {escape(agent_ranges(list(d['agents'])))}") for d in dicts]
+    skip = {"phase", "agents", "note", "theta_min"}
+    names = [k for k, val in dicts[0].items() if k not in skip and not k.endswith("_source")] if dicts else []
+    rows = []
+    for name in names:
+        vals = []
+        for d in dicts:
+            x = d.get(name)
+            vals.append(Tex("yes" if x is True else "no" if x is False else
+                            (r"\num{%d}" % x if isinstance(x, int) else r"\num[round-mode=figures,round-precision=4]{%.6g}" % x)
+                            if isinstance(x, (int, float)) else "--"))
+        rows.append((symbol_tex(name), vals))
     return columns, rows
 
 
-def _component_label(entry: object, k: int) -> str:
-    if isinstance(entry, Mapping):
-        comp = entry.get("component") or entry.get("agents")
-        phase = entry.get("phase")
-        if isinstance(comp, Sequence) and not isinstance(comp, str):
-            text = "agents " + agent_ranges([int(a) for a in comp if isinstance(a, (int, float))])
-        else:
-            text = str(comp) if comp is not None else f"#{k}"
-        return f"phase {phase}, {text}" if phase is not None else text
-    return f"#{k}"
+def _plural(k: int, one: str, many: str) -> str:
+    return f"{k} {one if k == 1 else many}"
 
 
-def _is_number(v: object) -> bool:
-    return isinstance(v, (int, float)) and not isinstance(v, bool)
-
-
-def _verdict(rows: list[dict]) -> Tex:
-    by = {s: [r for r in rows if r["status"] == s] for s in ("pass", "fail", "inconclusive")}
-    other = [r for r in rows if r["status"] not in by]
-    text = (f"Of {len(rows)} checks, {len(by['pass'])} hold on this run, {len(by['fail'])} fail and "
-            f"{len(by['inconclusive']) + len(other)} are inconclusive.")
+def _verdict(rows: list[dict], v: VerificationReport) -> Tex:
+    n = {s: sum(c.status is s for c in v.checks) for s in Status}
+    within = sum(c.status is Status.PASS and c.margin is not None and c.margin < 0 for c in v.checks)
+    text = (f"Of {len(v.checks)} checks, {n[Status.PASS]} hold on this run"
+            + (f" ({within} of them within the tolerance: a negative margin smaller than the allowed round-off)"
+               if within else "")
+            + f", {n[Status.FAIL]} {'fails' if n[Status.FAIL] == 1 else 'fail'} and "
+            + f"{n[Status.INCONCLUSIVE]} {'is' if n[Status.INCONCLUSIVE] == 1 else 'are'} inconclusive.")
     parts = [escape(text)]
-    for status, label in (("fail", "Failing"), ("inconclusive", "Inconclusive")):
-        items = by[status] + (other if status == "inconclusive" else [])
+    for status, label in ((Status.FAIL, "Failing"), (Status.INCONCLUSIVE, "Inconclusive")):
+        items = [r for r, c in zip(rows, v.checks) if c.status is status]
         if items:
-            # ids and reasons are escaped already
-            listed = "; ".join(f"\\texttt{{{r['id']}}}" + (f": {r['reason']}" if r["reason"] else "") for r in items)
-            parts.append(Tex(f"{label}: {listed}."))
-    if not by["fail"] and not by["inconclusive"] and not other and rows:
-        parts.append(escape("Every checked claim of the paper holds along this trajectory, within the stated "
-                            "tolerances."))
+            listed = "; ".join(f"{r['id']}: {r['reason']}" for r in items)
+            parts.append(Tex(f"\\emph{{{label}:}} {listed}."))
     return Tex(" ".join(parts))
 
 
 def verification_section(inputs: RunInputs) -> dict:
     """The verification table, constants and summary; ``available`` False when not verified."""
     v = inputs.verification
-    checks = v.get("checks") if isinstance(v, Mapping) else None
-    if not isinstance(checks, list):
-        why = inputs.verification_problem or ("verification.json is missing" if v is None
-                                              else "verification.json has no list of checks")
-        return {"available": False, "why": why, "checks": [], "columns": [], "constants": [], "verdict": Tex(""),
-                "notes": []}
-    rows = [_check_row(c, k) for k, c in enumerate(checks, 1)]
-    columns, constants = _constant_table(v.get("constants"))
-    notes = [n for n in (v.get("notes") or []) if isinstance(n, str)] if isinstance(v.get("notes"), list) else []
-    return {"available": True, "why": "", "checks": rows, "columns": columns, "constants": constants,
-            "verdict": _verdict(rows), "notes": notes}
+    if v is None:
+        settings = inputs.summary.get("solver") if isinstance(inputs.summary.get("solver"), Mapping) else {}
+        if settings.get("record") == "events":
+            how = ("the asynchronous per-agent integrator" if settings.get("backend") == "async"
+                   else "--record events")
+            why = (f"this run was simulated with {how}, which keeps the event log and grid samples but not "
+                   "the dense output the checks evaluate")
+            fix = (r"simulate with dense output (\texttt{etdac paper SCENARIO}, or \texttt{etdac simulate} "
+                   r"with \texttt{--record dense}) to check the paper's claims")
+        else:
+            why = inputs.verification_problem or "verification.json is missing"
+            fix = r"run \texttt{etdac verify DIR} on the run folder and rebuild the report to check the paper's claims"
+        return {"available": False, "why": escape(why), "fix": Tex(fix), "checks": [], "columns": [],
+                "constants": [], "verdict": Tex(""), "notes": []}
+    rows = [_check_row(c) for c in v.checks]
+    columns, constants = _constant_table(v)
+    return {"available": True, "why": Tex(""), "fix": Tex(""), "checks": rows, "columns": columns,
+            "constants": constants, "verdict": _verdict(rows, v), "notes": [prose_tex(n) for n in v.notes]}
 
 
 # --------------------------------------------------------------------------
 # Solver
 # --------------------------------------------------------------------------
+#: Units of the settings and statistics that have one.
+_UNITS = {"root_tol": "s", "simultaneity": "s", "storm_window": "s", "max_step": "s", "first_step": "s",
+          "sample_dt": "s", "max_root_bracket": "s", "wall_time": "s"}
+_LABELS = {"wall_time": "event loop wall time"}
+
+
 def _kv_rows(table: object) -> list[tuple[Tex, Tex]]:
     if not isinstance(table, Mapping):
         return []
-    return [(escape(str(k).replace("_", " ")), num(v) if not isinstance(v, (list, dict)) else escape(v))
-            for k, v in table.items()]
+    rows = []
+    for k, v in table.items():
+        label = _LABELS.get(str(k), str(k).replace("_", " "))
+        unit = _UNITS.get(str(k))
+        value = num(v) if not isinstance(v, (list, dict)) else escape(v)
+        if unit and isinstance(v, (int, float)) and not isinstance(v, bool):
+            value = Tex(f"{value}~{unit}")
+        rows.append((escape(label), value))
+    return rows
+
+
+def _samples_note(summary: Mapping) -> Tex:
+    """What the figures are drawn from when the run kept no dense output ('' otherwise)."""
+    solver = summary.get("solver") if isinstance(summary.get("solver"), Mapping) else {}
+    if solver.get("record") != "events":
+        return Tex("")
+    how = "the asynchronous per-agent integrator" if solver.get("backend") == "async" else "the event log only"
+    dt = solver.get("sample_dt")
+    grid = f"every ${math_num(dt)}$~s" if isinstance(dt, (int, float)) else "on a grid"
+    return Tex(f"This run used {escape(how)}: it kept the complete event log and the state sampled {grid}, "
+               "not every step's dense output, so the curves are drawn through those samples.")
 
 
 def solver_section(summary: Mapping) -> dict:
-    """Settings, statistics, termination and wall time of the run."""
-    return {"settings": _kv_rows(summary.get("solver")), "stats": _kv_rows(summary.get("stats")),
+    """Settings, statistics, termination and wall times of the run (each with its definition)."""
+    stats = summary.get("stats") if isinstance(summary.get("stats"), Mapping) else {}
+    return {"settings": _kv_rows(summary.get("solver")), "stats": _kv_rows(stats),
             "termination": escape(summary.get("termination_message", summary.get("termination", "unknown"))),
-            "t_end": num(summary.get("t_end")), "wall_time": fixed(summary.get("wall_time"), 2)}
+            "t_end": num(summary.get("t_end")), "wall_time": fixed(summary.get("wall_time"), 2),
+            "loop_time": fixed(stats.get("wall_time"), 2)}
 
 
 # --------------------------------------------------------------------------
@@ -359,5 +376,7 @@ def build_context(inputs: RunInputs, figures: Sequence[FigureRef], figure_dir: s
         "phases": _phase_rows(inputs), "n_agents": sc.n_agents,
         "figure_dir": Tex(figure_dir.rstrip("/") + "/"), "topology_figure": figures[0], "figures": list(figures[1:]),
         "table2": table2_rows(inputs), "paper_table2": inputs.is_paper and len(s.get("agents", [])) == 8,
+        "totals_ratio": totals_ratio(inputs), "long_table": sc.n_agents > 30,
+        "notes_tex": [prose_tex(n) for n in sc.notes], "extra_sections": [], "samples_note": _samples_note(s),
         "verified": verification_section(inputs), "solver": solver_section(s),
     }

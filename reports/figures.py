@@ -184,19 +184,31 @@ def _new_figure(height: float, rows: int = 1) -> tuple[Figure, list]:
     return fig, list(axes)
 
 
-def _legend(ax, handles=None, ncol: int = 1) -> None:
+#: More legend entries than this do not fit next to the axes: the per-agent (per-edge) entries are
+#: then replaced by one entry saying what the colours are.
+MAX_LEGEND = 16
+
+
+def _legend(ax, handles=None, ncol: int = 1, what: str = "agents") -> None:
     with matplotlib.rc_context(STYLE):
-        kw = {"handles": handles} if handles is not None else {}
-        ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0.0, frameon=False,
-                  ncol=ncol, handlelength=1.8, **kw)
+        if handles is None:
+            handles = ax.get_legend_handles_labels()[0]
+        many = [h for h in handles if not str(h.get_label()).startswith(r"$\bar") and h.get_color() != "black"]
+        if len(handles) > MAX_LEGEND:
+            keep = [h for h in handles if h not in many][:MAX_LEGEND - 1]
+            handles = [Line2D([], [], color="0.5", label=f"{len(many)} {what} (one colour each)")] + keep
+            ncol = 1
+        ax.legend(handles=handles, loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0.0,
+                  frameon=False, ncol=ncol, handlelength=1.8)
 
 
 def _agent_lines(ax, t: np.ndarray, Y: np.ndarray, symbol: str, idx: np.ndarray) -> list[Series]:
     out = []
     n = Y.shape[1]
+    width = 0.8 if n <= 10 else 0.5
     for i in range(n):
         label = f"${symbol}_{{{i + 1}}}$"
-        ax.plot(t[idx], Y[idx, i], color=_color(i, n), label=label)
+        ax.plot(t[idx], Y[idx, i], color=_color(i, n), label=label, linewidth=width, zorder=2)
         out.append(Series(label, t[idx], Y[idx, i], 0, (symbol, i + 1)))
     return out
 
@@ -206,7 +218,10 @@ def _average_lines(ax, t: np.ndarray, rbar: np.ndarray, idx: np.ndarray) -> list
     styles = ("--", ":", "-.", (0, (5, 1, 1, 1)))
     for k, (members, col) in enumerate(component_averages(rbar)):
         label = rf"$\bar r_{{{k + 1}}}$ (agents {agent_ranges(members)})"
-        ax.plot(t[idx], rbar[idx, col], color="black", linestyle=styles[k % len(styles)], linewidth=1.6, label=label)
+        # on top of the agents' lines, with a white halo, so that x_i converging onto it does not hide it
+        ax.plot(t[idx], rbar[idx, col], color="white", linewidth=3.0, zorder=4)
+        ax.plot(t[idx], rbar[idx, col], color="black", linestyle=styles[k % len(styles)], linewidth=1.4,
+                label=label, zorder=5)
         out.append(Series(label, t[idx], rbar[idx, col], 0, ("rbar", k + 1) + members))
     return out
 
@@ -238,24 +253,75 @@ def references_figure(t: np.ndarray, r: np.ndarray, rbar: np.ndarray) -> Plot:
     return Plot(fig, tuple(series))
 
 
+def transient_end(t: np.ndarray) -> float:
+    """End of the initial transient the figures zoom past: 2.5 % of the horizon (0.5 s of 20 s)."""
+    return float(t[0] + 0.025 * (t[-1] - t[0]))
+
+
+def _zoom_past_transient(ax, t: np.ndarray, Y: np.ndarray, idx: np.ndarray, pad: float = 0.15) -> bool:
+    """Limit the y axis to the range after the transient; True when that cut something off."""
+    late = t >= transient_end(t)
+    if late.sum() < 2:
+        return False
+    lo, hi = float(np.min(Y[late])), float(np.max(Y[late]))
+    span = max(hi - lo, 1e-12)
+    lo, hi = lo - pad * span, hi + pad * span
+    if float(np.min(Y)) >= lo and float(np.max(Y)) <= hi:
+        return False
+    ax.set_ylim(lo, hi)
+    return True
+
+
+def _transient_inset(ax, t: np.ndarray, Y: np.ndarray, colors: Sequence) -> None:
+    """The first ``transient_end`` seconds at full scale, in a corner inset."""
+    early = np.flatnonzero(t <= transient_end(t))
+    ins = ax.inset_axes([0.62, 0.56, 0.36, 0.4])
+    for i in range(Y.shape[1]):
+        ins.plot(t[early], Y[early, i], color=colors[i], linewidth=0.6)
+    ins.set_xlim(float(t[0]), transient_end(t))
+    ins.tick_params(labelsize=6, length=2)
+    ins.set_title(f"first {transient_end(t) - t[0]:g} s", fontsize=6.5, pad=2)
+    ins.grid(True, linewidth=0.3)
+
+
 def estimates_figure(t: np.ndarray, x: np.ndarray, rbar: np.ndarray) -> Plot:
-    """Fig. 4: the estimates :math:`x_i(t)` (eq. (1)) against the component averages."""
+    """Fig. 4: the estimates :math:`x_i(t)` (eq. (1)) against the component averages.
+
+    The y axis shows the range after the initial transient (where x_i track
+    r-bar); the transient itself is in an inset at full scale.
+    """
     fig, (ax,) = _new_figure(2.7)
     idx = thin_indices(t, np.hstack([x, rbar]))
     series = _agent_lines(ax, t, x, "x", idx) + _average_lines(ax, t, rbar, idx)
     _time_axis(ax, t)
     ax.set_ylabel(r"$x_i(t)$, $\bar r(t)$ [-]")
+    if _zoom_past_transient(ax, t, np.hstack([x, rbar]), idx):
+        _transient_inset(ax, t[idx], x[idx], [_color(i, x.shape[1]) for i in range(x.shape[1])])
     _legend(ax)
-    return Plot(fig, tuple(series))
+    return Plot(fig, tuple(series), facts=(("zoomed", 1.0),))
 
 
 def errors_figure(t: np.ndarray, xtilde: np.ndarray) -> Plot:
-    """Fig. 5: the estimation errors :math:`\\tilde x_i(t) = x_i(t) - \\bar r(t)` (eq. (10))."""
-    fig, (ax,) = _new_figure(2.5)
+    """Fig. 5: the estimation errors :math:`\\tilde x_i(t) = x_i(t) - \\bar r(t)` (eq. (10)).
+
+    Top: linear, zoomed past the initial transient (which an inset shows);
+    bottom: :math:`|\\tilde x_i|` on a log scale, where the convergence claim
+    of Theorem 1 (and a residual of 0.1-0.2 next to a transient of 7) reads.
+    """
+    fig, (ax, axl) = _new_figure(4.2, rows=2)
     idx = thin_indices(t, xtilde)
     series = _agent_lines(ax, t, xtilde, r"\tilde{x}", idx)
-    _time_axis(ax, t)
     ax.set_ylabel(r"$\tilde x_i(t)$ [-]")
+    n = xtilde.shape[1]
+    if _zoom_past_transient(ax, t, xtilde, idx):
+        _transient_inset(ax, t[idx], xtilde[idx], [_color(i, n) for i in range(n)])
+    mag = np.abs(xtilde)
+    floor = max(float(np.max(mag)) * 1e-12, 1e-300)
+    for i in range(n):
+        axl.plot(t[idx], np.maximum(mag[idx, i], floor), color=_color(i, n), linewidth=0.6)
+    axl.set_yscale("log")
+    axl.set_ylabel(r"$|\tilde x_i(t)|$ [-]")
+    _time_axis(axl, t)
     _legend(ax)
     return Plot(fig, tuple(series))
 
@@ -294,9 +360,13 @@ def gains_figure(t: np.ndarray, c: np.ndarray, c_hat: np.ndarray, pairs: np.ndar
                    Series(f"$\\hat c_{{{i}{j}}}$", t[idx], c_hat[idx, k], 0, ("c_hat", i, j))]
     handles += [Line2D([], [], color="black", label="$c_{ij}$"),
                 Line2D([], [], color="black", linestyle="--", label=r"$\hat c_{ij}$")]
-    _time_axis(ax, t)
+    ax.set_xlabel("time $t$ [s] (log scale: the gains settle within the first second)")
+    t_pos = t[t > t[0]]
+    if t_pos.size:
+        ax.set_xscale("log")
+        ax.set_xlim(max(float(t_pos[0]), float(t[-1]) * 1e-5), float(t[-1]))
     ax.set_ylabel(r"$c_{ij}(t)$, $\hat c_{ij}(t)$ [-]")
-    _legend(ax, handles, ncol=2 if len(handles) > 8 else 1)
+    _legend(ax, handles, ncol=2 if len(handles) > 8 else 1, what="edges")
     rev = [(k, index[(j, i)]) for k, (i, j) in enumerate(pairs) if i < j and (j, i) in index]
     asym = max((float(np.max(np.abs(c[:, a] - c[:, b]), initial=0.0)) for a, b in rev), default=0.0)
     asym_hat = max((float(np.max(np.abs(c_hat[:, a] - c_hat[:, b]), initial=0.0)) for a, b in rev), default=0.0)
@@ -343,14 +413,16 @@ def triggering_figure(t: np.ndarray, f: np.ndarray, event_agent: np.ndarray, eve
         series.append(Series(f"$f_{{{a}}}$", t[sel], f[sel, a - 1], len(series), ("f", a)))
         te = np.sort(event_time[(event_agent == a) & (event_time >= lo) & (event_time <= hi)])
         events.append((a, te))
-        ax.plot(te, np.zeros_like(te), linestyle="none", marker="^", markersize=3.5, color="black",
-                clip_on=False, zorder=3)
+        # thin ticks in a strip under f = 0: they stay apart at ~100 events/s, where markers merge
+        top = float(fbar[a - 1]) if fbar is not None else float(np.max(f[sel, a - 1], initial=1.0))
+        ax.vlines(te, -0.2 * top, -0.04 * top, color="black", linewidth=0.4, zorder=3)
         if fbar is not None:
             ax.axhline(fbar[a - 1], color="grey", linewidth=0.6, linestyle=":")
         ax.set_ylabel(f"$f_{{{a}}}(t)$ [-]")
         ax.text(0.995, 0.93, f"agent {a}: {te.size} events", transform=ax.transAxes, ha="right", va="top",
                 fontsize=7.5, bbox={"facecolor": "white", "edgecolor": "none", "alpha": 0.8, "pad": 1})
-        ax.set_ylim(bottom=0.0)
+        ax.set_ylim(-0.22 * top, 1.12 * top)
+        ax.axhline(0.0, color="0.3", linewidth=0.5)
     axes[-1].set_xlabel("time $t$ [s]")
     axes[-1].set_xlim(lo, hi)
     return Plot(fig, tuple(series), tuple(events))
@@ -439,6 +511,8 @@ def topology_figure(n_agents: int, phases: Sequence[tuple[float, float, Sequence
         with ``x``/``y`` the end points; links of other phases that are
         absent in this one are drawn dotted (e.g. the failed links 2-7, 4-5).
     """
+    if n_agents > MAX_DRAWN_AGENTS:
+        return adjacency_figure(n_agents, phases)
     pos = _layout(n_agents, phases)
     all_edges = sorted({tuple(sorted(e)) for ph in phases for e in ph[2]})
     with matplotlib.rc_context(STYLE):
@@ -464,6 +538,35 @@ def topology_figure(n_agents: int, phases: Sequence[tuple[float, float, Sequence
         ax.set_title(f"phase {k + 1}: ${start:g} \\leq t < {end:g}$ s")
         ax.set_axis_off()
         ax.margins(0.12)
+    return Plot(fig, tuple(series))
+
+
+#: Above this many agents node-link drawings overlap: the topology is drawn as its adjacency pattern.
+MAX_DRAWN_AGENTS = 30
+
+
+def adjacency_figure(n_agents: int, phases: Sequence[tuple[float, float, Sequence[tuple[int, int]]]]) -> Plot:
+    """The adjacency pattern (a dot at (i, j) per link) of each phase: readable for any number of agents.
+
+    The cost is one marker per edge, not ``n^2`` pixels, so 10 000 agents draw as fast as 100.
+    """
+    with matplotlib.rc_context(STYLE):
+        fig = Figure(figsize=(WIDTH if len(phases) > 1 else WIDTH * 0.55, 2.9), layout="constrained")
+        axes = fig.subplots(1, len(phases), squeeze=False)[0]
+    series = []
+    size = max(0.05, min(4.0, 2000.0 / n_agents))
+    for k, (ax, (start, end, edges)) in enumerate(zip(axes, phases)):
+        e = np.asarray(sorted({tuple(sorted(p)) for p in edges}), dtype=float).reshape(-1, 2)
+        i, j = np.concatenate([e[:, 0], e[:, 1]]), np.concatenate([e[:, 1], e[:, 0]])
+        ax.scatter(j, i, s=size, marker="s", color="black", linewidths=0, rasterized=e.shape[0] > 20000)
+        ax.set_xlim(0.5, n_agents + 0.5)
+        ax.set_ylim(n_agents + 0.5, 0.5)
+        ax.set_aspect("equal")
+        ax.set_xlabel("agent $j$")
+        ax.set_ylabel("agent $i$")
+        ax.grid(False)
+        ax.set_title(f"phase {k + 1}: ${start:g} \\leq t < {end:g}$ s, {e.shape[0]} links")
+        series.append(Series(f"phase {k + 1}", j, i, k, ("adjacency", k + 1)))
     return Plot(fig, tuple(series))
 
 

@@ -18,6 +18,7 @@ from typing import Any
 import numpy as np
 
 from ..model.errors import InputError
+from ..verification.report import VerificationReport
 from ..model.runfolder import check_run, is_derived
 from ..model.scenario import Scenario, scenario_from_dict
 
@@ -81,8 +82,8 @@ class RunInputs:
         The arrays of ``trajectory.npz`` named in :data:`TRAJECTORY_KEYS`.
     scenario : Scenario
         Rebuilt from ``summary["scenario"]`` (the scenario as resolved).
-    verification : dict or None
-        ``verification.json`` when present and readable, else None.
+    verification : VerificationReport or None
+        ``verification.json`` when present and valid (typed, field by field), else None.
     verification_problem : str
         Why ``verification`` is None when the file exists but is unusable.
     """
@@ -91,7 +92,7 @@ class RunInputs:
     summary: dict
     trajectory: dict
     scenario: Scenario
-    verification: dict | None
+    verification: VerificationReport | None
     verification_problem: str = ""
 
     def __post_init__(self) -> None:
@@ -130,17 +131,16 @@ def _read_trajectory(path: Path) -> dict:
         raise InputError(str(path), f"cannot be read: {err}", "re-run etdac simulate --out DIR") from None
 
 
-def _read_verification(path: Path) -> tuple[dict | None, str]:
+def _read_verification(path: Path) -> tuple[VerificationReport | None, str]:
     # optional input: a broken file degrades the report to "not verified" instead of failing it
     if not path.exists():
         return None, ""
     try:
-        data = json.loads(path.read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError, ValueError) as err:
+        return VerificationReport.from_json(path.read_text(encoding="utf-8")), ""
+    except (OSError, UnicodeDecodeError) as err:
         return None, f"verification.json could not be read ({type(err).__name__})"
-    if not isinstance(data, dict):
-        return None, "verification.json is not a JSON object"
-    return data, ""
+    except ValueError as err:
+        return None, f"verification.json is not a valid verification report ({err})"
 
 
 def load_run(folder: str | Path) -> RunInputs:

@@ -31,6 +31,13 @@ def ring40():
     return sc, build_closed_loop(sc).system
 
 
+def _ring40_file(folder) -> str:
+    scen = folder / "g.toml"
+    assert _run(["scenario", "generate", "--agents", "40", "--degree", "4", "--t-final", "0.05",
+                 "--out", str(scen)]).returncode == 0
+    return scen
+
+
 # -- item 1: AUTO --------------------------------------------------------------
 @needs_cc
 def test_auto_small_model_is_the_compiled_loop_with_dense_output():
@@ -82,9 +89,7 @@ def test_async_cannot_keep_dense_output():
 # -- item 2: async runs record their samples and say what they kept ------------
 @needs_cc
 def test_simulate_large_network_runs_async_with_grid_samples(tmp_path):
-    scen = tmp_path / "g.toml"
-    assert _run(["scenario", "generate", "--agents", "40", "--degree", "4", "--t-final", "0.05",
-                 "--out", str(scen)]).returncode == 0
+    scen = _ring40_file(tmp_path)
     out = tmp_path / "run"
     proc = _run(["simulate", str(scen), "--out", str(out), "--sample-dt", "0.01"])
     assert proc.returncode == 0, proc.stderr
@@ -130,3 +135,42 @@ def test_simulate_set_reaches_the_run_and_bad_values_exit_2(tmp_path):
     assert not (tmp_path / "b").exists()
     folder = _run(["verify", str(out), "--set", "seed=2"])
     assert folder.returncode == 2 and "--set" in folder.stderr
+
+
+@needs_cc
+def test_report_on_an_async_run_says_what_is_missing_and_refuses_without_samples(tmp_path):
+    from etdac.reports.build import Outcome, ReportRequest, build_report
+    scen = _ring40_file(tmp_path)
+    out = tmp_path / "run"
+    assert _run(["simulate", str(scen), "--out", str(out), "--sample-dt", "0.005", "--quiet"]).returncode == 0
+    res = build_report(ReportRequest(out, tmp_path / "r.pdf", tex_only=True), environ={"PATH": "/nonexistent"})
+    tex = res.tex.read_text()
+    assert res.outcome is Outcome.TEX_ONLY
+    assert "asynchronous per-agent integrator" in tex and "dense output" in tex  # in the checks and figures
+    assert r"\textbf{Not verified.}" in tex and "etdac verify DIR" not in tex  # not told to run what refuses
+    from etdac.reports.inputs import load_run
+    from etdac.reports.build import check_drawable
+    check_drawable(load_run(out))
+    # an event-log-only run with no grid samples: nothing to draw, exit 2 with the fix
+    bare = tmp_path / "bare"
+    assert _run(["simulate", str(scen), "--out", str(bare), "--backend", "async", "--quiet",
+                 "--sample-dt", "1"]).returncode == 0
+    proc = _run(["report", str(bare), "--tex-only"])
+    assert proc.returncode == 2 and "--sample-dt" in proc.stderr and not (bare / "report.tex").exists()
+
+
+def test_large_networks_get_capped_legends_and_an_adjacency_drawing():
+    from etdac.reports import figures as F
+    t = np.linspace(0, 1, 50)
+    n = 40
+    x = np.sin(np.outer(t, np.arange(1, n + 1)))
+    rbar = np.repeat(x.mean(axis=1, keepdims=True), n, axis=1)
+    legend = F.estimates_figure(t, x, rbar).figure.axes[0].get_legend()
+    labels = [tx.get_text() for tx in legend.get_texts()]
+    assert len(labels) <= F.MAX_LEGEND and labels[0] == f"{n} agents (one colour each)"
+    assert any("bar r" in lab for lab in labels)  # the averages keep their entries
+    edges = [(i, i % n + 1) for i in range(1, n + 1)]
+    plot = F.topology_figure(n, [(0.0, 1.0, edges)])
+    (s,) = plot.series  # one point per directed link, at (j, i)
+    assert s.key == ("adjacency", 1) and len(s.x) == 2 * n
+    assert set(zip(s.y.astype(int), s.x.astype(int))) == {(i, j) for i, j in edges} | {(j, i) for i, j in edges}

@@ -177,29 +177,37 @@ def test_nasty_strings_are_escaped(nasty_run, tmp_path):
     assert "our reconstruction" not in tex and "this run & paper" not in tex
 
 
-def test_verification_json_is_reported_defensively(paper_run, tmp_path):
+def _typed_report(scenario: dict):
+    from etdac.verification.report import Table2Row, VerificationReport
+    from etdac.verification.result import CheckResult, Location, Status
+    checks = (
+        CheckResult("thm1.flow_inequality", "50% & more: dV/dt <= -gamma ||x_tilde||^2", "(26)", Status.PASS,
+                    -1e-14, Location(t=0.1, j=3, agent=2), 5, {"rtol": 1e-9, "atol": 0.0}),
+        CheckResult("thm1.jump_nonincrease", "c", "(33)", Status.FAIL, -2.0, Location(t=1.0), 1,
+                    {"rtol": 1e-9, "atol": 0.0}, reason="it #fails"),
+    )
+    table2 = tuple(Table2Row(a, 1.234e-4 * a, 3e-4, 10, 10.0, 1.0, 1.0, 1.0, None) for a in range(1, 9))
+    return VerificationReport(checks, (), table2, scenario)
+
+
+def test_verification_is_read_through_the_typed_report(paper_run, tmp_path):
     run = tmp_path / "run"
     shutil.copytree(paper_run, run)
     summary = json.loads((run / "summary.json").read_text())
-    checks = [{"id": "thm_x.a_b", "claim": "50% & more", "equation": "(26)", "status": "pass", "margin": 1e-3,
-               "where": {"t": 0.1, "agent": 2, "step": "x_y"}, "points": 5},
-              {"id": "bad", "claim": "c", "equation": "(33)", "status": "fail", "margin": -2.0, "where": "t=1",
-               "points": 1, "reason": "it #fails"},
-              "not even a dict"]
-    table2 = [{"agent": a, "low": 1.234e-4 * a} for a in range(1, 9)]
-    (run / "verification.json").write_text(json.dumps(
-        {"checks": checks, "constants": {"components": [{"phase": 1, "agents": [1, 2, 3], "theta1": 2.5}]},
-         "table2": table2, "scenario": summary["scenario"]}))
+    (run / "verification.json").write_text(_typed_report(summary["scenario"]).to_json())
     add_derived(run, [run / "verification.json"])  # as etdac verify records it
     tex = _tex(run, run / "report.pdf")
-    assert r"thm\_\allowbreak{}x.\allowbreak{}a\_\allowbreak{}b" in tex and r"50\% \& more" in tex
-    assert "1 fail" in tex and r"it \#fails" in tex and "theta1" in tex
-    assert "1.23 & 16" in tex and "9.87 & 15" in tex  # low_i in 1e-4 s next to the paper's
-    # a verification of another scenario is not shown as this run's
-    other = json.loads((run / "verification.json").read_text())
-    other["scenario"] = {"name": "other"}
-    (run / "verification.json").write_text(json.dumps(other))
-    assert "belongs to another run" in _tex(run, run / "report.pdf")
+    assert r"50\% \& more" in tex and r"\tilde x" in tex  # escaped prose, typeset mathematics
+    assert "1 fails" in tex and r"it \#fails" in tex
+    assert "pass, within tolerance" in tex and r"\margin{-1.00e-14}" in tex and "$10^{-9}$ rel." in tex
+    assert "0.123 & 1.6" in tex and "0.987 & 1.5" in tex  # low_i in ms next to the paper's (1e-4 s / 10)
+    # a malformed report is not walked for what it might contain: the report says why it is not verified
+    bad = json.loads((run / "verification.json").read_text())
+    bad["checks"][0]["id"] = "thm_x.a_b"
+    (run / "verification.json").write_text(json.dumps(bad))
+    add_derived(run, [run / "verification.json"])
+    tex = _tex(run, run / "report.pdf")
+    assert "Not verified" in tex and "unknown check id" in tex and "50\\%" not in tex
 
 
 def test_bad_inputs_raise_input_error(tmp_path, paper_run):
@@ -253,8 +261,10 @@ def test_pdf_has_figures_tables_and_table2_numbers(paper_run, tmp_path):
     text = _pdftext(res.pdf)
     figures = sorted({int(n) for n in re.findall(r"^\s*Figure (\d+):", text, re.M)})
     tables = sorted({int(n) for n in re.findall(r"^\s*Table (\d+):", text, re.M)})
-    assert figures == [1, 2, 3, 4, 5, 6]
-    assert tables == [1, 2, 3, 4, 5]  # scalars, agents, edges, Table 2, solver (not verified: no check tables)
+    own = sorted({int(n) for n in re.findall(r"Table A(\d+):", text)})
+    assert figures == [2, 3, 4, 5, 6, 7]  # the paper's numbers: Fig. 2 (graphs) to Fig. 7 (f_i)
+    assert tables == [2]  # the paper's Table 2; the report's own are A1.. (scalars, agents, edges, solver)
+    assert own == [1, 2, 3, 4]
     summary = json.loads((paper_run / "summary.json").read_text())
     rows = {}
     for line in text.splitlines():
@@ -264,9 +274,10 @@ def test_pdf_has_figures_tables_and_table2_numbers(paper_run, tmp_path):
     assert sorted(rows) == list(range(1, 9))
     for a in summary["agents"]:
         cells = rows[a["agent"]]
-        assert cells[3] == f"{a['min_interval'] * 1e4:.2f}" and cells[5] == str(a["events"])
+        assert cells[3] == f"{a['min_interval'] * 1e3:.3f}" and cells[5] == str(a["events"])  # ms
         k = a["agent"] - 1
-        assert cells[2:7:2] == [str(PAPER_TABLE2[key][k]) for key in ("low", "min", "total")]
+        assert cells[2:7:2] == [f"{PAPER_TABLE2['low'][k] / 10:.1f}", f"{PAPER_TABLE2['min'][k] / 10:.1f}",
+                                str(PAPER_TABLE2["total"][k])]
     pages = subprocess.run(["pdfinfo", str(res.pdf)], capture_output=True, text=True, check=True).stdout
     assert int(re.search(r"Pages:\s+(\d+)", pages).group(1)) >= 5
 
@@ -278,3 +289,31 @@ def test_nasty_scenario_compiles(nasty_run, tmp_path):
     assert res.outcome is Outcome.PDF
     text = _pdftext(res.pdf)
     assert "%c&d#e$f{g}h\\i^j~k" in text  # (OT1 typewriter draws the underscore as a rule)
+
+
+@pytest.fixture(scope="session")
+def verified_run(tmp_path_factory):
+    """The 0.3 s paper run with its verification, as `etdac paper` leaves it."""
+    from etdac.model.scenario import paper_scenario
+    from etdac.run import run_scenario, write_outputs
+    from etdac.verification import verify
+    folder = tmp_path_factory.mktemp("verified") / "run"
+    run = run_scenario(paper_scenario().with_t_final(0.3))
+    write_outputs(run, folder, wall_time=1.0)
+    (folder / "verification.json").write_text(verify(run.solution, run.closed_loop).to_json())
+    add_derived(folder, [folder / "verification.json"])
+    return folder
+
+
+@pytest.mark.latex
+@needs_tex
+def test_report_has_no_overfull_boxes(verified_run, tmp_path):
+    """Every table and formula fits the text width: the LaTeX log has no overfull box warning."""
+    res = build_report(ReportRequest(verified_run, tmp_path / "report.pdf", tex_only=True))
+    proc = subprocess.run(["latexmk", "-pdf", "-interaction=nonstopmode", "-halt-on-error", res.tex.name],
+                          cwd=tmp_path, capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stdout[-2000:]
+    log = (tmp_path / "report.log").read_text(encoding="latin-1")
+    assert "Table A4: Checks" in _pdftext(tmp_path / "report.pdf")  # the check tables are there
+    overfull = [line for line in log.splitlines() if line.startswith("Overfull")]
+    assert overfull == []

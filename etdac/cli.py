@@ -9,13 +9,16 @@ from __future__ import annotations
 
 import argparse
 import os
+import re
+import signal
 import sys
+import threading
 
 from .cli_common import _positive, add_set_option, simulate_and_write
 from .cli_common import load_target_scenario
 from .model.errors import InputError
 
-from .exitcodes import EXIT_INPUT, EXIT_INTERNAL, EXIT_OK
+from .exitcodes import EXIT_INPUT, EXIT_INTERNAL, EXIT_OK, ExitCode
 
 
 class _Parser(argparse.ArgumentParser):
@@ -25,15 +28,39 @@ class _Parser(argparse.ArgumentParser):
         self.exit(EXIT_INPUT, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
 
 
+def _count(name: str):
+    def parse(text: str) -> int:
+        if not re.fullmatch(r"[0-9]{1,13}", text.strip()) or int(text) < 1:
+            raise argparse.ArgumentTypeError(f"{name} must be a positive integer (at most 13 digits), got {text!r}")
+        return int(text)
+    return parse
+
+
+def _bytes(name: str):
+    units = {"": 1, "K": 1 << 10, "M": 1 << 20, "G": 1 << 30, "T": 1 << 40}
+
+    def parse(text: str) -> int:
+        m = re.fullmatch(r"([0-9]{1,6}(?:\.[0-9]{1,6})?)\s*([KMGT]?)i?B?", text.strip(), flags=re.IGNORECASE)
+        if not m:
+            raise argparse.ArgumentTypeError(f"{name} must be a size such as 500M or 8G, got {text!r}")
+        n = int(float(m.group(1)) * units[m.group(2).upper()])
+        if not (1 << 16) <= n <= (1 << 50):
+            raise argparse.ArgumentTypeError(f"{name} must be between 64K and 1024T, got {text!r}")
+        return n
+    return parse
+
+
 def cmd_simulate(args: argparse.Namespace) -> int:
     from .integrators.settings import Backend, SolverSettings
     from .integrators.tableau import TABLEAUS
     from .progress import Stages, interactive
-    from .run import TrajectoryContent, prepare_out_dir
+    from .run import TrajectoryContent, check_sample_grid, prepare_out_dir
     sc = load_target_scenario(args.scenario, args.t_final, getattr(args, "set", None))
     out = prepare_out_dir(args.out)
     settings = SolverSettings(rtol=args.rtol, atol=args.atol, backend=Backend(args.backend),
-                              tableau=TABLEAUS[args.method])
+                              tableau=TABLEAUS[args.method],
+                              max_steps=args.max_steps, max_memory=args.max_memory)
+    check_sample_grid(sc, args.sample_dt, settings.max_memory)  # before integrating: the grid must fit
     dense = None if args.record is None else args.record == "dense"
     stages = Stages(interactive(args.quiet))
     run, _ = simulate_and_write(sc, settings, out, stages, args.quiet, dense, args.sample_dt,
@@ -48,7 +75,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
 
 def build_parser() -> argparse.ArgumentParser:
     from . import __version__
-    from .integrators.settings import Backend, Record  # light: no CasADi, so --help stays fast
+    from .integrators.settings import DEFAULT_MAX_MEMORY, Backend, Record, SolverSettings  # light: no CasADi
     p = _Parser(prog="etdac", description="Event-triggered dynamic average consensus: "
                 "simulate, verify and report the scheme of Xu, Duan, Wen and Sun.")
     p.add_argument("--version", action="version", version=f"etdac {__version__}")
@@ -76,6 +103,11 @@ def build_parser() -> argparse.ArgumentParser:
                    help="what trajectory.npz keeps: the arrays the report draws on the --sample-dt grid and "
                         "both sides of every jump (report, a few MB), or also z, x_hat, e, eta, u at every "
                         "step boundary (full)")
+    s.add_argument("--max-steps", type=_count("--max-steps"), default=SolverSettings.max_steps,
+                   help=f"step budget: end the run after this many step attempts (default {SolverSettings.max_steps})")
+    s.add_argument("--max-memory", type=_bytes("--max-memory"), default=DEFAULT_MAX_MEMORY, metavar="SIZE",
+                   help="memory budget of the run's result, e.g. 500M or 8G (default 4G); the run ends with a "
+                        "'memory budget' termination instead of exhausting the machine")
     s.add_argument("--quiet", action="store_true", help="no progress display and no backend line")
     add_set_option(s)
     s.set_defaults(func=cmd_simulate)
@@ -87,17 +119,30 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+class Terminated(BaseException):
+    """SIGTERM, raised like KeyboardInterrupt so that temporary files are removed on the way out."""
+
+
+def _on_sigterm(signum, frame) -> None:
+    raise Terminated
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    if threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGTERM, _on_sigterm)  # default action would kill without cleaning up
     try:
         return int(args.func(args))
     except InputError as err:
         print(f"etdac: error: {err}", file=sys.stderr)
         return EXIT_INPUT
     except KeyboardInterrupt:
-        print("etdac: interrupted", file=sys.stderr)
-        return 130
+        print("etdac: interrupted (SIGINT); nothing half-written was left", file=sys.stderr)
+        return ExitCode.INTERRUPTED
+    except Terminated:
+        print("etdac: terminated (SIGTERM); nothing half-written was left", file=sys.stderr)
+        return ExitCode.TERMINATED
     except Exception as err:  # noqa: BLE001 - the CLI's last line of defence
         if os.environ.get("ETDAC_DEBUG"):
             raise

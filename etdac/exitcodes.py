@@ -14,6 +14,9 @@ class ExitCode(enum.IntEnum):
     INTERNAL = 1
     INPUT = 2
     REQUIRED = 3
+    #: stopped by SIGINT (Ctrl-C) or SIGTERM: 128 + the signal's number, as a shell reports it
+    INTERRUPTED = 130
+    TERMINATED = 143
 
 
 EXIT_OK, EXIT_INTERNAL, EXIT_INPUT, EXIT_REQUIRED = (ExitCode.OK, ExitCode.INTERNAL, ExitCode.INPUT,

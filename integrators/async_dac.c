@@ -47,6 +47,7 @@ typedef struct {
   long long restart_step; /* restart neighbours from a fresh RK step to T, not the dense output */
   long long restart_h;    /* a truncated step does not grow the next step */
   double sample_dt;       /* > 0: also record every agent's state on the grid k * sample_dt */
+  double max_memory;      /* bytes the result buffers may take (the memory budget) */
 } ASettings;
 
 typedef struct {
@@ -111,6 +112,7 @@ typedef struct {
   double exponent;
   int term;
   long long next_sample; /* index k of the next grid time k * sample_dt */
+  double mem_jumps, mem_fired, mem_samples; /* bytes of the result tables, against s->max_memory */
 } Sim;
 
 /* ---- references ------------------------------------------------------- */
@@ -470,12 +472,20 @@ static int cmp_ll(const void *a, const void *b) {
   return (x > y) - (x < y);
 }
 
-/* Room in the result for one more jump firing ``nf`` agents; -1 on no memory. */
+/* Would tables of ``jumps`` and ``fired`` bytes exceed the memory budget? */
+static int over_budget(const Sim *S, double jumps, double fired) {
+  return jumps + fired + S->mem_samples > S->s->max_memory;
+}
+
+/* Room in the result for one more jump firing ``nf`` agents; -1 on no memory, -2 over the budget. */
 static int reserve_jump(Sim *S, long long nf) {
   AResult *r = S->r;
   long long n = r->n_jumps, gxs = S->M->gx_size;
   if (n + 1 > r->cap_jumps) {
     long long nc = next_cap(r->cap_jumps, n + 1);
+    double row = 2.0 * sizeof(double) + 2.0 * sizeof(long long) + (S->s->record_states ? 2.0 * sizeof(double) * gxs : 0);
+    if (over_budget(S, row * (double)nc, S->mem_fired)) return -2;
+    S->mem_jumps = row * (double)nc;
     if (grow((void **)&r->jt, sizeof(double), nc) || grow((void **)&r->jbracket, sizeof(double), nc) ||
         grow((void **)&r->jstart, sizeof(long long), nc) || grow((void **)&r->jcount, sizeof(long long), nc))
       return -1;
@@ -486,6 +496,8 @@ static int reserve_jump(Sim *S, long long nf) {
   }
   if (r->n_fired + nf > r->cap_fired) {
     long long nc = next_cap(r->cap_fired, r->n_fired + nf);
+    if (over_budget(S, S->mem_jumps, (double)sizeof(long long) * (double)nc)) return -2;
+    S->mem_fired = (double)sizeof(long long) * (double)nc;
     if (grow((void **)&r->fired, sizeof(long long), nc)) return -1;
     r->cap_fired = nc;
   }
@@ -495,7 +507,8 @@ static int reserve_jump(Sim *S, long long nf) {
 /* Grid samples k * sample_dt before ``tk``, the time of the next action: every
  * agent's current step covers [t0_i, key_i] with t0_i <= (last action) and
  * key_i >= tk, so each state there comes from its own dense output.  A grid
- * time on a jump is taken after it (as the global loop does).  -1 on no memory. */
+ * time on a jump is taken after it (as the global loop does).  -1 on no memory,
+ * -2 over the memory budget. */
 static int sample_until(Sim *S, double tk) {
   AResult *r = S->r;
   double dt = S->s->sample_dt;
@@ -508,6 +521,9 @@ static int sample_until(Sim *S, double tk) {
       long long n = r->n_samples;
       if (n + 1 > r->cap_samples) {
         long long nc = next_cap(r->cap_samples, n + 1);
+        double bytes = (sizeof(double) + sizeof(long long) + sizeof(double) * gxs) * (double)nc;
+        if (S->mem_jumps + S->mem_fired + bytes > S->s->max_memory) return -2;
+        S->mem_samples = bytes;
         if (grow((void **)&r->st, sizeof(double), nc) || grow((void **)&r->sj, sizeof(long long), nc) ||
             grow((void **)&r->sx, sizeof(double) * gxs, nc))
           return -1;
@@ -529,7 +545,8 @@ static int fire(Sim *S, long long *fired, long long nf, double T, double bracket
   const AModel *M = S->M;
   AResult *r = S->r;
   long long n = r->n_jumps, gxs = M->gx_size;
-  if (reserve_jump(S, nf)) return -1;
+  int rc = reserve_jump(S, nf);
+  if (rc) return rc;
   /* the affected set: fired agents and their active neighbours */
   const unsigned char *act = M->active + S->phase * M->npair;
   long long na = 0;
@@ -660,7 +677,8 @@ static int time_event(Sim *S) {
       /* apply the final jump without restarting anyone */
       AResult *r = S->r;
       long long n = r->n_jumps, gxs = M->gx_size;
-      if (reserve_jump(S, nf)) return -1;
+      int rc = reserve_jump(S, nf);
+      if (rc) return rc;
       if (S->s->record_states) export_state(S, te, r->jx_before + n * gxs, NULL, 0);
       for (long long q = 0; q < nf; q++) {
         long long a = fired[q];
@@ -692,7 +710,11 @@ static int time_event(Sim *S) {
   return ok;
 }
 
-int etdac_async_simulate(const AModel *M, const ASettings *s, AResult *r) {
+/* As in native_loop.c: polled every POLL_EVERY events; non-zero stops the run (termination 6). */
+typedef int (*poll_cb)(double, int);
+#define POLL_EVERY 4096
+
+int etdac_async_simulate(const AModel *M, const ASettings *s, AResult *r, poll_cb poll) {
   Sim S;
   long long n = M->n;
   memset(&S, 0, sizeof(S));
@@ -759,10 +781,13 @@ int etdac_async_simulate(const AModel *M, const ASettings *s, AResult *r) {
   }
   for (long long p = n / 2; p >= 0; p--) sift_down(&S, p);
   int term = S.term >= 0 ? S.term : -1;
+  long long passes = 0;
   while (term < 0) {
     long long k = S.heap[0];
+    if (poll && ++passes % POLL_EVERY == 0 && poll(S.key[k], 0)) { term = 6; break; }
     int ok = 1;
-    if (sample_until(&S, S.key[k])) { term = 4; break; }
+    int rs = sample_until(&S, S.key[k]);
+    if (rs) { term = rs == -2 ? 5 : 4; break; }
     switch (S.kind[k]) {
       case K_PARK:
         ok = time_event(&S);
@@ -780,7 +805,7 @@ int etdac_async_simulate(const AModel *M, const ASettings *s, AResult *r) {
         ok = stop(&S, k);
         break;
     }
-    if (ok < 0) { term = 4; break; }
+    if (ok < 0) { term = ok == -2 ? 5 : 4; break; }
     if (ok == 0) { term = 1; break; }
     if (S.term >= 0) { term = S.term; break; }
   }

@@ -47,7 +47,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from ..model import expressions as ex
-from .native import build_library, copy_array, load_library
+from .native import Poll, build_library, copy_array, load_library
 from .settings import SolverSettings
 from .solution import HybridSolution, JumpRecord, SolverStats, Termination
 from .tableau import DP5
@@ -56,7 +56,7 @@ if TYPE_CHECKING:
     from ..model.scenario import Scenario
 
 _TERMINATION = {0: Termination.REACHED_T_FINAL, 1: Termination.EVENT_STORM,
-                2: Termination.STEP_SIZE_UNDERFLOW, 3: Termination.MAX_STEPS}
+                2: Termination.STEP_SIZE_UNDERFLOW, 3: Termination.MAX_STEPS, 5: Termination.MEMORY_BUDGET}
 
 #: ``record_states=None`` records x_before/x_after (an O(n) copy per jump)
 #: only up to this many agents.
@@ -228,7 +228,7 @@ class _ASettings(ctypes.Structure):
         ("max_steps", ctypes.c_longlong), ("storm_window", ctypes.c_double),
         ("storm_events", ctypes.c_longlong), ("n_samples", ctypes.c_longlong),
         ("record_states", ctypes.c_longlong), ("restart_step", ctypes.c_longlong),
-        ("restart_h", ctypes.c_longlong), ("sample_dt", ctypes.c_double)]
+        ("restart_h", ctypes.c_longlong), ("sample_dt", ctypes.c_double), ("max_memory", ctypes.c_double)]
 
 
 _STAT_FIELDS = ("steps", "rejected_steps", "flow_evaluations", "function_calls", "jumps", "guard_firings",
@@ -411,16 +411,18 @@ def simulate_async(scenario: Scenario, settings: SolverSettings | None = None, *
     s = _ASettings(settings.rtol, settings.atol, settings.root_tol, settings.simultaneity, settings.switch_tol,
                    max_step, settings.first_step or 0.0, settings.max_steps, settings.storm_window,
                    settings.storm_events or 2 * sc.n_agents + 8, settings.n_samples, int(bool(record_states)),
-                   _RESTART[restart], 1, settings.sample_dt or 0.0)
+                   _RESTART[restart], 1, settings.sample_dt or 0.0, float(settings.result_budget))
     if settings.n_samples > 64:
         raise ValueError("the asynchronous integrator supports at most 64 samples per step")
     x_end = np.zeros(lay.size)
     res = _AResult()
     res.x_end = x_end.ctypes.data_as(_D)
     w0 = time.perf_counter()
-    lib.etdac_async_simulate(ctypes.byref(arrays.struct), ctypes.byref(s), ctypes.byref(res))
-    wall = time.perf_counter() - w0
     try:
+        with Poll() as poll:  # lets SIGINT/SIGTERM stop the kernel (see native.Poll)
+            lib.etdac_async_simulate(ctypes.byref(arrays.struct), ctypes.byref(s), ctypes.byref(res),
+                                     poll.c_callback)
+        wall = time.perf_counter() - w0
         return _solution(res, sc, lay, settings, wall, x_end, bool(record_states))
     finally:
         lib.etdac_async_free(ctypes.byref(res))

@@ -83,6 +83,14 @@ class _Run:
         self.last_step = None  # (h, G) of the last full step, for the window at t_final
         self.last_x0 = None
         self.ng = system.n_guards
+        # Bytes the recorded result takes, against settings.max_memory: the
+        # arrays' data plus CPython's per-object overhead (~112 B per small
+        # array, ~32 B per boxed number, ~200 B per JumpRecord).
+        nx, nd = system.n_state, settings.tableau.dense.shape[1]
+        self.memory = 0
+        self.step_bytes = 8 * nx * (1 + nd) + system.n_modes + 3 * 112 + 4 * 32
+        self.jump_bytes = 200 + (2 * (8 * nx + 112) if settings.record is Record.DENSE else 0)
+        self.sample_bytes = 8 * nx + 112 + 2 * 32
 
     # -- modes ------------------------------------------------------------
     def determine_modes(self) -> None:
@@ -117,6 +125,7 @@ class _Run:
                                      x.copy() if keep else None, bracket))
         self.stats.jumps += 1
         self.stats.guard_firings += len(fired)
+        self.memory += self.jump_bytes + 8 * len(fired)
         self.recent.append(self.t)
         while self.recent and self.recent[0] < self.t - self.set.storm_window:
             self.recent.popleft()
@@ -167,6 +176,7 @@ class _Run:
         if self.set.record is not Record.DENSE:
             return
         r = self.rec
+        self.memory += self.step_bytes
         r["t0"].append(self.t)
         r["h"].append(h)
         r["y0"].append(self.x.copy())
@@ -187,6 +197,7 @@ def _sample(run: "_Run", h: float, G: np.ndarray) -> None:
             run.samples["t"].append(ts)
             run.samples["j"].append(run.j)
             run.samples["x"].append(_dense(run.x, G, (ts - run.t) / h if h > 0 else 0.0))
+            run.memory += run.sample_bytes
         run.next_sample += 1
 
 
@@ -361,6 +372,8 @@ def _loop(run: _Run, h: float) -> Termination:
         n_attempts += 1
         if n_attempts > s.max_steps:
             return Termination.MAX_STEPS
+        if run.memory > s.result_budget:
+            return Termination.MEMORY_BUDGET
         out = run.cs.steps[run.phase](run.t, run.x, run.mode, h, run.p)
         run.stats.function_calls += 1
         run.stats.flow_evaluations += s.tableau.n_all_stages

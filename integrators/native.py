@@ -15,9 +15,11 @@ import hmac
 import os
 import re
 import shutil
+import signal
 import stat
 import subprocess
 import tempfile
+import threading
 import time
 import warnings
 from importlib import resources
@@ -32,7 +34,7 @@ from .solution import EventLog, HybridSolution, JumpRecord, SolverStats, Termina
 from .tableau import ErrorNorm
 
 _TERMINATION = {0: Termination.REACHED_T_FINAL, 1: Termination.EVENT_STORM,
-                2: Termination.STEP_SIZE_UNDERFLOW, 3: Termination.MAX_STEPS}
+                2: Termination.STEP_SIZE_UNDERFLOW, 3: Termination.MAX_STEPS, 5: Termination.MEMORY_BUDGET}
 
 
 def compiler() -> str | None:
@@ -98,7 +100,7 @@ class _Settings(ctypes.Structure):
                                                  "max_step", "first_step")] + [
         ("max_steps", ctypes.c_longlong), ("storm_window", ctypes.c_double),
         ("storm_events", ctypes.c_longlong), ("store_dense", ctypes.c_int),
-        ("progress_every", ctypes.c_longlong), ("sample_dt", ctypes.c_double)]
+        ("progress_every", ctypes.c_longlong), ("sample_dt", ctypes.c_double), ("max_memory", ctypes.c_double)]
 
 
 class _Stats(ctypes.Structure):
@@ -126,7 +128,54 @@ def _result_type(nx: int) -> type:
     return _Result
 
 
-_PROGRESS = ctypes.CFUNCTYPE(None, ctypes.c_double)
+_PROGRESS = ctypes.CFUNCTYPE(ctypes.c_int, ctypes.c_double, ctypes.c_int)
+
+
+class Poll:
+    """The callback of the C loops: reports progress and lets SIGINT/SIGTERM stop the loop.
+
+    An exception cannot cross a ctypes callback (it is printed and ignored),
+    and Python runs a pending signal handler at the callback's entry, before
+    any ``try`` in it.  So while C runs (``with Poll(...) as poll:``) SIGINT
+    and SIGTERM only record themselves; the C loop calls this every few
+    thousand passes and stops when a signal is pending; on leaving the block
+    the previous handlers are restored and the signal is delivered to them
+    (KeyboardInterrupt for SIGINT), as if it had arrived just then.
+    """
+
+    SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+    def __init__(self, progress=None) -> None:
+        self.progress, self.error, self.pending = progress, None, []
+        self.c_callback = _PROGRESS(self)
+        self._old: dict = {}
+
+    def __call__(self, t: float, kind: int) -> int:
+        if self.pending or self.error is not None:
+            return 1
+        try:
+            if kind and self.progress is not None:
+                self.progress(t)
+        except Exception as err:  # noqa: BLE001 - re-raised once C has returned
+            self.error = err
+            return 1
+        return 0
+
+    def _record(self, signum, frame) -> None:
+        self.pending.append(signum)
+
+    def __enter__(self) -> "Poll":
+        if threading.current_thread() is threading.main_thread():  # only there can handlers be set
+            self._old = {sig: signal.signal(sig, self._record) for sig in self.SIGNALS}
+        return self
+
+    def __exit__(self, *exc) -> None:
+        for sig, handler in self._old.items():
+            signal.signal(sig, handler)
+        if self.pending and exc[0] is None:
+            signal.raise_signal(self.pending[0])  # now to the restored handler
+        if self.error is not None and exc[0] is None:
+            raise self.error
 
 
 class NativeModel:
@@ -170,19 +219,21 @@ class NativeModel:
                       settings.switch_tol, settings.step_limit(sysm), settings.first_step or 0.0,
                       settings.max_steps, settings.storm_window,
                       settings.storm_events or 2 * sysm.n_guards + 8,
-                      int(settings.record is Record.DENSE), settings.progress_every, settings.sample_dt or 0.0)
+                      int(settings.record is Record.DENSE), settings.progress_every, settings.sample_dt or 0.0,
+                      float(settings.result_budget))
         res = self.Result()
         x0 = np.ascontiguousarray(sysm.x0, dtype=float)
         pv = np.ascontiguousarray(np.append(sysm.p_value, 0.0), dtype=float)  # never a NULL pointer
         starts = np.ascontiguousarray([p.start for p in sysm.phases], dtype=float)
         tev = np.ascontiguousarray(time_events, dtype=float)
-        cb = _PROGRESS(progress) if progress is not None else _PROGRESS()
         dptr = lambda a: a.ctypes.data_as(ctypes.POINTER(ctypes.c_double))  # noqa: E731
         w0 = time.perf_counter()
-        self.lib.etdac_simulate(dptr(x0), dptr(pv), dptr(starts), ctypes.c_longlong(starts.size), dptr(tev),
-                                ctypes.c_longlong(tev.size), ctypes.byref(s), ctypes.byref(res), cb)
-        wall = time.perf_counter() - w0
         try:
+            with Poll(progress) as poll:
+                self.lib.etdac_simulate(dptr(x0), dptr(pv), dptr(starts), ctypes.c_longlong(starts.size), dptr(tev),
+                                        ctypes.c_longlong(tev.size), ctypes.byref(s), ctypes.byref(res),
+                                        poll.c_callback)
+            wall = time.perf_counter() - w0
             return self._solution(sysm, res, settings, wall)
         finally:
             self.lib.etdac_free(ctypes.byref(res))

@@ -34,6 +34,7 @@ typedef struct {
   int store_dense;
   long long progress_every;
   double sample_dt; /* > 0: also sample the state on the grid k * sample_dt */
+  double max_memory; /* bytes the result buffers may take (the memory budget) */
 } Settings;
 
 typedef struct {
@@ -55,7 +56,8 @@ typedef struct {
   /* end */
   double t_end;
   double x_end[NX > 0 ? NX : 1];
-  int termination; /* 0 t_final, 1 storm, 2 underflow, 3 max steps, 4 out of memory */
+  int termination; /* 0 t_final, 1 storm, 2 underflow, 3 step budget, 4 out of memory, 5 memory budget,
+                      6 stopped by the callback (a signal) */
   Stats stats;
   /* grid samples (sample_dt > 0) */
   long long n_samples, cap_samples;
@@ -63,7 +65,13 @@ typedef struct {
   long long *sj;
 } Result;
 
-typedef void (*progress_cb)(double);
+/* Called with (t, 1) every progress_every steps and with (t, 0) every
+ * POLL_EVERY loop passes; a non-zero return stops the run (termination 6).
+ * This is how SIGINT/SIGTERM reach a loop that never returns to Python: the
+ * signal handler runs inside the callback, which reports it by its return
+ * value (an exception cannot cross a ctypes callback). */
+typedef int (*progress_cb)(double, int);
+#define POLL_EVERY 4096
 
 /* ---- work memory for generated functions ------------------------------ */
 typedef struct {
@@ -116,6 +124,8 @@ typedef struct {
   double exponent;
   long long storm_events;
   long long next_sample; /* index k of the next grid time k * sample_dt */
+  double mem_used; /* bytes of all result tables, against s->max_memory */
+  double mem_steps, mem_jumps, mem_fired, mem_samples; /* each table's share */
 } Run;
 
 static void dense(const double *y0, const double *G, double th, double *out) {
@@ -167,10 +177,17 @@ static void determine_modes(Run *run) {
   ec_lock_modes(NM, run->s->switch_tol, run->mode, mode_eval, run, sw, rate, trial);
 }
 
-/* Resize every array of a table to ``cap`` rows of their row sizes. */
-static int resize(void **arrs[], const size_t rowbytes[], int n, long long cap) {
-  for (int i = 0; i < n; i++)  /* refuse sizes that would wrap around size_t */
+/* Resize every array of a table (now ``*table`` bytes) to ``cap`` rows of their
+ * row sizes: -1 out of memory (or a size that would wrap), -2 over the budget. */
+static int resize(Run *run, double *table, void **arrs[], const size_t rowbytes[], int n, long long cap) {
+  double want = 0;
+  for (int i = 0; i < n; i++) {  /* refuse sizes that would wrap around size_t */
     if (cap < 0 || (size_t)cap > (SIZE_MAX - 1) / rowbytes[i]) return -1;
+    want += (double)rowbytes[i] * (double)cap;
+  }
+  if (run->mem_used - *table + want > run->s->max_memory) return -2;
+  run->mem_used += want - *table;
+  *table = want;
   for (int i = 0; i < n; i++) {
     void *q = realloc(*arrs[i], rowbytes[i] * (size_t)cap + 1);
     if (!q) return -1;
@@ -199,7 +216,8 @@ static int sample_step(Run *run, double h, const double *G) {
         long long nc = next_cap(r->cap_samples, n + 1);
         void **arrs[] = {(void **)&r->st, (void **)&r->sj, (void **)&r->sx};
         size_t rows[] = {sizeof(double), sizeof(long long), sizeof(double) * NX};
-        if (resize(arrs, rows, 3, nc)) return -1;
+        int rc = resize(run, &run->mem_samples, arrs, rows, 3, nc);
+        if (rc) return rc;
         r->cap_samples = nc;
       }
       r->st[n] = ts;
@@ -215,7 +233,8 @@ static int sample_step(Run *run, double h, const double *G) {
 static int record(Run *run, double h, const double *G) {
   Result *r = run->r;
   long long n = r->n_steps;
-  if (sample_step(run, h, G)) return -1;
+  int rc = sample_step(run, h, G);
+  if (rc) return rc;
   if (!run->s->store_dense) return 0; /* long runs: only the event log and the samples */
   if (n + 1 > r->cap_steps) {
     long long nc = next_cap(r->cap_steps, n + 1);
@@ -223,7 +242,8 @@ static int record(Run *run, double h, const double *G) {
                      (void **)&r->y0, (void **)&r->G};
     size_t rows[] = {sizeof(double), sizeof(double), sizeof(long long), sizeof(long long), NM > 0 ? NM : 1,
                      sizeof(double) * NX, sizeof(double) * NX * ND};
-    if (resize(arrs, rows, 7, nc)) return -1;
+    rc = resize(run, &run->mem_steps, arrs, rows, 7, nc);
+    if (rc) return rc;
     r->cap_steps = nc;
   }
   r->t0[n] = run->t;
@@ -258,14 +278,16 @@ static int apply_jump(Run *run, const int *fired, int nf, double bracket) {
                      (void **)&r->jx_before, (void **)&r->jx_after};
     size_t rows[] = {sizeof(double), sizeof(double), sizeof(long long), sizeof(long long),
                      sizeof(double) * NX, sizeof(double) * NX};
-    if (resize(arrs, rows, run->s->store_dense ? 6 : 4, nc)) return -1;
+    int rc = resize(run, &run->mem_jumps, arrs, rows, run->s->store_dense ? 6 : 4, nc);
+    if (rc) return rc;
     r->cap_jumps = nc;
   }
   if (r->n_fired + nf > r->cap_fired) {
     long long nc = next_cap(r->cap_fired, r->n_fired + nf);
     void **arrs[] = {(void **)&r->fired};
     size_t rows[] = {sizeof(long long)};
-    if (resize(arrs, rows, 1, nc)) return -1;
+    int rc = resize(run, &run->mem_fired, arrs, rows, 1, nc);
+    if (rc) return rc;
     r->cap_fired = nc;
   }
   run->j += 1;
@@ -361,7 +383,8 @@ static int stop_inside(Run *run, double h, const double *G, double theta, double
   double g[NG + 1], gw[NG + 1], p = theta;
   int i, k, fired[NG + 1], nf = 0;
   for (k = 0; k < ND; k++) { for (i = 0; i < NX; i++) Gs[k * NX + i] = G[k * NX + i] * p; p *= theta; }
-  if (record(run, theta * h, Gs)) return -1;
+  int rc = record(run, theta * h, Gs);
+  if (rc) return rc;
   dense(run->x, G, theta, xs);
   double ts = run->t + theta * h, te = next_tev(run);
   if (ts > te) ts = te;
@@ -375,7 +398,7 @@ static int stop_inside(Run *run, double h, const double *G, double theta, double
   if (width > run->r->stats.max_root_bracket) run->r->stats.max_root_bracket = width;
   if (nf) {
     int ok = apply_jump(run, fired, nf, width);
-    if (ok <= 0) return ok; /* 0 storm, -1 out of memory */
+    if (ok <= 0) return ok; /* 0 storm, < 0 out of memory or over the budget */
   } else {
     run->r->stats.switch_stops++;
   }
@@ -418,7 +441,9 @@ int etdac_simulate(const double *x0, const double *p, const double *phase_starts
   determine_modes(&run);
   double h = initial_step(&run);
   int term = -1;
+  long long passes = 0;
   while (term < 0) {
+    if (progress && ++passes % POLL_EVERY == 0 && progress(run.t, 0)) { term = 6; break; }
     while (run.tev_idx < run.n_tev && run.t >= next_tev(&run)) reach_time_event(&run, next_tev(&run));
     if (run.t >= tev[n_tev - 1]) { fire_at_end(&run); term = 0; break; }
     guards(&run, run.t, run.x, g);
@@ -426,7 +451,7 @@ int etdac_simulate(const double *x0, const double *p, const double *phase_starts
     for (k = 0; k < NG; k++) if (g[k] <= 0.0) fired[nf++] = k;
     if (nf) {
       int ok = apply_jump(&run, fired, nf, 0.0);
-      if (ok < 0) { term = 4; break; }
+      if (ok < 0) { term = ok == -2 ? 5 : 4; break; }
       if (!ok) { term = 1; break; }
       determine_modes(&run);
       continue;
@@ -461,16 +486,19 @@ int etdac_simulate(const double *x0, const double *p, const double *phase_starts
     run.have_last = 0;
     memcpy(run.last_x0, run.x, sizeof(double) * NX);
     if (!stop) {
-      if (record(&run, h, G)) { term = 4; break; }
+      int rc = record(&run, h, G);
+      if (rc) { term = rc == -2 ? 5 : 4; break; }
       run.t = run.t + h >= te ? te : run.t + h;
       memcpy(run.x, y1, sizeof(double) * NX);
       run.have_last = 1; run.last_h = h; memcpy(run.last_G, G, sizeof(double) * NX * ND);
     } else {
       int ok = stop_inside(&run, h, G, theta, width);
-      if (ok < 0) { term = 4; break; }
+      if (ok < 0) { term = ok == -2 ? 5 : 4; break; }
       if (!ok) { term = 1; break; }
     }
-    if (progress && s->progress_every > 0 && r->stats.steps % s->progress_every == 0) progress(run.t);
+    if (progress && s->progress_every > 0 && r->stats.steps % s->progress_every == 0 && progress(run.t, 1)) {
+      term = 6; break;
+    }
     h *= factor;
   }
   r->termination = term;

@@ -47,7 +47,12 @@ _REAL_RANGES = {"rtol": (0.0, 1.0), "atol": (0.0, 1e6), "root_tol": (0.0, 1e-12)
 #: compiled into the step function (its size grows linearly with it);
 #: ``storm_events`` sizes a ring buffer in C.
 _INT_RANGES = {"n_samples": (1, 64), "max_steps": (1, 10**12), "storm_events": (1, 10**6),
-               "progress_every": (1, 10**12)}
+               "progress_every": (1, 10**12), "max_memory": (1 << 16, 1 << 50)}
+
+#: Default memory budget of a run's result: 4 GiB, a sixth of a 24 GB
+#: machine, so a handful of runs side by side cannot exhaust it.  The paper
+#: scenario needs ~3 kB per step with dense output (20 s: ~0.1 GB).
+DEFAULT_MAX_MEMORY = 4 << 30
 
 
 @dataclass(frozen=True)
@@ -82,7 +87,15 @@ class SolverSettings:
     first_step : float or None
         Initial step; chosen automatically when None.
     max_steps : int
-        Hard cap on accepted plus rejected steps.
+        Step budget: a cap on accepted plus rejected steps; the run then ends
+        with ``Termination.MAX_STEPS``.
+    max_memory : int
+        Memory budget in bytes of a run: its recorded result (dense output,
+        jumps, event log, grid samples) may take a quarter of it
+        (:attr:`result_budget`); then the run ends with
+        ``Termination.MEMORY_BUDGET`` instead of exhausting the machine (an
+        event storm slower than ``storm_window`` grows the result without
+        bound).
     storm_window, storm_events : float, int or None
         More than ``storm_events`` jumps within ``storm_window`` seconds end the
         run with ``Termination.EVENT_STORM`` (None: twice the number of guards
@@ -109,6 +122,7 @@ class SolverSettings:
     max_step: float | None = None
     first_step: float | None = None
     max_steps: int = 50_000_000
+    max_memory: int = DEFAULT_MAX_MEMORY
     storm_window: float = 1e-9
     storm_events: int | None = None
     progress_every: int = 2000
@@ -158,6 +172,16 @@ class SolverSettings:
                     raise ValueError(f"solver setting {key} must be a string, got {d[key]!r}")
                 d[key] = kind(d[key])
         return cls(tableau=TABLEAUS[name], **d)
+
+    @property
+    def result_budget(self) -> int:
+        """Bytes the integrator's own result may take: a quarter of ``max_memory``.
+
+        The rest is for what follows it in the same process: the copy of the
+        C buffers into NumPy and the trajectory samples derived from the result
+        (about the result's size again), measured on the event storm test.
+        """
+        return self.max_memory // 4
 
     def step_limit(self, system: HybridSystem) -> float:
         """The largest step for ``system``: ``max_step`` or a tenth of its horizon."""

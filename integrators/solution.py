@@ -14,7 +14,9 @@ class Termination(enum.Enum):
     REACHED_T_FINAL = "reached t_final"
     EVENT_STORM = "event storm: too many jumps in a short time window (Zeno-like behaviour)"
     STEP_SIZE_UNDERFLOW = "step size underflow: the error control asked for a step below round-off"
-    MAX_STEPS = "maximum number of steps reached"
+    MAX_STEPS = "step budget exhausted: SolverSettings.max_steps step attempts (raise it with --max-steps)"
+    MEMORY_BUDGET = ("memory budget exhausted: the result would exceed SolverSettings.max_memory bytes "
+                     "(raise it with --max-memory, or use --record events)")
 
     @property
     def success(self) -> bool:

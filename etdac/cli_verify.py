@@ -88,7 +88,7 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _job(args) -> _Job:
-    from .run import default_out_dir
+    from .run import default_out_dir, prepare_out_dir
     from .verification import CHECK_IDS, DEFAULT_REQUIRED
     required = tuple(args.require) if args.require else DEFAULT_REQUIRED
     for cid in required:
@@ -114,9 +114,11 @@ def _job(args) -> _Job:
     else:
         raise InputError("TARGET", f"{str(target)!r} is neither a run folder nor a scenario file",
                          "give a simulate output folder or a .toml scenario")
-    out = Path(args.out) if args.out else default_out
-    if out.exists() and not out.is_dir():
-        raise InputError("--out", f"{str(out)!r} exists and is not a folder")
+    out = prepare_out_dir(Path(args.out) if args.out else default_out)
+    if args.junit:
+        prepare_out_dir(Path(args.junit).parent, "--junit")
+        if Path(args.junit).is_dir():
+            raise InputError("--junit", f"{args.junit!r} is a folder", "give a file name such as checks.xml")
     return _Job(scenario, settings, events, out, Path(args.junit) if args.junit else None, required, mi,
                 target if target.is_dir() else None)
 
@@ -173,6 +175,8 @@ def _read_events(path: Path) -> list:
             rows = list(csv.DictReader(fh))
     except FileNotFoundError:
         raise InputError(str(path), "not found", "the run folder must contain events.csv") from None
+    except (OSError, UnicodeDecodeError, csv.Error) as err:
+        raise InputError(str(path), f"cannot be read as CSV: {type(err).__name__}: {err}", "re-run simulate") from None
     out = []
     for k, row in enumerate(rows, 2):
         try:

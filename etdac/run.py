@@ -15,6 +15,7 @@ import math
 import os
 import platform
 import re
+import tempfile
 import zipfile
 from dataclasses import dataclass
 from pathlib import Path
@@ -81,6 +82,7 @@ def run_scenario(scenario: Scenario, settings: SolverSettings | None = None, pro
         settings = settings or SolverSettings()
         resolved = choose(scenario, settings, settings.record is Record.DENSE)
     cl, settings, choice = resolved
+    check_sample_grid(scenario, settings.sample_dt, settings.max_memory)  # before integrating
     if settings.backend is Backend.ASYNC:
         # per-agent integration from the scenario: the global CasADi closed loop
         # (seconds to build for 10^3 agents) is not built
@@ -193,7 +195,7 @@ def trajectory(run: Run, sample_dt: float = 1e-3,
     """
     sol, sc = run.solution, run.scenario
     full = content is TrajectoryContent.FULL
-    if sol.has_dense:
+    if sol.has_dense and sol.n_steps:  # a run that ended before its first step has only its end state
         s, th, t, j = _sample_points(sol, sample_dt, every_step=full)
         X = np.zeros((s.size, sol.y0.shape[1]))
         for k in range(sol.G.shape[2] - 1, -1, -1):  # Horner in theta; no (samples, n, d) temporary
@@ -317,17 +319,51 @@ def default_out_dir(name: str, fallback: str, root: Path = Path("out")) -> Path:
     return out
 
 
-def prepare_out_dir(out: str | os.PathLike) -> Path:
-    """Check (before any work is done) that ``out`` can be a run folder."""
+def check_sample_grid(scenario: Scenario, sample_dt: float | None, max_memory: int, option: str = "--sample-dt") -> None:
+    """Refuse, before integrating, a sample grid whose arrays would exceed the memory budget.
+
+    ``trajectory.npz`` holds, per sample, the state and about as many named
+    outputs again (x, x~, r, eta, e, u, ...): ~16 bytes per state component.
+    """
+    if not sample_dt:
+        return
+    n = (scenario.t_final - scenario.phases[0].start) / sample_dt
+    need = n * 16.0 * scenario.layout.size
+    if need > max_memory:
+        raise InputError(option, f"{sample_dt:g} s over {scenario.t_final:g} s is {n:.3g} samples, ~{need / 1e9:.3g} "
+                         f"GB, above the memory budget of {max_memory / 1e9:.3g} GB",
+                         "choose a coarser grid or raise --max-memory")
+
+
+#: Kernel file systems: writing results there is never meant (and fails late or oddly).
+_PSEUDO_FS = (Path("/proc"), Path("/sys"), Path("/dev"))
+
+
+def prepare_out_dir(out: str | os.PathLike, option: str = "--out") -> Path:
+    """Check, before any work is done, that ``out`` can be (or already is) a folder etdac can write.
+
+    Refuses a path under a regular file, under /proc, /sys or /dev, and one
+    whose nearest existing folder does not let us create an entry (tested by
+    creating and removing a temporary folder there, which is what counts; an
+    access check can say yes on a read-only file system).  Creates nothing.
+    """
     p = Path(out)
+    resolved = p.resolve()
+    if any(resolved == fs or resolved.is_relative_to(fs) for fs in _PSEUDO_FS):
+        raise InputError(option, f"{str(p)!r} is on a kernel file system ({resolved.parts[1]})",
+                         "choose a folder on disk")
     if p.exists() and not p.is_dir():
-        raise InputError("--out", f"{str(p)!r} exists and is not a folder", "give a folder path")
-    parent = p.parent if str(p.parent) else Path(".")
-    probe = p if p.exists() else parent
-    while not probe.exists():
+        raise InputError(option, f"{str(p)!r} exists and is not a folder", "give a folder path")
+    probe = p
+    while not probe.exists() and not probe.is_symlink() and probe != probe.parent:
         probe = probe.parent
-    if not os.access(probe, os.W_OK):
-        raise InputError("--out", f"{str(probe)!r} is not writable", "choose a writable folder")
+    if not probe.is_dir():
+        raise InputError(option, f"{str(p)!r} is under {str(probe)!r}, which is not a folder", "give a folder path")
+    try:
+        os.rmdir(tempfile.mkdtemp(dir=probe, prefix=".etdac-probe."))
+    except OSError as err:
+        raise InputError(option, f"cannot create anything in {str(probe)!r} ({err.strerror})",
+                         "choose a writable folder") from None
     return p
 
 

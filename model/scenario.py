@@ -28,6 +28,8 @@ import functools
 import hashlib
 import json
 import math
+import os
+import stat
 import tomllib
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -467,6 +469,29 @@ def scenario_from_dict(data: Mapping, *, source: str = "<dict>") -> Scenario:
         raise type(err)(f"{source}: {err.field}", err.problem, err.fix) from None
 
 
+#: Largest scenario file read (a generated 10 000-agent scenario is ~2 MB).
+MAX_SCENARIO_BYTES = 64 << 20
+
+
+def _read_bounded(path: Path, where: str) -> bytes:
+    """The bytes of a regular file of at most MAX_SCENARIO_BYTES.
+
+    A FIFO would block forever and /dev/zero never ends: anything but a
+    regular file is refused before it is opened for reading.
+    """
+    if path.is_dir():
+        raise IsADirectoryError(where)
+    if path.exists() and not path.is_file():
+        raise ScenarioError(where, "is not a regular file (a FIFO, device or socket)", "give the path of a .toml file")
+    with open(path, "rb") as fh:
+        if not stat.S_ISREG(os.fstat(fh.fileno()).st_mode):  # replaced since the check
+            raise ScenarioError(where, "is not a regular file", "give the path of a .toml file")
+        data = fh.read(MAX_SCENARIO_BYTES + 1)
+    if len(data) > MAX_SCENARIO_BYTES:
+        raise ScenarioError(where, f"is larger than {MAX_SCENARIO_BYTES >> 20} MiB", "give a scenario file")
+    return data
+
+
 def load_scenario(path: str | PathLike[str]) -> Scenario:
     """Read, validate and resolve a TOML scenario file.
 
@@ -495,7 +520,7 @@ def read_scenario_file(path: str | PathLike[str]) -> dict[str, Any]:
     """The mapping of a TOML scenario file, not yet validated (see :func:`load_scenario`)."""
     where = str(path)
     try:
-        text = Path(path).read_bytes().decode("utf-8")
+        text = _read_bounded(Path(path), where).decode("utf-8")
     except FileNotFoundError:
         raise ScenarioError(where, "file not found", "check the path") from None
     except IsADirectoryError:

@@ -55,6 +55,14 @@ def describe(value: object) -> str:
     return f"{type(value).__name__} {text}"
 
 
+#: Largest magnitude of any number in a scenario.  The flow multiplies a few
+#: of them (gains times states times references), so anything near the double
+#: range (1e308) overflows at once; 1e100 leaves room for three factors.
+MAX_MAGNITUDE = 1e100
+#: Shortest horizon [s]: 1e4 times the event bracket width root_tol = 1e-13 s.
+MIN_HORIZON = 1e-9
+
+
 def is_number(value: object) -> bool:
     return isinstance(value, numbers.Real) and not isinstance(value, (bool, np.bool_))
 
@@ -66,9 +74,15 @@ def is_list(value: object) -> bool:
 def number(value: object, field: str, expected: str = "a number") -> float:
     if not is_number(value):
         raise ScenarioError(field, f"expected {expected}, got {describe(value)}", "write a plain number such as 1.0")
-    number = float(value)
+    try:
+        number = float(value)
+    except OverflowError:  # an integer literal with hundreds of digits
+        raise ScenarioError(field, f"{describe(value)} is too large for a float", "use a finite value") from None
     if not math.isfinite(number):
         raise ScenarioError(field, f"{number} is not a finite number", "use a finite value")
+    if abs(number) > MAX_MAGNITUDE:
+        raise ScenarioError(field, f"{number:g} is beyond +-{MAX_MAGNITUDE:g}: the closed loop multiplies such values "
+                            "and overflows double precision", "use a physically meaningful magnitude")
     return number
 
 
@@ -143,6 +157,9 @@ def final_time(value: object, field: str) -> float:
     t_final = number(value, field)
     if t_final <= 0:
         raise ScenarioError(field, f"t_final = {t_final:g} is not positive", "use a simulation end time > 0, e.g. 20.0")
+    if t_final < MIN_HORIZON:
+        raise ScenarioError(field, f"t_final = {t_final:g} s is shorter than {MIN_HORIZON:g} s, within a few event "
+                            "brackets (root_tol 1e-13 s) of the start", "use a simulation end time of at least 1e-9 s")
     return t_final
 
 

@@ -11,6 +11,8 @@ from __future__ import annotations
 
 import json
 import math
+import zipfile
+import zlib
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -123,12 +125,64 @@ def _read_json(path: Path) -> Any:
 
 def _read_trajectory(path: Path) -> dict:
     try:
-        with np.load(path, allow_pickle=False) as data:
+        with open(path, "rb") as fh, np.load(fh, allow_pickle=False) as data:  # fh: closed on a bad zip too
             return {k: np.asarray(data[k]) for k in data.files if k in TRAJECTORY_KEYS}
     except FileNotFoundError:
         raise InputError(str(path), "not found", "run etdac simulate --out DIR first") from None
-    except (OSError, ValueError) as err:
-        raise InputError(str(path), f"cannot be read: {err}", "re-run etdac simulate --out DIR") from None
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile, zlib.error) as err:  # truncated or not a .npz
+        raise InputError(str(path), f"cannot be read: {type(err).__name__}: {err}",
+                         "re-run etdac simulate --out DIR") from None
+
+
+def _check_trajectory(d: dict, sc: Scenario, where: str) -> None:
+    """Shapes, types and finiteness of the arrays the report draws, against the scenario.
+
+    A folder from elsewhere can carry a consistent manifest around arrays that
+    do not fit (or hold NaN): refuse it rather than draw a silent report.
+    """
+    n = sc.n_agents
+    t = d["t"]
+    problem = None
+    if t.ndim != 1 or t.size == 0 or t.dtype.kind != "f" or not np.all(np.isfinite(t)) or np.any(np.diff(t) < 0):
+        problem = "t is not a non-empty, finite, non-decreasing vector"
+    pairs = d["pairs"]
+    if problem is None and (pairs.ndim != 2 or pairs.shape[1:] != (2,) or pairs.dtype.kind not in "iu"
+                            or pairs.size and (pairs.min() < 1 or pairs.max() > n)):
+        problem = f"pairs is not a list of agent pairs in 1..{n}"
+    widths = {"r": n, "rbar": n, "x": n, "xtilde": n, "f": n, "c": len(pairs), "c_hat": len(pairs)}
+    for key, width in widths.items() if problem is None else ():
+        a = d[key]
+        if a.shape != (t.size, width) or a.dtype.kind != "f" or not np.all(np.isfinite(a)):
+            problem = f"{key} is not a finite {t.size} x {width} array (it is {a.dtype} {a.shape})"
+            break
+    ea, et = d["event_agent"], d["event_time"]
+    if problem is None and (ea.ndim != 1 or ea.shape != et.shape or ea.dtype.kind not in "iu" or et.dtype.kind != "f"
+                            or ea.size and (ea.min() < 1 or ea.max() > n) or not np.all(np.isfinite(et))):
+        problem = f"event_agent/event_time are not matching vectors of agents in 1..{n} and finite times"
+    if problem:
+        raise InputError(where, f"is inconsistent: {problem}", "re-run etdac simulate --out DIR")
+
+
+def _check_summary(summary: dict, n_agents: int, where: str) -> None:
+    """The fields of summary.json the report prints, checked for type and range."""
+    def finite(v, allow_none=False):
+        return (allow_none and v is None) or (isinstance(v, (int, float)) and not isinstance(v, bool)
+                                              and math.isfinite(v))
+    agents = summary.get("agents")
+    ok = isinstance(agents, list) and len(agents) == n_agents and all(
+        isinstance(a, dict) and isinstance(a.get("agent"), int) and isinstance(a.get("events"), int)
+        and a["events"] >= 0 and finite(a.get("min_interval"), True) and finite(a.get("mean_interval"), True)
+        for a in agents)
+    if not ok:
+        raise InputError(f"{where}: agents", f"is not a table of {n_agents} agents with integer events and "
+                         "finite intervals", "re-run etdac simulate --out DIR")
+    for key in ("t_end", "wall_time"):
+        if key in summary and not finite(summary[key]):
+            raise InputError(f"{where}: {key}", f"is not a finite number: {summary[key]!r}",
+                             "re-run etdac simulate --out DIR")
+    for key in ("solver", "stats", "versions"):
+        if key in summary and not isinstance(summary[key], dict):
+            raise InputError(f"{where}: {key}", "is not a table", "re-run etdac simulate --out DIR")
 
 
 def _read_verification(path: Path) -> tuple[VerificationReport | None, str]:
@@ -170,7 +224,13 @@ def load_run(folder: str | Path) -> RunInputs:
     if not isinstance(summary, dict) or not isinstance(summary.get("scenario"), dict):
         raise InputError(str(path / "summary.json"), "has no scenario table", "re-run etdac simulate --out DIR")
     scenario = scenario_from_dict(summary["scenario"], source=str(path / "summary.json") + ": scenario")
+    _check_summary(summary, scenario.n_agents, str(path / "summary.json"))
     trajectory = _read_trajectory(path / "trajectory.npz")
+    missing = [k for k in TRAJECTORY_KEYS if k not in trajectory]
+    if missing:
+        raise InputError(str(path / "trajectory.npz"), f"lacks the arrays {', '.join(missing)}",
+                         "re-run etdac simulate --out DIR")
+    _check_trajectory(trajectory, scenario, str(path / "trajectory.npz"))
     verification, problem = _read_verification(path / "verification.json")
     if verification is not None and not is_derived(path, "verification.json"):
         verification, problem = None, "verification.json belongs to another run (verify this run again)"

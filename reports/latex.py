@@ -34,6 +34,8 @@ _SPECIAL = {
     "\\": r"\textbackslash{}", "{": r"\{", "}": r"\}", "_": r"\_", "%": r"\%", "&": r"\&",
     "#": r"\#", "$": r"\$", "^": r"\textasciicircum{}", "~": r"\textasciitilde{}",
     "<": r"\textless{}", ">": r"\textgreater{}", "|": r"\textbar{}", '"': "''",
+    # braced so that text after \item or \\ is never read as an optional argument
+    "[": "{[}", "]": "{]}",
 }
 # Non-ASCII characters likely in a note, mapped to commands of the base fonts.
 _UNICODE = {
@@ -66,7 +68,7 @@ def _char(ch: str) -> str:
     if unicodedata.category(ch).startswith("C"):
         return ""
     # anything else would stop pdflatex ("Unicode character not set up"): name it instead
-    return f"[U+{ord(ch):04X}]"
+    return f"{{[}}U+{ord(ch):04X}{{]}}"
 
 
 def escape(text: object) -> Tex:

@@ -402,3 +402,248 @@ def test_mixed_folder_is_refused(run_dir, tmp_path, capsys, fast_figures):
     assert "trajectory.npz" in _one_line(capsys.readouterr().err)
     assert main(["verify", str(mixed)]) == 2
     assert "trajectory.npz" in _one_line(capsys.readouterr().err)
+
+
+# --------------------------------------------------------------------------
+# 7. SIGINT / SIGTERM stop the compiled loops
+# --------------------------------------------------------------------------
+def _paper(t_final: float):
+    from etdac.model.scenario import paper_scenario
+    return paper_scenario().with_t_final(t_final)
+
+
+@pytest.mark.parametrize("backend", ["native", "python", "async"])
+def test_sigint_stops_the_loop_at_once(backend, deadline):
+    # before: "Exception ignored on calling ctypes callback function ... KeyboardInterrupt", run went on to rc 0
+    import signal
+    import threading
+    import time
+
+    from etdac.integrators.settings import Backend, Record
+    from etdac.run import run_scenario
+    if backend != "python" and native.compiler() is None:
+        pytest.skip("no C compiler")
+    settings = SolverSettings(backend=Backend(backend), record=Record.EVENTS)
+    import dataclasses
+    run_scenario(_paper(1000.0), dataclasses.replace(settings, max_steps=10))  # build (or load) the library first
+    sent = []
+    timer = threading.Timer(0.5, lambda: (sent.append(time.perf_counter()), os.kill(os.getpid(), signal.SIGINT)))
+    with deadline(60):
+        timer.start()
+        with pytest.raises(KeyboardInterrupt):
+            run_scenario(_paper(1000.0), settings)  # minutes of work
+        stopped = time.perf_counter()
+    assert sent and stopped - sent[0] < 1.0
+
+
+@needs_cc
+@pytest.mark.parametrize("sig, rc", [("SIGINT", 130), ("SIGTERM", 143)])
+def test_cli_exits_130_143_and_leaves_no_temporary_files(tmp_path, sig, rc):
+    import signal
+    import time
+    out = tmp_path / "run"
+    proc = subprocess.Popen([sys.executable, "-m", "etdac.cli", "simulate", "--t-final", "1000", "--record",
+                             "events", "--out", str(out), "--quiet"], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    maps = Path(f"/proc/{proc.pid}/maps")
+    t0 = time.monotonic()
+    while proc.poll() is None and "etdac_" not in maps.read_text() and time.monotonic() - t0 < 120:
+        time.sleep(0.05)  # until the compiled loop is loaded, i.e. about to run
+    time.sleep(0.5)
+    sent = time.monotonic()
+    proc.send_signal(getattr(signal, sig))
+    _, err = proc.communicate(timeout=60)
+    waited = time.monotonic() - sent
+    assert proc.returncode == rc, err
+    assert waited < 5.0, waited  # measured ~0.1 s; generous for a loaded machine
+    assert not out.exists() or not list(out.rglob("*.tmp"))
+
+
+# --------------------------------------------------------------------------
+# 8. event storms end within a step and a memory budget
+# --------------------------------------------------------------------------
+def _storm(t_final: float = 1.0):
+    from etdac.model.scenario import scenario_from_dict
+    d = _paper(t_final).to_dict()
+    d["parameters"]["beta"] = 1e12  # events ~1e-8 s apart: slower than the 1e-9 s storm window
+    return scenario_from_dict(d)
+
+
+@pytest.mark.parametrize("backend, record", [("native", "dense"), ("python", "dense"), ("native", "events"),
+                                             ("async", "events")])
+def test_event_storm_ends_on_the_memory_budget(backend, record, deadline):
+    # before: 300 000 steps reached t = 0.003 s, memory grew ~60 MB/s until the OOM killer
+    from etdac.integrators.settings import Backend, Record
+    from etdac.integrators.solution import Termination
+    from etdac.run import run_scenario
+    if backend != "python" and native.compiler() is None:
+        pytest.skip("no C compiler")
+    budget = 4 << 20  # the result may take 1 MiB
+    settings = SolverSettings(backend=Backend(backend), record=Record(record), max_memory=budget)
+    with deadline(60):
+        sol = run_scenario(_storm(), settings).solution
+    assert sol.termination is Termination.MEMORY_BUDGET
+    assert sol.t_end < 0.01
+    per_jump = 8 * 4 + (2 * 8 * sol.x_end.size if record == "dense" else 0)
+    assert len(sol.jumps) * per_jump <= settings.result_budget  # the recorded jumps fit the budget
+    assert "memory budget" in sol.termination.value and "--max-memory" in sol.termination.value
+
+
+@pytest.mark.parametrize("backend", ["native", "python"])
+def test_event_storm_ends_on_the_step_budget(backend, deadline):
+    from etdac.integrators.settings import Backend
+    from etdac.integrators.solution import Termination
+    from etdac.run import run_scenario
+    if backend != "python" and native.compiler() is None:
+        pytest.skip("no C compiler")
+    with deadline(60):
+        sol = run_scenario(_storm(), SolverSettings(backend=Backend(backend), max_steps=500)).solution
+    assert sol.termination is Termination.MAX_STEPS and "--max-steps" in sol.termination.value
+    assert sol.stats.steps + sol.stats.rejected_steps == 500
+
+
+@needs_cc
+def test_cli_storm_names_the_limit_and_exits_1(tmp_path):
+    import resource
+    toml = tmp_path / "storm.toml"
+    toml.write_text(_storm().to_toml())
+    proc = _cli(["simulate", str(toml), "--out", str(tmp_path / "o"), "--max-memory", "16M", "--quiet"])
+    assert proc.returncode == 1
+    assert "memory budget" in proc.stderr and "Traceback" not in proc.stderr
+    assert resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss < 2 << 20  # kB: well under 2 GB
+
+
+# --------------------------------------------------------------------------
+# 9. what can be checked is checked before integrating
+# --------------------------------------------------------------------------
+@pytest.mark.parametrize("argv", [["--sample-dt", "1e-9"], ["--out", "{file}/sub"], ["--out", "/proc/etdac-x"],
+                                  ["--max-memory", "1e99"], ["--max-steps", "0"]])
+def test_bad_output_options_fail_before_the_simulation(tmp_path, capsys, deadline, argv):
+    # before: each failed only after the simulation had finished, losing it
+    from etdac.cli import main
+    (tmp_path / "file").write_text("x")
+    argv = [a.replace("{file}", str(tmp_path / "file")) for a in argv]
+    if "--out" not in argv:
+        argv += ["--out", str(tmp_path / "run")]
+    with deadline(20):  # simulating 1000 s would take minutes
+        with pytest.raises(SystemExit) if argv[0].startswith("--max") else _nothing():
+            assert main(["simulate", "--t-final", "1000", "--quiet", *argv]) == 2
+    _one_line(capsys.readouterr().err)
+    assert not (tmp_path / "run").exists()
+
+
+class _nothing:
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        return False
+
+
+# --------------------------------------------------------------------------
+# 10. exit codes: bad input is 2 and one line, whatever the file holds
+# --------------------------------------------------------------------------
+_PAPER_TOML = (Path(__file__).parents[1] / "scenarios" / "paper.toml").read_text()
+
+
+@pytest.mark.parametrize("old, new, field", [
+    ("gamma = 1.0 ", "gamma = " + "9" * 450 + " ", "gamma"),
+    ("z = { uniform = [-5.0, 5.0] }", "z = { uniform = [-1e308, 1e308] }", "initial.z"),
+    ("t_final = 20.0", "t_final = 5e-324", "t_final"),
+    ("gamma = 1.0 ", "gamma = 1e308 ", "gamma"),
+    ("z = { uniform = [-5.0, 5.0] }", "z = 1e300", "initial.z"),
+])
+def test_absurd_numbers_are_bad_input(tmp_path, capsys, old, new, field):
+    # before: rc 1 with OverflowError, IndexError or KeyError hiding the cause
+    from etdac.cli import main
+    assert old in _PAPER_TOML
+    (tmp_path / "s.toml").write_text(_PAPER_TOML.replace(old, new, 1))
+    assert main(["simulate", str(tmp_path / "s.toml"), "--out", str(tmp_path / "o"), "--quiet"]) == 2
+    assert field in _one_line(capsys.readouterr().err)
+    assert not (tmp_path / "o").exists()
+
+
+@pytest.mark.parametrize("kind", ["fifo", "/dev/zero"])
+def test_scenario_path_must_be_a_regular_file(tmp_path, capsys, deadline, kind):
+    # before: a FIFO hung, /dev/zero exhausted memory
+    from etdac.cli import main
+    path = tmp_path / "fifo" if kind == "fifo" else Path(kind)
+    if kind == "fifo":
+        os.mkfifo(path)
+    with deadline(10):
+        assert main(["simulate", str(path), "--out", str(tmp_path / "o"), "--quiet"]) == 2
+    assert "regular file" in _one_line(capsys.readouterr().err)
+
+
+def _forged(run_dir: Path, tmp_path: Path, name: str, data: bytes) -> Path:
+    """A copy of ``run_dir`` with ``name`` replaced and a manifest that matches (a folder from elsewhere)."""
+    from etdac.model.runfolder import finish_run
+    dst = tmp_path / "forged"
+    dst.mkdir()
+    for f in run_dir.iterdir():
+        (dst / f.name).write_bytes(f.read_bytes())
+    (dst / name).write_bytes(data)
+    finish_run(dst)
+    return dst
+
+
+def _npz_with(run_dir: Path, **changes) -> bytes:
+    import io
+
+    import numpy as np
+    with np.load(run_dir / "trajectory.npz") as d:
+        arrays = {k: d[k] for k in d.files}
+    arrays.update(changes)
+    buf = io.BytesIO()
+    np.savez(buf, **arrays)
+    return buf.getvalue()
+
+
+@pytest.mark.parametrize("case", ["truncated npz", "nan in x", "x too short", "agent 99", "bad summary"])
+def test_inconsistent_run_files_are_bad_input_for_report(run_dir, tmp_path, capsys, case):
+    # before: tracebacks (rc 1), or a silent report drawn from NaN data
+    import numpy as np
+    with np.load(run_dir / "trajectory.npz") as d:
+        x, ea = d["x"], d["event_agent"]
+    if case == "truncated npz":
+        folder = _forged(run_dir, tmp_path, "trajectory.npz", (run_dir / "trajectory.npz").read_bytes()[:5000])
+    elif case == "bad summary":
+        summ = json.loads((run_dir / "summary.json").read_text())
+        summ["agents"] = summ["agents"][:3]
+        folder = _forged(run_dir, tmp_path, "summary.json", json.dumps(summ).encode())
+    else:
+        change = {"nan in x": {"x": np.where(x > 0, np.nan, x)}, "x too short": {"x": x[:-1]},
+                  "agent 99": {"event_agent": np.where(ea == 1, 99, ea)}}[case]
+        folder = _forged(run_dir, tmp_path, "trajectory.npz", _npz_with(run_dir, **change))
+    assert _report(folder, tmp_path / "r.pdf") == 2
+    assert "forged" in _one_line(capsys.readouterr().err)
+    assert not (tmp_path / "r.tex").exists()
+
+
+def test_truncated_events_csv_is_bad_input_for_verify(run_dir, tmp_path, capsys):
+    from etdac.cli import main
+    text = (run_dir / "events.csv").read_bytes()
+    folder = _forged(run_dir, tmp_path, "events.csv", text[: len(text) // 2] + b"\xff\xfe")
+    assert main(["verify", str(folder)]) == 2
+    assert "events.csv" in _one_line(capsys.readouterr().err)
+
+
+def test_text_starting_with_a_bracket_is_not_an_optional_argument():
+    from etdac.reports.latex import escape
+    assert escape("[x] y") == "{[}x{]} y"
+    assert escape("\u2603").startswith("{[}")  # the placeholder of an unknown character too
+
+
+@needs_tex
+def test_note_starting_with_a_bracket_builds(tmp_path, fast_figures):
+    # before: "[unclosed" after \item broke the PDF build
+    from etdac.model.scenario import scenario_from_dict
+    from etdac.run import run_scenario, write_outputs
+    d = _paper(0.02).to_dict()
+    d["notes"] = ["[unclosed note", "[x] a bracketed label"]
+    folder = tmp_path / "run"
+    write_outputs(run_scenario(scenario_from_dict(d)), folder, 1.0)
+    from etdac.cli import main
+    assert main(["report", str(folder)]) == 0
+    assert (folder / "report.pdf").read_bytes().startswith(b"%PDF")
+    assert r"\item {[}unclosed note" in (folder / "report.tex").read_text()

@@ -33,7 +33,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     g.add_argument("--degree", type=int, default=6, help="average degree (default 6; even for ring-lattice)")
     g.add_argument("--seed", type=int, default=0, help="seed of every random choice (default 0)")
     g.add_argument("--t-final", type=float, default=20.0, metavar="T", help="horizon [s] (default 20)")
-    g.add_argument("--name", default=None, help="scenario name (default <graph>-n<N>-d<degree>-s<seed>)")
+    g.add_argument("--name", default=None, help="scenario name (default <graph>-n<N>-d<average degree of the graph drawn>-s<seed>)")
     g.add_argument("--out", required=True, metavar="FILE.toml", help="scenario file to write")
     g.set_defaults(func=run)
     return p

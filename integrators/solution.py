@@ -161,6 +161,16 @@ class HybridSolution:
     p: np.ndarray = field(default_factory=lambda: np.zeros(0))
     p_names: tuple = ()
 
+    def __repr__(self) -> str:
+        # a solution holds megabytes of arrays: the repr says what it is, not what it holds
+        kept = "dense output" if self.has_dense else f"event log, {self.samples_t.size} grid samples"
+        backend = self.settings.get("backend", "?")
+        return (f"HybridSolution(t in [{self.t_start:g}, {self.t_end:g}] s, {len(self.jumps)} jumps, "
+                f"{self.n_steps} steps, {len(self.state_names) or self.x_end.size} states, {kept}, "
+                f"backend={backend}, termination={self.termination.name})")
+
+    __str__ = __repr__
+
     @property
     def has_dense(self) -> bool:
         """Whether every step's dense output was kept (``Record.DENSE``)."""

@@ -33,6 +33,8 @@ scenario loader uses for ``z`` and ``c`` (``default_rng(seed)``).
 
 from __future__ import annotations
 
+import dataclasses
+
 import enum
 import math
 import numbers
@@ -362,9 +364,10 @@ def generate_scenario(n_agents: int, *, graph: GraphKind = GraphKind.RING_LATTIC
     (10, 30)
     """
     graph_label = graph.value if isinstance(graph, GraphKind) else str(graph)
-    spec = GeneratorSpec(n_agents, graph, degree, seed, t_final,
-                         name if name is not None else f"{graph_label}-n{n_agents}-d{degree}-s{seed}")
+    spec = GeneratorSpec(n_agents, graph, degree, seed, t_final, name if name is not None else "generated")
     edges, graph_notes = _graph(spec)
+    if name is None:  # the name states the degree the graph has, not the one asked for (geometric graphs differ)
+        spec = dataclasses.replace(spec, name=f"{graph_label}-n{n_agents}-d{_degree_label(n_agents, edges)}-s{seed}")
     formulas, eps1, eps2 = _references(spec.n_agents, spec.seed)
     return {
         "name": spec.name,
@@ -378,6 +381,12 @@ def generate_scenario(n_agents: int, *, graph: GraphKind = GraphKind.RING_LATTIC
         "bounds": {"eps1": eps1, "eps2": eps2},
         "topology": [{"from": 0.0, "edges": [[i + 1, j + 1] for i, j in edges]}],
     }
+
+
+def _degree_label(n_agents: int, edges) -> str:
+    """The realised average degree ``2|E|/n`` for a name: ``6``, or ``5.2`` when not whole."""
+    avg = 2 * len(edges) / n_agents
+    return f"{avg:.0f}" if abs(avg - round(avg)) < 0.05 else f"{avg:.1f}"
 
 
 def _notes(spec: GeneratorSpec) -> list[str]:

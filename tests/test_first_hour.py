@@ -174,3 +174,74 @@ def test_large_networks_get_capped_legends_and_an_adjacency_drawing():
     (s,) = plot.series  # one point per directed link, at (j, i)
     assert s.key == ("adjacency", 1) and len(s.x) == 2 * n
     assert set(zip(s.y.astype(int), s.x.astype(int))) == {(i, j) for i, j in edges} | {(j, i) for i, j in edges}
+
+
+# -- items 8-10: plot, compare, load_run, repr, generated names ---------------------
+@pytest.fixture(scope="module")
+def two_runs(tmp_path_factory):
+    base = tmp_path_factory.mktemp("two")
+    a, b = base / "a", base / "b"
+    for out, extra in ((a, []), (b, ["--set", "parameters.fbar=9"])):
+        proc = _run(["simulate", "--out", str(out), "--t-final", "0.1", "--quiet", *extra])
+        assert proc.returncode == 0, proc.stderr
+    return a, b
+
+
+def test_load_run_gives_typed_objects(two_runs):
+    from etdac import load_run
+    from etdac.integrators.solution import Termination
+    from etdac.model.scenario import Scenario
+    run = load_run(two_runs[0])
+    summ = json.loads((two_runs[0] / "summary.json").read_text())
+    assert isinstance(run.scenario, Scenario) and run.scenario == paper_scenario().with_t_final(0.1)
+    assert run.summary.termination is Termination.REACHED_T_FINAL and run.summary.solver.backend in Backend
+    assert [a.events for a in run.summary.agents] == [a["events"] for a in summ["agents"]]
+    assert run.summary.agents[0].min_interval == summ["agents"][0]["min_interval"]  # seconds, unchanged
+    w = run.trajectory.window(0.05, 0.06)
+    assert w["t"].min() >= 0.05 and w["t"].max() <= 0.06 and w["x"].shape[1] == 8
+    assert run.verification is None and "not verified" in repr(run)
+
+
+def test_hybrid_solution_repr_is_short():
+    from etdac.run import run_scenario
+    sol = run_scenario(paper_scenario().with_t_final(0.05)).solution
+    text = repr(sol)
+    assert len(text) < 250 and f"{len(sol.jumps)} jumps" in text and "dense output" in text
+    assert str(sol) == text
+
+
+def test_compare_reports_differences_and_sameness(two_runs):
+    from etdac import load_run
+    from etdac.cli_plot import compare_runs
+    a, b = (load_run(p) for p in two_runs)
+    same = compare_runs(a, a)
+    assert same[0] == "same scenario"
+    assert any(line.startswith("  x ") and "max |diff| = 0.000e+00" in line for line in same)
+    diff = compare_runs(a, b)
+    assert diff[0] == "different scenarios: parameters.fbar"
+    total = next(line for line in diff if line.startswith("total")).split()
+    assert int(total[1]) == sum(x.events for x in a.summary.agents)
+    assert int(total[2]) == sum(x.events for x in b.summary.agents)
+    assert int(total[3]) == int(total[2]) - int(total[1])
+
+
+def test_plot_writes_an_image_and_checks_its_input(two_runs, tmp_path):
+    out = tmp_path / "q.png"
+    proc = _run(["plot", str(two_runs[0]), "x", "f", "events", "--agents", "1", "3", "--window", "0.02", "0.08",
+                 "--out", str(out)])
+    assert proc.returncode == 0, proc.stderr
+    assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    for bad, field in ((["--agents", "9"], "--agents"), (["--window", "5", "6"], "--window"),
+                       (["--out", str(tmp_path / "q.txt")], "--out")):
+        proc = _run(["plot", str(two_runs[0]), "x", *bad])
+        assert proc.returncode == 2 and field in proc.stderr
+    assert _run(["plot", str(two_runs[0]), "nosuch"]).returncode == 2
+
+
+def test_generated_name_states_the_real_average_degree():
+    from etdac.model.generate import GraphKind
+    data = generate_scenario(50, graph=GraphKind.RANDOM_GEOMETRIC, degree=6)
+    avg = 2 * len(scenario_from_dict(data).edges) / 50
+    label = data["name"].split("-d")[1].split("-s")[0]
+    assert abs(float(label) - avg) <= 0.05
+    assert generate_scenario(20, degree=4)["name"] == "ring-lattice-n20-d4-s0"

@@ -134,7 +134,8 @@ def choose_backend(scenario: Scenario, system: HybridSystem | Callable[[], Hybri
                              "grid samples (verify needs --record dense)")
     if why_not_async is None:
         notice = ("the Python loop is slow on large networks; --record events (or --backend async) runs the "
-                  "asynchronous integrator instead, typically 100-1000x faster, without dense output")
+                  "asynchronous integrator instead (about 200x faster on a 50-agent ring lattice), without dense "
+                  "output")
     else:
         notice = f"the Python loop is slow on large networks, and --backend async cannot run this: {why_not_async}"
     return BackendChoice(Backend.PYTHON, rec_default, f"Python loop: {too_big}", notice)

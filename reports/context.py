@@ -307,7 +307,7 @@ def verification_section(inputs: RunInputs) -> dict:
 # --------------------------------------------------------------------------
 #: Units of the settings and statistics that have one.
 _UNITS = {"root_tol": "s", "simultaneity": "s", "storm_window": "s", "max_step": "s", "first_step": "s",
-          "sample_dt": "s", "max_root_bracket": "s", "wall_time": "s"}
+          "sample_dt": "s", "max_root_bracket": "s", "wall_time": "s", "max_memory": "B"}
 _LABELS = {"wall_time": "event loop wall time"}
 
 

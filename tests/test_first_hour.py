@@ -245,3 +245,59 @@ def test_generated_name_states_the_real_average_degree():
     label = data["name"].split("-d")[1].split("-s")[0]
     assert abs(float(label) - avg) <= 0.05
     assert generate_scenario(20, degree=4)["name"] == "ring-lattice-n20-d4-s0"
+
+
+# -- items 4-5: stages and units ----------------------------------------------------
+class _Tty:
+    def __init__(self, tty: bool) -> None:
+        self.text, self.tty = "", tty
+
+    def write(self, s: str) -> None:
+        self.text += s
+
+    def flush(self) -> None:
+        pass
+
+    def isatty(self) -> bool:
+        return self.tty
+
+
+def test_stages_bar_ends_at_100_percent_only_when_t_final_is_reached(monkeypatch):
+    from etdac.progress import Stages, interactive
+    monkeypatch.delenv("CI", raising=False)
+    assert interactive(False, _Tty(True)) and not interactive(True, _Tty(True)) and not interactive(False, _Tty(False))
+    out = _Tty(True)
+    st = Stages(True, out)
+    with st.simulation(0.0, 20.0) as progress:
+        progress(18.995)   # the solver's last report before the end
+        progress(20.0)     # the caller reports t_end
+    with st.stage("write"):
+        pass
+    assert "100.0 % of t_final = 20 s" in out.text and "write" in out.text
+    early = _Tty(True)
+    with Stages(True, early).simulation(0.0, 20.0) as progress:
+        progress(6.0)      # a run that stopped at 6 s (event storm) does not claim 100 %
+    assert "100.0 %" not in early.text and " 30.0 %" in early.text
+    quiet = _Tty(False)
+    st = Stages(False, quiet)
+    with st.simulation(0.0, 1.0) as progress:
+        progress(1.0)
+    with st.stage("verify"):
+        pass
+    assert quiet.text == "" and set(st.times) == {"simulate", "verify"}
+    assert st.line().startswith("stages: simulate ") and st.line().endswith(" s wall)")
+
+
+def test_simulate_and_verify_print_min_i_in_the_same_unit(tmp_path):
+    out = tmp_path / "r"
+    sim = _run(["simulate", "--out", str(out), "--t-final", "0.1", "--quiet"])
+    assert sim.returncode == 0, sim.stderr
+    ver = _run(["verify", str(out)])
+    assert ver.returncode == 0, ver.stderr
+    assert "min_i [ms]" in sim.stdout and "min_i [ms]" in ver.stdout
+    summ = json.loads((out / "summary.json").read_text())
+    first = summ["agents"][0]["min_interval"] * 1e3
+    sim_row = next(line.split() for line in sim.stdout.splitlines() if line.split()[:1] == ["1"])
+    ver_rows = ver.stdout.split("Table 2 (intervals in ms)")[1].splitlines()
+    ver_row = next(line.split() for line in ver_rows if line.split()[:1] == ["1"])
+    assert float(sim_row[2]) == pytest.approx(first, abs=1e-4) and float(ver_row[2]) == pytest.approx(first, abs=1e-4)

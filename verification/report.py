@@ -231,8 +231,11 @@ class VerificationReport:
         w = [max(len(r[k]) for r in rows + [head]) for k in range(5)]
         line = lambda r: "  ".join(r[k].ljust(w[k]) for k in range(5)) + "  " + r[5]
         out = [line(head), line(tuple("-" * x for x in w) + ("-----",))] + [line(r) for r in rows]
-        out += ["", "Table 2 (seconds)", f"{'agent':>5} {'low_i':>12} {'min_i':>12} {'total_i':>8} {'fbar/delta':>10}"]
-        out += [f"{r.agent:>5} {r.low:>12.6g} {_fmt(r.min):>12} {r.total:>8} {r.upper:>10.4g}" for r in self.table2]
+        # intervals in ms, as in every table etdac prints (simulate, compare, the report)
+        ms = lambda v: "-" if v is None or not math.isfinite(v) else f"{v * 1e3:.4f}"  # noqa: E731
+        out += ["", "Table 2 (intervals in ms)",
+                f"{'agent':>5} {'low_i [ms]':>12} {'min_i [ms]':>12} {'total_i':>8} {'fbar/delta [ms]':>15}"]
+        out += [f"{r.agent:>5} {ms(r.low):>12} {ms(r.min):>12} {r.total:>8} {ms(r.upper):>15}" for r in self.table2]
         return "\n".join(out + [""] + list(self.notes))
 
 

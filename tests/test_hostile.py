@@ -132,8 +132,17 @@ def _cache(monkeypatch, folder: Path) -> Path:
 
 
 def _probe_path(folder: Path) -> Path:
-    digest = native.hashlib.sha256((native.expand_includes(PROBE) + " -O0").encode()).hexdigest()[:20]
-    return folder / f"probe_{digest}.so"
+    """Where build_library keeps PROBE in ``folder`` (a predictable name: it comes from public source)."""
+    saved = os.environ.get("ETDAC_CACHE")
+    os.environ["ETDAC_CACHE"] = str(folder.parent / "naming")
+    try:
+        so = native.build_library(PROBE, "probe", ["-O0"])
+    finally:
+        if saved is None:
+            del os.environ["ETDAC_CACHE"]
+        else:
+            os.environ["ETDAC_CACHE"] = saved
+    return folder / so.name
 
 
 def _plant(so: Path, marker: Path) -> None:
@@ -153,7 +162,9 @@ def test_planted_library_in_the_cache_is_not_loaded(tmp_path, monkeypatch):
     marker = tmp_path / "PWNED"
     so = _probe_path(cache)
     _plant(so, marker)  # a predictable name: the digest comes from public source
-    lib = native.load_library(native.build_library(PROBE, "probe", ["-O0"]))
+    built = native.build_library(PROBE, "probe", ["-O0"])
+    assert built == so  # the planted file was where etdac looks
+    lib = native.load_library(built)
     lib.etdac_probe.restype = native.ctypes.c_longlong
     assert lib.etdac_probe() == 42
     assert not marker.exists()

@@ -108,9 +108,35 @@ def evaluate_derivatives(cl, phase: int, t: np.ndarray, X: np.ndarray, theta1: n
 
 
 def evaluate_outputs(cl, phase: int, t: np.ndarray, X: np.ndarray) -> dict:
-    """``ClosedLoop.evaluate_outputs`` in chunks of :data:`CHUNK` points."""
-    parts = [cl.evaluate_outputs(phase, t[a:a + CHUNK], X[a:a + CHUNK]) for a in range(0, max(t.size, 1), CHUNK)]
-    return {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
+    """The named outputs of ``ClosedLoop.outputs`` at the points ``(t, X)``.
+
+    Those that are vector formulas of the state (x, e, u, eta, q, ...) with
+    NumPy (:func:`~etdac.model.outputs_numpy.numpy_outputs`, equal to the
+    CasADi Functions to round-off: ``tests/test_outputs_numpy.py``; mapping
+    the CasADi Function over 3e5 points cost a third of ``verify``), ``rdot``
+    (CasADi's derivative of the references, a function of ``t`` alone) from
+    CasADi in chunks of :data:`CHUNK` points.
+    """
+    from ..model.closed_loop import OUTPUT_NAMES
+    from ..model.outputs_numpy import NUMPY_OUTPUTS, numpy_outputs
+    out = numpy_outputs(cl.scenario, phase, t, X)
+    rdot = _rdot_function(cl, phase)
+    parts = [np.asarray(rdot.map(min(CHUNK, t.size - a))(t[None, a:a + CHUNK])).T for a in range(0, t.size, CHUNK)]
+    out["rdot"] = np.concatenate(parts) if parts else np.zeros((0, cl.scenario.n_agents))
+    assert set(out) == set(OUTPUT_NAMES) and set(NUMPY_OUTPUTS) | {"rdot"} == set(OUTPUT_NAMES)
+    return {k: out[k] for k in OUTPUT_NAMES}
+
+
+_RDOT: dict = {}
+
+
+def _rdot_function(cl, phase: int) -> ca.Function:
+    """``t -> dr/dt`` of ``cl``'s references (kept per closed loop and phase)."""
+    key = (id(cl), phase)
+    if key not in _RDOT or _RDOT[key][0] is not cl:
+        expr = cl.outputs_expr(phase)["rdot"]
+        _RDOT[key] = (cl, ca.Function(f"rdot_{phase}", [cl.t], [expr]))
+    return _RDOT[key][1]
 
 
 def sample_phases(sol, cl, constants, nodes: int = 5) -> tuple:

@@ -152,6 +152,10 @@ def _gains_caption(plot: F.Plot) -> Tex:
                f"$\\max_t |\\hat c_{{ij}} - \\hat c_{{ji}}| = {math_num(facts['c_hat_asymmetry'], 3)}$.")
 
 
+# Brackets (never printed) around the part of a caption that describes a zoom past the transient.
+_ZOOM_MARK, _ZOOM_END = "\x00zoom<", "\x00>zoom"
+
+
 def _samples_only(inputs: RunInputs) -> bool:
     solver = inputs.summary.get("solver")
     return isinstance(solver, Mapping) and solver.get("record") == "events"
@@ -195,12 +199,12 @@ def write_figures(inputs: RunInputs, folder: Path, window: TimeWindow) -> list[F
              r"over the connected components (black).")),
         ("estimates", F.estimates_figure(d["t"], d["x"], d["rbar"]),
          Tex(r"Counterpart of the paper's Fig.~4: the estimates $x_i(t)$ (eq.~(1)) and the component "
-             r"averages $\bar r(t)$ (black, drawn on top). The axis shows the range after the first "
-             f"${math_num(transient, 3)}$~s; the inset shows that initial transient at full scale.")),
+             r"averages $\bar r(t)$ (black, drawn on top)." + _ZOOM_MARK + " The axis shows the range after the first "
+             f"${math_num(transient, 3)}$~s; the inset shows that initial transient at full scale." + _ZOOM_END)),
         ("errors", F.errors_figure(d["t"], d["xtilde"]),
          Tex(r"Counterpart of the paper's Fig.~5: the estimation errors $\tilde x_i(t) = x_i(t) - \bar r(t)$ "
-             r"(eq.~(10)); top: linear, zoomed past the first "
-             f"${math_num(transient, 3)}$~s (inset: full scale); bottom: $|\\tilde x_i(t)|$ on a logarithmic "
+             r"(eq.~(10)); top: linear" + _ZOOM_MARK + ", zoomed past the first "
+             f"${math_num(transient, 3)}$~s (inset: full scale)" + _ZOOM_END + "; bottom: $|\\tilde x_i(t)|$ on a logarithmic "
              r"scale, on which the residual and its decay (Theorem~1) can be read.")),
         ("gains", F.gains_figure(d["t"], d["c"], d["c_hat"], d["pairs"]), None),
         ("triggering", F.triggering_figure(d["t"], d["f"], d["event_agent"], d["event_time"],
@@ -217,6 +221,9 @@ def write_figures(inputs: RunInputs, folder: Path, window: TimeWindow) -> list[F
     for name, plot, caption in plots:
         if caption is None:  # the gains figure states its measured symmetry
             caption = _gains_caption(plot)
+        if dict(plot.facts).get("zoomed") == 0.0:  # nothing was cut off: no zoom or inset to describe
+            caption = Tex(caption.split(_ZOOM_MARK)[0] + caption.split(_ZOOM_END)[-1])
+        caption = Tex(caption.replace(_ZOOM_MARK, "").replace(_ZOOM_END, ""))
         F.save_pdf(plot.figure, folder / f"{name}.pdf")
         width = 0.6 if name == "topology" and len(sc.phases) == 1 else 1.0
         refs.append(FigureRef(f"{name}.pdf", caption, f"fig:{name}", width))

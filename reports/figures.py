@@ -295,10 +295,11 @@ def estimates_figure(t: np.ndarray, x: np.ndarray, rbar: np.ndarray) -> Plot:
     series = _agent_lines(ax, t, x, "x", idx) + _average_lines(ax, t, rbar, idx)
     _time_axis(ax, t)
     ax.set_ylabel(r"$x_i(t)$, $\bar r(t)$ [-]")
-    if _zoom_past_transient(ax, t, np.hstack([x, rbar]), idx):
+    zoomed = _zoom_past_transient(ax, t, np.hstack([x, rbar]), idx)
+    if zoomed:
         _transient_inset(ax, t[idx], x[idx], [_color(i, x.shape[1]) for i in range(x.shape[1])])
     _legend(ax)
-    return Plot(fig, tuple(series), facts=(("zoomed", 1.0),))
+    return Plot(fig, tuple(series), facts=(("zoomed", float(zoomed)),))
 
 
 def errors_figure(t: np.ndarray, xtilde: np.ndarray) -> Plot:
@@ -313,7 +314,8 @@ def errors_figure(t: np.ndarray, xtilde: np.ndarray) -> Plot:
     series = _agent_lines(ax, t, xtilde, r"\tilde{x}", idx)
     ax.set_ylabel(r"$\tilde x_i(t)$ [-]")
     n = xtilde.shape[1]
-    if _zoom_past_transient(ax, t, xtilde, idx):
+    zoomed = _zoom_past_transient(ax, t, xtilde, idx)
+    if zoomed:
         _transient_inset(ax, t[idx], xtilde[idx], [_color(i, n) for i in range(n)])
     mag = np.abs(xtilde)
     floor = max(float(np.max(mag)) * 1e-12, 1e-300)
@@ -323,7 +325,7 @@ def errors_figure(t: np.ndarray, xtilde: np.ndarray) -> Plot:
     axl.set_ylabel(r"$|\tilde x_i(t)|$ [-]")
     _time_axis(axl, t)
     _legend(ax)
-    return Plot(fig, tuple(series))
+    return Plot(fig, tuple(series), facts=(("zoomed", float(zoomed)),))
 
 
 def gains_figure(t: np.ndarray, c: np.ndarray, c_hat: np.ndarray, pairs: np.ndarray) -> Plot:

@@ -301,3 +301,14 @@ def test_simulate_and_verify_print_min_i_in_the_same_unit(tmp_path):
     ver_rows = ver.stdout.split("Table 2 (intervals in ms)")[1].splitlines()
     ver_row = next(line.split() for line in ver_rows if line.split()[:1] == ["1"])
     assert float(sim_row[2]) == pytest.approx(first, abs=1e-4) and float(ver_row[2]) == pytest.approx(first, abs=1e-4)
+
+
+def test_figures_zoom_past_the_transient_only_when_it_hides_the_rest():
+    from etdac.reports import figures as F
+    t = np.linspace(0.0, 20.0, 4001)
+    resid = 0.1 * np.sin(np.outer(t, [1.0, 2.0]))
+    spike = resid + 7.0 * np.exp(-20.0 * t)[:, None] * np.array([1.0, -1.0])  # the t = 0 transient of Fig. 5
+    plot = F.errors_figure(t, spike)
+    lo, hi = plot.figure.axes[0].get_ylim()
+    assert dict(plot.facts)["zoomed"] == 1.0 and hi < 0.2 and lo > -0.2  # the 0.1 residual fills the axis
+    assert dict(F.errors_figure(t, resid).facts)["zoomed"] == 0.0  # nothing hidden: no zoom, no inset

@@ -27,7 +27,7 @@ import time
 from pathlib import Path
 
 BIN = Path(sys.executable).parent
-IGNORE = {"wall_s", "worker_pid"}
+IGNORE = {"wall_s", "cpu_s", "worker_pid"}
 
 
 def _rows(folder: Path) -> dict:

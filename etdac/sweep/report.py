@@ -182,8 +182,13 @@ def build_sweep_report(folder: Path, pdf: Path | None = None, tex_only: bool = F
     folder = Path(folder)
     meta = read_meta(folder)
     table = read_table(folder)
-    if table is None:
-        raise InputError(str(folder), "has no result rows yet", "run the sweep first")
+    if table is not None:  # rows of an earlier sweep of the same name into this folder are not this sweep's
+        import pyarrow as pa
+        import pyarrow.compute as pc
+        wanted = pa.array([r.get("key") for r in meta["runs"] if isinstance(r, dict)], type=pa.string())
+        table = table.filter(pc.is_in(table.column("key"), value_set=wanted))
+    if table is None or table.num_rows == 0:
+        raise InputError(str(folder), "has no result rows of its sweep yet", "run the sweep first")
     request = B.ReportRequest(folder, pdf or folder / "sweep-report.pdf", tex_only=tex_only)
     pdf, figdir = request.out, request.out.parent / request.figure_dir_name
     if not pdf.parent.is_dir():

@@ -67,7 +67,7 @@ def execute(spec: RunSpec) -> dict:
     from ..integrators.settings import SolverSettings
     from ..model.scenario import scenario_from_dict
     from ..run import run_scenario
-    w0 = time.perf_counter()
+    w0, c0 = time.perf_counter(), time.process_time()
     sc = scenario_from_dict(spec.scenario)
     settings = SolverSettings.from_dict(spec.solver)
     run = run_scenario(sc, settings)
@@ -97,6 +97,7 @@ def execute(spec: RunSpec) -> dict:
         row["verified"] = True
         row.update(_checks(report))
     row["wall_s"] = time.perf_counter() - w0
+    row["cpu_s"] = time.process_time() - c0  # this process's CPU: wall_s / cpu_s > 1 means a shared core
     row["worker_pid"] = os.getpid()
     return row
 

@@ -33,6 +33,7 @@ def main() -> int:
     ap.add_argument("--sweep", default="scenarios/sweep-fbar-delta.toml")
     ap.add_argument("--workers", type=int, nargs="+", default=[1, 2])
     ap.add_argument("--repeat", type=int, default=1, help="measurements per worker count (best is reported)")
+    ap.add_argument("--skip-warmup", action="store_true", help="the compile cache is known to be warm")
     args = ap.parse_args()
     sweep = load_sweep(args.sweep)
     text = Path(args.sweep).read_text(encoding="utf-8")
@@ -41,9 +42,10 @@ def main() -> int:
     try:
         before = _so_count()
         t0 = time.perf_counter()
-        run_sweep(sweep, text, tmp / "warm", workers=max(args.workers), log=quiet)
-        print(f"warm-up: {len(sweep.runs)} runs, compiled models in the cache {before} -> {_so_count()} "
-              f"({time.perf_counter() - t0:.0f} s)")
+        if not args.skip_warmup:
+            run_sweep(sweep, text, tmp / "warm", workers=max(args.workers), log=quiet)
+            print(f"warm-up: {len(sweep.runs)} runs, compiled models in the cache {before} -> {_so_count()} "
+                  f"({time.perf_counter() - t0:.0f} s)")
         results = {}
         for n in args.workers:
             best = None
@@ -57,6 +59,9 @@ def main() -> int:
                     wall = time.perf_counter() - w0
                 load1 = os.getloadavg()[0]
                 assert res.computed == len(sweep.runs) and res.errors == 0, res
+                from etdac.sweep.store import read_table
+                cpu = sum(r["cpu_s"] for r in read_table(tmp / f"w{n}-{k}").to_pylist())
+                print(f"   CPU in the workers {cpu:.1f} s = {cpu / wall:.2f} cores busy on average")
                 print(f"{n} worker(s), try {k + 1}: {wall:7.1f} s for {res.computed} runs = "
                       f"{res.computed / wall:6.3f} runs/s (cluster start {start:.1f} s; load {load0:.2f} -> {load1:.2f})")
                 best = wall if best is None else min(best, wall)

@@ -115,108 +115,7 @@ typedef struct {
   double mem_jumps, mem_fired, mem_samples; /* bytes of the result tables, against s->max_memory */
 } Sim;
 
-/* ---- references ------------------------------------------------------- */
-static void ref(const AModel *M, long long i, double t, double *r, double *rd) {
-  double v = 0.0, d = 0.0;
-  for (long long k = M->roff[i]; k < M->roff[i + 1]; k++) {
-    double A = M->rA[k], B = M->rB[k], arg = B * t + M->rP[k];
-    switch (M->rkind[k]) {
-      case 0: v += A * sin(arg); d += A * B * cos(arg); break;
-      case 1: v += A * cos(arg); d -= A * B * sin(arg); break;
-      default: v += A; break;
-    }
-  }
-  *r = v;
-  if (rd) *rd = d;
-}
-
-/* ---- local flow ---------------------------------------------------------- */
-typedef struct { double dir, gain, dqdt; } Sums;
-
-/* dy/dt of agent i (locked flow with its modes); optional sums for eta. */
-static void rhs(Sim *S, long long i, double t, const double *y, double *out, Sums *sums) {
-  const AModel *M = S->M;
-  long long q0 = M->poff[i], D = M->poff[i + 1] - q0;
-  const unsigned char *act = M->active + S->phase * M->npair;
-  double mu = M->mu1 * exp(-M->mu2 * t);
-  double xhi = S->xh[i], u = 0.0, dir = 0.0, gain = 0.0, dqdt = 0.0;
-  for (long long d = 0; d < D; d++) {
-    long long q = q0 + d;
-    double c = y[2 + d], ch = y[2 + D + d], qq = 0.0;
-    if (act[q]) {
-      double dd = xhi - S->xh[M->nb[q]], w = fabs(dd) + mu;
-      qq = dd * dd / w;
-      u -= c * dd / w;
-      dir += qq;
-      gain += c;
-      dqdt += qq / w * (M->mu2 * mu); /* d/dt of dd^2/(|dd| + mu) = dd^2/w^2 * mu2 mu */
-    }
-    out[2 + d] = qq - M->sigma[q] * (c - ch);
-    out[2 + D + d] = M->nu[q] * (c - ch);
-  }
-  double r;
-  ref(M, i, t, &r, NULL);
-  double e = xhi - (y[0] + r);
-  double eta = M->alpha[i] * dir - M->beta[i] * gain * S->me[i] * e;
-  out[0] = -M->gamma * y[0] + u;
-  out[1] = (1.0 - S->meta[i]) / 2.0 * eta - M->delta[i];
-  S->r->stats.flow_evaluations++;
-  if (sums) { sums->dir = dir; sums->gain = gain; sums->dqdt = dqdt; }
-}
-
-/* Indicators (f_i, e_i, eta_i locked) of agent i at (t, y). */
-static void indicators(Sim *S, long long i, double t, const double *y, double *v) {
-  const AModel *M = S->M;
-  long long q0 = M->poff[i], D = M->poff[i + 1] - q0;
-  const unsigned char *act = M->active + S->phase * M->npair;
-  double mu = M->mu1 * exp(-M->mu2 * t), xhi = S->xh[i], dir = 0.0, gain = 0.0, r;
-  for (long long d = 0; d < D; d++) {
-    long long q = q0 + d;
-    if (act[q]) {
-      double dd = xhi - S->xh[M->nb[q]];
-      dir += dd * dd / (fabs(dd) + mu);
-      gain += y[2 + d];
-    }
-  }
-  ref(M, i, t, &r, NULL);
-  double e = xhi - (y[0] + r);
-  v[0] = y[1];
-  v[1] = e;
-  v[2] = M->alpha[i] * dir - M->beta[i] * gain * S->me[i] * e;
-  S->r->stats.function_calls++;
-}
-
-/* Agent i's switching functions (e_i, eta_i) and their rates at mode m (callback of ec_lock_modes). */
-typedef struct { Sim *S; long long i; } AgentCtx;
-
-static void mode_eval(void *ctx, const double *m, double *sw, double *rate) {
-  AgentCtx *A = ctx;
-  Sim *S = A->S;
-  long long i = A->i;
-  const AModel *M = S->M;
-  long long nl = S->nl[i], D = (nl - 2) / 2;
-  const double *y = S->Y0 + S->off[i];
-  double t = S->t0[i], *dy = S->ytmp2, v[NI], rd, r;
-  Sums sm;
-  S->me[i] = m[0]; S->meta[i] = m[1];
-  indicators(S, i, t, y, v);
-  rhs(S, i, t, y, dy, &sm);
-  ref(M, i, t, &r, &rd);
-  double e = v[1], edot = -dy[0] - rd, cdot = 0.0;
-  const unsigned char *act = M->active + S->phase * M->npair;
-  for (long long d = 0; d < D; d++) if (act[M->poff[i] + d]) cdot += dy[2 + d];
-  sw[0] = v[1]; sw[1] = v[2];
-  rate[0] = edot;
-  rate[1] = M->alpha[i] * sm.dqdt - M->beta[i] * S->me[i] * (cdot * e + sm.gain * edot);
-}
-
-/* Lock agent i's modes at (t0, Y0) (event_core.h's rule). */
-static void determine_modes(Sim *S, long long i) {
-  AgentCtx A = {S, i};
-  double mode[2] = {S->me[i], S->meta[i]}, sw[2], rate[2], trial[2];
-  ec_lock_modes(2, S->s->switch_tol, mode, mode_eval, &A, sw, rate, trial);
-  S->me[i] = mode[0]; S->meta[i] = mode[1];
-}
+#include "async_local.h"
 
 /* ---- dense output -------------------------------------------------------- */
 static void dense(const double *y0, const double *G, long long nl, double th, double *out) {
@@ -326,54 +225,7 @@ static int earliest(Sim *S, long long i, double t, double h, const double *y0, c
   return found;
 }
 
-/* ---- indexed min-heap on (key, kind, agent) -------------------------------- */
-static int less(Sim *S, long long a, long long b) {
-  if (S->key[a] != S->key[b]) return S->key[a] < S->key[b];
-  if (S->kind[a] != S->kind[b]) return S->kind[a] < S->kind[b];
-  return a < b;
-}
-
-static void hswap(Sim *S, long long p, long long q) {
-  long long a = S->heap[p], b = S->heap[q];
-  S->heap[p] = b; S->heap[q] = a; S->pos[b] = p; S->pos[a] = q;
-}
-
-static void sift_up(Sim *S, long long p) {
-  while (p > 0) {
-    long long par = (p - 1) / 2;
-    if (!less(S, S->heap[p], S->heap[par])) break;
-    hswap(S, p, par); p = par;
-  }
-}
-
-static void sift_down(Sim *S, long long p) {
-  for (;;) {
-    long long l = 2 * p + 1, r = l + 1, m = p;
-    if (l < S->n && less(S, S->heap[l], S->heap[m])) m = l;
-    if (r < S->n && less(S, S->heap[r], S->heap[m])) m = r;
-    if (m == p) break;
-    hswap(S, p, m); p = m;
-  }
-}
-
-static void heap_update(Sim *S, long long a) { sift_up(S, S->pos[a]); sift_down(S, S->pos[a]); }
-
-/* Agents whose action is at or before thr (DFS over the heap). */
-static long long heap_collect(Sim *S, double thr, long long *out) {
-  long long nout = 0, top = 0;
-  long long *stk = S->list; /* scratch stack */
-  stk[top++] = 0;
-  while (top) {
-    long long p = stk[--top];
-    if (p >= S->n) continue;
-    long long a = S->heap[p];
-    if (S->key[a] > thr) continue;
-    out[nout++] = a;
-    stk[top++] = 2 * p + 1;
-    stk[top++] = 2 * p + 2;
-  }
-  return nout;
-}
+#include "async_heap.h"
 
 /* ---- attempt a step for agent i from (t0, Y0); sets its action ---------- */
 static void attempt(Sim *S, long long i) {
@@ -453,90 +305,7 @@ static void export_state(Sim *S, double T, double *gx, const long long *which, l
   }
 }
 
-static long long next_cap(long long cap, long long need) {
-  long long nc = cap ? cap : 1024;
-  while (nc < need && nc <= LLONG_MAX / 2) nc *= 2;
-  return nc < need ? -1 : nc;
-}
-
-static int grow(void **p, size_t row, long long cap) {
-  if (cap < 0 || (size_t)cap > (SIZE_MAX - 1) / row) return -1; /* would wrap around size_t */
-  void *q = realloc(*p, row * (size_t)cap + 1);
-  if (!q) return -1;
-  *p = q;
-  return 0;
-}
-
-static int cmp_ll(const void *a, const void *b) {
-  long long x = *(const long long *)a, y = *(const long long *)b;
-  return (x > y) - (x < y);
-}
-
-/* Would tables of ``jumps`` and ``fired`` bytes exceed the memory budget? */
-static int over_budget(const Sim *S, double jumps, double fired) {
-  return jumps + fired + S->mem_samples > S->s->max_memory;
-}
-
-/* Room in the result for one more jump firing ``nf`` agents; -1 on no memory, -2 over the budget. */
-static int reserve_jump(Sim *S, long long nf) {
-  AResult *r = S->r;
-  long long n = r->n_jumps, gxs = S->M->gx_size;
-  if (n + 1 > r->cap_jumps) {
-    long long nc = next_cap(r->cap_jumps, n + 1);
-    double row = 2.0 * sizeof(double) + 2.0 * sizeof(long long) + (S->s->record_states ? 2.0 * sizeof(double) * gxs : 0);
-    if (over_budget(S, row * (double)nc, S->mem_fired)) return -2;
-    S->mem_jumps = row * (double)nc;
-    if (grow((void **)&r->jt, sizeof(double), nc) || grow((void **)&r->jbracket, sizeof(double), nc) ||
-        grow((void **)&r->jstart, sizeof(long long), nc) || grow((void **)&r->jcount, sizeof(long long), nc))
-      return -1;
-    if (S->s->record_states && (grow((void **)&r->jx_before, sizeof(double) * gxs, nc) ||
-                                grow((void **)&r->jx_after, sizeof(double) * gxs, nc)))
-      return -1;
-    r->cap_jumps = nc;
-  }
-  if (r->n_fired + nf > r->cap_fired) {
-    long long nc = next_cap(r->cap_fired, r->n_fired + nf);
-    if (over_budget(S, S->mem_jumps, (double)sizeof(long long) * (double)nc)) return -2;
-    S->mem_fired = (double)sizeof(long long) * (double)nc;
-    if (grow((void **)&r->fired, sizeof(long long), nc)) return -1;
-    r->cap_fired = nc;
-  }
-  return 0;
-}
-
-/* Grid samples k * sample_dt before ``tk``, the time of the next action: every
- * agent's current step covers [t0_i, key_i] with t0_i <= (last action) and
- * key_i >= tk, so each state there comes from its own dense output.  A grid
- * time on a jump is taken after it (as the global loop does).  -1 on no memory,
- * -2 over the memory budget. */
-static int sample_until(Sim *S, double tk) {
-  AResult *r = S->r;
-  double dt = S->s->sample_dt;
-  long long gxs = S->M->gx_size;
-  if (dt <= 0) return 0;
-  for (;;) {
-    double ts = S->next_sample * dt;
-    if (ts >= tk) return 0;
-    if (ts >= S->M->phase_start[0]) {
-      long long n = r->n_samples;
-      if (n + 1 > r->cap_samples) {
-        long long nc = next_cap(r->cap_samples, n + 1);
-        double bytes = (sizeof(double) + sizeof(long long) + sizeof(double) * gxs) * (double)nc;
-        if (S->mem_jumps + S->mem_fired + bytes > S->s->max_memory) return -2;
-        S->mem_samples = bytes;
-        if (grow((void **)&r->st, sizeof(double), nc) || grow((void **)&r->sj, sizeof(long long), nc) ||
-            grow((void **)&r->sx, sizeof(double) * gxs, nc))
-          return -1;
-        r->cap_samples = nc;
-      }
-      r->st[n] = ts;
-      r->sj[n] = r->n_jumps;
-      export_state(S, ts, r->sx + n * gxs, NULL, 0);
-      r->n_samples = n + 1;
-    }
-    S->next_sample++;
-  }
-}
+#include "async_record.h"
 
 /* Fire ``fired`` (sorted, nf) at T; ``src`` (or -1) is the agent whose stop
  * it is, evaluated at its own theta.  Restarts the fired agents and their
@@ -581,11 +350,7 @@ static int fire(Sim *S, long long *fired, long long nf, double T, double bracket
   /* everyone at T, the restarted agents from the states just set */
   if (S->s->record_states) export_state(S, T, r->jx_before + n * gxs, NULL, 0);
   for (long long q = 0; q < nf; q++) {
-    long long a = fired[q];
-    double ra;
-    ref(M, a, T, &ra, NULL);
-    S->xh[a] = S->Y0[S->off[a]] + ra;
-    S->Y0[S->off[a] + 1] = M->fbar[a];
+    jump_agent(S, fired[q], T);
     r->stats.function_calls++;
   }
   r->jt[n] = T;
@@ -681,12 +446,8 @@ static int time_event(Sim *S) {
       if (rc) return rc;
       if (S->s->record_states) export_state(S, te, r->jx_before + n * gxs, NULL, 0);
       for (long long q = 0; q < nf; q++) {
-        long long a = fired[q];
-        double ra;
-        ref(M, a, te, &ra, NULL);
-        S->xh[a] = S->Y0[S->off[a]] + ra;
-        S->Y0[S->off[a] + 1] = M->fbar[a];
-        r->fired[r->n_fired + q] = a;
+        jump_agent(S, fired[q], te);
+        r->fired[r->n_fired + q] = fired[q];
       }
       if (S->s->record_states) export_state(S, te, r->jx_after + n * gxs, NULL, 0);
       r->jt[n] = te; r->jbracket[n] = 0.0; r->jstart[n] = r->n_fired; r->jcount[n] = nf;

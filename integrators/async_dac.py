@@ -460,3 +460,39 @@ def _solution(res, sc, lay, settings, wall, x_end, record_states) -> HybridSolut
         x_end=x_end, termination=_TERMINATION[res.termination], stats=stats, settings=info,
         state_names=lay.names(), guard_names=tuple(f"agent {i + 1}" for i in range(sc.n_agents)),
         samples_t=arr(res.st, (M,)), samples_j=arr(res.sj, (M,), np.int64), samples_x=arr(res.sx, (M, nx)))
+
+# --------------------------------------------------------------------------
+# The kernel's local model, one agent at a time (for the equivalence tests)
+# --------------------------------------------------------------------------
+def local_state_index(scenario: Scenario, agent: int) -> np.ndarray:
+    """Where agent ``agent``'s local state ``(z_i, f_i, c_iq.., c_hat_iq..)`` sits in the global state."""
+    lay = scenario.layout
+    owned = [q for q, (i, _) in enumerate(lay.pairs) if i == agent]  # storage order, as the kernel's
+    return np.array([lay.z.start + agent, lay.f.start + agent] + [lay.c.start + q for q in owned]
+                    + [lay.c_hat.start + q for q in owned], dtype=np.int64)
+
+
+def local_model(scenario: Scenario, phase: int, agent: int, t: float, x: np.ndarray, mode) -> dict:
+    """What the kernel computes for ``agent`` at the global state ``x`` (layout order), in ``phase``.
+
+    ``mode`` is the agent's ``(m_e, m_eta)``.  Returns ``flow`` (of the local
+    state, :func:`local_state_index` order, mode-locked), ``indicators``
+    (``f_i``, ``e_i``, locked ``eta_i``), ``rates`` (of ``e_i`` and ``eta_i``
+    along the locked flow) and ``jump`` (``x_hat_i``, ``f_i`` after a broadcast
+    at ``t``): every function the kernel integrates, so that each can be
+    compared with the CasADi closed loop.
+    """
+    arrays = _ModelArrays(scenario, SolverSettings())
+    lib = _library()
+    lib.etdac_async_local.restype = ctypes.c_int
+    x = np.asarray(x, dtype=float)
+    y = np.ascontiguousarray(x[local_state_index(scenario, agent)])
+    xh = np.ascontiguousarray(x[scenario.layout.x_hat])
+    m = np.ascontiguousarray(mode, dtype=float)
+    dy, ind, rate, jump = np.zeros(y.size), np.zeros(3), np.zeros(2), np.zeros(2)
+    d = lambda a: a.ctypes.data_as(_D)  # noqa: E731
+    status = lib.etdac_async_local(ctypes.byref(arrays.struct), ctypes.c_longlong(phase), ctypes.c_longlong(agent),
+                                   ctypes.c_double(t), d(y), d(xh), d(m), d(dy), d(ind), d(rate), d(jump))
+    if status != 0:
+        raise MemoryError("the asynchronous kernel could not allocate its buffers")
+    return {"flow": dy, "indicators": ind, "rates": rate, "jump": jump}

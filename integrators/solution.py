@@ -2,10 +2,23 @@
 
 from __future__ import annotations
 
+import contextlib
 import enum
+import hashlib
+import hmac
+import io
+import json
+import math
+import os
+import tempfile
+import zipfile
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
+
+from ..model.errors import InputError
+from .settings import Record
 
 
 class Termination(enum.Enum):
@@ -171,10 +184,44 @@ class HybridSolution:
 
     __str__ = __repr__
 
+    def save(self, directory) -> None:
+        """Write this solution as ``directory/solution.npz`` + ``directory/solution.json``.
+
+        The npz holds every array (steps, jumps as an event log plus the
+        states before and after each jump when they were kept, grid samples,
+        ``p``); the JSON sidecar holds the schema version
+        (:data:`SCHEMA_VERSION`), the counts that fix every array's shape,
+        the scalars, stats, settings and names, and the npz's SHA-256.  Both
+        are written atomically, the sidecar last.  For runs that keep their
+        dense output; long runs keep the event log and use
+        :func:`etdac.integrators.replay.replay` instead.
+        """
+        save_solution(self, directory)
+
+    @classmethod
+    def load(cls, directory) -> "HybridSolution":
+        """Read a solution written by :meth:`save`; everything is checked, as for any file from disk.
+
+        Raises
+        ------
+        SolutionFileError
+            (an ``InputError``: exit code 2 in the CLI) for a missing or
+            unreadable file, another schema version, an npz that does not
+            match its recorded SHA-256 (corruption, tampering), arrays that
+            are missing, extra or of the wrong dtype or shape, non-finite
+            values, or broken invariants (ascending times and hybrid indices,
+            modes of +-1, jump offsets and guard indices in range).  The npz
+            is read with ``allow_pickle=False``.
+        """
+        return load_solution(directory)
+
     @property
     def has_dense(self) -> bool:
         """Whether every step's dense output was kept (``Record.DENSE``)."""
-        return self.settings.get("record", "dense") == "dense"
+        try:
+            return Record(self.settings.get("record", Record.DENSE.value)) is Record.DENSE
+        except ValueError:  # settings read from disk naming no known record
+            return False
 
     @property
     def n_steps(self) -> int:
@@ -227,3 +274,184 @@ class HybridSolution:
         xs = self.y0[:, None, :] + np.einsum("pk,snk->spn", powers, self.G)
         js = np.repeat(self.j[:, None], theta.size, axis=1)
         return ts.reshape(-1), js.reshape(-1), xs.reshape(-1, self.y0.shape[1])
+
+
+# --------------------------------------------------------------------------
+# Saving and loading: solution.npz + solution.json (schema version, counts)
+# --------------------------------------------------------------------------
+#: Version of the ``solution.json`` / ``solution.npz`` pair :meth:`HybridSolution.save` writes.
+SCHEMA_VERSION = 1
+SOLUTION_NPZ, SOLUTION_JSON = "solution.npz", "solution.json"
+_SCHEMA = "etdac.HybridSolution"
+_COUNTS = ("steps", "state", "degree", "modes", "jumps", "fired", "samples", "params", "guards")
+_MAX_COUNT = 2 ** 40
+
+
+class SolutionFileError(InputError):
+    """A saved solution that is missing, malformed or inconsistent (it is untrusted input)."""
+
+
+def _bad(path, problem: str) -> SolutionFileError:
+    return SolutionFileError(str(path), problem, "simulate again to rewrite it")
+
+
+def _array_specs(n: dict, jump_states: bool) -> dict:
+    """Name -> (dtype, shape) of every array of a saved solution, from the sidecar's counts."""
+    N, nx, d, nm, K, F, M, P = (n[k] for k in _COUNTS[:-1])
+    f, i, b = np.float64, np.int64, np.int8
+    specs = {"t0": (f, (N,)), "h": (f, (N,)), "y0": (f, (N, nx)), "G": (f, (N, nx, d)),
+             "j": (i, (N,)), "phase": (i, (N,)), "mode": (b, (N, nm)),
+             "x_start": (f, (nx,)), "x_end": (f, (nx,)), "p": (f, (P,)),
+             "samples_t": (f, (M,)), "samples_j": (i, (M,)), "samples_x": (f, (M, nx)),
+             "jump_t": (f, (K,)), "jump_bracket": (f, (K,)), "jump_offsets": (i, (K + 1,)), "jump_guards": (i, (F,))}
+    if jump_states:
+        specs.update(jump_x_before=(f, (K, nx)), jump_x_after=(f, (K, nx)))
+    return specs
+
+
+def _atomic(path: Path, write) -> None:
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.")
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            write(fh)
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            os.unlink(tmp)
+        raise
+
+
+def _jump_arrays(jumps) -> dict:
+    if isinstance(jumps, EventLog):
+        return {"jump_t": jumps.t, "jump_bracket": jumps.bracket, "jump_offsets": jumps.offsets,
+                "jump_guards": jumps.guards}
+    counts = [len(r.guards) for r in jumps]
+    out = {"jump_t": np.array([r.t for r in jumps], dtype=float),
+           "jump_bracket": np.array([r.bracket for r in jumps], dtype=float),
+           "jump_offsets": np.concatenate([[0], np.cumsum(counts)]).astype(np.int64),
+           "jump_guards": np.array([g for r in jumps for g in r.guards], dtype=np.int64)}
+    if jumps and jumps[0].x_before is not None:
+        out["jump_x_before"] = np.array([r.x_before for r in jumps], dtype=float)
+        out["jump_x_after"] = np.array([r.x_after for r in jumps], dtype=float)
+    return out
+
+
+def save_solution(sol: "HybridSolution", directory) -> None:
+    """Write ``sol`` as ``directory/solution.npz`` and ``directory/solution.json`` (see :meth:`HybridSolution.save`)."""
+    out = Path(directory)
+    arrays = {k: np.ascontiguousarray(getattr(sol, k)) for k in
+              ("t0", "h", "y0", "G", "j", "phase", "mode", "x_start", "x_end", "p", "samples_t", "samples_j")}
+    arrays["samples_x"] = np.asarray(sol.samples_x, dtype=float).reshape(-1, sol.x_start.size)
+    arrays.update(_jump_arrays(sol.jumps))
+    counts = {"steps": sol.n_steps, "state": int(sol.x_start.size), "degree": int(sol.G.shape[2]),
+              "modes": int(sol.mode.shape[1]), "jumps": len(sol.jumps), "fired": int(arrays["jump_guards"].size),
+              "samples": int(arrays["samples_t"].size), "params": int(arrays["p"].size),
+              "guards": len(sol.guard_names)}
+    buf = io.BytesIO()
+    np.savez(buf, **arrays)
+    data = buf.getvalue()
+    meta = {"schema": _SCHEMA, "version": SCHEMA_VERSION, "counts": counts,
+            "jump_states": "jump_x_before" in arrays, "t_start": sol.t_start, "t_end": sol.t_end,
+            "termination": sol.termination.name, "stats": sol.stats.as_dict(), "settings": sol.settings,
+            "state_names": list(sol.state_names), "guard_names": list(sol.guard_names),
+            "p_names": list(sol.p_names), "npz_sha256": hashlib.sha256(data).hexdigest()}
+    text = json.dumps(meta, indent=1, allow_nan=False, default=float) + "\n"
+    _atomic(out / SOLUTION_NPZ, lambda fh: fh.write(data))  # the sidecar last: it names the npz's digest
+    _atomic(out / SOLUTION_JSON, lambda fh: fh.write(text.encode()))
+
+
+def _meta(path: Path) -> dict:
+    try:
+        raw = path.read_bytes()
+        if len(raw) > 64 << 20:
+            raise _bad(path, "is larger than 64 MB")
+        meta = json.loads(raw.decode("utf-8"))
+    except FileNotFoundError:
+        raise _bad(path, "is missing") from None
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
+        raise _bad(path, f"cannot be read as JSON ({err})") from None
+    if not isinstance(meta, dict) or meta.get("schema") != _SCHEMA:
+        raise _bad(path, f"is not an {_SCHEMA} sidecar")
+    if meta.get("version") != SCHEMA_VERSION:
+        raise _bad(path, f"has schema version {meta.get('version')!r}; this etdac reads version {SCHEMA_VERSION}")
+    counts = meta.get("counts")
+    if not isinstance(counts, dict) or set(counts) != set(_COUNTS) or not all(
+            isinstance(v, int) and not isinstance(v, bool) and 0 <= v <= _MAX_COUNT for v in counts.values()):
+        raise _bad(path, f"counts must be {', '.join(_COUNTS)}, each an integer >= 0")
+    for key, kind in (("t_start", float), ("t_end", float), ("jump_states", bool), ("stats", dict),
+                      ("settings", dict), ("state_names", list), ("guard_names", list), ("p_names", list),
+                      ("termination", str), ("npz_sha256", str)):
+        value = meta.get(key)
+        ok = isinstance(value, kind) or (kind is float and isinstance(value, int) and not isinstance(value, bool))
+        if not ok or (kind is float and not math.isfinite(value)):
+            raise _bad(path, f"field {key!r} must be a finite {kind.__name__}")
+    if meta["termination"] not in Termination.__members__:
+        raise _bad(path, f"termination {meta['termination']!r} is not one of {', '.join(Termination.__members__)}")
+    for key, n in (("state_names", counts["state"]), ("guard_names", counts["guards"]), ("p_names", counts["params"])):
+        if not all(isinstance(v, str) for v in meta[key]) or len(meta[key]) not in (n, 0):
+            raise _bad(path, f"{key} must be {n} strings (or none)")
+    known = SolverStats().__dict__
+    stats = meta["stats"]
+    if set(stats) - set(known) or not all(isinstance(v, (int, float)) and not isinstance(v, bool)
+                                          and math.isfinite(v) and v >= 0 for v in stats.values()):
+        raise _bad(path, "stats must be the known counters, each a finite number >= 0")
+    return meta
+
+
+def _check_arrays(path: Path, a: dict, n: dict) -> None:
+    """The invariants of a solution that its consumers rely on."""
+    def need(ok: bool, problem: str) -> None:
+        if not ok:
+            raise _bad(path, problem)
+    for k in ("t0", "h", "y0", "G", "x_start", "x_end", "p", "samples_t", "samples_x", "jump_t", "jump_bracket"):
+        need(bool(np.all(np.isfinite(a[k]))), f"array {k} has non-finite entries")
+    need(bool(np.all(a["h"] >= 0)) and bool(np.all(np.diff(a["t0"]) >= 0)), "steps must have h >= 0 and ascending t0")
+    need(bool(np.all(np.diff(a["j"]) >= 0)) and bool(np.all(a["j"] >= 0)), "hybrid indices j must ascend from 0")
+    need(bool(np.all(a["phase"] >= 0)), "phase indices must be >= 0")
+    need(bool(np.all(np.abs(a["mode"]) == 1)), "modes must be -1 or +1")
+    off = a["jump_offsets"]
+    need(off[0] == 0 and off[-1] == n["fired"] and bool(np.all(np.diff(off) >= 1)),
+         "jump offsets must start at 0, ascend by >= 1 and end at the number of firings")
+    need(bool(np.all((a["jump_guards"] >= 0) & (a["jump_guards"] < max(n["guards"], 1)))),
+         "fired guards must be guard indices")
+    need(bool(np.all(np.diff(a["jump_t"]) >= 0)) and bool(np.all(a["jump_bracket"] >= 0)),
+         "jump times must ascend and brackets be >= 0")
+
+
+def load_solution(directory) -> "HybridSolution":
+    """Read a solution written by :meth:`HybridSolution.save`, checking every field (see there)."""
+    d = Path(directory)
+    meta = _meta(d / SOLUTION_JSON)
+    n = meta["counts"]
+    path = d / SOLUTION_NPZ
+    try:
+        data = path.read_bytes()
+    except OSError as err:
+        raise _bad(path, f"cannot be read ({err.strerror or err})") from None
+    if not hmac.compare_digest(hashlib.sha256(data).hexdigest(), meta["npz_sha256"]):
+        raise _bad(path, f"does not match the SHA-256 recorded in {SOLUTION_JSON}")
+    specs = _array_specs(n, meta["jump_states"])
+    try:
+        with np.load(io.BytesIO(data), allow_pickle=False) as z:
+            if set(z.files) != set(specs):
+                raise _bad(path, f"holds arrays {sorted(z.files)}, expected {sorted(specs)}")
+            arrays = {k: z[k] for k in specs}
+    except (ValueError, OSError, zipfile.BadZipFile) as err:
+        raise _bad(path, f"is not a readable npz ({err})") from None
+    for k, (dtype, shape) in specs.items():
+        if arrays[k].dtype != dtype or arrays[k].shape != shape:
+            raise _bad(path, f"array {k} is {arrays[k].dtype}{arrays[k].shape}, expected {np.dtype(dtype)}{shape}")
+    _check_arrays(path, arrays, n)
+    log = EventLog(arrays["jump_t"], arrays["jump_bracket"], arrays["jump_offsets"], arrays["jump_guards"])
+    jumps = log
+    if meta["jump_states"]:
+        xb, xa = arrays["jump_x_before"], arrays["jump_x_after"]
+        jumps = tuple(JumpRecord(r.t, r.j, r.guards, xb[k], xa[k], r.bracket) for k, r in enumerate(log))
+    stats = SolverStats(**meta["stats"])
+    return HybridSolution(
+        t0=arrays["t0"], h=arrays["h"], y0=arrays["y0"], G=arrays["G"], j=arrays["j"], phase=arrays["phase"],
+        mode=arrays["mode"], jumps=jumps, t_start=float(meta["t_start"]), t_end=float(meta["t_end"]),
+        x_start=arrays["x_start"], x_end=arrays["x_end"], termination=Termination[meta["termination"]],
+        stats=stats, settings=meta["settings"], state_names=tuple(meta["state_names"]),
+        guard_names=tuple(meta["guard_names"]), samples_t=arrays["samples_t"], samples_j=arrays["samples_j"],
+        samples_x=arrays["samples_x"], p=arrays["p"], p_names=tuple(meta["p_names"]))

@@ -42,6 +42,10 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--junit", metavar="FILE", default=None, help="also write JUnit XML, one test case per check; a required check that does not pass "
                         "is a failure (so failures > 0 exactly when verify exits 3), any other check that "
                         "does not pass is skipped with its reason")
+    p.add_argument("--t-final", metavar="T", type=float, default=None,
+                   help="for a SCENARIO.toml: override its horizon [s] (simulated and verified in one streaming pass)")
+    p.add_argument("--window-s", metavar="W", type=float, default=10.0,
+                   help="window of the windowed evidence and of the limit verdicts [s] (default 10)")
     p.add_argument("--out", metavar="DIR", default=None,
                    help="where verification.json goes (default: the folder itself; for a .toml: ./out/<name>)")
     from .cli_common import add_set_option
@@ -62,6 +66,7 @@ class _Job:
     required: tuple
     min_interval: float | None
     run_folder: Path | None = None
+    window_s: float = 10.0
 
 
 def run(args: argparse.Namespace) -> int:
@@ -101,7 +106,12 @@ def _job(args) -> _Job:
         required += ("user.min_interval",)
     if "user.min_interval" in required and mi is None:
         raise InputError("--require", "user.min_interval needs --require-min-interval SECONDS")
+    for name, v in (("--t-final", args.t_final), ("--window-s", args.window_s)):
+        if v is not None and not (math.isfinite(v) and v > 0):
+            raise InputError(name, f"must be a positive finite number of seconds, got {v!r}")
     target = Path(args.target)
+    if target.is_dir() and args.t_final is not None:
+        raise InputError("--t-final", "applies to a SCENARIO.toml only; a run folder is verified over its own horizon")
     if target.is_dir():
         if args.set:
             raise InputError("--set", "a run folder is verified as it was simulated",
@@ -110,6 +120,8 @@ def _job(args) -> _Job:
         events, default_out = target / "events.csv", target
     elif target.suffix == ".toml" or target.is_file():
         scenario, settings = _from_toml(target, args.set)
+        if args.t_final is not None:
+            scenario = scenario.with_t_final(args.t_final)
         events, default_out = None, default_out_dir(scenario.name, target.stem)
     else:
         raise InputError("TARGET", f"{str(target)!r} is neither a run folder nor a scenario file",
@@ -120,7 +132,7 @@ def _job(args) -> _Job:
         if Path(args.junit).is_dir():
             raise InputError("--junit", f"{args.junit!r} is a folder", "give a file name such as checks.xml")
     return _Job(scenario, settings, events, out, Path(args.junit) if args.junit else None, required, mi,
-                target if target.is_dir() else None)
+                target if target.is_dir() else None, args.window_s)
 
 
 def _from_toml(path: Path, sets: list[str] | None = None):
@@ -161,12 +173,20 @@ def _from_folder(folder: Path):
 def _verify(job: _Job):
     from .integrators.hybrid import simulate
     from .model.closed_loop import build_closed_loop
-    from .verification import verify
+    from .verification import VerifySettings, verify
+    vs = VerifySettings(min_interval=job.min_interval, window_s=job.window_s)
+    if job.events_csv is None:         # a scenario: simulate and verify in one streaming pass
+        from .integrators.hybrid import resolve_backend
+        from .integrators.settings import Backend
+        cl = build_closed_loop(job.scenario)
+        if resolve_backend(job.settings.backend, cl.system, job.settings.tableau) is Backend.NATIVE:
+            from .streaming import simulate_verified
+            return simulate_verified(job.scenario, job.settings, vs)[1]
     cl = build_closed_loop(job.scenario)
     sol = simulate(cl.system, job.settings)
     if job.events_csv is not None:
         _compare_events(job.events_csv, sol, job.scenario.n_agents)
-    return verify(sol, cl, min_interval=job.min_interval)
+    return verify(sol, cl, settings=vs)
 
 
 def _read_events(path: Path) -> list:
@@ -201,12 +221,9 @@ def _compare_events(path: Path, sol, n_agents: int) -> None:
 
 
 def _write(job: _Job, report) -> None:
-    job.out.mkdir(parents=True, exist_ok=True)
-    atomic_write(job.out / "verification.json", report.to_json() + "\n")
+    from .streaming import write_verification
+    written = write_verification(job.out, report, job.junit)
     if job.run_folder is not None and job.out.resolve() == job.run_folder.resolve():
-        add_derived(job.run_folder, [job.out / "verification.json"])  # this run's verification
-    if job.junit is not None:
-        job.junit.parent.mkdir(parents=True, exist_ok=True)
-        atomic_write(job.junit, report.to_junit(required=job.required) + "\n")
+        add_derived(job.run_folder, written)  # this run's verification
 
 

@@ -205,12 +205,16 @@ class NativeModel:
         self.lib.etdac_simulate.restype = ctypes.c_int
         self.lib.etdac_free.restype = None
 
-    def run(self, system, settings, time_events: np.ndarray, progress=None) -> HybridSolution:
+    def run(self, system, settings, time_events: np.ndarray, progress=None, start=None) -> HybridSolution:
         """Simulate ``system`` (of this model's structure) with ``settings``; see :func:`.hybrid.simulate`.
 
         The values -- ``x0``, ``p_value``, phase starts, time events -- are
         arguments of the compiled loop, so one library runs every system of
-        the structure.
+        the structure.  ``start = (t, x)`` resumes at time ``t`` from state
+        ``x`` instead of the system's initial condition (one segment of
+        :mod:`.segments`); the loop then begins as after a time event at
+        ``t``: modes re-determined, guards already at or below zero fired.
+        ``time_events`` must end at the segment's end.
         """
         if system.structure != self.cs.system.structure or (not system.structure and system is not self.cs.system):
             raise ValueError("the system's structure differs from the compiled model's")
@@ -222,9 +226,12 @@ class NativeModel:
                       int(settings.record is Record.DENSE), settings.progress_every, settings.sample_dt or 0.0,
                       float(settings.result_budget))
         res = self.Result()
-        x0 = np.ascontiguousarray(sysm.x0, dtype=float)
+        t_start, x0 = (sysm.t0, sysm.x0) if start is None else start
+        x0 = np.ascontiguousarray(x0, dtype=float)
         pv = np.ascontiguousarray(np.append(sysm.p_value, 0.0), dtype=float)  # never a NULL pointer
-        starts = np.ascontiguousarray([p.start for p in sysm.phases], dtype=float)
+        # the loop starts at phase_starts[0] in the phase of its time: a resumed segment
+        # gives the phases already begun the segment's start time (indices unchanged)
+        starts = np.ascontiguousarray([max(p.start, t_start) for p in sysm.phases], dtype=float)
         tev = np.ascontiguousarray(time_events, dtype=float)
         dptr = lambda a: a.ctypes.data_as(ctypes.POINTER(ctypes.c_double))  # noqa: E731
         w0 = time.perf_counter()
@@ -234,11 +241,11 @@ class NativeModel:
                                         ctypes.c_longlong(tev.size), ctypes.byref(s), ctypes.byref(res),
                                         poll.c_callback)
             wall = time.perf_counter() - w0
-            return self._solution(sysm, res, settings, wall)
+            return self._solution(sysm, res, settings, wall, t_start, x0)
         finally:
             self.lib.etdac_free(ctypes.byref(res))
 
-    def _solution(self, sysm, res, settings, wall: float) -> HybridSolution:
+    def _solution(self, sysm, res, settings, wall: float, t_start: float, x_start: np.ndarray) -> HybridSolution:
         if res.termination == -1:
             raise ValueError("the native event loop refused settings outside their range")
         if res.termination not in _TERMINATION:
@@ -265,8 +272,8 @@ class NativeModel:
         return HybridSolution(
             t0=arr(res.t0, (N,)), h=arr(res.h, (N,)), y0=arr(res.y0, (N, nx)), G=arr(res.G, (N, nx, d)),
             j=arr(res.j, (N,), np.int64), phase=arr(res.phase, (N,), np.int64),
-            mode=arr(res.mode, (N, nm), np.int8), jumps=jumps, t_start=sysm.t0, t_end=float(res.t_end),
-            x_start=sysm.x0.copy(), x_end=np.array(res.x_end[:nx]), termination=_TERMINATION[res.termination],
+            mode=arr(res.mode, (N, nm), np.int8), jumps=jumps, t_start=float(t_start), t_end=float(res.t_end),
+            x_start=np.array(x_start, dtype=float), x_end=np.array(res.x_end[:nx]), termination=_TERMINATION[res.termination],
             stats=stats, settings=settings.as_dict(), state_names=sysm.state_names, guard_names=sysm.guard_names,
             samples_t=arr(res.st, (M,)), samples_j=arr(res.sj, (M,), np.int64), samples_x=arr(res.sx, (M, nx)),
             p=sysm.p_value.copy(), p_names=sysm.p_names)

@@ -15,7 +15,6 @@ from etdac.integrators.hybrid import simulate
 from etdac.model.closed_loop import build_closed_loop
 from etdac.model.scenario import Bounds, paper_scenario, scenario_from_dict
 from etdac.verification import Status, Tolerance, VerifySettings, verify
-from etdac.verification.asymptotic import trend
 from etdac.verification.constants import BoundSource, proof_constants
 from etdac.verification.context import build_context
 from etdac.verification.samples import lobatto
@@ -262,18 +261,6 @@ def test_gain_convergence_fails_when_c_below_c_hat(short):
     r = rep.get("thm1.gain_convergence")
     assert r.status is Status.FAIL and r.margin < 0 and "decreases" in r.reason
     assert status(rep, "thm1.invariants") is Status.FAIL
-
-
-@pytest.mark.parametrize("env, want", [
-    (np.exp(-10 * np.linspace(0, 1, 101)), Status.PASS),          # decays into the band
-    (np.exp(-np.linspace(0, 1, 101)), Status.INCONCLUSIVE),       # decaying, horizon too short
-    (np.exp(np.linspace(0, 1, 101)), Status.FAIL),                # growing
-    (1 + 0.1 * np.sin(40 * np.linspace(0, 1, 101)), Status.FAIL),  # no decay at all
-])
-def test_trend_on_hand_made_envelopes(env, want):
-    tr = trend(np.linspace(0, 1, 101), env, band=1e-3, window=0.2)
-    assert tr.status is want
-    assert (tr.reason == "") == (want is Status.PASS)
 
 
 # -- the report ----------------------------------------------------------------------

@@ -4,11 +4,11 @@
 >>> report.require("thm2.min_interval_bound")       # doctest: +SKIP
 """
 
-from .api import verify
+from .api import StreamVerifier, verify, verify_stream
 from .context import VerifySettings
 from .ids import CHECK_IDS, DEFAULT_REQUIRED, CheckId
 from .report import SCHEMA_VERSION, Table2Row, VerificationReport
 from .result import CheckResult, Location, Status, Tolerance
 
-__all__ = ["verify", "VerifySettings", "VerificationReport", "CheckResult", "Location", "Status", "Tolerance",
+__all__ = ["verify", "verify_stream", "StreamVerifier", "VerifySettings", "VerificationReport", "CheckResult", "Location", "Status", "Tolerance",
            "DEFAULT_REQUIRED", "CHECK_IDS", "CheckId", "SCHEMA_VERSION", "Table2Row"]

@@ -1,160 +1,152 @@
-"""``thm1.convergence`` and ``thm1.gain_convergence``: limits judged on a finite run.
+"""The limit claims judged on the window sequence: ``thm1.convergence``, ``thm1.gain_convergence``,
+``thm2.uniform_over_time``.
 
-Theorem 1 asserts limits as ``t -> infinity``; a finite run can support them
-(the quantity is inside a tolerance band over the final window), contradict
-them within the horizon (outside the band and not decaying over the last two
-windows), or be too short to tell (outside the band but still decaying).
-Both are judged per component of the *last* topology phase, whose averages
-are the ones the estimates must track at the end.
+Each uses the windows (:mod:`.windows`) that start after the last topology
+switch plus a transient (one window by default), per connected component of
+the last phase, and the rule of :mod:`.trend`.  Only the event log and grid
+samples are needed, so these checks also run on ``--backend async`` runs.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
 
-from .context import Context
-from .result import CheckResult, Link, LinkKind, Location, Status, per_label, reduce_links
+from .result import CheckResult, Location, Status, per_label
+from .trend import Trend, TrendRule, fit, judge
+from .windows import WindowSeries
+
+_ORDER = {Status.FAIL: 0, Status.INCONCLUSIVE: 1, Status.PASS: 2}
 
 
-#: The final window's max must be below this fraction of the first window's to count as decaying
-#: (so that an oscillation whose peaks merely vary a little is not read as convergence).
-DECAY_FACTOR = 0.9
+def judged_windows(ws: WindowSeries, t_switch: float, transient: float) -> np.ndarray:
+    """Indices of the windows the limits are judged on: starting at or after the last switch + transient,
+    and at least half covered by the run."""
+    return np.flatnonzero((ws.start >= t_switch + transient - 1e-9) & (ws.covered >= ws.width / 2))
 
 
-@dataclass(frozen=True)
-class Trend:
-    """Envelope of a non-negative quantity over the last two windows of the run."""
-
-    final: float          # at the last sample
-    max_final: float      # max over the final window
-    max_first: float      # max over the first window of the last phase
-    last_exit: float | None  # last time the envelope was above the band
-    t_worst: float
-    status: Status
-    reason: str
-
-    def to_dict(self) -> dict:
-        return {"final": self.final, "max_final_window": self.max_final, "max_first_window": self.max_first,
-                "last_time_outside_band": self.last_exit, "status": self.status.value, "reason": self.reason}
+def _combine(verdicts: list) -> Status:
+    return min((v.status for v, _ in verdicts), key=_ORDER.get) if verdicts else Status.INCONCLUSIVE
 
 
-def trend(t: np.ndarray, env: np.ndarray, band: float, window: float) -> Trend:
-    """Judge ``env(t) -> 0`` from samples of the last phase.
-
-    Pass: ``env <= band`` over the final window.  Fail: outside the band and
-    the final window's max is not below :data:`DECAY_FACTOR` times the first
-    window's (no decay).  Inconclusive otherwise (decaying, horizon too short).
-    Windows are ``window`` times the phase length; comparing the ends of the
-    phase rather than adjacent windows keeps oscillations of the references
-    from being read as a trend.
-    """
-    t_end, t0 = float(t[-1]), float(t[0])
-    w = window * (t_end - t0)
-    fin, first = t >= t_end - w, t <= t0 + w
-    out = np.flatnonzero(env > band)
-    last_exit = float(t[out[-1]]) if out.size else None
-    if w <= 0 or not fin.any() or not first.any():
-        return Trend(float(env[-1]), float(env.max()), float("nan"), last_exit, float(t[-1]), Status.INCONCLUSIVE,
-                     "too few samples in the last phase to judge a trend")
-    mf, m0 = float(env[fin].max()), float(env[first].max())
-    t_worst = float(t[fin][np.argmax(env[fin])])
-    mk = lambda status, reason: Trend(float(env[-1]), mf, m0, last_exit, t_worst, status, reason)
-    if mf <= band:
-        return mk(Status.PASS, "")
-    if mf < DECAY_FACTOR * m0:
-        return mk(Status.INCONCLUSIVE, f"still outside the band {band:g} but decaying (max {m0:.3g} over the first "
-                  f"window of the phase, {mf:.3g} over the final one, windows of {w:.3g} s): the horizon is too "
-                  f"short to tell")
-    return mk(Status.FAIL, f"outside the band {band:g} and not decaying (max {m0:.3g} over the first window of "
-              f"the phase, {mf:.3g} over the final one)")
+def _result(cid, claim, equation, verdicts, band, ws, sel, extra, rule_text) -> CheckResult:
+    status = _combine(verdicts)
+    per = [{"component": [a + 1 for a in comp], **v.to_dict()} for v, comp in verdicts]
+    margin, where, reason = None, None, "no component with links in the last phase"
+    if verdicts:
+        v, comp = max(verdicts, key=lambda x: x[0].final if x[0].final is not None else -np.inf)
+        if v.final is not None:
+            margin = band - v.final
+            where = Location(t=v.t_to, component=tuple(a + 1 for a in comp), step="max over the final windows")
+        reason = "; ".join(f"component {{{','.join(str(a + 1) for a in c)}}}: {x.reason}" for x, c in verdicts
+                           if x.reason and x.status is status)
+    return CheckResult(cid, claim, equation, status, margin, where, int(sel.size), {"rule": rule_text},
+                       {"components": per, "band": band, "windows_judged": [int(k) for k in sel],
+                        "window_s": ws.width, **extra}, reason if status is not Status.PASS else "")
 
 
-def _combine(trends: list) -> Status:
-    statuses = {tr.status for tr, _ in trends}
-    for s in (Status.FAIL, Status.INCONCLUSIVE):
-        if s in statuses:
-            return s
-    return Status.PASS if trends else Status.INCONCLUSIVE
+def rule_text(rule: TrendRule, what: str) -> str:
+    return (f"{what} per window after the last topology switch and its transient: pass if its max over the final "
+            f"{rule.final_windows} windows is <= {rule.band:g}; else Theil-Sen slope with {100 * rule.confidence:.0f} "
+            f"% CI: fail if increasing or flat (CI contains 0) over at least {rule.min_horizon:g} s; inconclusive "
+            f"('decaying') if significantly decreasing; inconclusive ('too short') with fewer than "
+            f"{rule.min_windows} windows or a shorter horizon")
 
 
-def convergence(ctx: Context) -> CheckResult:
+def convergence(ws: WindowSeries, cl, rule: TrendRule, sel: np.ndarray) -> CheckResult:
     """``thm1.convergence``: ``x_tilde_i -> 0`` per component of the last phase."""
-    ps = ctx.samples[-1]
-    band, trends = ctx.settings.convergence_band, []
-    for comp in ctx.cl.components[ps.phase]:
-        a = np.abs(ps.out["xtilde"][:, list(comp)])
-        trends.append((trend(ps.t, a.max(1), band, ctx.settings.window), comp))
-    return _asymptotic_result(ctx, "thm1.convergence", "x_tilde_i(t) -> 0 on every component (judged on the final "
-                              f"window: |x_tilde_i| <= {band:g}; mu(t) decays on 1/mu2 = "
-                              f"{1 / ctx.cl.scenario.parameters.mu2:g} s)", "Theorem 1, (10), (27)", trends, band,
-                              ps.size, [], {"band": band})
+    comps = cl.components[-1]
+    verdicts = [(judge(ws.mid[sel], ws.xt_max[sel][:, list(c)].max(1), rule, "max |x~| per window"), c)
+                for c in comps]
+    return _result("thm1.convergence", "x_tilde_i(t) -> 0 on every component, judged on the windows after the "
+                   f"last switch (mu(t) decays on 1/mu2 = {1 / cl.scenario.parameters.mu2:g} s)",
+                   "Theorem 1, (10), (27)", verdicts, rule.band, ws, sel, {},
+                   rule_text(rule, "max |x_tilde_i| over the component"))
 
 
-def _pairs_in_last_phase(ctx: Context) -> list:
-    return np.flatnonzero(ctx.cl.layout.adjacency[ctx.samples[-1].phase]).tolist()
-
-
-def _monotone_links(ctx: Context) -> list:
-    """``dc_hat/dt >= 0`` at every sample (eq. 9 with c >= c_hat) and ``c_hat`` unchanged by jumps."""
-    lay, tol, links = ctx.cl.layout, ctx.settings.tolerance, []
-    nu = lay.per_pair(ctx.cl.scenario.parameters.nu)
-    for ps in ctx.samples:
-        d = ps.der["chatdot"]
-        scale = nu * (np.abs(ps.x[:, lay.c]) + np.abs(ps.x[:, lay.c_hat]))
-        n, m = d.shape
-        links.append(Link("dc_hat_ij/dt >= 0", d.reshape(-1), scale.reshape(-1), np.repeat(ps.t, m),
-                          np.repeat(ps.j, m), None, ps.phase, edge=np.tile(np.arange(m), n), pairs=lay.pairs,
-                          tolerance=tol))
-    for r in ctx.sol.jumps:
-        b, a = r.x_before[lay.c_hat], r.x_after[lay.c_hat]
-        links.append(Link("c_hat unchanged by a jump", np.array([-np.abs(a - b).max()]),
-                          np.array([np.abs(b).max()]), np.array([r.t]), np.array([r.j]), tolerance=tol,
-                          kind=LinkKind.EQUALITY))
-    return links
-
-
-def gain_convergence(ctx: Context) -> CheckResult:
-    """``thm1.gain_convergence``: ``c_ij - c_hat_ij -> 0``, ``c_hat_ij`` non-decreasing and converging."""
-    ps, lay = ctx.samples[-1], ctx.cl.layout
-    P = _pairs_in_last_phase(ctx)
-    ch = ps.x[:, lay.c_hat]
-    band = ctx.settings.gain_band * float(np.abs(ch).max())
-    trends = []
-    for comp in ctx.cl.components[ps.phase]:
+def gain_convergence(ws: WindowSeries, cl, rule: TrendRule, sel: np.ndarray, monotone) -> CheckResult:
+    """``thm1.gain_convergence``: ``c_ij - c_hat_ij -> 0``, ``c_hat_ij`` non-decreasing (pointwise) and converging."""
+    lay = cl.layout
+    P = np.flatnonzero(lay.adjacency[-1]).tolist()
+    verdicts, drift = [], []
+    for comp in cl.components[-1]:
         Pc = [p for p in P if lay.pairs[p][0] in comp]
-        if Pc:
-            gap = np.abs(ps.x[:, lay.c][:, Pc] - ch[:, Pc]).max(1)
-            trends.append((trend(ps.t, gap, band, ctx.settings.window), comp))
-    fin = ps.t >= ps.t[-1] - ctx.settings.window * (ps.t[-1] - ps.t[0])
-    growth = (ch[fin][-1] - ch[fin][0])[P] if P else np.zeros(0)
-    extra = {"band": band, "band_rule": "gain_band x max c_hat", "c_hat_final": {
-        f"{lay.pairs[p][0] + 1}-{lay.pairs[p][1] + 1}": float(ch[-1, p]) for p in P},
-        "c_hat_growth_final_window_max": float(growth.max()) if growth.size else None}
-    return _asymptotic_result(ctx, "thm1.gain_convergence", "c_ij - c_hat_ij -> 0 and c_hat_ij is non-decreasing, "
-                              "hence converging (bounded); c_ij, c_hat_ij reach the same constant",
-                              "Theorem 1, (9), (28)", trends, band, ps.size, _monotone_links(ctx), extra)
+        if not Pc:
+            continue
+        verdicts.append((judge(ws.mid[sel], ws.gap_max[sel][:, Pc].max(1), rule, "max (c_ij - c_hat_ij) per window"),
+                         comp))
+        ch = ws.c_hat_max[sel][:, Pc].max(1)
+        trend, slope, ci = fit(ws.mid[sel], ch, rule.confidence)
+        drift.append({"component": [a + 1 for a in comp], "trend": trend.value, "slope_per_s": slope,
+                      "slope_ci": list(ci) if ci else None, "first_window": float(ch[0]) if ch.size else None,
+                      "final_windows_max": float(ch[-rule.final_windows:].max()) if ch.size else None})
+    res = _result("thm1.gain_convergence", "c_ij - c_hat_ij -> 0 and c_hat_ij is non-decreasing, hence converging "
+                  "(bounded); c_ij, c_hat_ij reach the same constant", "Theorem 1, (9), (28)", verdicts, rule.band,
+                  ws, sel, {"c_hat_drift": drift, "band_rule": "gain_band x max c_hat"},
+                  rule_text(rule, "max (c_ij - c_hat_ij) over the component's active pairs"))
+    ms, mm, mw, summaries = monotone.reduce()
+    details = {**res.details, "monotonicity": {"status": ms.value, "margin": mm, "links": per_label(summaries)}}
+    grows = [d for d in drift if d["trend"] == Trend.INCREASING.value]
+    reason = res.reason
+    if grows and res.status is not Status.PASS:
+        d = grows[0]
+        reason += (f"; the gains drift: max c_hat_ij rises from {d['first_window']:.4g} to "
+                   f"{d['final_windows_max']:.4g} (slope {d['slope_per_s']:.3g} per s)")
+    if ms is Status.FAIL:
+        return CheckResult(res.id, res.claim, res.equation, Status.FAIL, mm, mw, res.points + monotone.points,
+                           res.tolerance, details, f"c_hat decreases ({mw.step}); " + reason)
+    return CheckResult(res.id, res.claim, res.equation, res.status, res.margin, res.where, res.points + monotone.points,
+                       res.tolerance, details, reason if res.status is not Status.PASS else "")
 
 
-def _asymptotic_result(ctx, cid, claim, equation, trends, band, points, links, extra) -> CheckResult:
-    status = _combine(trends)
-    per_comp = [{"component": [a + 1 for a in comp], **tr.to_dict()} for tr, comp in trends]
-    margin, where, reason = None, None, ""
-    if trends:
-        tr, comp = min(trends, key=lambda x: band - x[0].max_final)
-        margin = band - tr.max_final
-        where = Location(t=tr.t_worst, component=tuple(a + 1 for a in comp), phase=ctx.samples[-1].phase + 1,
-                         step="max over the final window")
-        reason = "; ".join(f"component {{{','.join(str(a + 1) for a in c)}}}: {t.reason}" for t, c in trends if t.reason)
-    else:
-        reason = "no component with links in the last phase"
-    mono = {}
-    if links:
-        ms, mm, mw, summaries = reduce_links(links, points)
-        mono = {"monotonicity": {"status": ms.value, "margin": mm, "links": per_label(summaries)}}
-        if ms is Status.FAIL:
-            status, margin, where = Status.FAIL, mm, mw
-            reason = f"c_hat decreases ({mw.step}); " + reason
-    return CheckResult(cid, claim, equation, status, margin, where, points, ctx.settings.tolerance.to_dict(),
-                       {"components": per_comp, **extra, **mono}, reason if status is not Status.PASS else "")
+def uniform_over_time(ws: WindowSeries, cl, rule: TrendRule, sel: np.ndarray) -> CheckResult:
+    """``thm2.uniform_over_time``: the per-window minimum interval stays bounded away from zero.
+
+    Per agent, the Theil-Sen slope of the per-window minima (windows after the
+    transient): **fail** when they decrease significantly over at least the
+    rule's horizon (no uniform positive bound is in sight: the run keeps
+    finding shorter intervals), **pass** when flat or increasing over enough
+    windows, else inconclusive.  The ratio of each minimum to the window's own
+    ``low_i^W`` is reported: (33) on the window says it is >= 1.
+    """
+    per, worst = [], None
+    t = ws.mid[sel]
+    for i in range(cl.layout.n_agents):
+        y = ws.min_interval[sel, i]
+        v = judge(t, y, TrendRule(np.finfo(float).tiny, rule.min_horizon, rule.confidence, rule.min_windows),
+                  f"the per-window minimum interval of agent {i + 1}")
+        ok = np.isfinite(y)
+        ratio = (y / ws.low[sel, i])[ok]
+        if v.trend is Trend.UNKNOWN:
+            st, why = Status.INCONCLUSIVE, v.reason
+        elif v.trend is Trend.DECREASING and v.t_to - v.t_from >= rule.min_horizon:
+            st, why = Status.FAIL, (f"shrinks: from {v.first * 1e4:.3g}e-4 s to {np.nanmin(y[-rule.final_windows:]) * 1e4:.3g}"
+                                    f"e-4 s between {v.t_from:.4g} s and {v.t_to:.4g} s, Theil-Sen slope "
+                                    f"{v.slope:.3g} s per s, {100 * rule.confidence:.0f} % CI [{v.ci[0]:.3g}, "
+                                    f"{v.ci[1]:.3g}]; the window's own low_i^W falls with it (ratio min/low "
+                                    f"{ratio.min():.3g}-{ratio.max():.3g})")
+        elif v.trend is Trend.DECREASING:
+            st, why = Status.INCONCLUSIVE, f"decreasing over {v.t_to - v.t_from:.3g} s, shorter than " \
+                                          f"{rule.min_horizon:g} s: {v.reason}"
+        else:
+            st, why = Status.PASS, ""
+        entry = {"agent": i + 1, "status": st.value, "trend": v.trend.value, "slope_s_per_s": v.slope,
+                 "slope_ci": list(v.ci) if v.ci else None, "min_first_window": v.first,
+                 "min_final_windows": float(np.nanmin(y[-rule.final_windows:])) if ok.any() else None,
+                 "ratio_to_window_low_min": float(ratio.min()) if ratio.size else None, "reason": why}
+        per.append(entry)
+        key = (_ORDER[st], entry["min_final_windows"] if entry["min_final_windows"] is not None else np.inf)
+        if worst is None or key < worst[0]:
+            worst = (key, entry, st)
+    status = worst[2] if worst else Status.INCONCLUSIVE
+    e = worst[1] if worst else None
+    margin = e["min_final_windows"] if e else None
+    where = Location(agent=e["agent"], step="smallest interval over the final windows") if e else None
+    reason = "; ".join(f"agent {x['agent']}: {x['reason']}" for x in per if x["status"] == status.value and x["reason"])
+    return CheckResult("thm2.uniform_over_time", "the minimum inter-event interval has a positive lower bound uniform "
+                       "over time ('for any time', Theorem 2): the per-window minima do not shrink",
+                       "Theorem 2, (33)", status, margin, where, int(np.isfinite(ws.min_interval[sel]).sum()),
+                       {"rule": "per agent, Theil-Sen slope of the per-window minimum interval after the transient: "
+                        f"fail if significantly decreasing over at least {rule.min_horizon:g} s, pass if flat or "
+                        f"increasing over >= {rule.min_windows} windows, else inconclusive"},
+                       {"agents": per, "windows_judged": [int(k) for k in sel], "window_s": ws.width},
+                       reason if status is not Status.PASS else "")

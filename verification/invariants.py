@@ -11,44 +11,43 @@ from __future__ import annotations
 import numpy as np
 
 from .context import Context
-from .result import CheckResult, Link, LinkKind, Status, Tolerance, per_label, reduce_links
+from .result import CheckResult, Link, LinkKind, LinkPool, Status, per_label
 
 
 def _flat(label, slack, scale, t, j, tol, phase=None, comp=None, agent=None, edge=None, pairs=(),
-          kind=LinkKind.INEQUALITY):
+          kind=LinkKind.INEQUALITY, extra=None):
     """A link from per-point-per-index arrays (N x m) with index arrays of length m."""
     n, m = slack.shape
-    tile = lambda idx: None if idx is None else np.tile(np.asarray(idx), n)
+    tile = lambda idx: None if idx is None else np.tile(np.asarray(idx), n)  # noqa: E731
     return Link(label, slack.reshape(-1), scale.reshape(-1), np.repeat(t, m), np.repeat(j, m), comp, phase,
-                tile(agent), tile(edge), pairs, tol, kind)
+                tile(agent), tile(edge), pairs, tol, kind, None if extra is None else extra.reshape(-1))
 
 
 def _states(ctx: Context):
-    """(t, j, X, phase) blocks: every phase's samples, then the states before and after each jump."""
+    """(t, j, X, phase, fdot, bracket) blocks: every phase's samples, then the states before and after each jump."""
+    root_tol = float(ctx.sol.settings.get("root_tol", 1e-12))
     for ps in ctx.samples:
-        yield ps.t, ps.j, ps.x, ps.phase
-    recs = ctx.sol.jumps
-    if recs:
-        t = np.array([r.t for r in recs])
-        yield t, np.array([r.j - 1 for r in recs]), np.array([r.x_before for r in recs]), None
-        yield t, np.array([r.j for r in recs]), np.array([r.x_after for r in recs]), None
+        yield ps.t, ps.j, ps.x, ps.phase, ps.der["fdot"], root_tol
+    J = ctx.jumps
+    if J.jt.size:
+        br = np.maximum(np.array([r.bracket for r in ctx.sol.jumps]), root_tol)[:, None]
+        yield J.jt, J.jj - 1, J.x_before, None, J.fdot_before, br
+        yield J.jt, J.jj, J.x_after, None, J.fdot_after, br
 
 
-def _f_tolerance(ctx: Context) -> Tolerance:
-    """``f_i >= 0`` up to the event location error: f at the reported event time is in ``[-|fdot| bracket, 0]``."""
-    rate = max((float(np.abs(ps.der["fdot"]).max()) for ps in ctx.samples if ps.size), default=0.0)
-    bracket = max((r.bracket for r in ctx.sol.jumps), default=0.0)
-    return Tolerance(ctx.settings.tolerance.rtol, rate * bracket)
+#: How the event-location allowance of ``f_i >= 0`` is computed (reported with the result).
+F_ATOL_RULE = ("|df_i/dt| at the point x max(root_tol, the jump's root bracket): f at a reported event time "
+               "(the bracket's right end) may be that far below 0")
 
 
 def _state_links(ctx: Context) -> list:
     lay, par = ctx.cl.layout, ctx.cl.scenario.parameters
-    tol, ftol = ctx.settings.tolerance, _f_tolerance(ctx)
+    tol = ctx.settings.tolerance
     E = lay.n_edges
     fbar = np.asarray(par.fbar)
     agents, edges = np.arange(lay.n_agents), np.arange(0, 2 * E, 2)
     links = []
-    for t, j, X, phase in _states(ctx):
+    for t, j, X, phase, fdot, bracket in _states(ctx):
         c, ch, f = X[:, lay.c], X[:, lay.c_hat], X[:, lay.f]
         kw = dict(phase=phase, pairs=lay.pairs)
         for name, g in (("c", c), ("c_hat", ch)):
@@ -58,7 +57,8 @@ def _state_links(ctx: Context) -> list:
         allp = np.arange(2 * E)
         links.append(_flat("c_ij >= c_hat_ij", c - ch, np.abs(c) + np.abs(ch), t, j, tol, edge=allp, **kw))
         links.append(_flat("c_hat_ij >= 1", ch - 1.0, np.abs(ch) + 1.0, t, j, tol, edge=allp, **kw))
-        links.append(_flat("f_i >= 0", f, np.abs(f), t, j, ftol, phase=phase, agent=agents))
+        links.append(_flat("f_i >= 0", f, np.abs(f), t, j, tol, phase=phase, agent=agents,
+                           extra=np.abs(fdot) * bracket))
         links.append(_flat("f_i <= fbar_i", fbar - f, np.abs(f) + fbar, t, j, tol, phase=phase, agent=agents))
     return links
 
@@ -77,17 +77,29 @@ def _flow_links(ctx: Context) -> list:
     return links
 
 
+class Invariants:
+    """``thm1.invariants`` (Section III-C, eqs. (3), (5), (8), (9)), reduced chunk by chunk."""
+
+    def __init__(self, settings) -> None:
+        self.settings, self.pool = settings, LinkPool()
+
+    def update(self, ctx: Context) -> None:
+        self.pool.add(_state_links(ctx) + _flow_links(ctx),
+                      sum(ps.size for ps in ctx.samples) + 2 * int(ctx.jumps.jt.size))
+
+    def result(self) -> CheckResult:
+        status, margin, where, summaries = self.pool.reduce()
+        reason = {Status.FAIL: f"an invariant is violated: {where.step if where else ''}",
+                  Status.INCONCLUSIVE: "nothing to check"}.get(status, "")
+        tolerance = {**self.settings.tolerance.to_dict(), "f_atol_rule": F_ATOL_RULE}
+        return CheckResult("thm1.invariants", "c_ij = c_ji, c_hat_ij = c_hat_ji, c_ij >= c_hat_ij >= 1, "
+                           "0 <= f_i <= fbar_i, df_i/dt <= 0, sum_i u_i = 0 on each component",
+                           "Section III-C, (3), (5), (8), (9)", status, margin, where, self.pool.points, tolerance,
+                           {"links": per_label(summaries)}, reason)
+
+
 def invariants(ctx: Context) -> CheckResult:
-    """``thm1.invariants`` (Section III-C, eqs. (3), (5), (8), (9))."""
-    links = _state_links(ctx) + _flow_links(ctx)
-    points = sum(ps.size for ps in ctx.samples) + 2 * len(ctx.sol.jumps)
-    status, margin, where, summaries = reduce_links(links, points)
-    reason = {Status.FAIL: f"an invariant is violated: {where.step if where else ''}",
-              Status.INCONCLUSIVE: "nothing to check"}.get(status, "")
-    tolerance = {**ctx.settings.tolerance.to_dict(), "f_atol": _f_tolerance(ctx).atol,
-                 "f_atol_rule": "max |df/dt| x widest event root bracket (f at the reported event time may be "
-                                "that far below 0)"}
-    return CheckResult("thm1.invariants", "c_ij = c_ji, c_hat_ij = c_hat_ji, c_ij >= c_hat_ij >= 1, "
-                       "0 <= f_i <= fbar_i, df_i/dt <= 0, sum_i u_i = 0 on each component",
-                       "Section III-C, (3), (5), (8), (9)", status, margin, where, points, tolerance,
-                       {"links": per_label(summaries)}, reason)
+    """``thm1.invariants`` on one context."""
+    acc = Invariants(ctx.settings)
+    acc.update(ctx)
+    return acc.result()

@@ -12,6 +12,7 @@ import numpy as np
 from .constants import ComponentConstants
 from .ids import DEFAULT_REQUIRED
 from .result import CheckResult, Status
+from .windows import WindowSeries
 
 #: Version of the JSON form; :meth:`VerificationReport.from_json` reads this one and 1 (no field).
 SCHEMA_VERSION = 2
@@ -80,6 +81,8 @@ class VerificationReport:
         Horizon, termination, steps, jumps of the verified solution.
     notes : tuple of str
     settings : dict
+    windows : WindowSeries or None
+        The windowed evidence (``"windows"`` in the JSON; arrays in ``windows.npz``).
     """
 
     checks: tuple
@@ -89,6 +92,7 @@ class VerificationReport:
     run: dict = field(default_factory=dict)
     notes: tuple = ()
     settings: dict = field(default_factory=dict)
+    windows: WindowSeries | None = None
 
     def __post_init__(self) -> None:
         ids = [c.id for c in self.checks]
@@ -128,6 +132,7 @@ class VerificationReport:
                           "components": [c.to_dict() for phase in self.constants for c in phase]},
             "table2": [r.to_dict() for r in self.table2],
             "scenario": self.scenario, "run": self.run, "notes": list(self.notes), "settings": self.settings,
+            "windows": self.windows.to_dict() if self.windows is not None else None,
         })
 
     def to_json(self, indent: int | None = 1) -> str:
@@ -173,8 +178,9 @@ class VerificationReport:
         notes = d.get("notes", [])
         if not (isinstance(notes, list) and all(isinstance(n, str) for n in notes)):
             raise ValueError("verification.json: notes must be a list of strings")
+        windows = WindowSeries.from_dict(d["windows"]) if d.get("windows") is not None else None
         return cls(tuple(checks), constants, table2, d.get("scenario", {}), d.get("run", {}), tuple(notes),
-                   d.get("settings", {}))
+                   d.get("settings", {}), windows)
 
     @classmethod
     def from_json(cls, text: str) -> "VerificationReport":

@@ -9,6 +9,7 @@ computed.  :func:`reduce_links` turns the links into one :class:`CheckResult`.
 
 from __future__ import annotations
 
+import dataclasses
 import enum
 import math
 from dataclasses import dataclass, field
@@ -185,6 +186,8 @@ class Link:
     pairs: tuple = ()
     tolerance: Tolerance = field(default_factory=Tolerance)
     kind: LinkKind = LinkKind.INEQUALITY
+    #: per point, added to the tolerance's allowed violation (a known, local error such as event location)
+    extra_allowed: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         n = np.shape(self.slack)[0]
@@ -317,6 +320,8 @@ def summarise(link: Link) -> LinkSummary | None:
     if slack.size == 0:
         return None
     allowed = link.tolerance.allowed(np.asarray(link.scale, dtype=float))
+    if link.extra_allowed is not None:
+        allowed = allowed + link.extra_allowed
     bad = slack < -allowed
     bad |= ~np.isfinite(slack)
     if bad.any():
@@ -328,8 +333,53 @@ def summarise(link: Link) -> LinkSummary | None:
                        link.location(k), link.kind)
 
 
+def merge(a: LinkSummary | None, b: LinkSummary) -> LinkSummary:
+    """The summary of two sets of points of one link from their summaries.
+
+    Exact: the worst point of the union is the worse of the two worst points
+    (a violating point beats a non-violating one, then the smaller margin),
+    so reducing a run chunk by chunk gives what reducing it at once gives.
+    """
+    if a is None:
+        return b
+    pick = min((a, b), key=lambda s: (s.violations == 0, s.margin))
+    return dataclasses.replace(pick, violations=a.violations + b.violations, points=a.points + b.points)
+
+
+class LinkPool:
+    """Running reduction of the links of one check over a stream of chunks.
+
+    Keeps one :class:`LinkSummary` per (label, phase, component): memory does
+    not grow with the number of points.
+    """
+
+    def __init__(self) -> None:
+        self._by_key: dict = {}
+        self.points = 0
+
+    def add(self, links, points: int = 0) -> None:
+        for lk in links:
+            s = summarise(lk)
+            if s is not None:
+                key = (lk.label, lk.phase, lk.component)
+                self._by_key[key] = merge(self._by_key.get(key), s)
+        self.points += int(points)
+
+    @property
+    def summaries(self) -> list:
+        return list(self._by_key.values())
+
+    def reduce(self) -> tuple:
+        return reduce_summaries(self.summaries, self.points)
+
+
 def reduce_links(links: list, points: int) -> tuple[Status, float | None, Location | None, list]:
-    """Status, worst margin and its location over ``links``.
+    """Status, worst margin and its location over ``links`` (see :func:`reduce_summaries`)."""
+    return reduce_summaries([s for s in (summarise(lk) for lk in links) if s is not None], points)
+
+
+def reduce_summaries(summaries: list, points: int) -> tuple[Status, float | None, Location | None, list]:
+    """Status, worst margin and its location over the links' summaries.
 
     Returns ``(status, margin, where, summaries)``: fail when any point of any
     link violates its tolerance (then margin/where are of the worst violating
@@ -337,7 +387,6 @@ def reduce_links(links: list, points: int) -> tuple[Status, float | None, Locati
     have slack ``-|residual|``, reported per link in the details); inconclusive
     when nothing was evaluated.
     """
-    summaries = [s for s in (summarise(lk) for lk in links) if s is not None]
     if not summaries or points == 0:
         return Status.INCONCLUSIVE, None, None, summaries
     failing = [s for s in summaries if s.violations]

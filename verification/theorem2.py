@@ -14,106 +14,166 @@ ones.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
 
 from .context import Context
 from .report import Table2Row
-from .result import CheckResult, Link, Location, Status, Tolerance, per_label, reduce_links
+from .result import CheckResult, Link, LinkPool, Location, Status, per_label
 
 
-def _step_sups(ctx: Context) -> tuple[np.ndarray, np.ndarray]:
-    """Per step: sup |e_i| (S x n) and sup c_p (S x P) over its sample nodes."""
+def step_sups(ctx: Context) -> tuple[np.ndarray, np.ndarray]:
+    """Per step of the context: sup |e_i| (S x n) and sup c_p (S x P) over its sample nodes."""
     sol, lay, nodes = ctx.sol, ctx.cl.layout, ctx.settings.nodes
     e_sup = np.zeros((sol.n_steps, lay.n_agents))
     c_sup = np.zeros((sol.n_steps, 2 * lay.n_edges))
     for ps in ctx.samples:
+        if ps.size == 0:
+            continue
         steps = ps.step[::nodes]
         e_sup[steps] = np.abs(ps.out["e"]).reshape(steps.size, nodes, -1).max(1)
         c_sup[steps] = ps.x[:, lay.c].reshape(steps.size, nodes, -1).max(1)
     return e_sup, c_sup
 
 
-def _active(ctx: Context) -> np.ndarray:
-    """``a_ij`` per step and directed pair (from the step's topology phase)."""
-    return ctx.cl.layout.adjacency[ctx.sol.phase].reshape(ctx.sol.n_steps, -1)
+def active_pairs(cl) -> np.ndarray:
+    """``a_ij`` per phase and directed pair (phases x P), from the layout."""
+    return np.asarray(cl.layout.adjacency, dtype=float)
 
 
-@dataclass(frozen=True, eq=False)
-class _Agent:
-    row: Table2Row
-    links: list
+def firings(sol) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Every broadcast after t = 0 of a run or chunk: ``(agent, t, j, bracket)`` arrays in time order."""
+    g = [(a, r.t, r.j, r.bracket) for r in sol.jumps for a in r.guards]
+    if not g:
+        return np.zeros(0, dtype=int), np.zeros(0), np.zeros(0, dtype=int), np.zeros(0)
+    a, t, j, b = map(np.array, zip(*g))
+    return a.astype(int), t.astype(float), j.astype(int), b.astype(float)
 
 
-def _agent(ctx: Context, i: int, e_sup, c_sup, act, tol: Tolerance) -> _Agent:
-    sol, lay, par = ctx.sol, ctx.cl.layout, ctx.cl.scenario.parameters
-    ev = np.concatenate([[0.0], sol.event_times(i)])
-    own = [p for p, (a, _) in enumerate(lay.pairs) if a == i]
-    sc = c_sup[:, own] * act[:, own]
-    e_bar = float(e_sup[:, i].max())
-    c_bar = float(sc.max(0).sum()) if own else 0.0
-    fbar, delta, beta = par.fbar[i], par.delta[i], par.beta[i]
-    eta_bar = beta * c_bar * e_bar
-    low, upper = fbar / (eta_bar + delta), fbar / delta
-    tau = np.diff(ev)
-    k_step = np.searchsorted(ev, sol.t0 + sol.h / 2, side="right") - 1
-    starts = np.flatnonzero(np.r_[True, np.diff(k_step) != 0])
-    k_of = k_step[starts]
-    e_k = np.maximum.reduceat(e_sup[:, i], starts)
-    c_k = np.maximum.reduceat(sc, starts, axis=0).sum(1) if own else np.zeros(starts.size)
-    low_k = fbar / (beta * c_k * e_k + delta)
-    done = k_of < tau.size
-    ki = k_of[done]
-    t_end, j_end = ev[1:][ki], _j_at(sol, ev[1:][ki])
-    links = [Link("(33) interval k >= fbar_i/(eta_bar_i^k + delta_i), sups inside interval k",
-                  tau[ki] - low_k[done], tau[ki] + low_k[done], t_end, j_end, agent=np.full(ki.size, i), tolerance=tol),
-             Link("interval <= fbar_i/delta_i (df_i/dt <= -delta_i)", upper - tau, upper + tau, ev[1:],
-                  _j_at(sol, ev[1:]), agent=np.full(tau.size, i), tolerance=tol),
-             Link("open last interval <= fbar_i/delta_i", np.array([upper - (sol.t_end - ev[-1])]),
-                  np.array([upper + sol.t_end - ev[-1]]), np.array([sol.t_end]), np.array([sol.final_j]),
-                  agent=np.array([i]), tolerance=tol)]
-    if tau.size:
-        k = int(np.argmin(tau))
-        links.insert(0, Link("Table 2: min_i >= low_i", np.array([tau[k] - low]), np.array([tau[k] + low]),
-                             ev[k + 1:k + 2], _j_at(sol, ev[k + 1:k + 2]), agent=np.array([i]), tolerance=tol))
-    pim = float((tau[ki] - low_k[done]).min()) if ki.size else None
-    row = Table2Row(i + 1, low, float(tau.min()) if tau.size else None, int(tau.size), upper, eta_bar, c_bar, e_bar, pim)
-    return _Agent(row, links)
+class _AgentState:
+    def __init__(self, t0: float, n_own: int) -> None:
+        self.last_t, self.last_j, self.last_br = t0, 0, 0.0
+        self.open_e, self.open_c, self.open_has = 0.0, np.zeros(n_own), False
+        self.e_bar, self.c_bar = 0.0, np.zeros(n_own)
+        self.count, self.tau_min, self.min_at = 0, None, None      # min_at: (t, j, bracket sum)
+        self.pim = None
 
 
-def _j_at(sol, times: np.ndarray) -> np.ndarray:
-    jt = np.array([r.t for r in sol.jumps])
-    return np.searchsorted(jt, times, side="left") + 1 if jt.size else np.zeros(len(times), dtype=int)
+class MinInterval:
+    """Table 2 and ``thm2.min_interval_bound``, reduced chunk by chunk.
 
+    Carried per agent: the last event, the sups inside the interval still
+    open, the run-wide sups (for ``low_i``), the smallest interval so far.
+    Intervals are known to the root brackets of their two events: each is
+    allowed that much (plus the relative tolerance).
+    """
 
-def _tolerance(ctx: Context) -> Tolerance:
-    """Event times are known to the widest root bracket: an interval to twice that."""
-    bracket = max((r.bracket for r in ctx.sol.jumps), default=0.0)
-    return Tolerance(ctx.settings.tolerance.rtol, 2 * bracket)
+    def __init__(self, cl, settings, t_start: float) -> None:
+        self.cl, self.settings, self.pool = cl, settings, LinkPool()
+        lay = cl.layout
+        self.own = [[p for p, (a, _) in enumerate(lay.pairs) if a == i] for i in range(lay.n_agents)]
+        self.agents = [_AgentState(t_start, len(o)) for o in self.own]
+        self.act = active_pairs(cl)
+        self.t_end, self.j_end = t_start, 0
+
+    def update(self, ctx: Context) -> None:
+        """Add a chunk with dense output: sups per step over its Lobatto nodes."""
+        sol = ctx.sol
+        e_sup, c_sup = step_sups(ctx)
+        j_max = max(int(sol.j.max()) if sol.n_steps else 0, max((r.j for r in sol.jumps), default=0))
+        self.update_arrays(sol.t0 + sol.h / 2, sol.phase, e_sup, c_sup, firings(sol), float(sol.t_end), j_max)
+
+    def update_arrays(self, mid, phase, e_sup, c_sup, fired, t_end: float, j_max: int) -> None:
+        """Add pieces of flow at times ``mid`` (steps, or grid samples) with their sups, and the broadcasts
+        ``fired = (agent, t, j, bracket)`` among them, all in time order."""
+        par, tol = self.cl.scenario.parameters, self.settings.tolerance
+        n_steps = int(np.size(mid))
+        sc_all = c_sup * self.act[np.asarray(phase, dtype=int)].reshape(n_steps, -1)
+        fa, ft, fj, fb = fired
+        for i, st in enumerate(self.agents):
+            own = self.own[i]
+            sel = fa == i
+            ev, evj, evb = np.r_[st.last_t, ft[sel]], np.r_[st.last_j, fj[sel]], np.r_[st.last_br, fb[sel]]
+            sc = sc_all[:, own]
+            n_iv = ev.size - 1                       # intervals completed in this chunk
+            e_q, c_q, has = np.zeros(ev.size), np.zeros((ev.size, len(own))), np.zeros(ev.size, dtype=bool)
+            e_q[0], c_q[0], has[0] = st.open_e, st.open_c, st.open_has
+            if n_steps:
+                k_step = np.searchsorted(ev, mid, side="right") - 1
+                starts = np.flatnonzero(np.r_[True, np.diff(k_step) != 0])
+                k_of = k_step[starts]
+                e_q[k_of] = np.maximum(e_q[k_of], np.maximum.reduceat(e_sup[:, i], starts))
+                if own:
+                    c_q[k_of] = np.maximum(c_q[k_of], np.maximum.reduceat(sc, starts, axis=0))
+                has[k_of] = True
+                st.e_bar = max(st.e_bar, float(e_sup[:, i].max()))
+                if own:
+                    st.c_bar = np.maximum(st.c_bar, sc.max(0))
+            fbar, delta, beta = par.fbar[i], par.delta[i], par.beta[i]
+            upper = fbar / delta
+            if n_iv:
+                tau, t_e, j_e, br = np.diff(ev), ev[1:], evj[1:], evb[:-1] + evb[1:]
+                low_q = fbar / (beta * c_q[:-1].sum(1) * e_q[:-1] + delta)
+                ok = has[:-1]
+                self.pool.add([
+                    Link("(33) interval k >= fbar_i/(eta_bar_i^k + delta_i), sups inside interval k",
+                         (tau - low_q)[ok], (tau + low_q)[ok], t_e[ok], j_e[ok], agent=np.full(int(ok.sum()), i),
+                         tolerance=tol, extra_allowed=br[ok]),
+                    Link("interval <= fbar_i/delta_i (df_i/dt <= -delta_i)", upper - tau, upper + tau, t_e, j_e,
+                         agent=np.full(n_iv, i), tolerance=tol, extra_allowed=br)], n_iv)
+                if ok.any():
+                    m = float((tau - low_q)[ok].min())
+                    st.pim = m if st.pim is None else min(st.pim, m)
+                k = int(np.argmin(tau))
+                if st.tau_min is None or tau[k] < st.tau_min:
+                    st.tau_min, st.min_at = float(tau[k]), (float(t_e[k]), int(j_e[k]), float(br[k]))
+                st.count += n_iv
+            st.last_t, st.last_j, st.last_br = float(ev[-1]), int(evj[-1]), float(evb[-1])
+            st.open_e, st.open_c, st.open_has = float(e_q[-1]), c_q[-1].copy(), bool(has[-1])
+        self.t_end = max(self.t_end, t_end)
+        self.j_end = max(self.j_end, j_max)
+
+    def rows(self) -> tuple:
+        par, out = self.cl.scenario.parameters, []
+        for i, st in enumerate(self.agents):
+            fbar, delta, beta = par.fbar[i], par.delta[i], par.beta[i]
+            c_bar = float(st.c_bar.sum())
+            eta_bar = beta * c_bar * st.e_bar
+            out.append(Table2Row(i + 1, fbar / (eta_bar + delta), st.tau_min, st.count, fbar / delta, eta_bar,
+                                 c_bar, st.e_bar, st.pim))
+        return tuple(out)
+
+    def result(self) -> tuple:
+        """``(rows, CheckResult)``: Table 2 and ``thm2.min_interval_bound`` (the final links added here)."""
+        tol, rows, final = self.settings.tolerance, self.rows(), []
+        for i, (st, row) in enumerate(zip(self.agents, rows)):
+            open_len = self.t_end - st.last_t
+            final.append(Link("open last interval <= fbar_i/delta_i", np.array([row.upper - open_len]),
+                              np.array([row.upper + open_len]), np.array([self.t_end]), np.array([self.j_end]),
+                              agent=np.array([i]), tolerance=tol, extra_allowed=np.array([st.last_br])))
+            if st.tau_min is not None:
+                t_e, j_e, br = st.min_at
+                final.append(Link("Table 2: min_i >= low_i", np.array([st.tau_min - row.low]),
+                                  np.array([st.tau_min + row.low]), np.array([t_e]), np.array([j_e]),
+                                  agent=np.array([i]), tolerance=tol, extra_allowed=np.array([br])))
+        pool = self.pool
+        pool.add(final)
+        status, margin, where, summaries = pool.reduce()
+        reason = {Status.FAIL: f"an inter-event interval is outside its bound ({where.step if where else ''})",
+                  Status.INCONCLUSIVE: "no agent has a complete inter-event interval"}.get(status, "")
+        tol_d = {**tol.to_dict(), "atol_rule": "plus the root brackets of the interval's two events (seconds)"}
+        return rows, CheckResult(
+            "thm2.min_interval_bound", "every inter-event interval of agent i is at least low_i = fbar_i/(eta_bar_i "
+            "+ delta_i) (Table 2), at least fbar_i/(eta_bar_i^k + delta_i) with the sups inside it, and at most "
+            "fbar_i/delta_i", "(29)-(33), Table 2", status, margin, where, pool.points, tol_d,
+            {"links": per_label(summaries), "a_ij": "run-wide: union of the links over all phases with c_bar_ij = "
+             "sup of c_ij while the link is active; per interval: links active during the interval"}, reason)
 
 
 def table2(ctx: Context) -> tuple:
-    """Table 2 rows and the links of every agent."""
-    e_sup, c_sup = _step_sups(ctx)
-    act, tol = _active(ctx), _tolerance(ctx)
-    agents = [_agent(ctx, i, e_sup, c_sup, act, tol) for i in range(ctx.cl.layout.n_agents)]
-    return tuple(a.row for a in agents), [lk for a in agents for lk in a.links]
-
-
-def min_interval_bound(ctx: Context, rows: tuple, links: list) -> CheckResult:
-    """``thm2.min_interval_bound``: min_i >= low_i for every agent, eq. (33) per interval, intervals <= fbar/delta."""
-    intervals = sum(r.total for r in rows)
-    status, margin, where, summaries = reduce_links(links, intervals)
-    reason = {Status.FAIL: f"an inter-event interval is outside its bound ({where.step if where else ''})",
-              Status.INCONCLUSIVE: "no agent has a complete inter-event interval"}.get(status, "")
-    tol = {**_tolerance(ctx).to_dict(), "atol_rule": "twice the widest event root bracket (seconds)"}
-    return CheckResult("thm2.min_interval_bound", "every inter-event interval of agent i is at least "
-                       "low_i = fbar_i/(eta_bar_i + delta_i) (Table 2), at least fbar_i/(eta_bar_i^k + delta_i) with "
-                       "the sups inside it, and at most fbar_i/delta_i", "(29)-(33), Table 2", status, margin, where,
-                       intervals, tol, {"links": per_label(summaries), "a_ij": "run-wide: union of the links over all "
-                       "phases with c_bar_ij = sup of c_ij while the link is active; per interval: links active "
-                       "during the interval"}, reason)
+    """Table 2 rows and ``thm2.min_interval_bound`` of one context (a whole run)."""
+    acc = MinInterval(ctx.cl, ctx.settings, ctx.sol.t_start)
+    acc.update(ctx)
+    return acc.result()
 
 
 def required_min_interval(ctx: Context, rows: tuple, seconds: float) -> CheckResult:

@@ -1,0 +1,108 @@
+"""Simulate and verify in one pass (streaming), and write a verification's files.
+
+``etdac simulate --verify`` and ``etdac verify SCENARIO.toml`` use
+:func:`simulate_verified`: the compiled loop runs in segments
+(:mod:`etdac.integrators.segments`), each segment is verified
+(:class:`~etdac.verification.StreamVerifier`) and dropped, and only the event
+log (arrays, 40 bytes per broadcast) and the grid samples are kept, so that
+the run folder can still be written.  Memory does not grow with the horizon
+beyond the event log.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from pathlib import Path
+
+import numpy as np
+
+from .integrators.hybrid import resolve_backend
+from .integrators.settings import Backend, Record
+from .integrators.solution import EventLog, HybridSolution, SolverStats
+from .run import Run, atomic_write
+
+
+class _Collector:
+    """Keeps the event log and the grid samples of the segments it sees."""
+
+    def __init__(self) -> None:
+        self.t, self.br, self.count, self.guards = [], [], [], []
+        self.st, self.sj, self.sx = [], [], []
+        self.stats = SolverStats()
+        self.last = None
+
+    def __call__(self, seg: HybridSolution) -> None:
+        recs = seg.jumps
+        self.t.append(np.array([r.t for r in recs], dtype=float))
+        self.br.append(np.array([r.bracket for r in recs], dtype=float))
+        self.count.append(np.array([len(r.guards) for r in recs], dtype=np.int64))
+        self.guards.append(np.array([g for r in recs for g in r.guards], dtype=np.int64))
+        self.st.append(seg.samples_t)
+        self.sj.append(seg.samples_j)
+        self.sx.append(seg.samples_x)
+        for k, v in seg.stats.as_dict().items():
+            cur = getattr(self.stats, k)
+            setattr(self.stats, k, max(cur, v) if k == "max_root_bracket" else cur + v)
+        self.last = seg
+
+    def solution(self, system, settings, first_x) -> HybridSolution:
+        seg = self.last
+        cat = lambda parts, dtype=float: np.concatenate(parts).astype(dtype) if parts else np.zeros(0, dtype)  # noqa: E731
+        counts = cat(self.count, np.int64)
+        log = EventLog(cat(self.t), cat(self.br), np.concatenate([[0], np.cumsum(counts)]).astype(np.int64),
+                       cat(self.guards, np.int64))
+        nx = system.n_state
+        sx = np.concatenate(self.sx).reshape(-1, nx) if self.sx else np.zeros((0, nx))
+        empty = np.zeros(0)
+        return HybridSolution(
+            t0=empty, h=empty, y0=np.zeros((0, nx)), G=np.zeros((0, nx, 1)), j=np.zeros(0, dtype=np.int64),
+            phase=np.zeros(0, dtype=np.int64), mode=np.zeros((0, system.n_modes), dtype=np.int8), jumps=log,
+            t_start=float(system.t0), t_end=seg.t_end, x_start=np.array(first_x, dtype=float), x_end=seg.x_end,
+            termination=seg.termination, stats=self.stats, settings=settings.as_dict(),
+            state_names=seg.state_names, guard_names=seg.guard_names, samples_t=cat(self.st),
+            samples_j=cat(self.sj, np.int64), samples_x=sx)
+
+
+def simulate_verified(scenario, settings, verify_settings=None, *, segment: float = 1.0, progress=None):
+    """Simulate ``scenario`` and verify it in one streaming pass.
+
+    Returns ``(run, report)``: ``run.solution`` keeps the event log and the
+    grid samples (``settings.sample_dt``) only.  Needs the compiled loop; for
+    ``--backend async`` (no dense output) the run is simulated whole and the
+    checks that need only the event log and the samples run on it.
+    """
+    from .model.closed_loop import build_closed_loop
+    from .verification import verify, verify_stream
+    cl = build_closed_loop(scenario)
+    backend = resolve_backend(settings.backend, cl.system, settings.tableau)
+    w0 = time.perf_counter()
+    if backend is Backend.ASYNC:
+        from .run import run_scenario
+        run = run_scenario(scenario, settings, progress)
+        return run, verify(run.solution, run.closed_loop, settings=verify_settings)
+    if backend is not Backend.NATIVE:
+        from .model.errors import InputError
+        raise InputError("--backend", "streaming verification needs the compiled loop (a C compiler)",
+                         "install gcc, or simulate with --record dense and verify the stored run")
+    settings = dataclasses.replace(settings, backend=backend, record=Record.EVENTS)
+    keep = _Collector()
+    report = verify_stream(cl, settings, verify_settings, segment=segment, on_piece=keep, progress=progress)
+    keep.stats.wall_time = time.perf_counter() - w0
+    return Run(scenario, cl, keep.solution(cl.system, settings, cl.system.x0), settings), report
+
+
+def write_verification(out: Path, report, junit: Path | None = None) -> list:
+    """``verification.json`` and, when the report has windows, ``windows.npz`` (atomically); returns the
+    files written into ``out`` (for the run folder's manifest)."""
+    out.mkdir(parents=True, exist_ok=True)
+    written = []
+    if report.windows is not None:
+        atomic_write(out / "windows.npz", report.windows.to_npz_bytes())
+        written.append(out / "windows.npz")
+    atomic_write(out / "verification.json", report.to_json() + "\n")
+    written.append(out / "verification.json")
+    if junit is not None:
+        junit.parent.mkdir(parents=True, exist_ok=True)
+        atomic_write(junit, report.to_junit() + "\n")
+    return written

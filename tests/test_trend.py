@@ -1,0 +1,67 @@
+"""The trend rule of the limit verdicts on synthetic window sequences (verification/trend.py)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from etdac.verification import Status
+from etdac.verification.trend import Trend, TrendRule, judge
+
+W = 10.0
+T = 20 + W * np.arange(29) + W / 2       # window midpoints from 25 s to 305 s, as on a 300 s run
+RULE = TrendRule(band=1e-2, min_horizon=200.0)
+
+
+def test_decaying_exponential_outside_band_is_inconclusive_decaying():
+    v = judge(T, 0.3 * np.exp(-T / 150), RULE, "max |x~|")
+    assert v.status is Status.INCONCLUSIVE and v.trend is Trend.DECREASING
+    assert "decaying" in v.reason and v.ci[1] < 0
+
+
+def test_decaying_exponential_into_the_band_passes():
+    v = judge(T, 0.3 * np.exp(-T / 20), RULE, "max |x~|")
+    assert v.status is Status.PASS and v.reason == ""
+
+
+def test_growing_envelope_fails_with_numbers():
+    # the issue's measured shape: 0.14 at 20-30 s to 0.31 at 290-300 s, with window-to-window noise
+    rng = np.random.default_rng(0)
+    y = 0.14 + 0.17 * (T - T[0]) / (T[-1] - T[0]) + 0.01 * rng.standard_normal(T.size)
+    v = judge(T, y, RULE, "max |x~| per 10 s window")
+    assert v.status is Status.FAIL and v.trend is Trend.INCREASING and v.ci[0] > 0
+    assert "grows from 0.1" in v.reason and "CI [" in v.reason and "per s" in v.reason
+    assert v.slope == pytest.approx(0.17 / (T[-1] - T[0]), rel=0.2)
+
+
+def test_growing_envelope_on_a_short_horizon_is_too_short():
+    v = judge(T[:8], 0.14 + 1e-3 * T[:8], RULE, "max |x~|")
+    assert v.status is Status.INCONCLUSIVE and "too short" in v.reason and "decaying" not in v.reason
+
+
+def test_flat_inside_the_band_passes():
+    v = judge(T, np.full(T.size, 5e-3) + 1e-4 * np.sin(T), RULE, "max |x~|")
+    assert v.status is Status.PASS
+
+
+@pytest.mark.parametrize("period", [2 * np.pi / 0.33, 2 * np.pi / 0.05, 37.0])
+def test_modulation_by_the_references_is_not_a_trend(period):
+    # window maxima of a stationary signal modulated at a period that is not a multiple of W
+    y = 0.2 + 0.05 * np.sin(2 * np.pi * T / period + 0.3)
+    v = judge(T, y, RULE, "max |x~|")
+    assert v.trend is Trend.FLAT, (v.slope, v.ci)
+    assert v.status is Status.FAIL and "flat" in v.reason        # a floor outside the band, not converging
+    inside = judge(T, 2e-3 + 1e-3 * np.sin(2 * np.pi * T / period), RULE, "max |x~|")
+    assert inside.status is Status.PASS
+
+
+def test_too_few_windows():
+    v = judge(T[:3], np.ones(3), RULE, "max |x~|")
+    assert v.status is Status.INCONCLUSIVE and v.trend is Trend.UNKNOWN and "too short" in v.reason
+
+
+def test_rule_validated():
+    with pytest.raises(ValueError, match="band"):
+        TrendRule(band=0.0, min_horizon=1.0)
+    with pytest.raises(ValueError, match="confidence"):
+        TrendRule(band=1.0, min_horizon=1.0, confidence=1.5)

@@ -1,0 +1,246 @@
+"""Streaming verification: every check consumes a run chunk by chunk and keeps running reductions.
+
+A :class:`StreamVerifier` is fed consecutive pieces of one run (segments of a
+running simulation, :func:`etdac.integrators.segments.simulate_segments`, or
+chunks of a stored one, :func:`~etdac.integrators.segments.chunks`).  For each
+piece it evaluates the dense output at the Gauss-Lobatto nodes of every step,
+reduces every check's links to their worst point, count and integrals, adds
+the piece to the window statistics, and drops it.  Memory is bounded by the
+largest piece plus the per-window rows: it does not grow with the horizon.
+:func:`~etdac.verification.verify` on a stored run is this same verifier fed
+with chunks, so the stored and the streamed path share every line of the
+checks' mathematics.
+
+Pieces without dense output (``Record.EVENTS``, ``--backend async``) feed the
+event log and the grid samples only: the windowed evidence, Table 2 and
+``thm2.*`` (with sups over the grid samples, which under-estimate the true
+sups, so the bounds are stricter) and the limit verdicts run; the checks that
+need V at every step's nodes report that they were not run and why.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .asymptotic import convergence, gain_convergence, judged_windows, uniform_over_time
+from .constants import CONNECTIVITY_NOTE, proof_constants
+from .context import VerifySettings, build_context
+from .ids import PROOF_STEP_IDS
+from .invariants import Invariants
+from .proof import PROOF_STEPS
+from .report import VerificationReport
+from .result import CheckResult, Link, LinkKind, LinkPool, Status
+from .theorem1 import IntegratedBound, JumpNonincrease, ProofStep
+from .theorem2 import MinInterval, active_pairs, firings, required_min_interval
+from .trend import TrendRule
+from .windows import WindowAccumulator, feed_context, feed_grid
+
+#: Why a check that needs V at the step nodes did not run on an event-log run.
+NOT_RUN = ("not run: the run kept only its event log and grid samples (Record.EVENTS or --backend async), and this "
+           "check needs V and its derivative at every step's nodes; simulate with record = dense or verify in "
+           "streaming mode (etdac verify SCENARIO.toml, etdac simulate --verify)")
+
+
+def monotone_links(ctx) -> list:
+    """``dc_hat/dt >= 0`` at every sample (eq. 9 with c >= c_hat) and ``c_hat`` unchanged by jumps."""
+    lay, tol, links = ctx.cl.layout, ctx.settings.tolerance, []
+    nu = lay.per_pair(ctx.cl.scenario.parameters.nu)
+    for ps in ctx.samples:
+        d = ps.der["chatdot"]
+        scale = nu * (np.abs(ps.x[:, lay.c]) + np.abs(ps.x[:, lay.c_hat]))
+        n, m = d.shape
+        links.append(Link("dc_hat_ij/dt >= 0", d.reshape(-1), scale.reshape(-1), np.repeat(ps.t, m),
+                          np.repeat(ps.j, m), None, ps.phase, edge=np.tile(np.arange(m), n), pairs=lay.pairs,
+                          tolerance=tol))
+    J = ctx.jumps
+    if J.jt.size:
+        b, a = J.x_before[:, lay.c_hat], J.x_after[:, lay.c_hat]
+        links.append(Link("c_hat unchanged by a jump", -np.abs(a - b).max(1), np.abs(b).max(1), J.jt, J.jj,
+                          tolerance=tol, kind=LinkKind.EQUALITY))
+    return links
+
+
+class StreamVerifier:
+    """Checks of Theorems 1 and 2 on a run fed piece by piece.
+
+    Parameters
+    ----------
+    closed_loop : ClosedLoop
+    settings : VerifySettings, optional
+
+    Examples
+    --------
+    >>> v = StreamVerifier(cl)                                    # doctest: +SKIP
+    >>> for seg in simulate_segments(cl.system, solver_settings): # doctest: +SKIP
+    ...     v.feed(seg)
+    >>> report = v.report()                                       # doctest: +SKIP
+    """
+
+    def __init__(self, closed_loop, settings: VerifySettings | None = None) -> None:
+        self.cl = cl = closed_loop
+        self.settings = s = settings or VerifySettings()
+        self.consts = proof_constants(cl.scenario, cl.components, theta1=s.theta1, theta2=s.theta2)
+        t0 = float(cl.system.t0)
+        self.flow = ProofStep(None, s)
+        self.jumps = JumpNonincrease(s)
+        self.integrated = IntegratedBound(s, self.consts)
+        self.proof = {cid: ProofStep(cid, s) for cid in PROOF_STEP_IDS}
+        self.invariants = Invariants(s)
+        self.monotone = LinkPool()
+        self.min_interval = MinInterval(cl, s, t0)
+        self.windows = WindowAccumulator(cl, s.window_s, t0)
+        self.act = active_pairs(cl)
+        self.dense = None
+        self.run = {"t_end": t0, "termination": None, "complete": False, "steps": 0, "jumps": 0, "pieces": 0}
+
+    def feed(self, piece) -> None:
+        """Add the next piece of the run (a HybridSolution covering the next time span)."""
+        dense = bool(piece.has_dense)
+        if self.dense is None:
+            self.dense = dense
+        elif self.dense != dense:
+            raise ValueError("all pieces of a run must have dense output, or none")
+        if dense:
+            self._feed_dense(piece)
+        else:
+            self._feed_events(piece)
+        r = self.run
+        r["t_end"], r["termination"] = float(piece.t_end), piece.termination.value
+        r["complete"] = piece.termination.success
+        r["steps"] += int(piece.n_steps)
+        r["jumps"] += len(piece.jumps)
+        r["pieces"] += 1
+
+    def _feed_dense(self, piece) -> None:
+        ctx = build_context(piece, self.cl, self.settings, self.consts)
+        self.flow.update(ctx)
+        self.jumps.update(ctx)
+        self.integrated.update(ctx)
+        for acc in self.proof.values():
+            acc.update(ctx)
+        self.invariants.update(ctx)
+        links = monotone_links(ctx)
+        self.monotone.add(links, sum(ps.size for ps in ctx.samples) + int(ctx.jumps.jt.size))
+        self.min_interval.update(ctx)
+        feed_context(self.windows, ctx, self.act)
+        fa, ft, _, _ = firings(piece)
+        self.windows.add_events(fa, ft)
+
+    def _feed_events(self, piece) -> None:
+        log = piece.jumps
+        owner = np.repeat(np.arange(len(log)), np.diff(log.offsets))
+        fa, ft = log.guards.astype(int), log.t[owner]
+        j0 = self.min_interval.j_end
+        fired = (fa, ft, j0 + owner + 1, log.bracket[owner])
+        dt = float(piece.settings.get("sample_dt") or 0.0)
+        lay = self.cl.layout
+        t, X = piece.samples_t, piece.samples_x
+        if t.size:
+            if dt <= 0:
+                raise ValueError("an event-log piece needs grid samples (sample_dt) for the windowed evidence")
+            feed_grid(self.windows, piece, self.act, dt)
+            phase = np.array([self.cl.layout.phase_at(float(v)) for v in t])
+            e_sup = np.zeros((t.size, lay.n_agents))
+            for k in np.unique(phase):
+                m = phase == k
+                e_sup[m] = np.abs(self.cl.evaluate_outputs(int(k), t[m], X[m])["e"])
+            self.min_interval.update_arrays(t, phase, e_sup, X[:, lay.c], fired, float(piece.t_end),
+                                            j0 + len(log))
+        else:
+            self.min_interval.update_arrays(np.zeros(0), np.zeros(0, dtype=int), np.zeros((0, lay.n_agents)),
+                                            np.zeros((0, 2 * lay.n_edges)), fired, float(piece.t_end), j0 + len(log))
+        self.windows.add_events(fa, ft)
+
+    # -- results ------------------------------------------------------------------------------------
+    def window_series(self):
+        return self.windows.finish(self.run["t_end"], self.cl.layout.pairs)
+
+    def report(self) -> VerificationReport:
+        """The report over everything fed so far."""
+        s, cl = self.settings, self.cl
+        ws = self.window_series()
+        par = cl.scenario.parameters
+        rule_h = s.horizon_mu2 / par.mu2
+        switch = float(cl.scenario.phases[-1].start)
+        sel = judged_windows(ws, switch, s.window_s if s.transient_s is None else s.transient_s)
+        rows, mi = self.min_interval.result()
+        if self.dense:
+            checks = [self.flow.result(), self.jumps.result(), self.integrated.result(cl)]
+            checks += [acc.result() for acc in self.proof.values()]
+        else:
+            checks = [_not_run("thm1.flow_inequality", "during flows dV/dt <= -gamma ||x_tilde||^2 + mu_bar1 "
+                               "exp(-mu2 t)", "(26)"),
+                      _not_run("thm1.jump_nonincrease", "V does not increase at any event", "(12), (13b), (27)"),
+                      _not_run("thm1.integrated_bound", "V(t) + gamma int ||x_tilde||^2 <= V(0) + mu_bar1/mu2",
+                               "(27)")]
+            checks += [_not_run(cid, PROOF_STEPS[cid][0], PROOF_STEPS[cid][1]) for cid in PROOF_STEP_IDS]
+        checks.append(convergence(ws, cl, TrendRule(s.convergence_band, rule_h, s.confidence), sel))
+        gap_band = s.gain_band * float(np.nanmax(ws.c_hat_max)) if np.isfinite(ws.c_hat_max).any() else s.gain_band
+        checks.append(gain_convergence(ws, cl, TrendRule(gap_band, rule_h, s.confidence), sel, self.monotone))
+        checks.append(self.invariants.result() if self.dense else
+                      _not_run("thm1.invariants", "c_ij = c_ji, c >= c_hat >= 1, 0 <= f <= fbar, sum u = 0",
+                               "Section III-C"))
+        if not self.dense:
+            mi = _with_note(mi, "sups over the grid samples only (no dense output): lower estimates of the true "
+                                "sups, so low_i is larger and the check stricter than on the dense output")
+        checks.append(mi)
+        checks.append(uniform_over_time(ws, cl, TrendRule(s.convergence_band, rule_h, s.confidence), sel))
+        if s.min_interval is not None:
+            checks.append(required_min_interval(None, rows, s.min_interval))
+        notes = [CONNECTIVITY_NOTE]
+        if self.run["termination"] is not None and not self.run["complete"]:
+            notes.append(f"the run did not reach t_final ({self.run['termination']}); checks cover "
+                         f"[0, {self.run['t_end']:g}]")
+        if any(not c.theta_admissible for phase in self.consts for c in phase):
+            notes.append("theta1/theta2 were overridden below 1 + 2 eps_bar / 2 + 6 eps_bar: the proof's "
+                         "requirement fails")
+        if not self.dense:
+            notes.append(NOT_RUN)
+        return VerificationReport(tuple(checks), self.consts, rows, cl.scenario.to_dict(), dict(self.run),
+                                  tuple(notes), _settings_dict(s), ws)
+
+
+def _not_run(cid: str, claim: str, equation: str) -> CheckResult:
+    return CheckResult(cid, claim, equation, Status.INCONCLUSIVE, None, None, 0, {}, {"not_run": True}, NOT_RUN)
+
+
+def _with_note(r: CheckResult, note: str) -> CheckResult:
+    return CheckResult(r.id, r.claim, r.equation, r.status, r.margin, r.where, r.points, r.tolerance,
+                       {**r.details, "note": note}, r.reason)
+
+
+def _settings_dict(s: VerifySettings) -> dict:
+    import dataclasses
+    d = {f.name: getattr(s, f.name) for f in dataclasses.fields(s) if f.name != "tolerance"}
+    d["tolerance"] = s.tolerance.to_dict()
+    return d
+
+
+def verify_stream(closed_loop, solver_settings=None, settings: VerifySettings | None = None, *,
+                  segment: float = 1.0, on_piece=None, progress=None) -> VerificationReport:
+    """Simulate ``closed_loop`` and verify it in one pass, segment by segment (compiled loop).
+
+    Parameters
+    ----------
+    closed_loop : ClosedLoop
+    solver_settings : SolverSettings, optional
+    settings : VerifySettings, optional
+    segment : float
+        Segment length in seconds (see :mod:`etdac.integrators.segments` for what a boundary does).
+    on_piece : callable, optional
+        Called with every segment (a HybridSolution) before it is dropped, e.g. to write its events.
+    progress : callable, optional
+
+    Returns
+    -------
+    VerificationReport
+    """
+    from ..integrators.segments import simulate_segments
+    from ..integrators.settings import SolverSettings
+    v = StreamVerifier(closed_loop, settings)
+    for piece in simulate_segments(closed_loop.system, solver_settings or SolverSettings(), segment,
+                                   progress=progress):
+        v.feed(piece)
+        if on_piece is not None:
+            on_piece(piece)
+    return v.report()

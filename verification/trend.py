@@ -1,0 +1,136 @@
+"""Verdicts on limits from a sequence of window statistics: the stated rule.
+
+Theorem 1 claims limits as ``t -> infinity``; a finite run can support them,
+contradict them, or be too short.  The rule, applied to one window sequence
+``y_k`` (e.g. max ``|x_tilde|`` per window) at window midpoints ``t_k`` after
+the last topology switch and its transient:
+
+* Theil-Sen slope of ``y`` against ``t`` with its two-sided confidence
+  interval (``scipy.stats.theilslopes``, level ``confidence``): *increasing*
+  when the interval lies above 0, *decreasing* when below, *flat* otherwise.
+* **pass**: the maximum over the final ``final_windows`` windows is inside
+  the band.
+* **fail**: outside the band over those windows, the trend increasing or flat,
+  and the judged horizon at least ``min_horizon`` seconds (a few ``1/mu2``:
+  long enough for ``mu(t)`` to have decayed, so the claim's transient is over).
+* **inconclusive, "decaying"**: outside the band but significantly
+  decreasing; **inconclusive, "too short"**: fewer than ``min_windows``
+  windows, or a horizon below ``min_horizon``.
+
+Window statistics of an oscillation whose period differs from W vary from
+window to window without a trend; the rank-based slope does not read such a
+modulation as one (tested), which is why the rule uses it rather than a
+comparison of the first and the last window.  The interval assumes roughly
+independent windows; windows of W >> the references' periods make that
+reasonable.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from .result import Status
+
+
+class Trend(enum.Enum):
+    INCREASING = "increasing"
+    DECREASING = "decreasing"
+    FLAT = "flat"
+    UNKNOWN = "unknown"      # too few windows
+
+
+@dataclass(frozen=True)
+class TrendRule:
+    """Parameters of the rule (see the module docstring)."""
+
+    band: float
+    min_horizon: float
+    confidence: float = 0.95
+    min_windows: int = 4
+    final_windows: int = 2
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.band) and self.band > 0):
+            raise ValueError(f"band must be a finite number > 0, got {self.band!r}")
+        if not (0.5 < self.confidence < 1):
+            raise ValueError(f"confidence must be in (0.5, 1), got {self.confidence!r}")
+        if not (self.min_windows >= 3 and self.final_windows >= 1):
+            raise ValueError("min_windows must be >= 3 and final_windows >= 1")
+
+
+@dataclass(frozen=True)
+class Verdict:
+    """Outcome of the rule on one sequence."""
+
+    status: Status
+    trend: Trend
+    slope: float | None         # per second
+    ci: tuple | None            # (low, high) per second
+    first: float | None         # y over the first judged window
+    final: float | None         # max over the final windows
+    t_from: float | None
+    t_to: float | None
+    windows: int
+    reason: str
+
+    def to_dict(self) -> dict:
+        return {"status": self.status.value, "trend": self.trend.value, "slope_per_s": self.slope,
+                "slope_ci": list(self.ci) if self.ci else None, "first_window": self.first,
+                "final_windows_max": self.final, "from_s": self.t_from, "to_s": self.t_to, "windows": self.windows,
+                "reason": self.reason}
+
+
+def fit(t: np.ndarray, y: np.ndarray, confidence: float = 0.95) -> tuple:
+    """``(trend, slope, (low, high))`` of the finite values of ``y`` against ``t`` (Theil-Sen, CI at ``confidence``)."""
+    t, y = np.asarray(t, dtype=float), np.asarray(y, dtype=float)
+    ok = np.isfinite(y)
+    if ok.sum() < 3:
+        return Trend.UNKNOWN, None, None
+    from scipy.stats import theilslopes
+    res = theilslopes(y[ok], t[ok], alpha=confidence)
+    lo, hi = float(res.low_slope), float(res.high_slope)
+    return (Trend.INCREASING if lo > 0 else Trend.DECREASING if hi < 0 else Trend.FLAT), float(res.slope), (lo, hi)
+
+
+def judge(t: np.ndarray, y: np.ndarray, rule: TrendRule, what: str) -> Verdict:
+    """Apply the rule to the sequence ``y`` at window midpoints ``t``; ``what`` names it in the reason."""
+    t, y = np.asarray(t, dtype=float), np.asarray(y, dtype=float)
+    ok = np.isfinite(y)
+    t, y = t[ok], y[ok]
+    n = int(y.size)
+    if n < rule.min_windows:
+        return Verdict(Status.INCONCLUSIVE, Trend.UNKNOWN, None, None, _first(y), _final(y, rule), _t(t, 0),
+                       _t(t, -1), n, f"too short: {n} window(s) after the transient, the rule needs "
+                       f"{rule.min_windows}")
+    trend, slope, (lo, hi) = fit(t, y, rule.confidence)
+    first, final = float(y[0]), float(y[-rule.final_windows:].max())
+    horizon = float(t[-1] - t[0])
+    nums = (f"{what} {'grows' if final > first else 'goes'} from {first:.3g} to {final:.3g} between "
+            f"{t[0]:.4g} s and {t[-1]:.4g} s (window midpoints), Theil-Sen slope {slope:.3g} per s, "
+            f"{100 * rule.confidence:.0f} % CI [{lo:.3g}, {hi:.3g}]")
+    mk = lambda status, reason: Verdict(status, trend, slope, (lo, hi), first, final, float(t[0]),  # noqa: E731
+                                        float(t[-1]), n, reason)
+    if final <= rule.band:
+        return mk(Status.PASS, "")
+    if trend is Trend.DECREASING:
+        return mk(Status.INCONCLUSIVE, f"decaying but still outside the band {rule.band:g}: {nums}")
+    if horizon < rule.min_horizon:
+        return mk(Status.INCONCLUSIVE, f"too short: outside the band {rule.band:g} and {trend.value} over "
+                  f"{horizon:.3g} s, less than the {rule.min_horizon:.3g} s the rule needs: {nums}")
+    return mk(Status.FAIL, f"outside the band {rule.band:g} and {trend.value}, not converging: {nums}")
+
+
+def _first(y):
+    return float(y[0]) if y.size else None
+
+
+def _final(y, rule):
+    return float(y[-rule.final_windows:].max()) if y.size else None
+
+
+def _t(t, k):
+    return float(t[k]) if t.size else None

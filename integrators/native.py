@@ -284,7 +284,13 @@ def copy_array(ptr, shape: tuple, dtype=float) -> np.ndarray:
     n = int(np.prod(shape))
     if n == 0:
         return np.zeros(shape, dtype=dtype)
-    return np.ctypeslib.as_array(ptr, shape=(n,)).astype(dtype, copy=True).reshape(shape)
+    out = np.empty(shape, dtype=dtype)
+    if ctypes.sizeof(ptr._type_) != out.itemsize:
+        return np.ctypeslib.as_array(ptr, shape=(n,)).astype(dtype, copy=True).reshape(shape)
+    # memmove, not np.ctypeslib.as_array: that builds (and caches forever) one ctypes array type per
+    # distinct length, which grows without bound when a long run is simulated segment by segment
+    ctypes.memmove(out.ctypes.data, ptr, out.nbytes)
+    return out
 
 
 _MODELS: dict = {}

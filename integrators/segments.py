@@ -111,3 +111,16 @@ def chunks(sol: HybridSolution, steps: int = 20000) -> Iterator[HybridSolution]:
             x_start=x_prev, x_end=x_end, samples_t=sol.samples_t[sm], samples_j=sol.samples_j[sm],
             samples_x=sol.samples_x[sm] if sol.samples_x.size else sol.samples_x)
         t_prev, x_prev, j_lo = t_end, x_end, j_hi
+
+
+def concatenate(pieces: list) -> HybridSolution:
+    """One stored run from consecutive dense pieces (the inverse of :func:`chunks`, e.g. for tests)."""
+    if not pieces:
+        raise ValueError("nothing to concatenate")
+    first, last = pieces[0], pieces[-1]
+    cat = lambda name: np.concatenate([getattr(p, name) for p in pieces])  # noqa: E731
+    return dataclasses.replace(
+        last, t0=cat("t0"), h=cat("h"), y0=cat("y0"), G=cat("G"), j=cat("j"), phase=cat("phase"), mode=cat("mode"),
+        jumps=tuple(r for p in pieces for r in p.jumps), t_start=first.t_start, x_start=first.x_start,
+        samples_t=cat("samples_t"), samples_j=cat("samples_j"),
+        samples_x=np.concatenate([p.samples_x.reshape(-1, first.y0.shape[1]) for p in pieces]))

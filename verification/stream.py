@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..integrators.solution import EventLog
 from .asymptotic import convergence, gain_convergence, judged_windows, uniform_over_time
 from .constants import CONNECTIVITY_NOTE, proof_constants
 from .context import VerifySettings, build_context
@@ -91,6 +92,7 @@ class StreamVerifier:
         self.windows = WindowAccumulator(cl, s.window_s, t0)
         self.act = active_pairs(cl)
         self.dense = None
+        self.grid_points = 0
         self.run = {"t_end": t0, "termination": None, "complete": False, "steps": 0, "jumps": 0, "pieces": 0}
 
     def feed(self, piece) -> None:
@@ -128,13 +130,18 @@ class StreamVerifier:
 
     def _feed_events(self, piece) -> None:
         log = piece.jumps
-        owner = np.repeat(np.arange(len(log)), np.diff(log.offsets))
-        fa, ft = log.guards.astype(int), log.t[owner]
         j0 = self.min_interval.j_end
-        fired = (fa, ft, j0 + owner + 1, log.bracket[owner])
+        if isinstance(log, EventLog):
+            owner = np.repeat(np.arange(len(log)), np.diff(log.offsets))
+            fa, ft = log.guards.astype(int), log.t[owner]
+            fired = (fa, ft, j0 + owner + 1, log.bracket[owner])
+        else:
+            fa, ft, fj, fb = firings(piece)
+            fired = (fa, ft, fj + j0, fb)
         dt = float(piece.settings.get("sample_dt") or 0.0)
         lay = self.cl.layout
         t, X = piece.samples_t, piece.samples_x
+        self.grid_points += int(t.size)
         if t.size:
             if dt <= 0:
                 raise ValueError("an event-log piece needs grid samples (sample_dt) for the windowed evidence")
@@ -180,7 +187,11 @@ class StreamVerifier:
         checks.append(self.invariants.result() if self.dense else
                       _not_run("thm1.invariants", "c_ij = c_ji, c >= c_hat >= 1, 0 <= f <= fbar, sum u = 0",
                                "Section III-C"))
-        if not self.dense:
+        if not self.dense and self.grid_points == 0:
+            mi = CheckResult(mi.id, mi.claim, mi.equation, Status.INCONCLUSIVE, None, None, 0, mi.tolerance,
+                             {"not_run": True}, "not run: the run has neither dense output nor grid samples, so the "
+                             "sups of |e_i| and c_ij in low_i are unknown; simulate with --sample-dt")
+        elif not self.dense:
             mi = _with_note(mi, "sups over the grid samples only (no dense output): lower estimates of the true "
                                 "sups, so low_i is larger and the check stricter than on the dense output")
         checks.append(mi)

@@ -87,7 +87,7 @@ class MinInterval:
         ``fired = (agent, t, j, bracket)`` among them, all in time order."""
         par, tol = self.cl.scenario.parameters, self.settings.tolerance
         n_steps = int(np.size(mid))
-        sc_all = c_sup * self.act[np.asarray(phase, dtype=int)].reshape(n_steps, -1)
+        sc_all = c_sup * self.act[np.asarray(phase, dtype=int)].reshape(n_steps, self.act.shape[1])
         fa, ft, fj, fb = fired
         for i, st in enumerate(self.agents):
             own = self.own[i]

@@ -180,7 +180,10 @@ class WindowAccumulator:
         cs = np.nan_to_num(stack("c_sup"), nan=0.0)
         np.add.at(c_sum.T, self.owner, cs.T)
         low = self.fbar / (self.beta * c_sum * stack("e_max") + self.delta)
-        return WindowSeries(self.width, start, covered, self.source, stack("xt_max"),
+        low[np.array([r["w"] for r in rows]) == 0] = np.nan      # no points in the window: sups unknown
+        xt_max = stack("xt_max")
+        xt_max[np.array([r["w"] for r in rows]) == 0] = np.nan
+        return WindowSeries(self.width, start, covered, self.source, xt_max,
                             np.sqrt(stack("xt_int") / w[:, None]), stack("e_max"),
                             stack("events") / covered[:, None], stack("min_interval"), low, stack("events"),
                             stack("gap_max"), stack("c_hat_max"), stack("c_sup"), tuple(pairs))

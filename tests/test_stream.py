@@ -1,0 +1,129 @@
+"""Streaming verification: the stream and the stored run give the same results; memory stays flat."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import tracemalloc
+
+import numpy as np
+import pytest
+
+from etdac.integrators.hybrid import SolverSettings, resolve_backend
+from etdac.integrators.segments import chunks, concatenate, simulate_segments
+from etdac.integrators.settings import Backend
+from etdac.model.closed_loop import build_closed_loop
+from etdac.model.scenario import paper_scenario
+from etdac.verification import Status, StreamVerifier, VerificationReport, verify
+from etdac.verification import theorem1
+
+needs_native = pytest.mark.skipif(resolve_backend(Backend.AUTO) is not Backend.NATIVE, reason="needs a C compiler")
+
+#: Checks evaluated point by point (and the per-interval Table 2 check).
+POINTWISE = ("thm1.flow_inequality", "thm1.jump_nonincrease", "thm1.integrated_bound",
+             *(f"proof.eq{k}" for k in range(17, 26)), "thm1.invariants", "thm2.min_interval_bound")
+
+
+def _same(a: VerificationReport, b: VerificationReport) -> None:
+    assert a.ids == b.ids
+    for cid in POINTWISE:
+        x, y = a.get(cid), b.get(cid)
+        assert x.status is y.status, cid
+        assert x.points == y.points > 0, cid
+        assert x.margin == pytest.approx(y.margin, rel=1e-12, abs=1e-300), cid
+        assert x.where == y.where, cid
+    assert a.table2 == b.table2
+    for name in ("xt_max", "e_max", "min_interval", "low", "gap_max"):
+        np.testing.assert_allclose(getattr(a.windows, name), getattr(b.windows, name), rtol=1e-12)
+
+
+def _stream_and_stored(t_final: float, segment: float, window_s: float):
+    sc = paper_scenario().with_t_final(t_final)
+    cl = build_closed_loop(sc)
+    v = StreamVerifier(cl, None)
+    v.settings = dataclasses.replace(v.settings, window_s=window_s)
+    v.windows.width = window_s
+    pieces = []
+    for seg in simulate_segments(cl.system, SolverSettings(), segment):
+        v.feed(seg)
+        pieces.append(seg)
+    stored = concatenate(pieces)
+    assert stored.termination.success and math.isclose(stored.t_end, t_final)
+    # the stored run is cut at other places (chunks of 997 steps) than the segments
+    return v.report(), verify(stored, cl, window_s=window_s, chunk_steps=997), stored, pieces
+
+
+@needs_native
+def test_stream_equals_stored_dense_solution():
+    streamed, stored, sol, pieces = _stream_and_stored(1.2, 0.25, 0.4)
+    assert len(pieces) == 5 and sol.n_steps > 2000
+    _same(streamed, stored)
+    # a segment boundary is a time event: the hybrid index runs on, steps end exactly on it
+    assert [p.t_end for p in pieces] == pytest.approx([0.25, 0.5, 0.75, 1.0, 1.2], abs=0)
+    assert all(p.j[0] == (q.jumps[-1].j if q.jumps else q.j[-1]) for q, p in zip(pieces, pieces[1:]) if p.n_steps)
+
+
+@pytest.mark.slow
+@needs_native
+def test_stream_equals_stored_on_the_20_s_paper_run():
+    streamed, stored, _, _ = _stream_and_stored(20.0, 1.0, 10.0)
+    _same(streamed, stored)
+    assert streamed.get("thm1.flow_inequality").status is Status.PASS
+    assert streamed.get("thm1.jump_nonincrease").status is Status.FAIL
+
+
+def test_chunking_a_stored_run_does_not_change_any_result():
+    sc = paper_scenario().with_t_final(0.3)
+    cl = build_closed_loop(sc)
+    from etdac.integrators.hybrid import simulate
+    sol = simulate(cl.system)
+    whole = verify(sol, cl, chunk_steps=10 ** 9)
+    assert sum(1 for _ in chunks(sol, 101)) > 5
+    _same(whole, verify(sol, cl, chunk_steps=101))
+
+
+@needs_native
+def test_streaming_memory_does_not_grow_with_the_horizon(monkeypatch):
+    monkeypatch.setattr(theorem1, "MAX_LISTED_EVENTS", 20)
+    sc = paper_scenario().with_t_final(1.6)
+    cl = build_closed_loop(sc)
+    v = StreamVerifier(cl)
+    retained, fed = [], 0
+    tracemalloc.start()
+    try:
+        for seg in simulate_segments(cl.system, SolverSettings(), 0.1):
+            fed += seg.G.nbytes + seg.y0.nbytes
+            v.feed(seg)
+            del seg
+            retained.append(tracemalloc.get_traced_memory()[0])
+    finally:
+        tracemalloc.stop()
+    assert len(retained) == 16 and fed > 5e6
+    growth = retained[-1] - retained[3]       # after the first pieces warmed the caches
+    # 12 more pieces of dense output (~0.45 MB each, ~10x that as evaluated nodes and terms) were fed and dropped
+    assert growth < 0.5e6, (growth, retained)
+    rep = v.report()
+    assert rep.get("thm1.flow_inequality").points > 0
+
+
+def test_event_log_run_runs_the_windowed_checks_only():
+    sc = paper_scenario().with_t_final(0.6)
+    cl = build_closed_loop(sc)
+    from etdac.integrators.async_dac import simulate_async
+    settings = SolverSettings(backend=Backend.ASYNC, record=__import__("etdac.integrators.settings",
+                                                                      fromlist=["Record"]).Record.EVENTS,
+                              sample_dt=0.01)
+    sol = simulate_async(sc, settings)
+    rep = verify(sol, cl, window_s=0.1)
+    for cid in ("thm1.flow_inequality", "proof.eq21", "thm1.invariants"):
+        assert rep.get(cid).status is Status.INCONCLUSIVE and "not run" in rep.get(cid).reason
+    assert rep.windows.size == 6 and np.all(rep.windows.events.sum(1) > 0)
+    assert int(rep.windows.events.sum()) == sum(row.total for row in rep.table2) > 100
+    r = rep.get("thm2.min_interval_bound")
+    if sol.samples_t.size:       # grid samples give the sups in low_i (lower estimates: a stricter check)
+        assert r.status is Status.PASS and r.points == sum(row.total for row in rep.table2)
+        assert rep.windows.source == "grid" and np.all(np.isfinite(rep.windows.xt_max))
+        ok = np.isfinite(rep.windows.min_interval)    # observed minima never undercut the window's own (33)
+        assert np.all(rep.windows.min_interval[ok] >= rep.windows.low[ok] * (1 - 1e-9))
+    else:                        # this kernel keeps no samples: the sups are unknown, and the check says so
+        assert r.status is Status.INCONCLUSIVE and "not run" in r.reason

@@ -127,3 +127,24 @@ def test_event_log_run_runs_the_windowed_checks_only():
         assert np.all(rep.windows.min_interval[ok] >= rep.windows.low[ok] * (1 - 1e-9))
     else:                        # this kernel keeps no samples: the sups are unknown, and the check says so
         assert r.status is Status.INCONCLUSIVE and "not run" in r.reason
+
+
+@needs_native
+def test_generated_kernel_evaluates_the_same_expressions_as_casadi():
+    from etdac.verification.kernel import point_kernel
+    from etdac.verification.samples import evaluate_derivatives, evaluate_outputs
+    sc = paper_scenario().with_t_final(10.0)
+    cl = build_closed_loop(sc)
+    kern = point_kernel(cl)
+    rng = np.random.default_rng(1)
+    for phase in range(len(cl.components)):
+        n = 50
+        X = np.tile(cl.system.x0, (n, 1)) * (1 + 0.3 * rng.standard_normal((n, cl.layout.size)))
+        t = rng.uniform(0, 10, n)
+        th = np.linspace(2.0, 3.0, len(cl.components[phase]))
+        out, der = kern(phase, t, X, th, 2 * th)
+        ref_out, ref_der = evaluate_outputs(cl, phase, t, X), evaluate_derivatives(cl, phase, t, X, th, 2 * th)
+        for got, ref in ((out, ref_out), (der, ref_der)):
+            assert set(got) == set(ref)
+            for k in ref:
+                np.testing.assert_allclose(got[k], ref[k], rtol=1e-12, atol=1e-12 * (1 + np.abs(ref[k]).max()))

@@ -9,7 +9,7 @@ import numpy as np
 
 from .constants import proof_constants
 from .result import Tolerance
-from .samples import evaluate_derivatives, sample_phases
+from .samples import evaluate_all, sample_phases
 from .terms import component_terms
 
 
@@ -146,8 +146,8 @@ def _jump_rows(sol, cl, consts) -> JumpRows:
         th1 = np.array([c.theta1 for c in consts[k]])
         th2 = np.array([c.theta2 for c in consts[k]])
         rows_of = [index[id(r)] for r in recs]
-        db = evaluate_derivatives(cl, k, t, xb_all[rows_of], th1, th2)
-        da = evaluate_derivatives(cl, k, t, xa_all[rows_of], th1, th2)
+        db = evaluate_all(cl, k, t, xb_all[rows_of], th1, th2)[1]
+        da = evaluate_all(cl, k, t, xa_all[rows_of], th1, th2)[1]
         Vb, Va = db["V"], da["V"]
         fdb[rows_of], fda[rows_of] = db["fdot"], da["fdot"]
         for m, r in enumerate(recs):

@@ -139,6 +139,17 @@ def _rdot_function(cl, phase: int) -> ca.Function:
     return _RDOT[key][1]
 
 
+def evaluate_all(cl, phase: int, t: np.ndarray, X: np.ndarray, theta1: np.ndarray,
+                 theta2: np.ndarray) -> tuple[dict, dict]:
+    """Outputs and :data:`DER_NAMES` at points ``(t[k], X[k])``: generated C when a compiler exists
+    (:mod:`.kernel`), else CasADi's virtual machine; the same expressions either way."""
+    from .kernel import point_kernel
+    kern = point_kernel(cl)
+    if kern is None:
+        return evaluate_outputs(cl, phase, t, X), evaluate_derivatives(cl, phase, t, X, theta1, theta2)
+    return kern(phase, t, X, theta1, theta2)
+
+
 def sample_phases(sol, cl, constants, nodes: int = 5) -> tuple:
     """:class:`PhaseSamples` of every phase at ``nodes`` Gauss-Lobatto nodes per step."""
     theta, w = lobatto(nodes)
@@ -155,6 +166,5 @@ def sample_phases(sol, cl, constants, nodes: int = 5) -> tuple:
         th2 = np.array([c.theta2 for c in constants[k]])
         out.append(PhaseSamples(
             k, t, np.repeat(sol.j[steps], nodes), np.repeat(steps, nodes), np.tile(np.arange(nodes), steps.size),
-            (sol.h[steps, None] * w[None, :]).reshape(flat), X,
-            evaluate_outputs(cl, k, t, X), evaluate_derivatives(cl, k, t, X, th1, th2)))
+            (sol.h[steps, None] * w[None, :]).reshape(flat), X, *evaluate_all(cl, k, t, X, th1, th2)))
     return tuple(out)

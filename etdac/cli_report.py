@@ -48,6 +48,9 @@ def add_parser(subparsers) -> None:
     p.add_argument("scenario", nargs="?", metavar="SCENARIO", help="scenario TOML file (default: the paper's)")
     p.add_argument("--out", required=True, help="output folder (run files, verification.json, report.pdf)")
     p.add_argument("--t-final", type=_positive("--t-final"), default=None, help="override the horizon [s] (default 20)")
+    p.add_argument("--long-horizon", type=float, default=300.0, metavar="T",
+                   help="also simulate the scenario over T seconds, verified in streaming mode, for the "
+                        "report's 'Long horizon' section (default 300; 0 skips it)")
     p.add_argument("--quiet", action="store_true", help="no progress display and no backend line")
     add_set_option(p)
     _add_report_options(p)
@@ -94,6 +97,34 @@ def _verify(run, out: Path) -> int | None:
     return EXIT_OK
 
 
+def _long_horizon(sc, out: Path, args: argparse.Namespace) -> None:
+    """The streaming-verified long run of ``etdac paper`` into ``out/long_horizon`` (skipped for T = 0)."""
+    from .integrators.hybrid import SolverSettings
+    from .integrators.settings import Record
+    from .reports.long_horizon import LONG_DIR
+    from .run import write_outputs
+    from .streaming import simulate_verified, write_verification
+    target = out / LONG_DIR
+    if target.is_dir():
+        for name in ("verification.json", "windows.npz"):
+            (target / name).unlink(missing_ok=True)   # an old long run must not be reported
+    T = args.long_horizon
+    if not T:
+        return
+    w0 = time.perf_counter()
+    try:
+        run, report = simulate_verified(sc.with_t_final(T), SolverSettings(record=Record.EVENTS, sample_dt=0.1))
+    except Exception as err:  # noqa: BLE001 - the long run must not cost the main report
+        print(f"etdac: long-horizon run failed ({type(err).__name__}: {err}); the report omits it", file=sys.stderr)
+        return
+    wall = time.perf_counter() - w0
+    write_outputs(run, target, wall, sample_dt=0.1)
+    write_verification(target, report)
+    c = report.get("thm1.convergence")
+    print(f"long horizon: {T:g} s simulated and verified in streaming mode in {wall:.1f} s; thm1.convergence "
+          f"{c.status.value}; wrote {target}/")
+
+
 def run_paper(args: argparse.Namespace) -> int:
     """``etdac paper [SCENARIO] --out DIR``: simulate -> verify -> report; returns the exit code."""
     from .cli_common import load_target_scenario, simulate_and_write
@@ -101,6 +132,8 @@ def run_paper(args: argparse.Namespace) -> int:
     from .progress import Stages, interactive
     from .run import prepare_out_dir
     _window(args)
+    if not (args.long_horizon == 0 or (args.long_horizon > 0 and args.long_horizon < 1e6)):
+        raise InputError("--long-horizon", f"must be 0 (skip) or a horizon in seconds below 1e6, got {args.long_horizon!r}")
     sc = load_target_scenario(args.scenario, args.t_final, args.set)
     out = prepare_out_dir(args.out)
     if (out / "report.pdf").is_dir():
@@ -117,6 +150,8 @@ def run_paper(args: argparse.Namespace) -> int:
             print(f"etdac: verification failed internally ({type(err).__name__}: {err}); "
                   "the report says 'not verified'", file=sys.stderr)
             verified = EXIT_INTERNAL
+    with stages.stage("long horizon"):
+        _long_horizon(sc, out, args)
     with stages.stage("report"):
         code = _report(out, out / "report.pdf", args)
     print(stages.line())

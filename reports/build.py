@@ -322,6 +322,17 @@ def _write_owner_record(figdir: Path, tex: Path, pdf: Path | None) -> None:
     (figdir / _OWNER).write_text(json.dumps(rec, indent=2, sort_keys=True) + "\n", encoding="utf-8")
 
 
+def long_horizon_context(inputs: RunInputs, folder: Path, extra_sections=()) -> dict:
+    """The "Long horizon" section (its values, figures and template) and the first page's list of claims."""
+    from . import long_horizon as LH
+    rep = LH.load_long_report(inputs.folder)
+    files, m = LH.write_figures(rep, folder) if rep is not None else ((), None)
+    own = inputs.verification
+    others = [rep] if rep is not None and (own is None or rep.run != own.run) else []
+    return {"long_horizon": LH.section(rep, files, m), "claims": LH.claims_summary(own, *others),
+            "extra_sections": [*extra_sections, LH.TEMPLATE]}
+
+
 def build_report(request: ReportRequest, environ: Mapping[str, str] | None = None) -> BuildResult:
     """Render, compile and place a report.
 
@@ -355,7 +366,9 @@ def build_report(request: ReportRequest, environ: Mapping[str, str] | None = Non
     try:
         (build / fig_name).mkdir()
         refs = write_figures(inputs, build / fig_name, request.window)
-        tex = render(build_context(inputs, refs, fig_name, environ))
+        context = build_context(inputs, refs, fig_name, environ)
+        context.update(long_horizon_context(inputs, build / fig_name, context.get("extra_sections", ())))
+        tex = render(context)
         (build / f"{_JOB}.tex").write_text(tex, encoding="utf-8")
         have_tex = request.tex_only is False and tex_available_in(environ)
         pdf = _compile(build, environ) if have_tex else None

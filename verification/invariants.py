@@ -16,11 +16,9 @@ from .result import CheckResult, Link, LinkKind, LinkPool, Status, per_label
 
 def _flat(label, slack, scale, t, j, tol, phase=None, comp=None, agent=None, edge=None, pairs=(),
           kind=LinkKind.INEQUALITY, extra=None):
-    """A link from per-point-per-index arrays (N x m) with index arrays of length m."""
-    n, m = slack.shape
-    tile = lambda idx: None if idx is None else np.tile(np.asarray(idx), n)  # noqa: E731
-    return Link(label, slack.reshape(-1), scale.reshape(-1), np.repeat(t, m), np.repeat(j, m), comp, phase,
-                tile(agent), tile(edge), pairs, tol, kind, None if extra is None else extra.reshape(-1))
+    """A 2-D link: per-point-per-index arrays (N x m), t and j per point, index arrays of length m."""
+    arr = lambda idx: None if idx is None else np.asarray(idx)  # noqa: E731
+    return Link(label, slack, scale, t, j, comp, phase, arr(agent), arr(edge), pairs, tol, kind, extra)
 
 
 def _states(ctx: Context):

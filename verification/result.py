@@ -196,14 +196,18 @@ class Link:
                 raise ValueError(f"link {self.label!r}: {name} has another length than slack")
 
     def location(self, k: int) -> Location:
-        agent = int(self.agent[k]) + 1 if self.agent is not None else None
+        """Where flat point ``k`` is; a 2-D link (N x m) has t, j per row and agent/edge per column."""
+        r = c = k
+        if np.ndim(self.slack) == 2:
+            r, c = divmod(k, np.shape(self.slack)[1])
+        agent = int(self.agent[c]) + 1 if self.agent is not None else None
         edge = None
         if self.edge is not None:
-            i, jj = self.pairs[int(self.edge[k])]
+            i, jj = self.pairs[int(self.edge[c])]
             edge = (i + 1, jj + 1)
         comp = tuple(a + 1 for a in self.component) if self.component is not None else None
         phase = self.phase + 1 if self.phase is not None else None
-        return Location(float(self.t[k]), int(self.j[k]), agent, edge, comp, phase, self.label)
+        return Location(float(self.t[r]), int(self.j[r]), agent, edge, comp, phase, self.label)
 
 
 @dataclass(frozen=True)
@@ -316,12 +320,18 @@ class LinkSummary:
 
 def summarise(link: Link) -> LinkSummary | None:
     """Worst point of ``link``: the most negative violating point, else the smallest slack."""
-    slack = np.asarray(link.slack, dtype=float)
+    slack = np.asarray(link.slack, dtype=float).reshape(-1)
     if slack.size == 0:
         return None
-    allowed = link.tolerance.allowed(np.asarray(link.scale, dtype=float))
-    if link.extra_allowed is not None:
-        allowed = allowed + link.extra_allowed
+    scale = np.asarray(link.scale, dtype=float).reshape(-1)
+    extra = None if link.extra_allowed is None else np.asarray(link.extra_allowed, dtype=float).reshape(-1)
+    if slack.min() >= 0:     # nothing can violate (allowed >= 0): skip the per-point tolerance
+        k = int(np.argmin(slack))
+        allowed_k = float(link.tolerance.allowed(scale[k:k + 1])[0] + (extra[k] if extra is not None else 0.0))
+        return LinkSummary(link.label, float(slack[k]), allowed_k, 0, int(slack.size), link.location(k), link.kind)
+    allowed = link.tolerance.allowed(scale)
+    if extra is not None:
+        allowed = allowed + extra
     bad = slack < -allowed
     bad |= ~np.isfinite(slack)
     if bad.any():

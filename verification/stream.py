@@ -49,10 +49,8 @@ def monotone_links(ctx) -> list:
     for ps in ctx.samples:
         d = ps.der["chatdot"]
         scale = nu * (np.abs(ps.x[:, lay.c]) + np.abs(ps.x[:, lay.c_hat]))
-        n, m = d.shape
-        links.append(Link("dc_hat_ij/dt >= 0", d.reshape(-1), scale.reshape(-1), np.repeat(ps.t, m),
-                          np.repeat(ps.j, m), None, ps.phase, edge=np.tile(np.arange(m), n), pairs=lay.pairs,
-                          tolerance=tol))
+        links.append(Link("dc_hat_ij/dt >= 0", d, scale, ps.t, ps.j, None, ps.phase, edge=np.arange(d.shape[1]),
+                          pairs=lay.pairs, tolerance=tol))
     J = ctx.jumps
     if J.jt.size:
         b, a = J.x_before[:, lay.c_hat], J.x_after[:, lay.c_hat]

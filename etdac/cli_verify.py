@@ -166,7 +166,8 @@ def _from_folder(folder: Path):
         how = ("used the asynchronous integrator" if settings.backend.value == "async"
                else "was recorded with --record events")
         raise InputError(f"{where}: solver", f"this run {how}, which keeps only the event log; the checks need "
-                         "every step's dense output", "simulate again with --backend auto --record dense")
+                         "every step's dense output", "simulate again with --record dense, or simulate and verify in "
+                         "one streaming pass (etdac simulate --record events --verify, or etdac verify SCENARIO.toml)")
     return scenario, settings
 
 

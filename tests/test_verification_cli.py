@@ -122,3 +122,29 @@ def test_folder_with_edited_events_is_bad_input(folder, capsys):
 def test_folder_without_summary_is_bad_input(tmp_path, capsys):
     assert main(["verify", str(tmp_path)]) == 2
     assert "manifest.json" in capsys.readouterr().err
+
+
+def test_toml_with_t_final_streams_and_writes_windows(toml, tmp_path, capsys):
+    out = tmp_path / "v"
+    assert main(["verify", str(toml), "--t-final", "0.6", "--window-s", "0.1", "--out", str(out)]) == 0
+    data = json.loads((out / "verification.json").read_text())
+    assert data["run"]["t_end"] == pytest.approx(0.6) and data["run"]["pieces"] >= 1
+    assert len(data["windows"]["rows"]) == 6 and data["windows"]["width_s"] == 0.1
+    assert "thm2.uniform_over_time" in [c["id"] for c in data["checks"]]
+    import numpy as np
+    with np.load(out / "windows.npz") as z:
+        assert z["xt_max"].shape == (6, 8)
+    assert main(["verify", str(toml), "--t-final", "-1", "--out", str(out)]) == 2
+
+
+def test_simulate_verify_with_event_record(tmp_path, capsys):
+    from etdac.cli import main as etdac_main
+    out = tmp_path / "s"
+    code = etdac_main(["simulate", "--t-final", "0.4", "--record", "events", "--sample-dt", "0.05", "--verify",
+                       "--window-s", "0.1", "--out", str(out), "--quiet"])
+    assert code == 0
+    names = {p.name for p in out.iterdir()}
+    assert {"events.csv", "summary.json", "trajectory.npz", "verification.json", "windows.npz"} <= names
+    rep = json.loads((out / "verification.json").read_text())
+    n_events = len((out / "events.csv").read_text().splitlines()) - 1 - 8       # header, t = 0 broadcasts
+    assert rep["run"]["jumps"] <= n_events and sum(r["total"] for r in rep["table2"]) == n_events

@@ -105,7 +105,7 @@ def envelopes_figure(rep: VerificationReport) -> Plot:
     for a in ax:
         a.legend(loc="best", fontsize=6.5, framealpha=0.8)
     for a in ax[2:]:
-        a.set_xlabel(f"window midpoint t [s] (windows of {ws.width:g} s)")
+        a.set_xlabel("window midpoint t [s]")
     fig.tight_layout()
     return Plot(fig, tuple(series))
 

@@ -18,7 +18,7 @@ from .cli_common import _positive, add_set_option, simulate_and_write
 from .cli_common import load_target_scenario
 from .model.errors import InputError
 
-from .exitcodes import EXIT_INPUT, EXIT_INTERNAL, EXIT_OK, ExitCode
+from .exitcodes import EXIT_INPUT, EXIT_INTERNAL, EXIT_OK, EXIT_REQUIRED, ExitCode
 
 
 class _Parser(argparse.ArgumentParser):
@@ -63,13 +63,25 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     check_sample_grid(sc, args.sample_dt, settings.max_memory)  # before integrating: the grid must fit
     dense = None if args.record is None else args.record == "dense"
     stages = Stages(interactive(args.quiet))
-    run, _ = simulate_and_write(sc, settings, out, stages, args.quiet, dense, args.sample_dt,
-                                TrajectoryContent(args.trajectory))
-    print(f"wrote {out}/events.csv, summary.json, trajectory.npz; {stages.line()}")
+    if args.verify:
+        from .streaming import simulate_and_verify
+        run, report = simulate_and_verify(sc, settings, out, stages, args, dense)
+    else:
+        run, report = simulate_and_write(sc, settings, out, stages, args.quiet, dense, args.sample_dt,
+                                         TrajectoryContent(args.trajectory))[0], None
+    print(f"wrote {out}/events.csv, summary.json, trajectory.npz"
+          + (", verification.json, windows.npz" if report is not None else "") + f"; {stages.line()}")
     sol = run.solution
     if not sol.termination.success:
         print(f"etdac: error: run ended early at t = {sol.t_end!r} s: {sol.termination.value}", file=sys.stderr)
         return EXIT_INTERNAL
+    if report is not None:
+        from .verification import DEFAULT_REQUIRED
+        print(report.table())
+        failed = report.failed(DEFAULT_REQUIRED)
+        if failed:
+            print(f"required checks not passed: {', '.join(failed)}", file=sys.stderr)
+            return EXIT_REQUIRED
     return EXIT_OK
 
 
@@ -108,6 +120,11 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--max-memory", type=_bytes("--max-memory"), default=DEFAULT_MAX_MEMORY, metavar="SIZE",
                    help="memory budget of the run's result, e.g. 500M or 8G (default 4G); the run ends with a "
                         "'memory budget' termination instead of exhausting the machine")
+    s.add_argument("--verify", action="store_true",
+                   help="also check Theorems 1-2 and write verification.json and windows.npz; with --record "
+                        "events the run is verified segment by segment while it is simulated (streaming)")
+    s.add_argument("--window-s", type=_positive("--window-s"), default=10.0,
+                   help="window of the windowed evidence and limit verdicts [s] (default 10; with --verify)")
     s.add_argument("--quiet", action="store_true", help="no progress display and no backend line")
     add_set_option(s)
     s.set_defaults(func=cmd_simulate)

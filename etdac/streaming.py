@@ -79,8 +79,8 @@ def simulate_verified(scenario, settings, verify_settings=None, *, segment: floa
     w0 = time.perf_counter()
     if backend is Backend.ASYNC:
         from .run import run_scenario
-        run = run_scenario(scenario, settings, progress)
-        return run, verify(run.solution, run.closed_loop, settings=verify_settings)
+        run = run_scenario(scenario, dataclasses.replace(settings, backend=backend), progress)
+        return run, verify(run.solution, run.closed_loop or cl, settings=verify_settings)
     if backend is not Backend.NATIVE:
         from .model.errors import InputError
         raise InputError("--backend", "streaming verification needs the compiled loop (a C compiler)",
@@ -90,6 +90,33 @@ def simulate_verified(scenario, settings, verify_settings=None, *, segment: floa
     report = verify_stream(cl, settings, verify_settings, segment=segment, on_piece=keep, progress=progress)
     keep.stats.wall_time = time.perf_counter() - w0
     return Run(scenario, cl, keep.solution(cl.system, settings, cl.system.x0), settings), report
+
+
+def simulate_and_verify(sc, settings, out: Path, stages, args, dense: bool | None):
+    """``etdac simulate --verify``: the run folder plus ``verification.json`` and ``windows.npz``.
+
+    With ``--record events`` on the compiled loop the run is verified segment by
+    segment while it is simulated (:func:`simulate_verified`); otherwise it is
+    simulated as usual and the stored run is verified (event-log runs, e.g.
+    ``--backend async``, get the checks that need only the event log and samples).
+    """
+    from .cli_common import simulate_and_write
+    from .run import TrajectoryContent, add_derived, write_outputs
+    from .verification import VerifySettings, verify
+    vs = VerifySettings(window_s=args.window_s)
+    content = TrajectoryContent(args.trajectory)
+    if dense is False and resolve_backend(settings.backend) is Backend.NATIVE:
+        with stages.stage("simulate + verify"):
+            run, report = simulate_verified(sc, dataclasses.replace(settings, sample_dt=args.sample_dt), vs)
+        with stages.stage("write"):
+            write_outputs(run, out, stages.times["simulate + verify"], sample_dt=args.sample_dt, content=content)
+    else:
+        run, _ = simulate_and_write(sc, settings, out, stages, args.quiet, dense, args.sample_dt, content)
+        with stages.stage("verify"):
+            from .model.closed_loop import build_closed_loop
+            report = verify(run.solution, run.closed_loop or build_closed_loop(sc), settings=vs)
+    add_derived(out, write_verification(out, report))
+    return run, report
 
 
 def write_verification(out: Path, report, junit: Path | None = None) -> list:

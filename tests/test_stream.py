@@ -119,14 +119,14 @@ def test_event_log_run_runs_the_windowed_checks_only():
         assert rep.get(cid).status is Status.INCONCLUSIVE and "not run" in rep.get(cid).reason
     assert rep.windows.size == 6 and np.all(rep.windows.events.sum(1) > 0)
     assert int(rep.windows.events.sum()) == sum(row.total for row in rep.table2) > 100
-    r = rep.get("thm2.min_interval_bound")
-    if sol.samples_t.size:       # grid samples give the sups in low_i (lower estimates: a stricter check)
-        assert r.status is Status.PASS and r.points == sum(row.total for row in rep.table2)
-        assert rep.windows.source == "grid" and np.all(np.isfinite(rep.windows.xt_max))
-        ok = np.isfinite(rep.windows.min_interval)    # observed minima never undercut the window's own (33)
-        assert np.all(rep.windows.min_interval[ok] >= rep.windows.low[ok] * (1 - 1e-9))
-    else:                        # this kernel keeps no samples: the sups are unknown, and the check says so
-        assert r.status is Status.INCONCLUSIVE and "not run" in r.reason
+    r = rep.get("thm2.min_interval_bound")           # needs the sups of |e_i| along every interval
+    assert r.status is Status.INCONCLUSIVE and "not run" in r.reason and "under-estimate" in r.reason
+    u = rep.get("thm2.uniform_over_time")            # needs the event log only: judged (too short here)
+    assert "not run" not in u.reason and u.details["window_s"] == 0.1
+    # the observed columns of Table 2 come from the event log and are exact
+    times = [sol.event_times(i) for i in range(8)]
+    assert [row.total for row in rep.table2] == [t.size for t in times]
+    assert [row.min for row in rep.table2] == [float(np.diff(np.r_[0.0, t]).min()) for t in times]
 
 
 @needs_native

@@ -12,10 +12,10 @@ with chunks, so the stored and the streamed path share every line of the
 checks' mathematics.
 
 Pieces without dense output (``Record.EVENTS``, ``--backend async``) feed the
-event log and the grid samples only: the windowed evidence, Table 2 and
-``thm2.*`` (with sups over the grid samples, which under-estimate the true
-sups, so the bounds are stricter) and the limit verdicts run; the checks that
-need V at every step's nodes report that they were not run and why.
+event log and the grid samples only: the windowed evidence, Table 2's observed
+columns, ``thm2.uniform_over_time`` and the limit verdicts run; the checks that
+need V at every step's nodes, or the sups of ``|e_i|`` along every interval
+(``thm2.min_interval_bound``), report that they were not run and why.
 """
 
 from __future__ import annotations
@@ -40,6 +40,14 @@ from .windows import WindowAccumulator, feed_context, feed_grid
 NOT_RUN = ("not run: the run kept only its event log and grid samples (Record.EVENTS or --backend async), and this "
            "check needs V and its derivative at every step's nodes; simulate with record = dense or verify in "
            "streaming mode (etdac verify SCENARIO.toml, etdac simulate --verify)")
+
+
+#: Why thm2.min_interval_bound is not judged on an event-log run.
+GRID_SUPS = ("not run: low_i needs the sups of |e_i| and c_ij along every inter-event interval, and |e_i| peaks "
+             "just before the broadcast; grid samples miss that peak, so they under-estimate the sups, over-estimate "
+             "low_i and would report violations that are not there. Table 2's min_i and total_i are exact (event "
+             "log); its low_i and the windows' low_i^W are grid estimates. thm2.uniform_over_time needs only the "
+             "event log and is judged.")
 
 
 def monotone_links(ctx) -> list:
@@ -185,13 +193,9 @@ class StreamVerifier:
         checks.append(self.invariants.result() if self.dense else
                       _not_run("thm1.invariants", "c_ij = c_ji, c >= c_hat >= 1, 0 <= f <= fbar, sum u = 0",
                                "Section III-C"))
-        if not self.dense and self.grid_points == 0:
+        if not self.dense:
             mi = CheckResult(mi.id, mi.claim, mi.equation, Status.INCONCLUSIVE, None, None, 0, mi.tolerance,
-                             {"not_run": True}, "not run: the run has neither dense output nor grid samples, so the "
-                             "sups of |e_i| and c_ij in low_i are unknown; simulate with --sample-dt")
-        elif not self.dense:
-            mi = _with_note(mi, "sups over the grid samples only (no dense output): lower estimates of the true "
-                                "sups, so low_i is larger and the check stricter than on the dense output")
+                             {"not_run": True, "observed": mi.details}, GRID_SUPS)
         checks.append(mi)
         checks.append(uniform_over_time(ws, cl, TrendRule(s.convergence_band, rule_h, s.confidence), sel))
         if s.min_interval is not None:

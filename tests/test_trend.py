@@ -65,3 +65,30 @@ def test_rule_validated():
         TrendRule(band=0.0, min_horizon=1.0)
     with pytest.raises(ValueError, match="confidence"):
         TrendRule(band=1.0, min_horizon=1.0, confidence=1.5)
+
+
+def _windows(c_hat: np.ndarray, gap: float, cl):
+    from etdac.verification.windows import WindowSeries
+    K, P, n = c_hat.shape[0], 2 * cl.layout.n_edges, cl.layout.n_agents
+    agent = np.ones((K, n))
+    return WindowSeries(W, W * np.arange(K), np.full(K, W), "nodes", agent, agent, agent, agent, agent * 1e-3,
+                        agent * 1e-3, agent, np.full((K, P), gap), np.repeat(c_hat[:, None], P, 1),
+                        np.repeat(c_hat[:, None], P, 1), cl.layout.pairs)
+
+
+@pytest.mark.parametrize("shape, want", [("linear", Status.FAIL), ("saturating", Status.PASS)])
+def test_gain_convergence_needs_c_hat_increments_to_vanish(shape, want):
+    # the gap c - c_hat is inside the band in both; only c_hat's drift differs
+    from etdac.model.closed_loop import build_closed_loop
+    from etdac.model.scenario import paper_scenario
+    from etdac.verification.asymptotic import gain_convergence, judged_windows
+    from etdac.verification.result import LinkPool
+    cl = build_closed_loop(paper_scenario().with_t_final(310.0))
+    t = W * np.arange(31)
+    c_hat = 64 + (0.1 * t if shape == "linear" else 14 * (1 - np.exp(-t / 30)))
+    ws = _windows(c_hat, 1e-3, cl)
+    sel = judged_windows(ws, 6.0, W)
+    r = gain_convergence(ws, cl, TrendRule(band=1e-3 * c_hat.max(), min_horizon=200.0), sel, LinkPool())
+    assert r.status is want, r.reason
+    if want is Status.FAIL:
+        assert "increase of max c_hat_ij" in r.reason and "drift" in r.reason

@@ -64,16 +64,27 @@ def convergence(ws: WindowSeries, cl, rule: TrendRule, sel: np.ndarray) -> Check
 
 
 def gain_convergence(ws: WindowSeries, cl, rule: TrendRule, sel: np.ndarray, monotone) -> CheckResult:
-    """``thm1.gain_convergence``: ``c_ij - c_hat_ij -> 0``, ``c_hat_ij`` non-decreasing (pointwise) and converging."""
+    """``thm1.gain_convergence``: ``c_ij - c_hat_ij -> 0``, ``c_hat_ij`` non-decreasing (pointwise) and converging.
+
+    Two window sequences per component go through the rule with the same band
+    (``gain_band x max c_hat``): the gap ``max (c_ij - c_hat_ij)`` and the
+    per-window increment of ``max c_hat_ij``.  A non-decreasing ``c_hat``
+    converges only if its increments go to 0, so increments that stay outside
+    the band without decaying contradict the claim as a growing gap does.
+    """
     lay = cl.layout
     P = np.flatnonzero(lay.adjacency[-1]).tolist()
     verdicts, drift = [], []
+    inc_all = np.diff(ws.c_hat_max, axis=0, prepend=np.full((1, ws.c_hat_max.shape[1]), np.nan))
+    inc_sel = sel[sel >= 1]
     for comp in cl.components[-1]:
         Pc = [p for p in P if lay.pairs[p][0] in comp]
         if not Pc:
             continue
         verdicts.append((judge(ws.mid[sel], ws.gap_max[sel][:, Pc].max(1), rule, "max (c_ij - c_hat_ij) per window"),
                          comp))
+        inc = np.fmax.reduce(inc_all[inc_sel][:, Pc], axis=1) if inc_sel.size else np.zeros(0)
+        verdicts.append((judge(ws.mid[inc_sel], inc, rule, "the per-window increase of max c_hat_ij"), comp))
         ch = ws.c_hat_max[sel][:, Pc].max(1)
         trend, slope, ci = fit(ws.mid[sel], ch, rule.confidence)
         drift.append({"component": [a + 1 for a in comp], "trend": trend.value, "slope_per_s": slope,
@@ -82,7 +93,8 @@ def gain_convergence(ws: WindowSeries, cl, rule: TrendRule, sel: np.ndarray, mon
     res = _result("thm1.gain_convergence", "c_ij - c_hat_ij -> 0 and c_hat_ij is non-decreasing, hence converging "
                   "(bounded); c_ij, c_hat_ij reach the same constant", "Theorem 1, (9), (28)", verdicts, rule.band,
                   ws, sel, {"c_hat_drift": drift, "band_rule": "gain_band x max c_hat"},
-                  rule_text(rule, "max (c_ij - c_hat_ij) over the component's active pairs"))
+                  rule_text(rule, "max (c_ij - c_hat_ij), and the increase of max c_hat_ij, over the component's "
+                            "active pairs"))
     ms, mm, mw, summaries = monotone.reduce()
     details = {**res.details, "monotonicity": {"status": ms.value, "margin": mm, "links": per_label(summaries)}}
     grows = [d for d in drift if d["trend"] == Trend.INCREASING.value]

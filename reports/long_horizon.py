@@ -67,7 +67,12 @@ def mechanism(rep: VerificationReport) -> dict:
     slope = float(np.polyfit(lp, ly, 1)[0]) if ok.sum() >= 3 else None
     corr = float(np.corrcoef(lp, ly)[0, 1]) if ok.sum() >= 3 else None
     ratio = y[ok] / pred[ok]
-    return {"t": ws.mid[sel], "y": y, "predictor": pred, "interval": interval.mean(1), "gain": csum.mean(1),
+    with np.errstate(invalid="ignore", divide="ignore"):
+        r33 = (ws.min_interval[sel] / ws.low[sel]).ravel()
+    r33 = r33[np.isfinite(r33)]
+    return {"r33_min": float(r33.min()) if r33.size else None, "r33_max": float(r33.max()) if r33.size else None,
+            "e_first": float(np.nanmax(ws.e_max[sel[0]])) if sel.size else None,
+            "e_last": float(np.nanmax(ws.e_max[sel[-1]])) if sel.size else None,"t": ws.mid[sel], "y": y, "predictor": pred, "interval": interval.mean(1), "gain": csum.mean(1),
             "loglog_slope": slope, "loglog_corr": corr,
             "ratio_first": float(ratio[0]) if ratio.size else None, "ratio_last": float(ratio[-1]) if ratio.size else None}
 
@@ -152,7 +157,12 @@ def section(rep: VerificationReport | None, files: tuple = (), m: dict | None = 
             f"Measured on the windows after the transient: the candidate predictor (mean inter-event interval x "
             f"mean sum_j c_ij) and the window max |x~| have a log-log slope of {_fmt(m['loglog_slope'])} and a "
             f"correlation of {_fmt(m['loglog_corr'])}; their ratio goes from {_fmt(m['ratio_first'])} to "
-            f"{_fmt(m['ratio_last'])}. A proportional law would give slope 1 and a constant ratio.")
+            f"{_fmt(m['ratio_last'])}. A proportional law would give slope 1 and a constant ratio"
+            + (": the data contradict it." if m["loglog_slope"] < 0.5 else ".")
+            + (f" What the data do show: in every window the shortest interval is {_fmt(m['r33_min'])}-"
+               f"{_fmt(m['r33_max'])} times the window's own low_i^W of (33), so the intervals shrink as (33) "
+               f"predicts from the growth of sup |e_i| ({_fmt(m['e_first'])} to {_fmt(m['e_last'])}) and of "
+               f"sum_j c_ij." if m.get("r33_min") is not None else ""))
     return {"available": True, "horizon": _fmt(rep.run.get("t_end"), 4), "width": _fmt(ws.width),
             "rows": rows, "envelopes": Tex(files[0]) if files else None,
             "mechanism": Tex(files[1]) if len(files) > 1 else None,

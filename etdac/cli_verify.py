@@ -223,7 +223,7 @@ def _compare_events(path: Path, sol, n_agents: int) -> None:
 
 def _write(job: _Job, report) -> None:
     from .streaming import write_verification
-    written = write_verification(job.out, report, job.junit)
+    written = write_verification(job.out, report, job.junit, job.required)
     if job.run_folder is not None and job.out.resolve() == job.run_folder.resolve():
         add_derived(job.run_folder, written)  # this run's verification
 

@@ -119,7 +119,7 @@ def simulate_and_verify(sc, settings, out: Path, stages, args, dense: bool | Non
     return run, report
 
 
-def write_verification(out: Path, report, junit: Path | None = None) -> list:
+def write_verification(out: Path, report, junit: Path | None = None, required: tuple | None = None) -> list:
     """``verification.json`` and, when the report has windows, ``windows.npz`` (atomically); returns the
     files written into ``out`` (for the run folder's manifest)."""
     out.mkdir(parents=True, exist_ok=True)
@@ -131,5 +131,6 @@ def write_verification(out: Path, report, junit: Path | None = None) -> list:
     written.append(out / "verification.json")
     if junit is not None:
         junit.parent.mkdir(parents=True, exist_ok=True)
-        atomic_write(junit, report.to_junit() + "\n")
+        atomic_write(junit, (report.to_junit(required=required) if required is not None else report.to_junit())
+                     + "\n")
     return written

@@ -73,7 +73,7 @@ def simulate_segments(system, settings, length: float = SEGMENT_S, *, progress=N
         if system.t_final - t_b < 1e-3 * length:
             t_b = float(system.t_final)
         tev = np.append(tev_all[(tev_all > t) & (tev_all < t_b)], t_b)
-        seg = model.run(dataclasses.replace(settings, first_step=first), tev, progress, start=(t, x))
+        seg = model.run(system, dataclasses.replace(settings, first_step=first), tev, progress, start=(t, x))
         seg = _shift(seg, j0)
         yield seg
         if not seg.termination.success or t_b >= system.t_final:

@@ -330,7 +330,7 @@ def long_horizon_context(inputs: RunInputs, folder: Path, extra_sections=()) -> 
     own = inputs.verification
     others = [rep] if rep is not None and (own is None or rep.run != own.run) else []
     return {"long_horizon": LH.section(rep, files, m), "claims": LH.claims_summary(own, *others),
-            "extra_sections": [*extra_sections, LH.TEMPLATE]}
+            "extra_sections": [*extra_sections, *([LH.TEMPLATE] if rep is not None else [])]}
 
 
 def build_report(request: ReportRequest, environ: Mapping[str, str] | None = None) -> BuildResult:

@@ -34,26 +34,26 @@ def _child(mode: str, T: float, out: str) -> None:
     settings = SolverSettings()
     if mode == "sim":
         list(simulate_segments(cl.system, settings, 0.05))      # warm: build or load the compiled loop
-        w0 = time.perf_counter()
+        w0, c0 = time.perf_counter(), time.process_time()
         jumps = steps = 0
         for seg in simulate_segments(cl.system, settings, 1.0):
             jumps += len(seg.jumps)
             steps += seg.n_steps
-        wall = time.perf_counter() - w0
-        print(json.dumps({"wall": wall, "jumps": jumps, "steps": steps}))
+        wall, cpu = time.perf_counter() - w0, time.process_time() - c0
+        print(json.dumps({"wall": wall, "cpu": cpu, "jumps": jumps, "steps": steps}))
         return
     from etdac.streaming import write_verification
     from etdac.verification import verify_stream
     from etdac.verification.kernel import point_kernel
     list(simulate_segments(cl.system, settings, 0.05))
     point_kernel(cl)                                             # warm: build or load the verification kernel
-    w0 = time.perf_counter()
+    w0, c0 = time.perf_counter(), time.process_time()
     rep = verify_stream(cl, settings, segment=1.0)
-    wall = time.perf_counter() - w0
+    wall, cpu = time.perf_counter() - w0, time.process_time() - c0
     write_verification(Path(out), rep)
     limits = {cid: {"status": rep.get(cid).status.value, "reason": rep.get(cid).reason}
               for cid in ("thm1.convergence", "thm1.gain_convergence", "thm2.uniform_over_time")}
-    print(json.dumps({"wall": wall, "jumps": rep.run["jumps"], "steps": rep.run["steps"],
+    print(json.dumps({"wall": wall, "cpu": cpu, "jumps": rep.run["jumps"], "steps": rep.run["steps"],
                       "statuses": {c.id: c.status.value for c in rep.checks}, "limits": limits}))
 
 
@@ -88,11 +88,13 @@ def main(argv=None) -> int:
         sim = _run_child("sim", T, out)
         ver = _run_child("verify", T, out)
         row = {"T": T, "sim_wall": sim["wall"], "verify_wall": ver["wall"], "ratio": ver["wall"] / sim["wall"],
+               "sim_cpu": sim.get("cpu"), "verify_cpu": ver.get("cpu"),
                "peak_rss_mb": ver["peak_rss_mb"], "jumps": ver["jumps"], "steps": ver["steps"],
                "limits": ver["limits"], "statuses": ver["statuses"], "load_after": os.getloadavg()[0]}
         rows.append(row)
         print(f"T = {T:g} s: {row['steps']} steps, {row['jumps']} jumps; simulation alone {sim['wall']:.1f} s, "
-              f"simulated + verified {ver['wall']:.1f} s, ratio {row['ratio']:.2f} (budget 3), peak RSS "
+              f"simulated + verified {ver['wall']:.1f} s, ratio {row['ratio']:.2f} (budget 3; CPU "
+              f"{sim.get('cpu', float('nan')):.1f} s and {ver.get('cpu', float('nan')):.1f} s), peak RSS "
               f"{row['peak_rss_mb']:.0f} MB (budget 1024); load {row['load_after']:.2f}")
         for cid, v in row["limits"].items():
             print(f"  {cid}: {v['status']}  {v['reason']}")

@@ -99,6 +99,7 @@ def _verify(run, out: Path) -> int | None:
 
 def _long_horizon(sc, out: Path, args: argparse.Namespace) -> None:
     """The streaming-verified long run of ``etdac paper`` into ``out/long_horizon`` (skipped for T = 0)."""
+    import time
     from .integrators.hybrid import SolverSettings
     from .integrators.settings import Record
     from .reports.long_horizon import LONG_DIR

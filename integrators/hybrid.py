@@ -342,16 +342,22 @@ def simulate(system: HybridSystem, settings: SolverSettings | None = None, *,
     wall0 = time.perf_counter()
     run.determine_modes()
     h = run.initial_step()
-    termination = _loop(run, h)
+    # SIGINT inside a CasADi call surfaces as SystemError, not KeyboardInterrupt;
+    # so, as in the C loops, signals only record themselves and the loop polls.
+    with native.Poll() as poll:
+        termination = _loop(run, h, poll)
     run.stats.wall_time = time.perf_counter() - wall0
     return _solution(run, termination)
 
 
-def _loop(run: _Run, h: float) -> Termination:
+def _loop(run: _Run, h: float, poll: native.Poll) -> Termination | None:
+    """Flow, locate, jump, restart until a termination; None once a signal is pending."""
     s, sysm = run.set, run.sys
     prev_rejected = False
     n_attempts = 0
     while True:
+        if poll.pending:
+            return None  # Poll's exit delivers the signal (KeyboardInterrupt for SIGINT)
         while run.tev_idx < len(run.time_events) and run.t >= run.next_time_event():
             _reach_time_event(run, run.next_time_event())
         if run.t >= sysm.t_final:

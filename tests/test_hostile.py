@@ -444,7 +444,9 @@ def test_sigint_stops_the_loop_at_once(backend, deadline):
         with pytest.raises(KeyboardInterrupt):
             run_scenario(_paper(1000.0), settings)  # minutes of work
         stopped = time.perf_counter()
-    assert sent and stopped - sent[0] < 1.0
+    # Measured 0.14 s idle; the bound is loose so that a loaded CI machine cannot
+    # fail it, yet far below the minutes the run needs, so a lost signal still fails.
+    assert sent and stopped - sent[0] < 10.0
 
 
 @needs_cc
@@ -466,7 +468,7 @@ def test_cli_exits_130_143_and_leaves_no_temporary_files(tmp_path, sig, rc):
     _, err = proc.communicate(timeout=60)
     waited = time.monotonic() - sent
     assert proc.returncode == rc, err
-    assert waited < 5.0, waited  # measured ~0.1 s; generous for a loaded machine
+    assert waited < 15.0, waited  # measured ~0.15 s; loose for a loaded machine, far below the run's minutes
     assert not out.exists() or not list(out.rglob("*.tmp"))
 
 

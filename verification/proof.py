@@ -35,11 +35,11 @@ def eq17(T: ComponentTerms, tol: Tolerance) -> list:
 
 def eq18(T: ComponentTerms, tol: Tolerance) -> list:
     return [
-        _eq(T, "(18) x~'u = -sum a c x~_i r_ij", T.xtu, T.xt_ratio, tol=tol),
+        _eq(T, "(18) x~'u = -sum a c x~_i r_ij", T.xtu, T.xt_ratio, T.ratio_abs, tol=tol),
         _eq(T, "(18) -sum a c x~_i r_ij = -1/2 sum a c (x~_i-x~_j) r_ij (uses c_ij = c_ji)",
-            T.xt_ratio, T.dxt_ratio, tol=tol),
+            T.xt_ratio, T.dxt_ratio, T.ratio_abs, tol=tol),
         _eq(T, "(18) = -1/2 sum a c q_ij + 1/2 sum a c (e_i-e_j) r_ij", T.dxt_ratio, -T.Qc + T.e_ratio,
-            T.Qc, T.e_ratio, tol=tol),
+            T.Qc, T.c_abs_de, T.ratio_abs, tol=tol),
         _le(T, "(18) x~'u <= -1/2 sum a c q_ij + sum beta a c |e_i|", T.xtu, -T.Qc + T.B, T.Qc, T.B, tol=tol),
     ]
 
@@ -51,7 +51,8 @@ def eq19(T: ComponentTerms, tol: Tolerance) -> list:
 def eq20(T: ComponentTerms, tol: Tolerance) -> list:
     eb = T.const.eps_bar
     return [
-        _eq(T, "(20) x~'M(gamma r + rdot) = x~'L y (M = L L^+, Lemma 1)", T.xMw, T.xLy, tol=tol),
+        _eq(T, "(20) x~'M(gamma r + rdot) = x~'L y (M = L L^+, Lemma 1)", T.xMw, T.xLy, T.xMw_abs, T.xLy_abs,
+            tol=tol),
         _le(T, "(20) y'L x~ <= sum a |y_i||x~_i-x~_j|", T.xLy, T.y_abs_dxt, tol=tol),
         _le(T, "(20) ||y|| <= eps_bar (Assumption 2, ||L^+|| = 1/lambda2)", T.y_norm, np.full_like(T.t, eb), tol=tol),
         _le(T, "(20) sum a |y_i||x~_i-x~_j| <= eps_bar sum a (|dxh| + |e_i-e_j|)", T.y_abs_dxt,

@@ -50,6 +50,12 @@ class ComponentTerms:
     y_abs_dxt: np.ndarray   # sum a |y_i| |x_tilde_i - x_tilde_j|
     xMw: np.ndarray         # x_tilde^T M (gamma r + rdot)
     xLy: np.ndarray         # x_tilde^T L y
+    # Magnitudes of the summands of the identities in (18) and (20): round-off
+    # of a sum is bounded by eps times the sum of |summands|, which can be far
+    # larger than |lhs| + |rhs| when large gains make the sums cancel.
+    ratio_abs: np.ndarray   # sum a c (|x_tilde_i| + |x_tilde_j|) |dxh|/(|dxh|+mu)
+    xMw_abs: np.ndarray     # |x_tilde|^T (|w| + mean |w|), w = gamma r + rdot
+    xLy_abs: np.ndarray     # |x_tilde|^T |L| |y|
     y_norm: np.ndarray      # ||y||, y = L^+ (gamma r + rdot)
     sum_eta: np.ndarray
     sum_fdot: np.ndarray
@@ -115,6 +121,9 @@ def component_terms(cl, ps, k: int, const) -> ComponentTerms:
         y_abs_dxt=_y_abs_dxt(y, xt, comp, I, J, a),
         xMw=(xtc * (w - w.mean(1, keepdims=True))).sum(1),
         xLy=(xtc * (y @ L.T)).sum(1),
+        ratio_abs=(ac * (np.abs(xt[:, I]) + np.abs(xt[:, J])) * np.abs(ratio)).sum(1),
+        xMw_abs=(np.abs(xtc) * (np.abs(w) + np.abs(w).mean(1, keepdims=True))).sum(1),
+        xLy_abs=(np.abs(xtc) * (np.abs(y) @ np.abs(L).T)).sum(1),
         y_norm=np.linalg.norm(y, axis=1),
         sum_eta=eta.sum(1), sum_fdot=ps.der["fdot"][:, comp].sum(1),
         sum_min_eta_delta=(np.minimum(eta, 0) - np.asarray(par.delta)[comp]).sum(1),

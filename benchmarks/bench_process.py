@@ -49,7 +49,8 @@ CASES = (
                      "--out", "{tmp}/a1k", "--quiet"), 6.0),
     Case("async10k", ("simulate", "{tmp}/ring10k.toml", "--t-final", "0.05", "--backend", "async",
                       "--out", "{tmp}/a10k", "--quiet"), 15.0),
-    Case("paper", ("paper", "--out", "{tmp}/paper", "--quiet"), None, None, 15.0),
+    # issue 11: the 20 s run, without the long-horizon stage (measured on its own by bench_long.py)
+    Case("paper", ("paper", "--out", "{tmp}/paper", "--long-horizon", "0", "--quiet"), None, None, 15.0),
 )
 
 
@@ -105,7 +106,7 @@ print(json.dumps({"cpu": cpu, "wall": wall, "total_cpu": _cpu() - c0, "total_wal
 
 def paper_stages(tmp: str) -> dict:
     """CPU and wall seconds per stage of ``etdac paper``, the imports included in the total."""
-    out = subprocess.run([sys.executable, "-c", _STAGE_PROBE, "paper", "--out", f"{tmp}/paper-stages", "--quiet"],
+    out = subprocess.run([sys.executable, "-c", _STAGE_PROBE, "paper", "--out", f"{tmp}/paper-stages", "--long-horizon", "0", "--quiet"],
                          capture_output=True, text=True, check=False)
     if out.returncode not in (0, 3):
         raise RuntimeError(f"paper exited {out.returncode}: {out.stderr.strip()[-400:]}")

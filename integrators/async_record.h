@@ -3,8 +3,12 @@
  * (every allocation checked), the ascending order of the agents fired together,
  * and the grid samples.
  */
-static long long next_cap(long long cap, long long need) {
-  long long nc = cap ? cap : 1024;
+/* Doubling capacity; the first reservation is at most about 1 MB of ``row``-byte
+ * rows (1024 rows of a 10^4-agent state would be 1.2 GB at once and end a small
+ * run on the memory budget). */
+static long long next_cap(long long cap, long long need, double row) {
+  long long first = row > 1024.0 ? (long long)((1 << 20) / row) : 1024;
+  long long nc = cap ? cap : (first < 16 ? 16 : first);
   while (nc < need && nc <= LLONG_MAX / 2) nc *= 2;
   return nc < need ? -1 : nc;
 }
@@ -32,8 +36,8 @@ static int reserve_jump(Sim *S, long long nf) {
   AResult *r = S->r;
   long long n = r->n_jumps, gxs = S->M->gx_size;
   if (n + 1 > r->cap_jumps) {
-    long long nc = next_cap(r->cap_jumps, n + 1);
     double row = 2.0 * sizeof(double) + 2.0 * sizeof(long long) + (S->s->record_states ? 2.0 * sizeof(double) * gxs : 0);
+    long long nc = next_cap(r->cap_jumps, n + 1, row);
     if (over_budget(S, row * (double)nc, S->mem_fired)) return -2;
     S->mem_jumps = row * (double)nc;
     if (grow((void **)&r->jt, sizeof(double), nc) || grow((void **)&r->jbracket, sizeof(double), nc) ||
@@ -45,7 +49,7 @@ static int reserve_jump(Sim *S, long long nf) {
     r->cap_jumps = nc;
   }
   if (r->n_fired + nf > r->cap_fired) {
-    long long nc = next_cap(r->cap_fired, r->n_fired + nf);
+    long long nc = next_cap(r->cap_fired, r->n_fired + nf, (double)sizeof(long long));
     if (over_budget(S, S->mem_jumps, (double)sizeof(long long) * (double)nc)) return -2;
     S->mem_fired = (double)sizeof(long long) * (double)nc;
     if (grow((void **)&r->fired, sizeof(long long), nc)) return -1;
@@ -70,7 +74,10 @@ static int sample_until(Sim *S, double tk) {
     if (ts >= S->M->phase_start[0]) {
       long long n = r->n_samples;
       if (n + 1 > r->cap_samples) {
-        long long nc = next_cap(r->cap_samples, n + 1);
+        long long nc = next_cap(r->cap_samples, n + 1, sizeof(double) * (2.0 + gxs));
+        /* The grid's length is known: reserve no row past it. */
+        long long rows = (long long)(S->M->tev[S->M->n_tev - 1] / dt) + 2;
+        if (nc > rows && rows >= n + 1) nc = rows;
         double bytes = (sizeof(double) + sizeof(long long) + sizeof(double) * gxs) * (double)nc;
         if (S->mem_jumps + S->mem_fired + bytes > S->s->max_memory) return -2;
         S->mem_samples = bytes;

@@ -26,6 +26,7 @@ pytestmark = pytest.mark.skipif(native.compiler() is None, reason="the asynchron
 from etdac.integrators.async_dac import (  # noqa: E402
     AsyncStats, UnsupportedReference, reference_terms, simulate_async)
 from etdac.integrators.hybrid import Backend, Record, SolverSettings, simulate  # noqa: E402
+from etdac.integrators.solution import Termination  # noqa: E402
 
 EVENT_TOL = 1e-9
 
@@ -179,3 +180,23 @@ def test_grid_samples_match_the_global_loop():
     assert np.max(np.abs(asyn.samples_x - glob.samples_x)) < 1e-6
     assert np.ptp(asyn.samples_x[:, 0]) > 0.1  # the samples move: not the initial state repeated
     assert simulate_async(sc).samples_t.size == 0  # no sample_dt, no samples
+
+
+def test_grid_samples_reserve_only_the_grid():
+    """Sample tables grow with the grid, not by 1024 state-sized rows at once.
+
+    A sample row holds the whole state; reserving 1024 rows up front took
+    1.2 GB for 10^4 agents and ended a 60 MB run on the memory budget.  Here
+    (jump states not recorded) 0.05 s on a 1 ms grid is 50 rows of 7.2 KB
+    (0.4 MB) while 1024 rows would be 7.4 MB: an 8 MB budget (2 MB for the
+    result) must suffice, and a budget below the samples must still stop the run.
+    """
+    sc = ring_scenario(60, k=3, t_final=0.05)
+    row = 8 * (2 + sc.layout.size)
+    st = SolverSettings(sample_dt=1e-3, record=Record.EVENTS, max_memory=8 << 20)
+    ok = simulate_async(sc, st, record_states=False)
+    assert ok.termination.success and ok.samples_t.size == 50
+    assert 52 * row < (8 << 20) // 4 < 1024 * row  # the budget separates the two growth rules
+    tight = simulate_async(sc, SolverSettings(sample_dt=1e-3, record=Record.EVENTS, max_memory=1 << 20),
+                           record_states=False)
+    assert tight.termination is Termination.MEMORY_BUDGET

@@ -13,10 +13,12 @@ from pathlib import Path
 
 import numpy as np
 from matplotlib.figure import Figure
+from matplotlib.ticker import FuncFormatter, LogLocator, NullFormatter
 
 from ..verification import Status, VerificationReport
 from .figures import WIDTH, Plot, Series, save_pdf
 from .latex import Tex, escape, escape_code
+from .prose import prose_tex
 
 #: Folder of the long-horizon run inside a paper run folder (``etdac paper``).
 LONG_DIR = "long_horizon"
@@ -119,6 +121,10 @@ def mechanism_figure(m: dict) -> Plot:
     fig = Figure(figsize=(WIDTH, 2.8))
     a, b = fig.subplots(1, 2)
     a.loglog(m["predictor"], m["y"], "o", markersize=3)
+    for axis in (a.xaxis, a.yaxis):  # the data span less than a decade: label 1-2-5, not every minor tick
+        axis.set_major_locator(LogLocator(subs=(1.0, 2.0, 5.0)))
+        axis.set_major_formatter(FuncFormatter(lambda v, _: f"{v:g}"))
+        axis.set_minor_formatter(NullFormatter())
     a.set_xlabel(r"mean interval $\times$ mean $\sum_j c_{ij}$ [ref. units]")
     a.set_ylabel(r"window max $|\tilde x|$ [ref. units]")
     b.plot(m["t"], m["y"] / m["predictor"], "o-", markersize=3)
@@ -148,12 +154,12 @@ def section(rep: VerificationReport | None, files: tuple = (), m: dict | None = 
     for cid in LIMIT_CHECKS:
         c = rep.get_or_none(cid)
         if c is not None:
-            rows.append({"id": escape_code(cid), "status": c.status.value, "reason": escape(c.reason or "within the "
+            rows.append({"id": escape_code(cid), "status": c.status.value, "reason": prose_tex(c.reason or "within the "
                          "band over the final windows")})
     ws = rep.windows
     text = ""
     if m is not None and m.get("loglog_slope") is not None:
-        text = escape(
+        text = prose_tex(
             f"Measured on the windows after the transient: the candidate predictor (mean inter-event interval x "
             f"mean sum_j c_ij) and the window max |x~| have a log-log slope of {_fmt(m['loglog_slope'])} and a "
             f"correlation of {_fmt(m['loglog_corr'])}; their ratio goes from {_fmt(m['ratio_first'])} to "
@@ -166,7 +172,7 @@ def section(rep: VerificationReport | None, files: tuple = (), m: dict | None = 
     return {"available": True, "horizon": _fmt(rep.run.get("t_end"), 4), "width": _fmt(ws.width),
             "rows": rows, "envelopes": Tex(files[0]) if files else None,
             "mechanism": Tex(files[1]) if len(files) > 1 else None,
-            "mechanism_text": Tex(text), "rule": escape(rep.get("thm1.convergence").tolerance.get("rule", "")),
+            "mechanism_text": Tex(text), "rule": prose_tex(rep.get("thm1.convergence").tolerance.get("rule", "")),
             "source": escape("Gauss-Lobatto nodes of every step" if ws.source == "nodes" else "grid samples")}
 
 

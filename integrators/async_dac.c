@@ -29,6 +29,7 @@
 
 #include "step_control.h"
 #include "event_core.h"
+#include "buffers.h"
 
 #define ND 4      /* dense-output degree of DP5 */
 #define NSTG 7    /* DP5 stages incl. FSAL */

@@ -3,16 +3,6 @@
  * (every allocation checked), the ascending order of the agents fired together,
  * and the grid samples.
  */
-/* Doubling capacity; the first reservation is at most about 1 MB of ``row``-byte
- * rows (1024 rows of a 10^4-agent state would be 1.2 GB at once and end a small
- * run on the memory budget). */
-static long long next_cap(long long cap, long long need, double row) {
-  long long first = row > 1024.0 ? (long long)((1 << 20) / row) : 1024;
-  long long nc = cap ? cap : (first < 16 ? 16 : first);
-  while (nc < need && nc <= LLONG_MAX / 2) nc *= 2;
-  return nc < need ? -1 : nc;
-}
-
 static int grow(void **p, size_t row, long long cap) {
   if (cap < 0 || (size_t)cap > (SIZE_MAX - 1) / row) return -1; /* would wrap around size_t */
   void *q = realloc(*p, row * (size_t)cap + 1);

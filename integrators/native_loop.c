@@ -22,6 +22,7 @@
 
 #include "step_control.h"
 #include "event_core.h"
+#include "buffers.h"
 
 typedef int (*ca_fun)(const double **, double **, long long *, double *, int);
 typedef int (*ca_work)(long long *, long long *, long long *, long long *);
@@ -196,12 +197,6 @@ static int resize(Run *run, double *table, void **arrs[], const size_t rowbytes[
   return 0;
 }
 
-static long long next_cap(long long cap, long long need) {
-  long long nc = cap ? cap : 1024;
-  while (nc < need && nc <= LLONG_MAX / 2) nc *= 2;
-  return nc < need ? -1 : nc;
-}
-
 /* Grid samples inside [t, t + h): the state on k * sample_dt from this step's dense output. */
 static int sample_step(Run *run, double h, const double *G) {
   Result *r = run->r;
@@ -213,7 +208,7 @@ static int sample_step(Run *run, double h, const double *G) {
     if (ts >= run->t) {
       long long n = r->n_samples;
       if (n + 1 > r->cap_samples) {
-        long long nc = next_cap(r->cap_samples, n + 1);
+        long long nc = next_cap(r->cap_samples, n + 1, sizeof(double) * (2.0 + NX));
         void **arrs[] = {(void **)&r->st, (void **)&r->sj, (void **)&r->sx};
         size_t rows[] = {sizeof(double), sizeof(long long), sizeof(double) * NX};
         int rc = resize(run, &run->mem_samples, arrs, rows, 3, nc);
@@ -237,7 +232,7 @@ static int record(Run *run, double h, const double *G) {
   if (rc) return rc;
   if (!run->s->store_dense) return 0; /* long runs: only the event log and the samples */
   if (n + 1 > r->cap_steps) {
-    long long nc = next_cap(r->cap_steps, n + 1);
+    long long nc = next_cap(r->cap_steps, n + 1, sizeof(double) * (4.0 + NX * (1.0 + ND)) + (NM > 0 ? NM : 1));
     void **arrs[] = {(void **)&r->t0, (void **)&r->h, (void **)&r->j, (void **)&r->phase, (void **)&r->mode,
                      (void **)&r->y0, (void **)&r->G};
     size_t rows[] = {sizeof(double), sizeof(double), sizeof(long long), sizeof(long long), NM > 0 ? NM : 1,
@@ -273,7 +268,7 @@ static int apply_jump(Run *run, const int *fired, int nf, double bracket) {
   }
   long long n = r->n_jumps;
   if (n + 1 > r->cap_jumps) {
-    long long nc = next_cap(r->cap_jumps, n + 1);
+    long long nc = next_cap(r->cap_jumps, n + 1, sizeof(double) * (4.0 + (run->s->store_dense ? 2.0 * NX : 0.0)));
     void **arrs[] = {(void **)&r->jt, (void **)&r->jbracket, (void **)&r->jstart, (void **)&r->jcount,
                      (void **)&r->jx_before, (void **)&r->jx_after};
     size_t rows[] = {sizeof(double), sizeof(double), sizeof(long long), sizeof(long long),
@@ -283,7 +278,7 @@ static int apply_jump(Run *run, const int *fired, int nf, double bracket) {
     r->cap_jumps = nc;
   }
   if (r->n_fired + nf > r->cap_fired) {
-    long long nc = next_cap(r->cap_fired, r->n_fired + nf);
+    long long nc = next_cap(r->cap_fired, r->n_fired + nf, (double)sizeof(long long));
     void **arrs[] = {(void **)&r->fired};
     size_t rows[] = {sizeof(long long)};
     int rc = resize(run, &run->mem_fired, arrs, rows, 1, nc);

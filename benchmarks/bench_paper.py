@@ -36,6 +36,7 @@ import numpy as np
 
 from etdac.integrators.baselines import cvode_event_restart, euler_fixed_step, scipy_event_restart
 from etdac.integrators.hybrid import Backend, Record, SolverSettings, simulate
+from etdac.integrators.settings import Recording, StepControl
 from etdac.integrators.tableau import DOP853, DP5
 from etdac.model.closed_loop import build_closed_loop
 from etdac.model.scenario import paper_scenario
@@ -92,7 +93,8 @@ def main() -> None:
     # step's dense output, as `etdac simulate` does for verification.
     for name, tab, rec in (("ours-DP5", DP5, Record.EVENTS), ("ours-DP5-dense", DP5, Record.DENSE),
                            ("ours-DOP853", DOP853, Record.DENSE)):
-        st = SolverSettings(rtol=1e-12, atol=1e-12, tableau=tab, backend=Backend.NATIVE, record=rec)
+        st = SolverSettings(tableau=tab, backend=Backend.NATIVE, steps=StepControl(rtol=1e-12, atol=1e-12),
+                            recording=Recording(rec))
         w0 = time.perf_counter()
         simulate(cl.system, st)  # build (or load) the compiled model
         cold = time.perf_counter() - w0
@@ -105,7 +107,7 @@ def main() -> None:
         print(f"{name}: first call (build or load of the compiled model + run) {cold:.2f} s")
     if not args.skip_python:
         w0 = time.perf_counter()
-        py = simulate(cl.system, SolverSettings(rtol=1e-12, atol=1e-12, backend=Backend.PYTHON))
+        py = simulate(cl.system, SolverSettings(backend=Backend.PYTHON, steps=StepControl(rtol=1e-12, atol=1e-12)))
         runs["ours-python"] = (time.perf_counter() - w0, _sequence((r.t, r.guards) for r in py.jumps))
     ours_wall = runs["ours-DP5"][0]
     if not args.skip_scipy:

@@ -68,9 +68,8 @@ def _scenario(args):
 
 
 def _settings(backend: str):
-    from etdac.integrators import hybrid
-    extra = {"record": hybrid.Record.EVENTS} if hasattr(hybrid, "Record") else {}
-    return hybrid.SolverSettings(backend=hybrid.Backend(backend), **extra)
+    from etdac.integrators.settings import Backend, Record, Recording, SolverSettings
+    return SolverSettings(backend=Backend(backend), recording=Recording(Record.EVENTS))
 
 
 def _run_global(args, out: dict) -> object:
@@ -82,7 +81,7 @@ def _run_global(args, out: dict) -> object:
     t1 = time.perf_counter()
     cl = build_closed_loop(sc)
     settings = _settings(args.backend)
-    cs = compile_system(cl.system, settings.tableau, settings.n_samples)
+    cs = compile_system(cl.system, settings.tableau, settings.events.n_samples)
     t2 = time.perf_counter()
     if resolve_backend(settings.backend) is Backend.NATIVE:
         from etdac.integrators.native import native_model

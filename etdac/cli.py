@@ -51,16 +51,16 @@ def _bytes(name: str):
 
 
 def cmd_simulate(args: argparse.Namespace) -> int:
-    from .integrators.settings import Backend, SolverSettings
+    from .integrators.settings import Backend, Budgets, SolverSettings, StepControl
     from .integrators.tableau import TABLEAUS
     from .progress import Stages, interactive
     from .run import TrajectoryContent, check_sample_grid, prepare_out_dir
     sc = load_target_scenario(args.scenario, args.t_final, getattr(args, "set", None))
     out = prepare_out_dir(args.out)
-    settings = SolverSettings(rtol=args.rtol, atol=args.atol, backend=Backend(args.backend),
-                              tableau=TABLEAUS[args.method],
-                              max_steps=args.max_steps, max_memory=args.max_memory)
-    check_sample_grid(sc, args.sample_dt, settings.max_memory)  # before integrating: the grid must fit
+    settings = SolverSettings(tableau=TABLEAUS[args.method], backend=Backend(args.backend),
+                              steps=StepControl(rtol=args.rtol, atol=args.atol),
+                              budgets=Budgets(max_steps=args.max_steps, max_memory=args.max_memory))
+    check_sample_grid(sc, args.sample_dt, settings.budgets.max_memory)  # before integrating: the grid must fit
     dense = None if args.record is None else args.record == "dense"
     stages = Stages(interactive(args.quiet))
     if args.verify:
@@ -87,7 +87,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
 
 def build_parser() -> argparse.ArgumentParser:
     from . import __version__
-    from .integrators.settings import DEFAULT_MAX_MEMORY, Backend, Record, SolverSettings  # light: no CasADi
+    from .integrators.settings import DEFAULT_MAX_MEMORY, Backend, Budgets, Record  # light: no CasADi
     p = _Parser(prog="etdac", description="Event-triggered dynamic average consensus: "
                 "simulate, verify and report the scheme of Xu, Duan, Wen and Sun.")
     p.add_argument("--version", action="version", version=f"etdac {__version__}")
@@ -115,8 +115,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="what trajectory.npz keeps: the arrays the report draws on the --sample-dt grid and "
                         "both sides of every jump (report, a few MB), or also z, x_hat, e, eta, u at every "
                         "step boundary (full)")
-    s.add_argument("--max-steps", type=_count("--max-steps"), default=SolverSettings.max_steps,
-                   help=f"step budget: end the run after this many step attempts (default {SolverSettings.max_steps})")
+    s.add_argument("--max-steps", type=_count("--max-steps"), default=Budgets.max_steps,
+                   help=f"step budget: end the run after this many step attempts (default {Budgets.max_steps})")
     s.add_argument("--max-memory", type=_bytes("--max-memory"), default=DEFAULT_MAX_MEMORY, metavar="SIZE",
                    help="memory budget of the run's result, e.g. 500M or 8G (default 4G); the run ends with a "
                         "'memory budget' termination instead of exhausting the machine")

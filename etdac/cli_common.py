@@ -58,13 +58,12 @@ def simulate_and_write(sc, settings, out, stages, quiet: bool, dense: bool | Non
     ``sample_dt`` are kept whenever the dense output is not; ``content`` is
     what ``trajectory.npz`` holds (default :attr:`~etdac.run.TrajectoryContent.REPORT`).
     """
-    import dataclasses
     from .integrators.hybrid import Record
     from .run import TrajectoryContent, choose, run_scenario, write_outputs
     with stages.stage("prepare"):
         cl, settings, choice = choose(sc, settings, dense)
-        if settings.record is Record.EVENTS:
-            settings = dataclasses.replace(settings, sample_dt=sample_dt)
+        if settings.recording.record is Record.EVENTS:
+            settings = settings.with_recording(Record.EVENTS, sample_dt)
     if not quiet:
         print(f"backend: {choice.reason}")
     if choice.notice:

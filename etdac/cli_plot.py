@@ -170,8 +170,8 @@ def compare_runs(r1, r2) -> list[str]:
     lines.append("same scenario" if not diff else f"different scenarios: {', '.join(diff[:12])}"
                  + (" ..." if len(diff) > 12 else ""))
     b1, b2 = r1.summary.solver, r2.summary.solver
-    lines.append(f"solver: {b1.backend.value}/{b1.record.value} rtol {b1.rtol:g} vs "
-                 f"{b2.backend.value}/{b2.record.value} rtol {b2.rtol:g}")
+    lines.append(f"solver: {b1.backend.value}/{b1.recording.record.value} rtol {b1.steps.rtol:g} vs "
+                 f"{b2.backend.value}/{b2.recording.record.value} rtol {b2.steps.rtol:g}")
     lines.append(f"horizon: {r1.summary.t_end:g} s vs {r2.summary.t_end:g} s")
     lines.append("")
     lines.append("agent  total_i (1)  total_i (2)  diff   min_i [ms] (1)  min_i [ms] (2)  diff [ms]")

@@ -100,8 +100,7 @@ def _verify(run, out: Path) -> int | None:
 def _long_horizon(sc, out: Path, args: argparse.Namespace) -> None:
     """The streaming-verified long run of ``etdac paper`` into ``out/long_horizon`` (skipped for T = 0)."""
     import time
-    from .integrators.hybrid import SolverSettings
-    from .integrators.settings import Record
+    from .integrators.settings import Record, Recording, SolverSettings
     from .reports.long_horizon import LONG_DIR
     from .run import write_outputs
     from .streaming import simulate_verified, write_verification
@@ -114,7 +113,7 @@ def _long_horizon(sc, out: Path, args: argparse.Namespace) -> None:
         return
     w0 = time.perf_counter()
     try:
-        run, report = simulate_verified(sc.with_t_final(T), SolverSettings(record=Record.EVENTS, sample_dt=0.1))
+        run, report = simulate_verified(sc.with_t_final(T), SolverSettings(recording=Recording(Record.EVENTS, sample_dt=0.1)))
     except Exception as err:  # noqa: BLE001 - the long run must not cost the main report
         print(f"etdac: long-horizon run failed ({type(err).__name__}: {err}); the report omits it", file=sys.stderr)
         return

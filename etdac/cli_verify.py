@@ -142,7 +142,7 @@ def _from_toml(path: Path, sets: list[str] | None = None):
 
 
 def _from_folder(folder: Path):
-    from .integrators.hybrid import SolverSettings
+    from .integrators.settings import Backend, SolverSettings
     from .model.scenario import scenario_from_dict
     from .model.runfolder import check_run
     check_run(folder)  # one complete run, unchanged since simulate wrote it
@@ -162,8 +162,8 @@ def _from_folder(folder: Path):
         settings = SolverSettings.from_dict(data["solver"])
     except (TypeError, ValueError) as err:
         raise InputError(f"{where}: solver", str(err)) from None
-    if settings.backend.value == "async" or settings.record.value != "dense":
-        how = ("used the asynchronous integrator" if settings.backend.value == "async"
+    if settings.backend is Backend.ASYNC or not settings.recording.dense:
+        how = ("used the asynchronous integrator" if settings.backend is Backend.ASYNC
                else "was recorded with --record events")
         raise InputError(f"{where}: solver", f"this run {how}, which keeps only the event log; the checks need "
                          "every step's dense output", "simulate again with --record dense, or simulate and verify in "

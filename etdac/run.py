@@ -24,7 +24,7 @@ import numpy as np
 
 from . import __version__
 from .integrators.auto import BackendChoice, choose_backend
-from .integrators.hybrid import Backend, Record, SolverSettings, simulate
+from .integrators.hybrid import Backend, SolverSettings, simulate
 from .integrators.solution import EventLog, HybridSolution
 from .model.closed_loop import ClosedLoop, build_closed_loop
 from .model.errors import InputError
@@ -63,7 +63,7 @@ def choose(scenario: Scenario, settings: SolverSettings | None = None, dense: bo
             built.append(build_closed_loop(scenario))
         return built[0].system
     choice = choose_backend(scenario, system, settings, dense)
-    settings = dataclasses.replace(settings, backend=choice.backend, record=choice.record)
+    settings = dataclasses.replace(settings, backend=choice.backend).with_recording(choice.record)
     if choice.backend is not Backend.ASYNC:
         system()
     return (built[0] if built else None), settings, choice
@@ -73,16 +73,16 @@ def run_scenario(scenario: Scenario, settings: SolverSettings | None = None, pro
                  resolved: tuple | None = None) -> Run:
     """Build the closed loop of ``scenario`` and simulate it to ``t_final``.
 
-    ``settings.record`` says what is needed (``Record.DENSE``, the default,
+    ``settings.recording.record`` says what is needed (``Record.DENSE``, the default,
     can be verified); ``Backend.AUTO`` picks the fastest loop that keeps it.
     ``resolved`` is the result of :func:`choose` when the caller already has
     it (the CLI, to let AUTO also choose the record).
     """
     if resolved is None:
         settings = settings or SolverSettings()
-        resolved = choose(scenario, settings, settings.record is Record.DENSE)
+        resolved = choose(scenario, settings, settings.recording.dense)
     cl, settings, choice = resolved
-    check_sample_grid(scenario, settings.sample_dt, settings.max_memory)  # before integrating
+    check_sample_grid(scenario, settings.recording.sample_dt, settings.budgets.max_memory)  # before integrating
     if settings.backend is Backend.ASYNC:
         # per-agent integration from the scenario: the global CasADi closed loop
         # (seconds to build for 10^3 agents) is not built
@@ -191,7 +191,7 @@ def trajectory(run: Run, sample_dt: float = 1e-3,
     each step's dense output, the named outputs from
     :func:`~etdac.model.outputs_numpy.numpy_outputs`.  A run that kept only its
     event log (``Record.EVENTS``) gives its own grid samples
-    (``SolverSettings.sample_dt``) and the final state instead.
+    (``SolverSettings.recording.sample_dt``) and the final state instead.
     """
     sol, sc = run.solution, run.scenario
     full = content is TrajectoryContent.FULL

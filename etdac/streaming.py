@@ -59,7 +59,7 @@ class _Collector:
             t0=empty, h=empty, y0=np.zeros((0, nx)), G=np.zeros((0, nx, 1)), j=np.zeros(0, dtype=np.int64),
             phase=np.zeros(0, dtype=np.int64), mode=np.zeros((0, system.n_modes), dtype=np.int8), jumps=log,
             t_start=float(system.t0), t_end=seg.t_end, x_start=np.array(first_x, dtype=float), x_end=seg.x_end,
-            termination=seg.termination, stats=self.stats, settings=settings.as_dict(),
+            termination=seg.termination, stats=self.stats, settings=settings,
             state_names=seg.state_names, guard_names=seg.guard_names, samples_t=cat(self.st),
             samples_j=cat(self.sj, np.int64), samples_x=sx)
 
@@ -68,7 +68,7 @@ def simulate_verified(scenario, settings, verify_settings=None, *, segment: floa
     """Simulate ``scenario`` and verify it in one streaming pass.
 
     Returns ``(run, report)``: ``run.solution`` keeps the event log and the
-    grid samples (``settings.sample_dt``) only.  Needs the compiled loop; for
+    grid samples (``settings.recording.sample_dt``) only.  Needs the compiled loop; for
     ``--backend async`` (no dense output) the run is simulated whole and the
     checks that need only the event log and the samples run on it.
     """
@@ -85,7 +85,7 @@ def simulate_verified(scenario, settings, verify_settings=None, *, segment: floa
         from .model.errors import InputError
         raise InputError("--backend", "streaming verification needs the compiled loop (a C compiler)",
                          "install gcc, or simulate with --record dense and verify the stored run")
-    settings = dataclasses.replace(settings, backend=backend, record=Record.EVENTS)
+    settings = dataclasses.replace(settings, backend=backend).with_recording(Record.EVENTS)
     keep = _Collector()
     report = verify_stream(cl, settings, verify_settings, segment=segment, on_piece=keep, progress=progress)
     keep.stats.wall_time = time.perf_counter() - w0
@@ -107,7 +107,7 @@ def simulate_and_verify(sc, settings, out: Path, stages, args, dense: bool | Non
     content = TrajectoryContent(args.trajectory)
     if dense is False and resolve_backend(settings.backend) is Backend.NATIVE:
         with stages.stage("simulate + verify"):
-            run, report = simulate_verified(sc, dataclasses.replace(settings, sample_dt=args.sample_dt), vs)
+            run, report = simulate_verified(sc, settings.with_recording(Record.EVENTS, args.sample_dt), vs)
         with stages.stage("write"):
             write_outputs(run, out, stages.times["simulate + verify"], sample_dt=args.sample_dt, content=content)
     else:

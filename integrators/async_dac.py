@@ -37,6 +37,7 @@ per scenario.  References must be sums of ``A*sin(B*t + P)``,
 from __future__ import annotations
 
 import ctypes
+import dataclasses
 import math
 import os
 import time
@@ -48,7 +49,7 @@ import numpy as np
 
 from ..model import expressions as ex
 from .native import Poll, build_library, copy_array, load_library
-from .settings import SolverSettings
+from .settings import Backend, Record, SolverSettings
 from .solution import HybridSolution, JumpRecord, SolverStats, Termination
 from .tableau import DP5
 
@@ -407,13 +408,12 @@ def simulate_async(scenario: Scenario, settings: SolverSettings | None = None, *
     arrays = _ModelArrays(sc, settings)
     lay = arrays.layout
     lib = _library()
-    max_step = settings.max_step if settings.max_step is not None else (sc.t_final - arrays.phase_start[0]) / 10.0
-    s = _ASettings(settings.rtol, settings.atol, settings.root_tol, settings.simultaneity, settings.switch_tol,
-                   max_step, settings.first_step or 0.0, settings.max_steps, settings.storm_window,
-                   settings.storm_events or 2 * sc.n_agents + 8, settings.n_samples, int(bool(record_states)),
-                   _RESTART[restart], 1, settings.sample_dt or 0.0, float(settings.result_budget))
-    if settings.n_samples > 64:
-        raise ValueError("the asynchronous integrator supports at most 64 samples per step")
+    st, ev = settings.steps, settings.events
+    s = _ASettings(st.rtol, st.atol, ev.root_tol, ev.simultaneity, ev.switch_tol,
+                   st.step_limit(arrays.phase_start[0], sc.t_final), st.first_step or 0.0,
+                   settings.budgets.max_steps, ev.storm_window, ev.storm_limit(sc.n_agents), ev.n_samples,
+                   int(bool(record_states)), _RESTART[restart], 1, settings.recording.sample_dt or 0.0,
+                   float(settings.budgets.result_bytes))
     x_end = np.zeros(lay.size)
     res = _AResult()
     res.x_end = x_end.ctypes.data_as(_D)
@@ -447,9 +447,8 @@ def _solution(res, sc, lay, settings, wall, x_end, record_states) -> HybridSolut
     stats.max_root_bracket = float(st.max_root_bracket)
     stats.wall_time = wall
     d = DP5.dense.shape[1]
-    info = settings.as_dict()
-    info.update(integrator="async", record_states=record_states, backend="async",
-                record="events")  # no global dense output: verification must say so
+    # no global dense output: the solution says so, and verification reads it from here
+    info = dataclasses.replace(settings, backend=Backend.ASYNC).with_recording(Record.EVENTS)
     M = res.n_samples
     return HybridSolution(
         t0=np.zeros(0), h=np.zeros(0), y0=np.zeros((0, nx)), G=np.zeros((0, nx, d)),

@@ -60,7 +60,7 @@ class _Run:
     def __init__(self, system: HybridSystem, settings: SolverSettings,
                  progress: Callable[[float], None] | None) -> None:
         self.sys, self.set = system, settings
-        self.cs: CompiledSystem = compile_system(system, settings.tableau, settings.n_samples)
+        self.cs: CompiledSystem = compile_system(system, settings.tableau, settings.events.n_samples)
         self.progress = progress
         self.stats = SolverStats()
         self.t = system.t0
@@ -71,7 +71,7 @@ class _Run:
         self.mode = np.ones(system.n_modes)
         self.jumps: list[JumpRecord] = []
         self.recent = collections.deque()
-        self.storm_events = settings.storm_events or 2 * system.n_guards + 8
+        self.storm_events = settings.events.storm_limit(system.n_guards)
         self.rec: dict[str, list] = {k: [] for k in ("t0", "h", "y0", "G", "j", "phase", "mode")}
         self.time_events = time_events(system)
         exponent = -1.0 / (settings.tableau.error_order + 1)
@@ -83,13 +83,13 @@ class _Run:
         self.last_step = None  # (h, G) of the last full step, for the window at t_final
         self.last_x0 = None
         self.ng = system.n_guards
-        # Bytes the recorded result takes, against settings.max_memory: the
+        # Bytes the recorded result takes, against settings.budgets.max_memory: the
         # arrays' data plus CPython's per-object overhead (~112 B per small
         # array, ~32 B per boxed number, ~200 B per JumpRecord).
         nx, nd = system.n_state, settings.tableau.dense.shape[1]
         self.memory = 0
         self.step_bytes = 8 * nx * (1 + nd) + system.n_modes + 3 * 112 + 4 * 32
-        self.jump_bytes = 200 + (2 * (8 * nx + 112) if settings.record is Record.DENSE else 0)
+        self.jump_bytes = 200 + (2 * (8 * nx + 112) if settings.recording.dense else 0)
         self.sample_bytes = 8 * nx + 112 + 2 * 32
 
     # -- modes ------------------------------------------------------------
@@ -97,7 +97,7 @@ class _Run:
         """Lock each switching function's mode to its sign (its slope's when on zero)."""
         if self.sys.n_modes == 0:
             return
-        tol = self.set.switch_tol
+        tol = self.set.events.switch_tol
         m = self.mode.copy()
         for _ in range(4):  # switching functions may depend on the mode itself
             ind = np.asarray(self.cs.indicators[self.phase](self.t, self.x, m, self.p)).reshape(-1)[self.ng:]
@@ -120,14 +120,14 @@ class _Run:
             self.stats.function_calls += 1
         self.x = x
         self.j += 1
-        keep = self.set.record is Record.DENSE
+        keep = self.set.recording.dense
         self.jumps.append(JumpRecord(self.t, self.j, tuple(sorted(fired)), before if keep else None,
                                      x.copy() if keep else None, bracket))
         self.stats.jumps += 1
         self.stats.guard_firings += len(fired)
         self.memory += self.jump_bytes + 8 * len(fired)
         self.recent.append(self.t)
-        while self.recent and self.recent[0] < self.t - self.set.storm_window:
+        while self.recent and self.recent[0] < self.t - self.set.events.storm_window:
             self.recent.popleft()
         return len(self.recent) <= self.storm_events
 
@@ -137,7 +137,7 @@ class _Run:
 
     # -- steps ------------------------------------------------------------
     def error_norm(self, y1: np.ndarray, err: np.ndarray) -> float:
-        scale = self.set.atol + self.set.rtol * np.maximum(np.abs(self.x), np.abs(y1))
+        scale = self.set.steps.atol + self.set.steps.rtol * np.maximum(np.abs(self.x), np.abs(y1))
         n = y1.size
         if self.set.tableau.error_norm is ErrorNorm.RMS:
             return float(np.linalg.norm(err[:, 0] / scale) / math.sqrt(n))
@@ -149,11 +149,11 @@ class _Run:
 
     def initial_step(self) -> float:
         """Hairer-Norsett-Wanner starting step (as in scipy's select_initial_step)."""
-        if self.set.first_step is not None:
-            return self.set.first_step
+        if self.set.steps.first_step is not None:
+            return self.set.steps.first_step
         f = self.cs.rhs[self.phase]
         f0 = np.asarray(f(self.t, self.x, self.mode, self.p)).reshape(-1)
-        scale = self.set.atol + self.set.rtol * np.abs(self.x)
+        scale = self.set.steps.atol + self.set.steps.rtol * np.abs(self.x)
         d0 = np.linalg.norm(self.x / scale) / math.sqrt(self.x.size)
         d1 = np.linalg.norm(f0 / scale) / math.sqrt(self.x.size)
         h0 = 1e-6 if d0 < 1e-5 or d1 < 1e-5 else 0.01 * d0 / d1
@@ -173,7 +173,7 @@ class _Run:
 
     def record(self, h: float, G: np.ndarray) -> None:
         _sample(self, h, G)
-        if self.set.record is not Record.DENSE:
+        if not self.set.recording.dense:
             return
         r = self.rec
         self.memory += self.step_bytes
@@ -188,7 +188,7 @@ class _Run:
 
 def _sample(run: "_Run", h: float, G: np.ndarray) -> None:
     """Grid samples ``k * sample_dt`` inside ``[t, t + h)`` from the step's dense output."""
-    dt = run.set.sample_dt
+    dt = run.set.recording.sample_dt
     if not dt:
         return
     while run.next_sample * dt < run.t + h:
@@ -221,7 +221,7 @@ class _Locator:
         """Which ``(indicator, sample)`` entries of ``samples`` (n_ind x M) are past zero."""
         ng, run = self.run.ng, self.run
         guard = samples[:ng] <= 0.0
-        sw = run.mode[:, None] * samples[ng:] < -run.set.switch_tol
+        sw = run.mode[:, None] * samples[ng:] < -run.set.events.switch_tol
         return np.concatenate([guard, sw])
 
     def indicator(self, idx: int) -> Callable[[float], float]:
@@ -247,7 +247,7 @@ class _Locator:
     def _shift(self, idx: int) -> tuple[float, float]:
         if idx < self.run.ng:
             return 1.0, 0.0
-        return float(self.run.mode[idx - self.run.ng]), self.run.set.switch_tol
+        return float(self.run.mode[idx - self.run.ng]), self.run.set.events.switch_tol
 
     def sampled(self, idx: int, m: int) -> float:
         sign, shift = self._shift(idx)
@@ -285,7 +285,7 @@ class _Locator:
         if best is not None and hi > best[0] and not pred(fun(best[0])):
             return best  # not crossed yet where the current best stops: it comes later
         f_lo = self.sampled(idx, mstar - 1) if mstar > 0 else fun(0.0)
-        lo, hi, it = bracket_sign_change(fun, lo, hi, f_lo, f_hi, self.run.set.root_tol / self.h, pred)
+        lo, hi, it = bracket_sign_change(fun, lo, hi, f_lo, f_hi, self.run.set.events.root_tol / self.h, pred)
         self.run.stats.root_iterations += it
         if best is None or hi < best[0]:
             return hi, (hi - lo) * self.h, idx
@@ -297,7 +297,7 @@ class _Locator:
         run.stats.function_calls += 1
         y = _dense(self.y0, self.G, th)
         v = np.asarray(run.cs.indicators[run.phase](self.t + th * self.h, y, run.mode, run.p)).reshape(-1)
-        v[run.ng:] = run.mode * v[run.ng:] + run.set.switch_tol
+        v[run.ng:] = run.mode * v[run.ng:] + run.set.events.switch_tol
         return v
 
 
@@ -322,7 +322,7 @@ def simulate(system: HybridSystem, settings: SolverSettings | None = None, *,
     system : HybridSystem
     settings : SolverSettings, optional
     progress : callable, optional
-        Called with the current time every ``settings.progress_every`` steps.
+        Called with the current time every ``settings.recording.progress_every`` steps.
 
     Returns
     -------
@@ -336,7 +336,7 @@ def simulate(system: HybridSystem, settings: SolverSettings | None = None, *,
         raise ValueError("the asynchronous integrator works on a scenario: use "
                          "etdac.integrators.async_dac.simulate_async(scenario, settings)")
     if resolve_backend(settings.backend, system, settings.tableau) is Backend.NATIVE:
-        cs = compile_system(system, settings.tableau, settings.n_samples)
+        cs = compile_system(system, settings.tableau, settings.events.n_samples)
         return native.native_model(cs).run(system, settings, np.array(time_events(system)), progress)
     run = _Run(system, settings, progress)
     wall0 = time.perf_counter()
@@ -376,9 +376,9 @@ def _loop(run: _Run, h: float, poll: native.Poll) -> Termination | None:
                 continue
             return Termination.STEP_SIZE_UNDERFLOW
         n_attempts += 1
-        if n_attempts > s.max_steps:
+        if n_attempts > s.budgets.max_steps:
             return Termination.MAX_STEPS
-        if run.memory > s.result_budget:
+        if run.memory > s.budgets.result_bytes:
             return Termination.MEMORY_BUDGET
         out = run.cs.steps[run.phase](run.t, run.x, run.mode, h, run.p)
         run.stats.function_calls += 1
@@ -412,7 +412,7 @@ def _loop(run: _Run, h: float, poll: native.Poll) -> Termination | None:
             theta, bracket = stop
             if not _stop_inside(run, h, G, theta, bracket):
                 return Termination.EVENT_STORM
-        if run.progress is not None and run.stats.steps % s.progress_every == 0:
+        if run.progress is not None and run.stats.steps % s.recording.progress_every == 0:
             run.progress(run.t)
         h *= factor
 
@@ -423,9 +423,9 @@ def _finish(run: _Run) -> Termination:
     fired = g <= 0.0
     if run.last_step is not None:
         h, G = run.last_step
-        x_w = _dense(run.last_x0, G, 1.0 + run.set.simultaneity / h)
+        x_w = _dense(run.last_x0, G, 1.0 + run.set.events.simultaneity / h)
         run.stats.function_calls += 1
-        fired |= np.asarray(run.cs.guard_fn(run.t + run.set.simultaneity, x_w, run.p)).reshape(-1) <= 0.0
+        fired |= np.asarray(run.cs.guard_fn(run.t + run.set.events.simultaneity, x_w, run.p)).reshape(-1) <= 0.0
     if np.any(fired):
         run.apply_jump(list(np.nonzero(fired)[0]), 0.0)
     return Termination.REACHED_T_FINAL
@@ -450,7 +450,7 @@ def _stop_inside(run: _Run, h: float, G: np.ndarray, theta: float, bracket: floa
     x_s = _dense(run.x, G, theta)
     t_s = min(run.t + hs, run.next_time_event())
     # Guards crossing within the simultaneity window fire together.
-    th_w = theta + run.set.simultaneity / h  # may extrapolate past the step by <= the window
+    th_w = theta + run.set.events.simultaneity / h  # may extrapolate past the step by <= the window
     x_w = _dense(run.x, G, th_w)
     run.t, run.x = t_s, x_s
     g_s = run.guards_now()
@@ -482,7 +482,7 @@ def _solution(run: _Run, termination: Termination) -> HybridSolution:
     }
     smp = run.samples
     jumps = tuple(run.jumps)
-    if run.set.record is not Record.DENSE:
+    if not run.set.recording.dense:
         counts = [len(r.guards) for r in jumps]
         jumps = EventLog(np.array([r.t for r in jumps], dtype=float), np.array([r.bracket for r in jumps], dtype=float),
                          np.concatenate([[0], np.cumsum(counts)]).astype(np.int64),
@@ -492,5 +492,5 @@ def _solution(run: _Run, termination: Termination) -> HybridSolution:
         samples_t=np.array(smp["t"], dtype=float), samples_j=np.array(smp["j"], dtype=np.int64),
         samples_x=np.array(smp["x"], dtype=float).reshape(-1, nx),
         x_start=run.sys.x0.copy(), x_end=run.x.copy(), termination=termination, stats=run.stats,
-        settings=run.set.as_dict(), state_names=run.sys.state_names, guard_names=run.sys.guard_names,
+        settings=run.set, state_names=run.sys.state_names, guard_names=run.sys.guard_names,
         p=run.p.copy(), p_names=run.sys.p_names)

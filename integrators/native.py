@@ -29,7 +29,6 @@ import casadi as ca
 import numpy as np
 
 from .compiled import CompiledSystem
-from .settings import Record
 from .solution import EventLog, HybridSolution, JumpRecord, SolverStats, Termination
 from .tableau import ErrorNorm
 
@@ -219,12 +218,11 @@ class NativeModel:
         if system.structure != self.cs.system.structure or (not system.structure and system is not self.cs.system):
             raise ValueError("the system's structure differs from the compiled model's")
         sysm = system
-        s = _Settings(settings.rtol, settings.atol, settings.root_tol, settings.simultaneity,
-                      settings.switch_tol, settings.step_limit(sysm), settings.first_step or 0.0,
-                      settings.max_steps, settings.storm_window,
-                      settings.storm_events or 2 * sysm.n_guards + 8,
-                      int(settings.record is Record.DENSE), settings.progress_every, settings.sample_dt or 0.0,
-                      float(settings.result_budget))
+        st, ev, rec = settings.steps, settings.events, settings.recording
+        s = _Settings(st.rtol, st.atol, ev.root_tol, ev.simultaneity, ev.switch_tol, settings.step_limit(sysm),
+                      st.first_step or 0.0, settings.budgets.max_steps, ev.storm_window,
+                      ev.storm_limit(sysm.n_guards), int(rec.dense), rec.progress_every, rec.sample_dt or 0.0,
+                      float(settings.budgets.result_bytes))
         res = self.Result()
         t_start, x0 = (sysm.t0, sysm.x0) if start is None else start
         x0 = np.ascontiguousarray(x0, dtype=float)
@@ -257,7 +255,7 @@ class NativeModel:
         fired = arr(res.fired, (res.n_fired,), np.int64)
         jstart, jcount = arr(res.jstart, (K,), np.int64), arr(res.jcount, (K,), np.int64)
         jt, jbr = arr(res.jt, (K,)), arr(res.jbracket, (K,))
-        if settings.record is Record.DENSE:
+        if settings.recording.dense:
             xb, xa = arr(res.jx_before, (K, nx)), arr(res.jx_after, (K, nx))
             jumps = tuple(JumpRecord(float(jt[k]), k + 1,
                                      tuple(int(g) for g in fired[jstart[k]:jstart[k] + jcount[k]]),
@@ -274,7 +272,7 @@ class NativeModel:
             j=arr(res.j, (N,), np.int64), phase=arr(res.phase, (N,), np.int64),
             mode=arr(res.mode, (N, nm), np.int8), jumps=jumps, t_start=float(t_start), t_end=float(res.t_end),
             x_start=np.array(x_start, dtype=float), x_end=np.array(res.x_end[:nx]), termination=_TERMINATION[res.termination],
-            stats=stats, settings=settings.as_dict(), state_names=sysm.state_names, guard_names=sysm.guard_names,
+            stats=stats, settings=settings, state_names=sysm.state_names, guard_names=sysm.guard_names,
             samples_t=arr(res.st, (M,)), samples_j=arr(res.sj, (M,), np.int64), samples_x=arr(res.sx, (M, nx)),
             p=sysm.p_value.copy(), p_names=sysm.p_names)
 

@@ -17,7 +17,6 @@ event log, and verify the solution it returns.
 
 from __future__ import annotations
 
-import dataclasses
 
 import numpy as np
 
@@ -90,7 +89,7 @@ def replay(scenario, settings: SolverSettings, *, p=None, expected=None, record:
         if recorded.shape != cl.system.p_value.shape or not np.array_equal(recorded, cl.system.p_value):
             raise ReplayMismatch("parameters.values", "the recorded parameter vector p differs from the scenario's",
                                  "replay with the scenario the run recorded")
-    settings = dataclasses.replace(settings, record=record)
+    settings = settings.with_recording(record)
     if settings.backend is Backend.ASYNC:  # events only: the asynchronous kernel keeps no global dense output
         sol = simulate_async(scenario, settings)
     else:

@@ -64,16 +64,17 @@ def simulate_segments(system, settings, length: float = SEGMENT_S, *, progress=N
 
     if not (length > 0 and np.isfinite(length)):
         raise ValueError(f"segment length must be a finite number of seconds > 0, got {length!r}")
-    model = native_model(compile_system(system, settings.tableau, settings.n_samples))
+    model = native_model(compile_system(system, settings.tableau, settings.events.n_samples))
     tev_all = np.array(time_events(system))
-    t, x, j0, first = float(system.t0), system.x0, 0, settings.first_step
-    settings = dataclasses.replace(settings, record=Record.DENSE)
+    t, x, j0, first = float(system.t0), system.x0, 0, settings.steps.first_step
+    settings = settings.with_recording(Record.DENSE)
     while True:
         t_b = min(t + length, float(system.t_final))
         if system.t_final - t_b < 1e-3 * length:
             t_b = float(system.t_final)
         tev = np.append(tev_all[(tev_all > t) & (tev_all < t_b)], t_b)
-        seg = model.run(system, dataclasses.replace(settings, first_step=first), tev, progress, start=(t, x))
+        steps = dataclasses.replace(settings.steps, first_step=first)
+        seg = model.run(system, dataclasses.replace(settings, steps=steps), tev, progress, start=(t, x))
         seg = _shift(seg, j0)
         yield seg
         if not seg.termination.success or t_b >= system.t_final:

@@ -1,16 +1,49 @@
-"""Settings of the hybrid integrator: tolerances, event semantics, loop and record choices."""
+"""Settings of the hybrid integrator, one frozen group per concern.
+
+:class:`SolverSettings` composes
+
+* :class:`StepControl`: the step-size controller (local error tolerances, step
+  bounds), as diffrax's ``stepsize_controller`` or the ``rtol``/``atol``/
+  ``max_step``/``first_step`` of scipy's ``solve_ivp``;
+* :class:`EventRules`: how events are detected, located and applied (root
+  bracket width, sampling of the indicators, simultaneity, mode-switch
+  hysteresis, the event-storm rule), as diffrax's ``Event`` and root finder;
+* :class:`Budgets`: when a run is stopped before ``t_final`` (steps, memory);
+* :class:`Recording`: what a run keeps and how often it reports progress;
+
+plus the two choices of method: the Runge-Kutta pair (``tableau``) and the
+implementation of the event loop (``backend``).
+
+Every number of every group reaches C (``native_loop.c``, ``async_dac.c``),
+where some size buffers or loops, and settings come back from
+``summary.json``, which is untrusted: each group range-checks its own fields
+once, in ``__post_init__``, so no path (the CLI, a sweep file, ``from_dict``)
+can build settings that C has not been promised.
+"""
 
 from __future__ import annotations
 
 import enum
 import math
-from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from dataclasses import dataclass, field, fields
+from typing import TYPE_CHECKING, ClassVar
 
-from .tableau import DOP853, DP5, TABLEAUS, ButcherTableau
+from .tableau import DP5, TABLEAUS, ButcherTableau
 
 if TYPE_CHECKING:  # settings are imported by the CLI's parser: no CasADi here
     from ..model.system import HybridSystem
+
+#: Version of the nested form written by :meth:`SolverSettings.as_dict`
+#: (``summary.json`` ``solver``, the solution sidecar, sweep stores).  Version 1
+#: was the flat form of etdac before the settings were grouped; it is refused
+#: (one line naming the fix), not guessed at: a run folder is re-simulated in
+#: seconds, and a misread setting would reach C.
+SCHEMA_VERSION = 2
+
+#: Default memory budget of a run's result: 4 GiB, a sixth of a 24 GB
+#: machine, so a handful of runs side by side cannot exhaust it.  The paper
+#: scenario needs ~3 kB per step with dense output (20 s: ~0.1 GB).
+DEFAULT_MAX_MEMORY = 4 << 30
 
 
 class Record(enum.Enum):
@@ -37,35 +70,85 @@ class Backend(enum.Enum):
     ASYNC = "async"
 
 
-#: Accepted ranges ``(lo, hi]`` of the real settings (seconds or tolerances).
-#: Wide enough for any meaningful run, narrow enough that nothing read from a
-#: tampered summary.json overflows a size or a loop in C.
-_REAL_RANGES = {"rtol": (0.0, 1.0), "atol": (0.0, 1e6), "root_tol": (0.0, 1e-12), "simultaneity": (0.0, 1.0),
-                "switch_tol": (0.0, 1.0), "max_step": (0.0, 1e12), "first_step": (0.0, 1e12),
-                "storm_window": (0.0, 1e6), "sample_dt": (1e-12, 1e12)}
-#: Accepted ranges ``[lo, hi]`` of the integer settings.  ``n_samples`` is
-#: compiled into the step function (its size grows linearly with it);
-#: ``storm_events`` sizes a ring buffer in C.
-_INT_RANGES = {"n_samples": (1, 64), "max_steps": (1, 10**12), "storm_events": (1, 10**6),
-               "progress_every": (1, 10**12), "max_memory": (1 << 16, 1 << 50)}
+def _check(group: object) -> None:
+    """Range-check every field of ``group`` against its class's ``_REAL`` / ``_INT`` tables.
 
-#: Default memory budget of a run's result: 4 GiB, a sixth of a 24 GB
-#: machine, so a handful of runs side by side cannot exhaust it.  The paper
-#: scenario needs ~3 kB per step with dense output (20 s: ~0.1 GB).
-DEFAULT_MAX_MEMORY = 4 << 30
+    ``_REAL`` maps a name to ``(lo, hi)``, accepted ``lo < v <= hi``; ``_INT``
+    to ``[lo, hi]``; names in ``_OPTIONAL`` may be None.  Booleans are refused
+    (``True`` is an int to Python, and never a meaningful tolerance or count).
+    """
+    optional = getattr(group, "_OPTIONAL", ())
+    for name, (lo, hi) in getattr(group, "_REAL", {}).items():
+        v = getattr(group, name)
+        if v is None and name in optional:
+            continue
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or not lo < v <= hi:
+            raise ValueError(f"solver setting {name} must be a number in ({lo:g}, {hi:g}], got {v!r}")
+    for name, (lo, hi) in getattr(group, "_INT", {}).items():
+        v = getattr(group, name)
+        if v is None and name in optional:
+            continue
+        if isinstance(v, bool) or not isinstance(v, int) or not lo <= v <= hi:
+            raise ValueError(f"solver setting {name} must be an integer in [{lo}, {hi}], got {v!r}")
+
+
+def _group_from_dict(cls, data: object, where: str):
+    """``cls(**data)`` for a table of ``cls``'s own fields (missing ones take their defaults)."""
+    if not isinstance(data, dict):
+        raise ValueError(f"solver settings {where} must be a table, got {type(data).__name__}")
+    unknown = set(data) - {f.name for f in fields(cls)}
+    if unknown:
+        raise ValueError(f"unknown solver settings in {where}: {', '.join(sorted(map(str, unknown)))}")
+    return cls(**data)
+
+
+def _group_as_dict(group) -> dict:
+    return {f.name: getattr(group, f.name) for f in fields(group)}
 
 
 @dataclass(frozen=True)
-class SolverSettings:
-    """Settings of :func:`simulate`.
+class StepControl:
+    """The step-size controller of the embedded Runge-Kutta pair.
 
     Attributes
     ----------
-    tableau : ButcherTableau
-        Embedded Runge-Kutta pair (default DP5: on the paper model as accurate as
-        DOP853 at rtol 1e-12 and faster, since most steps end at an event).
     rtol, atol : float
-        Local error tolerances of the step-size control.
+        Local error tolerances: a step is accepted when its error estimate,
+        scaled by ``atol + rtol * |x|``, has norm at most 1.
+    max_step : float or None
+        Largest step in seconds; None means a tenth of the horizon (as
+        MATLAB's ode45).  Two crossings of one indicator closer together than
+        ``max_step / EventRules.n_samples`` inside one step can be missed (the
+        samples see no sign change), so bound it when a guard oscillates.
+    first_step : float or None
+        Initial step in seconds; chosen automatically (Hairer's rule) when None.
+    """
+
+    rtol: float = 1e-12
+    atol: float = 1e-12
+    max_step: float | None = None
+    first_step: float | None = None
+
+    #: accepted ranges ``(lo, hi]``: wide enough for any meaningful run, narrow
+    #: enough that nothing read from a tampered file overflows a loop in C.
+    _REAL: ClassVar[dict] = {"rtol": (0.0, 1.0), "atol": (0.0, 1e6), "max_step": (0.0, 1e12),
+                             "first_step": (0.0, 1e12)}
+    _OPTIONAL: ClassVar[tuple] = ("max_step", "first_step")
+
+    def __post_init__(self) -> None:
+        _check(self)
+
+    def step_limit(self, t0: float, t_final: float) -> float:
+        """The largest step for a run over ``[t0, t_final]``: ``max_step`` or a tenth of the horizon."""
+        return self.max_step if self.max_step is not None else (t_final - t0) / 10.0
+
+
+@dataclass(frozen=True)
+class EventRules:
+    """How events are detected, located and applied.
+
+    Attributes
+    ----------
     root_tol : float
         Width, in seconds, of the final root bracket of every event and mode
         switch (at most 1e-12 s).  The event time reported is the bracket's
@@ -78,103 +161,61 @@ class SolverSettings:
         the sign of its time derivative; a mode switch is located where the
         locked sign is violated by more than this.
     n_samples : int
-        Indicator samples per step used to detect sign changes.
-    max_step : float or None
-        Largest step in seconds; None means a tenth of the horizon (as
-        MATLAB's ode45).  Two crossings of one indicator closer together than
-        ``max_step / n_samples`` inside one step can be missed (the samples
-        see no sign change), so bound it when a guard oscillates.
-    first_step : float or None
-        Initial step; chosen automatically when None.
-    max_steps : int
-        Step budget: a cap on accepted plus rejected steps; the run then ends
-        with ``Termination.MAX_STEPS``.
-    max_memory : int
-        Memory budget in bytes of a run: its recorded result (dense output,
-        jumps, event log, grid samples) may take a quarter of it
-        (:attr:`result_budget`); then the run ends with
-        ``Termination.MEMORY_BUDGET`` instead of exhausting the machine (an
-        event storm slower than ``storm_window`` grows the result without
-        bound).
+        Indicator samples per step used to detect sign changes (compiled into
+        the step function, whose size grows linearly with it).
     storm_window, storm_events : float, int or None
         More than ``storm_events`` jumps within ``storm_window`` seconds end the
-        run with ``Termination.EVENT_STORM`` (None: twice the number of guards
-        plus eight).
-    progress_every : int
-        Call the progress callback every this many steps.
-    backend : Backend
-        Python or compiled event loop (same algorithm, same events).
-    record : Record
-        Keep every step's dense output (default) or only the event log.
-    sample_dt : float or None
-        Also sample the state on the grid ``k * sample_dt`` (from the dense
-        output, so as accurate as the steps), e.g. for long runs with
-        ``Record.EVENTS``.
+        run with ``Termination.EVENT_STORM`` (None: :meth:`storm_limit`).
     """
 
-    tableau: ButcherTableau = DP5
-    rtol: float = 1e-12
-    atol: float = 1e-12
     root_tol: float = 1e-13
     simultaneity: float = 1e-12
     switch_tol: float = 1e-11
     n_samples: int = 8
-    max_step: float | None = None
-    first_step: float | None = None
-    max_steps: int = 50_000_000
-    max_memory: int = DEFAULT_MAX_MEMORY
     storm_window: float = 1e-9
     storm_events: int | None = None
-    progress_every: int = 2000
-    backend: Backend = Backend.AUTO
-    record: Record = Record.DENSE
-    sample_dt: float | None = None
+
+    _REAL: ClassVar[dict] = {"root_tol": (0.0, 1e-12), "simultaneity": (0.0, 1.0), "switch_tol": (0.0, 1.0),
+                             "storm_window": (0.0, 1e6)}
+    #: ``storm_events`` sizes a ring buffer in C.
+    _INT: ClassVar[dict] = {"n_samples": (1, 64), "storm_events": (1, 10**6)}
+    _OPTIONAL: ClassVar[tuple] = ("storm_events",)
 
     def __post_init__(self) -> None:
-        # Every number here reaches C (native_loop.c, async_dac.c) and sizes
-        # buffers or loops there; settings also come back from summary.json,
-        # which is untrusted, so each one is range-checked, not just typed.
-        for name, (lo, hi) in _REAL_RANGES.items():
-            v = getattr(self, name)
-            if v is None and name in ("max_step", "first_step", "sample_dt"):
-                continue
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) \
-                    or not lo < v <= hi:
-                raise ValueError(f"solver setting {name} must be a number in ({lo:g}, {hi:g}], got {v!r}")
-        if self.root_tol > 1e-12:
-            raise ValueError("solver setting root_tol must be at most 1e-12 s (the documented event accuracy)")
-        for name, (lo, hi) in _INT_RANGES.items():
-            v = getattr(self, name)
-            if v is None and name == "storm_events":
-                continue
-            if isinstance(v, bool) or not isinstance(v, int) or not lo <= v <= hi:
-                raise ValueError(f"solver setting {name} must be an integer in [{lo}, {hi}], got {v!r}")
-        if not isinstance(self.backend, Backend):
-            raise ValueError(f"solver setting backend must be a Backend, got {self.backend!r}")
-        if not isinstance(self.record, Record):
-            raise ValueError(f"solver setting record must be a Record, got {self.record!r}")
+        _check(self)
 
-    @classmethod
-    def from_dict(cls, data: dict) -> "SolverSettings":
-        """Inverse of :meth:`as_dict` (the form stored in summary.json)."""
-        if not isinstance(data, dict):
-            raise ValueError("solver settings must be a table")
-        d = dict(data)
-        name = d.pop("tableau", DOP853.name)
-        if not isinstance(name, str) or name not in TABLEAUS:
-            raise ValueError(f"unknown tableau {name!r}; known: {', '.join(TABLEAUS)}")
-        unknown = set(d) - set(cls.__dataclass_fields__)
-        if unknown:
-            raise ValueError(f"unknown solver settings: {', '.join(sorted(unknown))}")
-        for key, kind in (("backend", Backend), ("record", Record)):
-            if key in d:
-                if not isinstance(d[key], str):
-                    raise ValueError(f"solver setting {key} must be a string, got {d[key]!r}")
-                d[key] = kind(d[key])
-        return cls(tableau=TABLEAUS[name], **d)
+    def storm_limit(self, n_guards: int) -> int:
+        """Jumps allowed within ``storm_window``: ``storm_events``, or twice the guards plus eight."""
+        return self.storm_events if self.storm_events is not None else 2 * int(n_guards) + 8
+
+
+@dataclass(frozen=True)
+class Budgets:
+    """When a run is stopped before ``t_final`` instead of exhausting the machine.
+
+    Attributes
+    ----------
+    max_steps : int
+        A cap on accepted plus rejected steps; the run then ends with
+        ``Termination.MAX_STEPS``.
+    max_memory : int
+        Memory budget in bytes of a run: its recorded result (dense output,
+        jumps, event log, grid samples) may take a quarter of it
+        (:attr:`result_bytes`); then the run ends with
+        ``Termination.MEMORY_BUDGET`` (an event storm slower than
+        ``EventRules.storm_window`` grows the result without bound).
+    """
+
+    max_steps: int = 50_000_000
+    max_memory: int = DEFAULT_MAX_MEMORY
+
+    _INT: ClassVar[dict] = {"max_steps": (1, 10**12), "max_memory": (1 << 16, 1 << 50)}
+
+    def __post_init__(self) -> None:
+        _check(self)
 
     @property
-    def result_budget(self) -> int:
+    def result_bytes(self) -> int:
         """Bytes the integrator's own result may take: a quarter of ``max_memory``.
 
         The rest is for what follows it in the same process: the copy of the
@@ -183,13 +224,159 @@ class SolverSettings:
         """
         return self.max_memory // 4
 
-    def step_limit(self, system: HybridSystem) -> float:
-        """The largest step for ``system``: ``max_step`` or a tenth of its horizon."""
-        return self.max_step if self.max_step is not None else (system.t_final - system.t0) / 10.0
+
+@dataclass(frozen=True)
+class Recording:
+    """What a run keeps, and how often it reports progress.
+
+    Attributes
+    ----------
+    record : Record
+        Keep every step's dense output (default) or only the event log.
+    sample_dt : float or None
+        Also sample the state on the grid ``k * sample_dt`` seconds (from the
+        dense output, so as accurate as the steps), e.g. for long runs with
+        ``Record.EVENTS``.
+    progress_every : int
+        Call the progress callback every this many steps.
+    """
+
+    record: Record = Record.DENSE
+    sample_dt: float | None = None
+    progress_every: int = 2000
+
+    _REAL: ClassVar[dict] = {"sample_dt": (1e-12, 1e12)}
+    _INT: ClassVar[dict] = {"progress_every": (1, 10**12)}
+    _OPTIONAL: ClassVar[tuple] = ("sample_dt",)
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.record, Record):
+            raise ValueError(f"solver setting record must be a Record, got {self.record!r}")
+        _check(self)
+
+    @property
+    def dense(self) -> bool:
+        """Whether every step's dense output is kept."""
+        return self.record is Record.DENSE
+
+    @classmethod
+    def from_dict(cls, data: object) -> "Recording":
+        if isinstance(data, dict) and "record" in data:
+            if not isinstance(data["record"], str) or data["record"] not in {r.value for r in Record}:
+                raise ValueError(f"solver setting record must be one of "
+                                 f"{', '.join(r.value for r in Record)}, got {data['record']!r}")
+            data = {**data, "record": Record(data["record"])}
+        return _group_from_dict(cls, data, "recording")
 
     def as_dict(self) -> dict:
-        d = {k: getattr(self, k) for k in self.__dataclass_fields__ if k != "tableau"}
-        d["tableau"] = self.tableau.name
-        d["backend"] = self.backend.value
-        d["record"] = self.record.value
+        return {**_group_as_dict(self), "record": self.record.value}
+
+
+#: The groups of :class:`SolverSettings`, by the key of their table in the nested form.
+_GROUPS = {"steps": StepControl, "events": EventRules, "budgets": Budgets, "recording": Recording}
+
+
+@dataclass(frozen=True)
+class SolverSettings:
+    """Settings of :func:`.hybrid.simulate` (and of the other loops), one group per concern.
+
+    Attributes
+    ----------
+    tableau : ButcherTableau
+        Embedded Runge-Kutta pair (default DP5: on the paper model as accurate as
+        DOP853 at rtol 1e-12 and faster, since most steps end at an event).
+    backend : Backend
+        Which event loop runs (the Python and the compiled loop: same algorithm,
+        same events).
+    steps : StepControl
+    events : EventRules
+    budgets : Budgets
+    recording : Recording
+
+    Examples
+    --------
+    ``SolverSettings(backend=Backend.ASYNC, recording=Recording(Record.EVENTS, sample_dt=1e-3))``;
+    derive variants with :func:`dataclasses.replace` on the group that changes.
+    """
+
+    tableau: ButcherTableau = DP5
+    backend: Backend = Backend.AUTO
+    steps: StepControl = field(default_factory=StepControl)
+    events: EventRules = field(default_factory=EventRules)
+    budgets: Budgets = field(default_factory=Budgets)
+    recording: Recording = field(default_factory=Recording)
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.tableau, ButcherTableau):
+            raise ValueError(f"solver setting tableau must be a ButcherTableau, got {self.tableau!r}")
+        if not isinstance(self.backend, Backend):
+            raise ValueError(f"solver setting backend must be a Backend, got {self.backend!r}")
+        for key, cls in _GROUPS.items():
+            if not isinstance(getattr(self, key), cls):
+                raise ValueError(f"solver setting {key} must be a {cls.__name__}, got {getattr(self, key)!r}")
+
+    def step_limit(self, system: HybridSystem) -> float:
+        """The largest step for ``system``: ``steps.max_step`` or a tenth of its horizon."""
+        return self.steps.step_limit(system.t0, system.t_final)
+
+    def with_recording(self, record: Record, sample_dt: float | None = None) -> "SolverSettings":
+        """These settings keeping ``record`` (and grid samples every ``sample_dt`` s, when given)."""
+        from dataclasses import replace
+        rec = replace(self.recording, record=record,
+                      sample_dt=self.recording.sample_dt if sample_dt is None else sample_dt)
+        return replace(self, recording=rec)
+
+    def as_dict(self) -> dict:
+        """The nested JSON form (``summary.json`` ``solver``), with :data:`SCHEMA_VERSION`."""
+        d: dict = {"schema": SCHEMA_VERSION, "tableau": self.tableau.name, "backend": self.backend.value}
+        for key in _GROUPS:
+            group = getattr(self, key)
+            d[key] = group.as_dict() if hasattr(group, "as_dict") else _group_as_dict(group)
         return d
+
+    def table_rows(self) -> list[tuple[str, object]]:
+        """``(name, JSON value)`` of every setting for a printed table: the method, then each group's fields.
+
+        Field names are unique across the groups, so a table needs no group prefix.
+        """
+        d = self.as_dict()
+        rows = [("tableau", d["tableau"]), ("backend", d["backend"])]
+        for key in _GROUPS:
+            rows.extend(d[key].items())
+        return rows
+
+    @classmethod
+    def from_dict(cls, data: object) -> "SolverSettings":
+        """Inverse of :meth:`as_dict`; every value is checked (the file is untrusted).
+
+        Raises
+        ------
+        ValueError
+            naming the setting, for a flat table of schema 1 (written by an
+            etdac before the settings were grouped), another schema version, an
+            unknown key, or a value out of its range.
+        """
+        if not isinstance(data, dict):
+            raise ValueError("solver settings must be a table")
+        if "schema" not in data:
+            raise ValueError("solver settings are in the flat form of an older etdac (schema 1, before "
+                             f"schema {SCHEMA_VERSION}); simulate again with this version")
+        if data["schema"] != SCHEMA_VERSION or isinstance(data["schema"], bool):
+            raise ValueError(f"solver settings schema {data['schema']!r} is not {SCHEMA_VERSION}, the one this "
+                             "etdac reads; simulate again with this version")
+        unknown = set(data) - {"schema", "tableau", "backend", *_GROUPS}
+        if unknown:
+            raise ValueError(f"unknown solver settings: {', '.join(sorted(map(str, unknown)))}")
+        name = data.get("tableau", DP5.name)
+        if not isinstance(name, str) or name not in TABLEAUS:
+            raise ValueError(f"unknown tableau {name!r}; known: {', '.join(TABLEAUS)}")
+        backend = data.get("backend", Backend.AUTO.value)
+        if not isinstance(backend, str) or backend not in {b.value for b in Backend}:
+            raise ValueError(f"solver setting backend must be one of {', '.join(b.value for b in Backend)}, "
+                             f"got {backend!r}")
+        groups = {}
+        for key, group in _GROUPS.items():
+            if key in data:
+                reader = getattr(group, "from_dict", None)
+                groups[key] = reader(data[key]) if reader else _group_from_dict(group, data[key], key)
+        return cls(tableau=TABLEAUS[name], backend=Backend(backend), **groups)

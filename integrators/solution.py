@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from ..model.errors import InputError
-from .settings import Record
+from .settings import Record, SolverSettings
 
 
 class Termination(enum.Enum):
@@ -27,8 +27,8 @@ class Termination(enum.Enum):
     REACHED_T_FINAL = "reached t_final"
     EVENT_STORM = "event storm: too many jumps in a short time window (Zeno-like behaviour)"
     STEP_SIZE_UNDERFLOW = "step size underflow: the error control asked for a step below round-off"
-    MAX_STEPS = "step budget exhausted: SolverSettings.max_steps step attempts (raise it with --max-steps)"
-    MEMORY_BUDGET = ("memory budget exhausted: the result would exceed SolverSettings.max_memory bytes "
+    MAX_STEPS = "step budget exhausted: SolverSettings.budgets.max_steps step attempts (raise it with --max-steps)"
+    MEMORY_BUDGET = ("memory budget exhausted: the result would exceed SolverSettings.budgets.max_memory bytes "
                      "(raise it with --max-memory, or use --record events)")
 
     @property
@@ -144,11 +144,12 @@ class HybridSolution:
     x_start, x_end : ndarray
     termination : Termination
     stats : SolverStats
-    settings : dict
-        The solver settings used, for provenance.
+    settings : SolverSettings
+        The solver settings that produced the solution (the asynchronous
+        kernel's name ``Backend.ASYNC`` and ``Record.EVENTS``).
     state_names, guard_names : tuple of str
     samples_t, samples_j, samples_x : ndarray
-        Grid samples (``SolverSettings.sample_dt``), empty when not asked for.
+        Grid samples (``SolverSettings.recording.sample_dt``), empty when not asked for.
     """
 
     t0: np.ndarray
@@ -165,7 +166,7 @@ class HybridSolution:
     x_end: np.ndarray
     termination: Termination
     stats: SolverStats
-    settings: dict = field(default_factory=dict)
+    settings: SolverSettings = field(default_factory=SolverSettings)
     state_names: tuple = ()
     guard_names: tuple = ()
     samples_t: np.ndarray = field(default_factory=lambda: np.zeros(0))
@@ -177,7 +178,7 @@ class HybridSolution:
     def __repr__(self) -> str:
         # a solution holds megabytes of arrays: the repr says what it is, not what it holds
         kept = "dense output" if self.has_dense else f"event log, {self.samples_t.size} grid samples"
-        backend = self.settings.get("backend", "?")
+        backend = self.settings.backend.value
         return (f"HybridSolution(t in [{self.t_start:g}, {self.t_end:g}] s, {len(self.jumps)} jumps, "
                 f"{self.n_steps} steps, {len(self.state_names) or self.x_end.size} states, {kept}, "
                 f"backend={backend}, termination={self.termination.name})")
@@ -218,10 +219,7 @@ class HybridSolution:
     @property
     def has_dense(self) -> bool:
         """Whether every step's dense output was kept (``Record.DENSE``)."""
-        try:
-            return Record(self.settings.get("record", Record.DENSE.value)) is Record.DENSE
-        except ValueError:  # settings read from disk naming no known record
-            return False
+        return self.settings.recording.record is Record.DENSE
 
     @property
     def n_steps(self) -> int:
@@ -280,7 +278,8 @@ class HybridSolution:
 # Saving and loading: solution.npz + solution.json (schema version, counts)
 # --------------------------------------------------------------------------
 #: Version of the ``solution.json`` / ``solution.npz`` pair :meth:`HybridSolution.save` writes.
-SCHEMA_VERSION = 1
+#: 2: the settings in the sidecar are the nested form of :meth:`SolverSettings.as_dict`.
+SCHEMA_VERSION = 2
 SOLUTION_NPZ, SOLUTION_JSON = "solution.npz", "solution.json"
 _SCHEMA = "etdac.HybridSolution"
 _COUNTS = ("steps", "state", "degree", "modes", "jumps", "fired", "samples", "params", "guards")
@@ -352,7 +351,7 @@ def save_solution(sol: "HybridSolution", directory) -> None:
     data = buf.getvalue()
     meta = {"schema": _SCHEMA, "version": SCHEMA_VERSION, "counts": counts,
             "jump_states": "jump_x_before" in arrays, "t_start": sol.t_start, "t_end": sol.t_end,
-            "termination": sol.termination.name, "stats": sol.stats.as_dict(), "settings": sol.settings,
+            "termination": sol.termination.name, "stats": sol.stats.as_dict(), "settings": sol.settings.as_dict(),
             "state_names": list(sol.state_names), "guard_names": list(sol.guard_names),
             "p_names": list(sol.p_names), "npz_sha256": hashlib.sha256(data).hexdigest()}
     text = json.dumps(meta, indent=1, allow_nan=False, default=float) + "\n"
@@ -395,6 +394,10 @@ def _meta(path: Path) -> dict:
     if set(stats) - set(known) or not all(isinstance(v, (int, float)) and not isinstance(v, bool)
                                           and math.isfinite(v) and v >= 0 for v in stats.values()):
         raise _bad(path, "stats must be the known counters, each a finite number >= 0")
+    try:
+        meta["settings"] = SolverSettings.from_dict(meta["settings"])
+    except ValueError as err:
+        raise _bad(path, f"settings: {err}") from None
     return meta
 
 

@@ -157,8 +157,7 @@ _ZOOM_MARK, _ZOOM_END = "\x00zoom<", "\x00>zoom"
 
 
 def _samples_only(inputs: RunInputs) -> bool:
-    solver = inputs.summary.get("solver")
-    return isinstance(solver, Mapping) and solver.get("record") == "events"
+    return not inputs.solver.recording.dense
 
 
 #: Fewer trajectory samples than this cannot show a trajectory (an event-log-only run without a grid).
@@ -212,8 +211,8 @@ def write_figures(inputs: RunInputs, folder: Path, window: TimeWindow) -> list[F
          _window_caption(shown, window, clipped, agents)),
     ]
     if _samples_only(inputs):
-        dt = inputs.summary.get("solver", {}).get("sample_dt")
-        grid = f"the ${math_num(dt)}$~s grid" if isinstance(dt, (int, float)) else "its sample grid"
+        dt = inputs.solver.recording.sample_dt
+        grid = f"the ${math_num(dt)}$~s grid" if dt is not None else "its sample grid"
         note = Tex(f" This run kept no dense output: $f_i$ is drawn on {grid} only, so its resets between "
                    r"samples are not visible; the ticks come from the complete event log and are exact.")
         plots[-1] = (plots[-1][0], plots[-1][1], Tex(plots[-1][2] + note))

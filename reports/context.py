@@ -15,6 +15,7 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
+from ..integrators.settings import Backend, SolverSettings
 from ..verification.report import VerificationReport
 from ..verification.result import CheckResult, Location, Status
 from .figures import agent_ranges
@@ -283,9 +284,9 @@ def verification_section(inputs: RunInputs) -> dict:
     """The verification table, constants and summary; ``available`` False when not verified."""
     v = inputs.verification
     if v is None:
-        settings = inputs.summary.get("solver") if isinstance(inputs.summary.get("solver"), Mapping) else {}
-        if settings.get("record") == "events":
-            how = ("the asynchronous per-agent integrator" if settings.get("backend") == "async"
+        settings = inputs.solver
+        if not settings.recording.dense:
+            how = ("the asynchronous per-agent integrator" if settings.backend is Backend.ASYNC
                    else "--record events")
             why = (f"this run was simulated with {how}, which keeps the event log and grid samples but not "
                    "the dense output the checks evaluate")
@@ -325,22 +326,21 @@ def _kv_rows(table: object) -> list[tuple[Tex, Tex]]:
     return rows
 
 
-def _samples_note(summary: Mapping) -> Tex:
+def _samples_note(solver: SolverSettings) -> Tex:
     """What the figures are drawn from when the run kept no dense output ('' otherwise)."""
-    solver = summary.get("solver") if isinstance(summary.get("solver"), Mapping) else {}
-    if solver.get("record") != "events":
+    if solver.recording.dense:
         return Tex("")
-    how = "the asynchronous per-agent integrator" if solver.get("backend") == "async" else "the event log only"
-    dt = solver.get("sample_dt")
-    grid = f"every ${math_num(dt)}$~s" if isinstance(dt, (int, float)) else "on a grid"
+    how = "the asynchronous per-agent integrator" if solver.backend is Backend.ASYNC else "the event log only"
+    dt = solver.recording.sample_dt
+    grid = f"every ${math_num(dt)}$~s" if dt is not None else "on a grid"
     return Tex(f"This run used {escape(how)}: it kept the complete event log and the state sampled {grid}, "
                "not every step's dense output, so the curves are drawn through those samples.")
 
 
-def solver_section(summary: Mapping) -> dict:
+def solver_section(summary: Mapping, solver: SolverSettings) -> dict:
     """Settings, statistics, termination and wall times of the run (each with its definition)."""
     stats = summary.get("stats") if isinstance(summary.get("stats"), Mapping) else {}
-    return {"settings": _kv_rows(summary.get("solver")), "stats": _kv_rows(stats),
+    return {"settings": _kv_rows(dict(solver.table_rows())), "stats": _kv_rows(stats),
             "termination": escape(summary.get("termination_message", summary.get("termination", "unknown"))),
             "t_end": num(summary.get("t_end")), "wall_time": fixed(summary.get("wall_time"), 2),
             "loop_time": fixed(stats.get("wall_time"), 2)}
@@ -377,6 +377,6 @@ def build_context(inputs: RunInputs, figures: Sequence[FigureRef], figure_dir: s
         "figure_dir": Tex(figure_dir.rstrip("/") + "/"), "topology_figure": figures[0], "figures": list(figures[1:]),
         "table2": table2_rows(inputs), "paper_table2": inputs.is_paper and len(s.get("agents", [])) == 8,
         "totals_ratio": totals_ratio(inputs), "long_table": sc.n_agents > 30,
-        "notes_tex": [prose_tex(n) for n in sc.notes], "extra_sections": [], "samples_note": _samples_note(s),
-        "verified": verification_section(inputs), "solver": solver_section(s),
+        "notes_tex": [prose_tex(n) for n in sc.notes], "extra_sections": [], "samples_note": _samples_note(inputs.solver),
+        "verified": verification_section(inputs), "solver": solver_section(s, inputs.solver),
     }

@@ -19,6 +19,7 @@ from typing import Any
 
 import numpy as np
 
+from ..integrators.settings import SolverSettings
 from ..model.errors import InputError
 from ..verification.report import VerificationReport
 from ..model.runfolder import check_run, is_derived
@@ -84,6 +85,8 @@ class RunInputs:
         The arrays of ``trajectory.npz`` named in :data:`TRAJECTORY_KEYS`.
     scenario : Scenario
         Rebuilt from ``summary["scenario"]`` (the scenario as resolved).
+    solver : SolverSettings
+        Read from ``summary["solver"]``, every value checked.
     verification : VerificationReport or None
         ``verification.json`` when present and valid (typed, field by field), else None.
     verification_problem : str
@@ -94,6 +97,7 @@ class RunInputs:
     summary: dict
     trajectory: dict
     scenario: Scenario
+    solver: SolverSettings
     verification: VerificationReport | None
     verification_problem: str = ""
 
@@ -180,7 +184,7 @@ def _check_summary(summary: dict, n_agents: int, where: str) -> None:
         if key in summary and not finite(summary[key]):
             raise InputError(f"{where}: {key}", f"is not a finite number: {summary[key]!r}",
                              "re-run etdac simulate --out DIR")
-    for key in ("solver", "stats", "versions"):
+    for key in ("stats", "versions"):
         if key in summary and not isinstance(summary[key], dict):
             raise InputError(f"{where}: {key}", "is not a table", "re-run etdac simulate --out DIR")
 
@@ -225,6 +229,10 @@ def load_run(folder: str | Path) -> RunInputs:
         raise InputError(str(path / "summary.json"), "has no scenario table", "re-run etdac simulate --out DIR")
     scenario = scenario_from_dict(summary["scenario"], source=str(path / "summary.json") + ": scenario")
     _check_summary(summary, scenario.n_agents, str(path / "summary.json"))
+    try:
+        solver = SolverSettings.from_dict(summary.get("solver"))
+    except ValueError as err:
+        raise InputError(str(path / "summary.json") + ": solver", str(err), "re-run etdac simulate --out DIR") from None
     trajectory = _read_trajectory(path / "trajectory.npz")
     missing = [k for k in TRAJECTORY_KEYS if k not in trajectory]
     if missing:
@@ -234,4 +242,4 @@ def load_run(folder: str | Path) -> RunInputs:
     verification, problem = _read_verification(path / "verification.json")
     if verification is not None and not is_derived(path, "verification.json"):
         verification, problem = None, "verification.json belongs to another run (verify this run again)"
-    return RunInputs(path, summary, trajectory, scenario, verification, problem)
+    return RunInputs(path, summary, trajectory, scenario, solver, verification, problem)

@@ -26,6 +26,7 @@ pytestmark = pytest.mark.skipif(native.compiler() is None, reason="the asynchron
 from etdac.integrators.async_dac import (  # noqa: E402
     AsyncStats, UnsupportedReference, reference_terms, simulate_async)
 from etdac.integrators.hybrid import Backend, Record, SolverSettings, simulate  # noqa: E402
+from etdac.integrators.settings import Budgets, Recording  # noqa: E402
 from etdac.integrators.solution import Termination  # noqa: E402
 
 EVENT_TOL = 1e-9
@@ -97,7 +98,7 @@ def test_paper_scenario_jump_states(paper_pair):
         untouched = np.ones(lay.size, bool)
         untouched[[lay.f.start + i for i in a.guards] + [lay.x_hat.start + i for i in a.guards]] = False
         np.testing.assert_array_equal(a.x_before[untouched], a.x_after[untouched])
-        assert 0.0 < a.bracket <= SolverSettings().root_tol
+        assert 0.0 < a.bracket <= SolverSettings().events.root_tol
 
 
 @pytest.mark.parametrize("n", [10, 20, 30])
@@ -138,7 +139,7 @@ def test_cost_per_event_flat_in_n():
 
 def test_states_not_recorded_when_large():
     sol = simulate_async(ring_scenario(300, t_final=0.002))
-    assert sol.settings["record_states"] is False
+    assert sol.settings.backend is Backend.ASYNC and sol.settings.recording.record is Record.EVENTS
     assert sol.jumps and sol.jumps[0].x_before is None and sol.jumps[0].x_after is None
     assert sol.x_end.shape == (ring_scenario(300, t_final=0.002).layout.size,)
 
@@ -171,7 +172,7 @@ def test_grid_samples_match_the_global_loop():
     before a restart would be off by O(1) in f_i or x_hat_i.
     """
     sc = paper_scenario().with_t_final(0.2)
-    st = SolverSettings(sample_dt=0.01, record=Record.EVENTS)
+    st = SolverSettings(recording=Recording(Record.EVENTS, sample_dt=0.01))
     glob = simulate(build_closed_loop(sc).system, st)
     asyn = simulate_async(sc, st)
     assert asyn.samples_t.size == 20
@@ -193,10 +194,11 @@ def test_grid_samples_reserve_only_the_grid():
     """
     sc = ring_scenario(60, k=3, t_final=0.05)
     row = 8 * (2 + sc.layout.size)
-    st = SolverSettings(sample_dt=1e-3, record=Record.EVENTS, max_memory=8 << 20)
+    st = SolverSettings(recording=Recording(Record.EVENTS, sample_dt=1e-3), budgets=Budgets(max_memory=8 << 20))
     ok = simulate_async(sc, st, record_states=False)
     assert ok.termination.success and ok.samples_t.size == 50
     assert 52 * row < (8 << 20) // 4 < 1024 * row  # the budget separates the two growth rules
-    tight = simulate_async(sc, SolverSettings(sample_dt=1e-3, record=Record.EVENTS, max_memory=1 << 20),
+    tight = simulate_async(sc, SolverSettings(recording=Recording(Record.EVENTS, sample_dt=1e-3),
+                                                 budgets=Budgets(max_memory=1 << 20)),
                            record_states=False)
     assert tight.termination is Termination.MEMORY_BUDGET

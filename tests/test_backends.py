@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from etdac.integrators.hybrid import Backend, Record, SolverSettings, simulate
+from etdac.integrators.settings import Recording
 from etdac.integrators.native import compiler
 from etdac.integrators.tableau import DOP853, DP5
 from etdac.model.closed_loop import build_closed_loop
@@ -49,7 +50,7 @@ def test_native_and_python_loops_give_the_same_events(paper_loop, tableau):
 def test_event_log_only_record_keeps_events_and_exact_samples(paper_loop, backend):
     dense = simulate(paper_loop.system, SolverSettings(backend=backend))
     dt = 0.01
-    log = simulate(paper_loop.system, SolverSettings(backend=backend, record=Record.EVENTS, sample_dt=dt))
+    log = simulate(paper_loop.system, SolverSettings(backend=backend, recording=Recording(Record.EVENTS, sample_dt=dt)))
     # recording does not change the computation
     assert _events(log) == _events(dense)
     assert log.n_steps == 0 and log.jumps[0].x_before is None and not log.has_dense
@@ -63,7 +64,7 @@ def test_event_log_only_record_keeps_events_and_exact_samples(paper_loop, backen
 
 def test_python_loop_sampling_without_compiler(paper_loop):
     # The Python path alone (what a machine without gcc runs) samples the same way.
-    log = simulate(paper_loop.system, SolverSettings(backend=Backend.PYTHON, record=Record.EVENTS, sample_dt=0.05))
+    log = simulate(paper_loop.system, SolverSettings(backend=Backend.PYTHON, recording=Recording(Record.EVENTS, sample_dt=0.05)))
     np.testing.assert_array_equal(log.samples_t, np.arange(4) * 0.05)
     assert log.samples_x.shape == (4, paper_loop.layout.size)
 

@@ -68,7 +68,7 @@ def test_summary_agrees_with_events_csv(paper_run):
     sc = scenario_from_dict(summ["scenario"])
     assert sc == paper_scenario().with_t_final(T_SHORT)
     assert summ["scenario_hash"] == sc.content_hash()
-    assert summ["solver"]["rtol"] == 1e-12 and summ["stats"]["jumps"] == len(rows) - sc.n_agents
+    assert summ["solver"]["steps"]["rtol"] == 1e-12 and summ["stats"]["jumps"] == len(rows) - sc.n_agents
     assert {"etdac", "casadi", "numpy", "scipy", "python"} <= set(summ["versions"])
 
 
@@ -123,7 +123,7 @@ def test_trajectory_samples_are_consistent(paper_run_full):
     # f_i >= 0 holds up to the event location: the left limit at an event is
     # f at the bracket's right end, at most root_tol seconds past the zero.
     slope = np.abs(np.minimum(z["eta"], 0)).max() + 1.0  # |df/dt| <= |min(eta, 0)| + delta
-    assert np.all(z["f"] >= -slope * SolverSettings().root_tol) and np.all(z["f"] <= 10.0 + 1e-12)
+    assert np.all(z["f"] >= -slope * SolverSettings().events.root_tol) and np.all(z["f"] <= 10.0 + 1e-12)
     ev_t, ev_a = z["event_time"], z["event_agent"]
     assert ev_t.size == ev_a.size and np.all(ev_t[: sc.n_agents] == 0.0)
 
@@ -254,13 +254,14 @@ def test_async_backend_gives_the_same_broadcasts_and_verify_refuses_it(paper_run
 def test_async_run_builds_no_global_closed_loop(monkeypatch):
     """The per-agent integrator works from the scenario; the global CasADi loop (seconds for 10^3 agents) is never built."""
     import etdac.run as run_mod
-    from etdac.integrators.settings import Backend, Record
+    from etdac.integrators.settings import Backend, Record, Recording
 
     def refuse(*args, **kwargs):
         raise AssertionError("build_closed_loop called for an async run")
     monkeypatch.setattr(run_mod, "build_closed_loop", refuse)
     sc = paper_scenario().with_t_final(0.05)
-    run = run_mod.run_scenario(sc, SolverSettings(backend=Backend.ASYNC, record=Record.EVENTS, sample_dt=0.01))
+    run = run_mod.run_scenario(sc, SolverSettings(backend=Backend.ASYNC,
+                                                  recording=Recording(Record.EVENTS, sample_dt=0.01)))
     assert run.closed_loop is None and run.solution.termination.success
     summ = run_mod.summary(run, 0.0)
     assert summ["components"] == [[list(range(1, 9))]]

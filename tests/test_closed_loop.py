@@ -278,7 +278,7 @@ def test_triggering_function_bounds_and_decrease(paper_short, samples):
     # negative values are at the located event (bracket right end), at most
     # |f'| * root_tol below zero.
     assert np.all(f <= fbar * (1 + 4 * EPS))
-    assert np.all(f >= -np.abs(fdot) * DEFAULT.root_tol - 8 * EPS * fbar)
+    assert np.all(f >= -np.abs(fdot) * DEFAULT.events.root_tol - 8 * EPS * fbar)
     # Within each step the dense output of f is nonincreasing.
     per = PER_STEP + 2
     fs = f.reshape(-1, per, f.shape[1])
@@ -322,7 +322,7 @@ def test_jump_records_follow_the_trigger_and_reset(paper_short):
         if r.t < sol.t_end:  # at t_final firings come from the window only
             assert fb[fired].min() <= 0.0
             assert fb[fired].min() >= -np.abs(fdot[fired]).max() * r.bracket - 8 * EPS * fbar.max()
-        assert np.all(fb[fired] <= np.abs(fdot[fired]) * DEFAULT.simultaneity)
+        assert np.all(fb[fired] <= np.abs(fdot[fired]) * DEFAULT.events.simultaneity)
         assert np.all(fb[others] > 0.0)
         # eq. (5) reset and the broadcast: f_i = fbar_i, e_i = 0; nothing else moves.
         np.testing.assert_array_equal(fa[fired], fbar[fired])

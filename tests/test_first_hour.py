@@ -95,7 +95,7 @@ def test_simulate_large_network_runs_async_with_grid_samples(tmp_path):
     assert proc.returncode == 0, proc.stderr
     assert "backend: asynchronous" in proc.stdout
     solver = json.loads((out / "summary.json").read_text())["solver"]
-    assert (solver["backend"], solver["record"], solver["sample_dt"]) == ("async", "events", 0.01)
+    assert (solver["backend"], solver["recording"]["record"], solver["recording"]["sample_dt"]) == ("async", "events", 0.01)
     with np.load(out / "trajectory.npz") as tr:
         t, x = tr["t"], tr["x"]
     # the grid 0, 0.01, ..., 0.04 and the final state at 0.05

@@ -17,7 +17,7 @@ from pathlib import Path
 import pytest
 
 from etdac.integrators import native
-from etdac.integrators.settings import SolverSettings
+from etdac.integrators.settings import Budgets, Recording, SolverSettings
 
 T_RUN = 0.05
 
@@ -67,14 +67,47 @@ def _tampered(run_dir: Path, tmp_path: Path, edit) -> Path:
                                         ("sample_dt", 1e-320), ("max_step", "1"), ("progress_every", 0)])
 def test_solver_settings_reject_out_of_range_values(key, value):
     d = SolverSettings().as_dict()
-    d[key] = value
+    _set_setting(d, key, value)
     with pytest.raises(ValueError, match=key):
         SolverSettings.from_dict(d)
 
 
+def _set_setting(solver: dict, key: str, value) -> None:
+    """Set ``key`` in the group table of the nested settings form that holds it."""
+    group = next(g for g in solver.values() if isinstance(g, dict) and key in g)
+    group[key] = value
+
+
+@pytest.mark.parametrize("edit, words", [
+    (lambda d: d.update(schema=1), "schema 1"), (lambda d: d.pop("schema"), "flat form"),
+    (lambda d: d.update(steps=[1e-12]), "steps must be a table"),
+    (lambda d: d["events"].update(rtol=1e-9), "unknown solver settings in events: rtol"),
+    (lambda d: d.update(rtol=1e-9), "unknown solver settings: rtol"),
+    (lambda d: d["recording"].update(record="all"), "record must be one of dense, events"),
+    (lambda d: d.update(backend=3), "backend must be one of")])
+def test_solver_settings_refuse_other_forms(edit, words):
+    d = SolverSettings().as_dict()
+    edit(d)
+    with pytest.raises(ValueError, match=words):
+        SolverSettings.from_dict(d)
+
+
+def test_verify_and_report_of_a_flat_summary_refuse_in_one_line(run_dir, tmp_path, capsys):
+    """A summary.json of an etdac before the settings were grouped: exit 2 naming the fix, nothing written."""
+    from etdac.cli import main
+    flat = {k: v for g in SolverSettings().as_dict().values() if isinstance(g, dict) for k, v in g.items()}
+    folder = _tampered(run_dir, tmp_path, lambda s: s.__setitem__("solver", {**flat, "tableau": "DP5"}))
+    before = sorted(p.name for p in folder.iterdir())
+    for cmd in (["verify", str(folder)], ["report", str(folder), "--tex-only"]):
+        assert main(cmd) == 2
+        line = _one_line(capsys.readouterr().err)
+        assert "flat form of an older etdac" in line and "simulate again" in line
+    assert sorted(p.name for p in folder.iterdir()) == before
+
+
 def test_verify_of_a_tampered_summary_is_bad_input_not_a_crash(run_dir, tmp_path):
     # before: free(): invalid next size (rc 134); in a subprocess, since that kills the process
-    folder = _tampered(run_dir, tmp_path, lambda s: s["solver"].__setitem__("storm_events", 2**61))
+    folder = _tampered(run_dir, tmp_path, lambda s: _set_setting(s["solver"], "storm_events", 2**61))
     proc = _cli(["verify", str(folder)], timeout=120)
     assert proc.returncode == 2, proc.stderr
     assert "storm_events" in _one_line(proc.stderr)
@@ -84,7 +117,7 @@ def test_verify_of_a_tampered_summary_is_bad_input_not_a_crash(run_dir, tmp_path
 def test_verify_of_tampered_settings_gives_2(run_dir, tmp_path, capsys, key, value):
     # before: a segfault (rc 139) for 10**12, a hang for n_samples = 10**6
     from etdac.cli import main
-    folder = _tampered(run_dir, tmp_path, lambda s: s["solver"].__setitem__(key, value))
+    folder = _tampered(run_dir, tmp_path, lambda s: _set_setting(s["solver"], key, value))
     assert main(["verify", str(folder)]) == 2
     assert key in _one_line(capsys.readouterr().err)
 
@@ -98,14 +131,14 @@ def test_compiled_loop_refuses_settings_that_bypass_validation(paper_scenario_sh
         from etdac.integrators.compiled import compile_system
         from etdac.integrators.hybrid import time_events
         from etdac.integrators.native import native_model
-        from etdac.integrators.settings import SolverSettings
+        from etdac.integrators.settings import Budgets, Recording, SolverSettings
         from etdac.model.closed_loop import build_closed_loop
         from etdac.model.scenario import paper_scenario
         cl = build_closed_loop(paper_scenario().with_t_final(0.01))
         s = SolverSettings()
-        object.__setattr__(s, "storm_events", 2**61)
+        object.__setattr__(s.events, "storm_events", 2**61)
         try:
-            native_model(compile_system(cl.system, s.tableau, s.n_samples)).run(cl.system, s, np.array(time_events(cl.system)))
+            native_model(compile_system(cl.system, s.tableau, s.events.n_samples)).run(cl.system, s, np.array(time_events(cl.system)))
         except (MemoryError, ValueError) as err:
             print("refused:", err)
     """)
@@ -434,9 +467,9 @@ def test_sigint_stops_the_loop_at_once(backend, deadline):
     from etdac.run import run_scenario
     if backend != "python" and native.compiler() is None:
         pytest.skip("no C compiler")
-    settings = SolverSettings(backend=Backend(backend), record=Record.EVENTS)
+    settings = SolverSettings(backend=Backend(backend), recording=Recording(Record.EVENTS))
     import dataclasses
-    run_scenario(_paper(1000.0), dataclasses.replace(settings, max_steps=10))  # build (or load) the library first
+    run_scenario(_paper(1000.0), dataclasses.replace(settings, budgets=Budgets(max_steps=10)))  # build (or load) the library first
     sent = []
     timer = threading.Timer(0.5, lambda: (sent.append(time.perf_counter()), os.kill(os.getpid(), signal.SIGINT)))
     with deadline(60):
@@ -492,13 +525,14 @@ def test_event_storm_ends_on_the_memory_budget(backend, record, deadline):
     if backend != "python" and native.compiler() is None:
         pytest.skip("no C compiler")
     budget = 4 << 20  # the result may take 1 MiB
-    settings = SolverSettings(backend=Backend(backend), record=Record(record), max_memory=budget)
+    settings = SolverSettings(backend=Backend(backend), recording=Recording(Record(record)),
+                              budgets=Budgets(max_memory=budget))
     with deadline(60):
         sol = run_scenario(_storm(), settings).solution
     assert sol.termination is Termination.MEMORY_BUDGET
     assert sol.t_end < 0.01
     per_jump = 8 * 4 + (2 * 8 * sol.x_end.size if record == "dense" else 0)
-    assert len(sol.jumps) * per_jump <= settings.result_budget  # the recorded jumps fit the budget
+    assert len(sol.jumps) * per_jump <= settings.budgets.result_bytes  # the recorded jumps fit the budget
     assert "memory budget" in sol.termination.value and "--max-memory" in sol.termination.value
 
 
@@ -510,7 +544,7 @@ def test_event_storm_ends_on_the_step_budget(backend, deadline):
     if backend != "python" and native.compiler() is None:
         pytest.skip("no C compiler")
     with deadline(60):
-        sol = run_scenario(_storm(), SolverSettings(backend=Backend(backend), max_steps=500)).solution
+        sol = run_scenario(_storm(), SolverSettings(backend=Backend(backend), budgets=Budgets(max_steps=500))).solution
     assert sol.termination is Termination.MAX_STEPS and "--max-steps" in sol.termination.value
     assert sol.stats.steps + sol.stats.rejected_steps == 500
 

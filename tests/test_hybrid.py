@@ -12,6 +12,7 @@ from scipy.optimize import brentq
 
 from etdac.integrators import hybrid
 from etdac.integrators.hybrid import SolverSettings
+from etdac.integrators.settings import Budgets, StepControl
 from etdac.integrators.solution import Termination
 from etdac.model.system import FlowPhase, HybridSystem
 
@@ -82,7 +83,7 @@ def test_four_guards_event_counts_and_times(four_run):
         # The n-th firing restarts the flow at the located time, so location
         # errors add up: each is at most root_tol (the bracket) plus the
         # rounding of t + theta h (a few ulp of t <= 10.5).
-        tol = n * (DEFAULT.root_tol + 4 * np.spacing(10.5))
+        tol = n * (DEFAULT.events.root_tol + 4 * np.spacing(10.5))
         assert np.all(np.abs(et - n / rate) <= tol), (k, np.abs(et - n / rate).max())
 
 
@@ -115,7 +116,7 @@ def test_four_guards_residual_at_each_event(four_run):
             # A located event: the guard that stopped the step sits at the
             # bracket's right end, g <= 0 and at most |slope| * bracket below
             # zero (plus rounding of the dense output).
-            assert 0.0 < r.bracket <= DEFAULT.root_tol
+            assert 0.0 < r.bracket <= DEFAULT.events.root_tol
             assert g[lead] <= 0.0
             assert g[lead] >= -slopes[lead] * r.bracket - 8 * EPS
         else:
@@ -123,7 +124,7 @@ def test_four_guards_residual_at_each_event(four_run):
             # that reach zero within the simultaneity window fire there.
             assert r.t == 10.5 and r.bracket == 0.0 and 1 in fired
         # Co-firing guards reach zero within the simultaneity window.
-        assert np.all(g[fired] <= slopes[fired] * DEFAULT.simultaneity + 8 * EPS)
+        assert np.all(g[fired] <= slopes[fired] * DEFAULT.events.simultaneity + 8 * EPS)
         # Guards that did not fire are strictly positive.
         others = np.setdiff1d(np.arange(4), fired)
         assert np.all(g[others] > 0.0)
@@ -149,10 +150,10 @@ def test_guards_reaching_zero_at_t_final_fire_there(simulate):
         assert len(before) == round(10 * rate) - 1
         crossing = before[-1] + 1.0 / rate
         lead = crossing - 10.0  # > 0: after t_final
-        if abs(lead - DEFAULT.simultaneity) > 64 * EPS * 10.0:  # not a rounding tie
-            assert (k in final) == (lead <= DEFAULT.simultaneity), (k, lead)
+        if abs(lead - DEFAULT.events.simultaneity) > 64 * EPS * 10.0:  # not a rounding tie
+            assert (k in final) == (lead <= DEFAULT.events.simultaneity), (k, lead)
         # the drift itself is bounded by n root brackets
-        assert abs(lead) <= round(10 * rate) * (DEFAULT.root_tol + 4 * np.spacing(10.0))
+        assert abs(lead) <= round(10 * rate) * (DEFAULT.events.root_tol + 4 * np.spacing(10.0))
     # rates 1, 2, 3 were synchronised at t = 9 and need <= 3 more brackets: they fire.
     assert {0, 1, 2} <= final
 
@@ -168,10 +169,10 @@ def test_simultaneity_window_does_not_depend_on_step_ends(simulate, offset, step
     sys = HybridSystem("window", t, x, m, (FlowPhase(0.0, rhs),), x,
                        (ca.vertcat(1.0, x[1]), ca.vertcat(x[0], 1.0)), np.array([1.0, 1.0 + offset]), 1.5,
                        time_events=(1.0,) if step_end_at_crossing else ())
-    assert offset < DEFAULT.simultaneity
+    assert offset < DEFAULT.events.simultaneity
     sol = simulate(sys)
     assert [tuple(int(g) for g in r.guards) for r in sol.jumps] == [(0, 1)]
-    assert abs(sol.jumps[0].t - 1.0) <= DEFAULT.root_tol + 4 * EPS
+    assert abs(sol.jumps[0].t - 1.0) <= DEFAULT.events.root_tol + 4 * EPS
 
 
 # --------------------------------------------------------------------------
@@ -230,7 +231,7 @@ def _check_cos_events(sol, t_final):
     assert len(et) == len(exact), f"found {len(et)} of {len(exact)} crossings"
     # |dg/dt| = omega sin(pi/3) at every crossing; each event is within one
     # bracket (root_tol) of the dense-output root, and the flow is exact.
-    assert np.all(np.abs(et - exact) <= DEFAULT.root_tol + 8 * EPS * t_final)
+    assert np.all(np.abs(et - exact) <= DEFAULT.events.root_tol + 8 * EPS * t_final)
     assert sol.x_end[1] == len(exact)
 
 
@@ -241,8 +242,8 @@ def test_repeated_crossings_within_one_large_step(max_step, simulate):
     # spacing max_step / n_samples (<= 0.3125 s), so a sample falls between
     # any two of them and none may be lost; the step is truncated at the
     # earliest and the next crossings are found in the following steps.
-    assert 1 / 3 > max_step / DEFAULT.n_samples
-    sol = simulate(cos_guard(10.0), SolverSettings(max_step=max_step))
+    assert 1 / 3 > max_step / DEFAULT.events.n_samples
+    sol = simulate(cos_guard(10.0), SolverSettings(steps=StepControl(max_step=max_step)))
     _check_cos_events(sol, 10.0)
     # The steps really are long where no crossing truncates them.
     assert sol.h.max() > 0.3
@@ -278,7 +279,7 @@ def test_guard_left_on_zero_by_a_jump_fires_at_the_same_time(simulate):
         np.testing.assert_array_equal(second.x_after, [1.0, 5.0])
         # Guard 1 was positive at the first jump (x1 ~ 5 - 0.1 t), so it did not co-fire.
         assert first.x_before[1] > 4.0
-    np.testing.assert_allclose([sol.jumps[0].t, sol.jumps[2].t], [1.0, 2.0], atol=2 * DEFAULT.root_tol + 8 * EPS)
+    np.testing.assert_allclose([sol.jumps[0].t, sol.jumps[2].t], [1.0, 2.0], atol=2 * DEFAULT.events.root_tol + 8 * EPS)
     # x1 after the last reset: 5 - 0.1 (2.5 - t_2).
     assert sol.x_end[1] == pytest.approx(5.0 - 0.1 * (2.5 - sol.jumps[2].t), abs=1e-13)
 
@@ -313,8 +314,8 @@ def test_bouncing_ball_ends_in_event_storm_not_a_hang(deadline, simulate):
     k = np.arange(5)
     exact = t1 + 2 * t1 * RESTITUTION * (1 - RESTITUTION ** k) / (1 - RESTITUTION)
     np.testing.assert_allclose(bounces[:5], exact, rtol=0, atol=1e-12)
-    storm_events = DEFAULT.storm_events or 2 * sys.n_guards + 8
-    assert np.sum(np.array(bounces) > sol.t_end - DEFAULT.storm_window) > storm_events
+    storm_events = DEFAULT.events.storm_events or 2 * sys.n_guards + 8
+    assert np.sum(np.array(bounces) > sol.t_end - DEFAULT.events.storm_window) > storm_events
 
 
 # --------------------------------------------------------------------------
@@ -342,7 +343,7 @@ def test_finite_time_blow_up_ends_with_step_size_underflow(deadline, simulate):
 
 
 def test_max_steps_terminates_early(simulate):
-    sol = simulate(_blow_up(), SolverSettings(max_steps=10))
+    sol = simulate(_blow_up(), SolverSettings(budgets=Budgets(max_steps=10)))
     assert sol.termination is Termination.MAX_STEPS
     assert sol.n_steps + sol.stats.rejected_steps <= 10
     assert sol.t_end < 1.0
@@ -391,9 +392,9 @@ def test_mode_locking_stops_on_the_kink_and_matches_analytic_solution(simulate):
     # s = -switch_tol, which is switch_tol / |s'(t1)| after t1 (s' = -cos t1),
     # to within the root bracket and the global error of y (~1e-12).
     slope = math.cos(T1)
-    assert abs(t_stop - T1) <= (DEFAULT.switch_tol + 1e-12) / slope + DEFAULT.root_tol
+    assert abs(t_stop - T1) <= (DEFAULT.events.switch_tol + 1e-12) / slope + DEFAULT.events.root_tol
     y_stop = sol.evaluate_step(k, 1.0)[0]
-    assert abs(y_stop - math.sin(t_stop)) <= DEFAULT.switch_tol + slope * DEFAULT.root_tol + 1e-12
+    assert abs(y_stop - math.sin(t_stop)) <= DEFAULT.events.switch_tol + slope * DEFAULT.events.root_tol + 1e-12
     # Modes: +1 up to the stop, -1 after it.
     assert np.all(sol.mode[: k + 1, 0] == 1) and np.all(sol.mode[k + 1:, 0] == -1)
     # No step straddles the kink.
@@ -403,7 +404,7 @@ def test_mode_locking_stops_on_the_kink_and_matches_analytic_solution(simulate):
     # global error is below n_steps * 2e-12 * 10.  A step across the kink
     # (order 1 there) would break this by orders of magnitude.
     ts, _, xs = sol.sample(per_step=3)
-    tol = sol.n_steps * (DEFAULT.rtol + DEFAULT.atol) * math.exp(3.0 - T1)
+    tol = sol.n_steps * (DEFAULT.steps.rtol + DEFAULT.steps.atol) * math.exp(3.0 - T1)
     assert tol < 1e-8
     np.testing.assert_allclose(xs[:, 0], _y_exact(ts), rtol=0, atol=tol)
 

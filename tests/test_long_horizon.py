@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from etdac.integrators.hybrid import SolverSettings, resolve_backend
-from etdac.integrators.settings import Backend, Record
+from etdac.integrators.settings import Backend, Record, Recording
 from etdac.model.scenario import paper_scenario
 from etdac.reports import long_horizon as LH
 from etdac.verification import Status, VerifySettings
@@ -19,8 +19,8 @@ def long_run(tmp_path_factory):
     from etdac.run import write_outputs
     from etdac.streaming import simulate_verified, write_verification
     folder = tmp_path_factory.mktemp("lh") / "run"
-    run, rep = simulate_verified(paper_scenario().with_t_final(3.0), SolverSettings(record=Record.EVENTS,
-                                 sample_dt=0.05), VerifySettings(window_s=0.25, transient_s=0.0))
+    run, rep = simulate_verified(paper_scenario().with_t_final(3.0), SolverSettings(
+        recording=Recording(Record.EVENTS, sample_dt=0.05)), VerifySettings(window_s=0.25, transient_s=0.0))
     write_outputs(run, folder, 1.0, sample_dt=0.05)
     write_verification(folder, rep)
     return folder, run, rep

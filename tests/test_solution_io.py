@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from etdac.integrators.hybrid import Backend, Record, SolverSettings, simulate
+from etdac.integrators.settings import Recording
 from etdac.integrators.replay import ReplayMismatch, replay, same_events
 from etdac.integrators.solution import SOLUTION_JSON, SOLUTION_NPZ, HybridSolution, SolutionFileError
 from etdac.model.closed_loop import build_closed_loop
@@ -22,7 +23,7 @@ T = 0.03
 def run():
     sc = paper_scenario().with_t_final(T)
     cl = build_closed_loop(sc)
-    settings = SolverSettings(backend=Backend.PYTHON, sample_dt=0.01)
+    settings = SolverSettings(backend=Backend.PYTHON, recording=Recording(sample_dt=0.01))
     return sc, cl, settings, simulate(cl.system, settings)
 
 
@@ -42,7 +43,7 @@ def test_save_then_load_gives_the_same_solution(run, tmp_path):
 
 def test_an_event_log_round_trips(run, tmp_path):
     sc, cl, settings, _ = run
-    log = simulate(cl.system, dataclasses.replace(settings, record=Record.EVENTS))
+    log = simulate(cl.system, settings.with_recording(Record.EVENTS))
     log.save(tmp_path)
     back = HybridSolution.load(tmp_path)
     assert back.n_steps == 0 and same_events(back.jumps, log.jumps) and not back.has_dense
@@ -108,7 +109,7 @@ def test_a_corrupt_or_missing_file_is_refused(run, tmp_path):
 @pytest.mark.parametrize("backend", [Backend.PYTHON, Backend.NATIVE])
 def test_replay_reproduces_an_event_log_bit_for_bit(run, backend):
     sc, cl, settings, _ = run
-    settings = dataclasses.replace(settings, backend=backend, record=Record.EVENTS)
+    settings = dataclasses.replace(settings, backend=backend).with_recording(Record.EVENTS)
     log = simulate(cl.system, settings)
     dense = replay(sc, settings, p=cl.system.p_value, expected=log.jumps)
     assert dense.has_dense and dense.n_steps > 0 and same_events(dense.jumps, log.jumps)

@@ -110,9 +110,8 @@ def test_event_log_run_runs_the_windowed_checks_only():
     sc = paper_scenario().with_t_final(0.6)
     cl = build_closed_loop(sc)
     from etdac.integrators.async_dac import simulate_async
-    settings = SolverSettings(backend=Backend.ASYNC, record=__import__("etdac.integrators.settings",
-                                                                      fromlist=["Record"]).Record.EVENTS,
-                              sample_dt=0.01)
+    from etdac.integrators.settings import Record, Recording
+    settings = SolverSettings(backend=Backend.ASYNC, recording=Recording(Record.EVENTS, sample_dt=0.01))
     sol = simulate_async(sc, settings)
     rep = verify(sol, cl, window_s=0.1)
     for cid in ("thm1.flow_inequality", "proof.eq21", "thm1.invariants"):

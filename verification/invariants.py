@@ -23,7 +23,7 @@ def _flat(label, slack, scale, t, j, tol, phase=None, comp=None, agent=None, edg
 
 def _states(ctx: Context):
     """(t, j, X, phase, fdot, bracket) blocks: every phase's samples, then the states before and after each jump."""
-    root_tol = float(ctx.sol.settings.get("root_tol", 1e-12))
+    root_tol = float(ctx.sol.settings.events.root_tol)
     for ps in ctx.samples:
         yield ps.t, ps.j, ps.x, ps.phase, ps.der["fdot"], root_tol
     J = ctx.jumps

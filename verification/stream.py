@@ -144,7 +144,7 @@ class StreamVerifier:
         else:
             fa, ft, fj, fb = firings(piece)
             fired = (fa, ft, fj + j0, fb)
-        dt = float(piece.settings.get("sample_dt") or 0.0)
+        dt = float(piece.settings.recording.sample_dt or 0.0)
         lay = self.cl.layout
         t, X = piece.samples_t, piece.samples_x
         self.grid_points += int(t.size)

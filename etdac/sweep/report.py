@@ -18,6 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..integrators.settings import SolverSettings
 from ..model.errors import InputError
 from .analysis import RESPONSES, Columns, columns, pareto_mask, point_stats, tradeoff
 from .store import read_meta, read_table
@@ -124,6 +125,14 @@ def effect_figure(stats, axes_names: list[str], keys: list[str]):
     return fig
 
 
+def _solver(meta: dict) -> SolverSettings:
+    """The sweep's solver settings from ``sweep.json`` (checked like any file read back)."""
+    try:
+        return SolverSettings.from_dict(meta.get("solver"))
+    except ValueError as err:
+        raise InputError("sweep.json: solver", str(err), "rerun the sweep") from None
+
+
 def _context(meta: dict, table, c: Columns, stats, effects, fig_dir: str, figures: list) -> dict:
     from ..reports.latex import Tex, escape, num
     rows = table.to_pylist()
@@ -156,7 +165,7 @@ def _context(meta: dict, table, c: Columns, stats, effects, fig_dir: str, figure
             "seeds": len(meta.get("seeds", [])), "t_final": num(rows[0].get("t_end") if rows else None),
             "axes": [{"name": escape(a["name"]), "how": escape("sampled " + a["scale"] + f" in [{a['lo']:g}, {a['hi']:g}]"
                       if a["sampled"] else "grid")} for a in axes],
-            "solver": [(escape(k), escape(str(v))) for k, v in sorted(meta.get("solver", {}).items())],
+            "solver": [(escape(k), escape(str(v))) for k, v in _solver(meta).table_rows()],
             "points": point_rows, "effects": eff_rows, "errors": errors, "figure_dir": fig_dir,
             "figures": figures, "notes": [escape(n) for n in meta.get("notes", [])],
             "has_low": bool(np.any(np.isfinite(c.per_agent["low_i"]))) if c.per_agent["low_i"].size else False}

@@ -42,7 +42,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..integrators.settings import Backend, Record, SolverSettings
+from ..integrators.settings import Backend, EventRules, Record, Recording, SolverSettings, StepControl
 from ..integrators.tableau import TABLEAUS
 from ..model.errors import InputError
 from ..model.scenario import Scenario, scenario_from_dict
@@ -268,7 +268,7 @@ def _apply(base: dict, name: str, value) -> None:
 
 
 def _solver(t: Mapping, verify: bool, sample_dt: float) -> SolverSettings:
-    kw: dict = {}
+    kw: dict = {}  # the sweep file's flat keys, sorted into their groups below
     method = t.get("method", "DP5")
     if method not in TABLEAUS:
         raise SweepError("solver.method", f"unknown method {method!r}", f"choose one of {', '.join(TABLEAUS)}")
@@ -285,8 +285,10 @@ def _solver(t: Mapping, verify: bool, sample_dt: float) -> SolverSettings:
                          "the sweep needs the global loop (async keeps no grid samples)")
     record = Record.DENSE if verify else Record.EVENTS
     try:
-        return SolverSettings(tableau=TABLEAUS[method], backend=Backend(backend), record=record,
-                              sample_dt=sample_dt, **kw)
+        steps = StepControl(**{k: kw[k] for k in ("rtol", "atol", "max_step") if k in kw})
+        events = EventRules(**{k: kw[k] for k in ("storm_window", "storm_events") if k in kw})
+        return SolverSettings(tableau=TABLEAUS[method], backend=Backend(backend), steps=steps, events=events,
+                              recording=Recording(record, sample_dt=sample_dt))
     except ValueError as err:
         raise SweepError("solver", str(err), "see SolverSettings") from None
 

@@ -9,7 +9,9 @@ hash of the source, so a second run of the same model loads in milliseconds.
 
 from __future__ import annotations
 
+import contextlib
 import ctypes
+import fcntl
 import hashlib
 import hmac
 import os
@@ -191,10 +193,10 @@ class NativeModel:
         # (0.1-0.3 s per run on the paper model).
         key = "\0".join([ca.__version__, os.environ.get("ETDAC_CFLAGS", ""), _CFLAGS_POLICY, head,
                          expand_includes(loop)] + [f.serialize() for f in fns])
-        self.so_path = cached_library("etdac", key)
-        if self.so_path is None:
+        def make() -> tuple[str, list[str]]:  # only when no authentic build exists, under the build lock
             source = _source(fns, head, loop)
-            self.so_path = build_library(source, "etdac", _cflags(len(source)), key=key)
+            return source, _cflags(len(source))
+        self.so_path = obtain_library("etdac", key, make)
         self.lib = load_library(self.so_path)
         nx = cs.system.n_state
         self.Result = _result_type(nx)
@@ -443,6 +445,45 @@ def cached_library(prefix: str, key: str) -> Path | None:
     return so if _authentic(so) else None
 
 
+@contextlib.contextmanager
+def _build_lock(so: Path):
+    """Hold an exclusive ``flock`` on ``<library>.lock`` beside ``so`` (in the private cache folder).
+
+    Two processes that need the same missing library (two sweep workers
+    starting on the same model) would otherwise both run the code generator
+    and gcc; with the lock the second one waits and then finds the first
+    one's authentic build.  The lock file is never removed: unlinking it
+    while another process waits on the old inode would let a third process
+    lock a new file and build beside the first.  ``flock`` locks are released
+    by the kernel when the holder dies, so a killed builder blocks nobody.
+    """
+    fd = os.open(so.with_suffix(".lock"), os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW | os.O_CLOEXEC, 0o600)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX)
+        yield
+    finally:
+        os.close(fd)  # releases the lock
+
+
+def obtain_library(prefix: str, key: str, make) -> Path:
+    """The library cached under ``key``, built once per machine: ``make() -> (source, cflags)``.
+
+    ``make`` runs only when no authentic build exists, and only while this
+    process holds the build lock of ``key`` (:func:`_build_lock`); a process
+    that waited for the lock first looks again and finds the library the
+    holder built, so concurrent processes call the compiler once in all.
+    """
+    so = _library_path(prefix, key)
+    if _authentic(so):
+        return so
+    with _build_lock(so):
+        if _authentic(so):  # another process built it while this one waited
+            return so
+        source, cflags = make()
+        _compile(expand_includes(source), cflags, so)
+    return so
+
+
 def build_library(source: str, prefix: str, cflags: list[str], key: str | None = None) -> Path:
     """Compile ``source`` into a shared library in the cache, once per content and flags.
 
@@ -450,14 +491,17 @@ def build_library(source: str, prefix: str, cflags: list[str], key: str | None =
     second run of the same model loads in milliseconds and a changed model or
     kernel never picks up a stale build.  A cached library is used only when
     it is authentic (:func:`_authentic`: the SHA-256 of the file recorded
-    beside it at build time); anything else in its place is rebuilt.
+    beside it at build time); anything else in its place is rebuilt, under the
+    build lock (:func:`obtain_library`).
     """
     source = expand_includes(source)
     # ``key``: the caller names what determines the source and the flags (NativeModel)
-    so = _library_path(prefix, key if key is not None else source + " ".join(cflags))
+    return obtain_library(prefix, key if key is not None else source + " ".join(cflags), lambda: (source, cflags))
+
+
+def _compile(source: str, cflags: list[str], so: Path) -> None:
+    """gcc ``source`` into ``so`` with its digest beside it (called with the build lock held)."""
     out_dir = so.parent
-    if _authentic(so):
-        return so
     cc = compiler()
     if cc is None:
         raise RuntimeError("no C compiler found (set CC or install gcc)")
@@ -479,4 +523,3 @@ def build_library(source: str, prefix: str, cflags: list[str], key: str | None =
         # matching pair or a mismatch, which only costs a rebuild
         os.replace(Path(tmp, "library.sha256"), so.with_suffix(".sha256"))
         os.replace(tmp_so, so)
-    return so

@@ -150,3 +150,42 @@ def test_other_values_and_seed_do_not_call_the_compiler(tmp_path):
     assert counts == [1, 1, 1], counts  # one compiler invocation in all: the first run's
     libraries = sorted(p.name for p in (tmp_path / "cache").iterdir() if p.suffix == ".so")
     assert len(libraries) == 1, libraries
+
+
+@pytest.mark.skipif(native.compiler() is None, reason="needs a C compiler")
+def test_two_processes_build_a_missing_model_once(tmp_path):
+    """Two processes that need the same uncached model at the same moment (two sweep workers on their first
+    run): the build lock lets one call the compiler and the other load its library, so the cache holds one
+    authentic library and the compiler ran once.  Both processes wait at a barrier (files) before asking for
+    the model, and the compiler wrapper sleeps, so without the lock both would compile."""
+    log, cc = tmp_path / "cc.log", tmp_path / "cc"
+    real = native.compiler()
+    cc.write_text(f"#!/bin/sh\necho \"$@\" >> '{log}'\nsleep 2\nexec '{real}' \"$@\"\n")
+    cc.chmod(0o755)
+    env = dict(os.environ, CC=str(cc), ETDAC_CACHE=str(tmp_path / "cache"), ETDAC_CFLAGS="-O0")
+    script = textwrap.dedent("""
+        import pathlib, sys, time
+        from etdac.integrators.compiled import compile_system
+        from etdac.integrators.native import NativeModel
+        from etdac.integrators.tableau import DP5
+        from etdac.model.closed_loop import build_closed_loop
+        from etdac.model.scenario import paper_scenario
+        cs = compile_system(build_closed_loop(paper_scenario().with_t_final(0.02)).system, DP5)
+        barrier = pathlib.Path(sys.argv[1])
+        (barrier / sys.argv[2]).touch()
+        deadline = time.monotonic() + 300
+        while len(list(barrier.iterdir())) < 2 and time.monotonic() < deadline:
+            time.sleep(0.01)
+        print(NativeModel(cs).so_path)
+    """)
+    barrier = tmp_path / "barrier"
+    barrier.mkdir()
+    procs = [subprocess.Popen([sys.executable, "-c", script, str(barrier), name], env=env, text=True,
+                              stdout=subprocess.PIPE, stderr=subprocess.PIPE) for name in ("a", "b")]
+    outs = [p.communicate(timeout=600) for p in procs]
+    for p, (_, err) in zip(procs, outs):
+        assert p.returncode == 0, err[-2000:]
+    assert outs[0][0] == outs[1][0]  # the same library
+    assert log.read_text().count("\n") == 1  # one compiler invocation in all
+    libraries = [p for p in (tmp_path / "cache").iterdir() if p.suffix == ".so"]
+    assert len(libraries) == 1 and native._authentic(libraries[0]), libraries

@@ -76,7 +76,15 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _report(folder: Path, pdf: Path | None) -> int:
+    from .reports import Outcome, ReportBuildError
     from .sweep.report import build_sweep_report
-    result = build_sweep_report(folder, pdf)
+    try:
+        result = build_sweep_report(folder, pdf)
+    except ReportBuildError as err:
+        print(f"etdac: internal error: sweep report: {err}", file=sys.stderr)
+        return EXIT_INTERNAL
+    if result.outcome is Outcome.NO_TEX:  # as etdac report: the .tex and figures are written, the PDF is not
+        print(f"etdac: {result.message}", file=sys.stderr)
+        return EXIT_INPUT
     print(result.message)
-    return EXIT_OK if result.pdf is not None or result.tex_only else EXIT_INPUT
+    return EXIT_OK

@@ -1,20 +1,13 @@
 """Build a report: run folder -> figures + ``.tex`` -> PDF with ``latexmk``.
 
-Everything is produced in a temporary folder next to the target and moved
-into place only when complete, so a failed build leaves no partial report.
-Without TeX the ``.tex`` and figures are still written and the result says
-which Debian packages to install.
+This module draws the run's figures and renders the document; placing it
+(private build folder, latexmk, replacing only files this builder wrote) is
+:func:`.document.build_document`, shared with ``etdac sweep report``.
 """
 
 from __future__ import annotations
 
-import enum
-import json
 import os
-import re
-import shutil
-import subprocess
-import tempfile
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -22,37 +15,17 @@ from pathlib import Path
 import numpy as np
 
 from ..model.errors import InputError
-from ..model.runfolder import add_derived, file_sha256
+from ..model.runfolder import add_derived
 from . import figures as F
 from .context import FigureRef, build_context
+from .document import (TEX_PACKAGES, BuildResult, DocumentTarget, Outcome, ReportBuildError,
+                       build_document, tex_available, tex_available_in)
 from .inputs import RunInputs, TimeWindow, load_run
 from .latex import Tex, escape, math_num, render
 
-__all__ = ["TEX_PACKAGES", "Outcome", "ReportRequest", "BuildResult", "ReportBuildError", "tex_available",
-           "tex_available_in",
+__all__ = ["TEX_PACKAGES", "Outcome", "ReportRequest", "BuildResult", "ReportBuildError", "DocumentTarget",
+           "build_document", "tex_available", "tex_available_in",
            "write_figures", "build_report"]
-
-TEX_PACKAGES = "texlive-latex-base texlive-latex-recommended texlive-science texlive-pictures latexmk"
-#: ``-no-shell-escape`` explicitly: a texmf.cnf or latexmkrc that enables
-#: ``\write18`` must not let a report run commands.
-_LATEXMK = ("latexmk", "-pdf", "-no-shell-escape", "-interaction=nonstopmode", "-halt-on-error",
-            "-file-line-error")
-#: The job name inside the private build folder.  The user's file name never
-#: reaches latexmk's command line (a name such as ``-pdflatex=cmd;.pdf``
-#: would be read as an option); the result is renamed to it afterwards.
-_JOB = "report"
-
-
-class Outcome(enum.Enum):
-    """What a build produced."""
-
-    PDF = "pdf"
-    TEX_ONLY = "tex-only"  # asked for with --tex-only
-    NO_TEX = "no-tex"  # TeX missing: .tex and figures only
-
-
-class ReportBuildError(RuntimeError):
-    """latexmk failed on a generated document (an internal error, not bad input)."""
 
 
 @dataclass(frozen=True)
@@ -80,48 +53,21 @@ class ReportRequest:
     def __post_init__(self) -> None:
         object.__setattr__(self, "run_dir", Path(self.run_dir))
         out = Path(self.out) if self.out is not None else self.run_dir / "report.pdf"
-        if out.suffix.lower() != ".pdf":
-            raise InputError("--out", f"{str(out)!r} does not end in .pdf", "give a file name such as report.pdf")
-        if out.exists() and out.is_dir():
-            raise InputError("--out", f"{str(out)!r} is a folder", "give a file name such as report.pdf")
-        object.__setattr__(self, "out", out)
+        object.__setattr__(self, "out", DocumentTarget(out).pdf)  # checks the name
         if not isinstance(self.window, TimeWindow):
             raise TypeError("window must be a TimeWindow")
 
     @property
+    def target(self) -> DocumentTarget:
+        return DocumentTarget(self.out)
+
+    @property
     def tex_path(self) -> Path:
-        return self.out.with_suffix(".tex")
+        return self.target.tex
 
     @property
     def figure_dir_name(self) -> str:
-        # used inside \graphicspath: keep it to characters TeX reads literally
-        return re.sub(r"[^A-Za-z0-9.-]", "-", self.out.stem) + "-figures"
-
-
-@dataclass(frozen=True)
-class BuildResult:
-    """Files written and how.
-
-    Parameters
-    ----------
-    outcome : Outcome
-    tex : Path
-    figures : tuple of Path
-    pdf : Path or None
-    message : str
-        One line for the user.
-    """
-
-    outcome: Outcome
-    tex: Path
-    figures: tuple[Path, ...]
-    pdf: Path | None
-    message: str
-
-
-def tex_available() -> bool:
-    """True when ``latexmk`` and ``pdflatex`` are on PATH."""
-    return tex_available_in(os.environ)
+        return self.target.figure_dir_name
 
 
 # --------------------------------------------------------------------------
@@ -229,98 +175,6 @@ def write_figures(inputs: RunInputs, folder: Path, window: TimeWindow) -> list[F
     return refs
 
 
-# --------------------------------------------------------------------------
-# Compile and move into place
-# --------------------------------------------------------------------------
-def _latex_env(environ: Mapping[str, str]) -> dict:
-    env = dict(environ)
-    if env.get("SOURCE_DATE_EPOCH"):
-        env["FORCE_SOURCE_DATE"] = "1"  # pdftex then takes its dates from SOURCE_DATE_EPOCH too
-    return env
-
-
-def _first_error(log: Path) -> str:
-    try:
-        lines = log.read_text(encoding="latin-1").splitlines()
-    except OSError:
-        return "no log written"
-    for k, line in enumerate(lines):
-        if line.startswith("!") or re.match(r"^[^:]+:\d+: ", line):
-            return " ".join(x.strip() for x in lines[k:k + 2])
-    return "see the log"
-
-
-def _compile(build: Path, environ: Mapping[str, str]) -> Path:
-    cmd = [*_LATEXMK, f"./{_JOB}.tex"]
-    try:
-        proc = subprocess.run(cmd, cwd=build, env=_latex_env(environ), capture_output=True, text=True,
-                              timeout=600, stdin=subprocess.DEVNULL)
-    except subprocess.TimeoutExpired:
-        raise ReportBuildError("latexmk did not finish within 600 s") from None
-    pdf = build / f"{_JOB}.pdf"
-    if proc.returncode != 0 or not pdf.exists():
-        raise ReportBuildError(f"latexmk failed ({_first_error(build / f'{_JOB}.log')})")
-    return pdf
-
-
-def _move_into_place(src: Path, dst: Path) -> None:
-    """Replace ``dst`` by ``src`` (file or folder) with a rename; an old folder is removed after."""
-    if src.is_dir() and dst.exists():
-        old = Path(tempfile.mkdtemp(dir=dst.parent, prefix=f".{dst.name}.old."))
-        os.replace(dst, old / dst.name)
-        os.replace(src, dst)
-        shutil.rmtree(old, ignore_errors=True)
-        return
-    os.replace(src, dst)
-
-
-#: The record etdac leaves in every figure folder it writes: the SHA-256 of
-#: the .tex, the PDF and each figure.  A later build replaces only files that
-#: still match it, so a user's own ``thesis.tex`` or ``thesis-figures/myfig.png``
-#: is never overwritten or deleted.
-_OWNER = ".etdac-report.json"
-
-
-def _same(path: Path, digest: object) -> bool:
-    try:
-        return path.is_file() and not path.is_symlink() and file_sha256(path) == digest
-    except OSError:
-        return False
-
-
-def _owner_record(figdir: Path) -> dict | None:
-    try:
-        rec = json.loads((figdir / _OWNER).read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError, ValueError):
-        return None
-    return rec if isinstance(rec, dict) and isinstance(rec.get("figures"), dict) else None
-
-
-def _check_replaceable(request: ReportRequest) -> None:
-    """Refuse, before anything is written, to replace a file or folder etdac did not write."""
-    out = request.out
-    figdir = out.parent / request.figure_dir_name
-    rec = _owner_record(figdir) if figdir.is_dir() and not figdir.is_symlink() else None
-    foreign = []
-    if figdir.exists() or figdir.is_symlink():
-        if rec is None:
-            foreign.append(figdir)
-        else:
-            foreign += [e for e in figdir.iterdir() if e.name != _OWNER and not _same(e, rec["figures"].get(e.name))]
-    for key, path in (("tex", request.tex_path), ("pdf", out)):
-        if (path.exists() or path.is_symlink()) and (rec is None or not _same(path, rec.get(key))):
-            foreign.append(path)
-    if foreign:
-        raise InputError("--out", f"{str(foreign[0])!r} was not written by this report builder (or was changed "
-                         "since); refusing to replace or delete it", "move it away or choose another --out")
-
-
-def _write_owner_record(figdir: Path, tex: Path, pdf: Path | None) -> None:
-    rec = {"tex": file_sha256(tex), "pdf": file_sha256(pdf) if pdf is not None else None,
-           "figures": {p.name: file_sha256(p) for p in sorted(figdir.iterdir())}}
-    (figdir / _OWNER).write_text(json.dumps(rec, indent=2, sort_keys=True) + "\n", encoding="utf-8")
-
-
 def long_horizon_context(inputs: RunInputs, folder: Path, extra_sections=()) -> dict:
     """The "Long horizon" section (its values, figures and template) and the first page's list of claims."""
     from . import long_horizon as LH
@@ -356,43 +210,17 @@ def build_report(request: ReportRequest, environ: Mapping[str, str] | None = Non
     environ = dict(os.environ if environ is None else environ)
     inputs = load_run(request.run_dir)
     check_drawable(inputs)
-    out = request.out
-    if not out.parent.is_dir():
-        raise InputError("--out", f"folder {str(out.parent)!r} does not exist", "create it first")
-    _check_replaceable(request)
     fig_name = request.figure_dir_name
-    build = Path(tempfile.mkdtemp(dir=out.parent, prefix=".etdac-report."))
-    try:
-        (build / fig_name).mkdir()
-        refs = write_figures(inputs, build / fig_name, request.window)
+
+    def compose(figdir: Path) -> tuple[str, list[str]]:
+        refs = write_figures(inputs, figdir, request.window)
         context = build_context(inputs, refs, fig_name, environ)
-        context.update(long_horizon_context(inputs, build / fig_name, context.get("extra_sections", ())))
-        tex = render(context)
-        (build / f"{_JOB}.tex").write_text(tex, encoding="utf-8")
-        have_tex = request.tex_only is False and tex_available_in(environ)
-        pdf = _compile(build, environ) if have_tex else None
-        _write_owner_record(build / fig_name, build / f"{_JOB}.tex", pdf)
-        _move_into_place(build / fig_name, out.parent / fig_name)
-        _move_into_place(build / f"{_JOB}.tex", request.tex_path)
-        figures = tuple(out.parent / fig_name / r.file for r in refs)
-        if pdf is not None:
-            _move_into_place(pdf, out)
-        if out.parent.resolve() == request.run_dir.resolve():  # removed when the folder gets a new run
-            add_derived(request.run_dir, [request.tex_path, *figures, out.parent / fig_name / _OWNER]
-                        + ([out] if pdf is not None else []))
-        if pdf is not None:
-            return BuildResult(Outcome.PDF, request.tex_path, figures, out, f"wrote {out}")
-    finally:
-        shutil.rmtree(build, ignore_errors=True)
-    if request.tex_only:
-        return BuildResult(Outcome.TEX_ONLY, request.tex_path, figures, None,
-                           f"wrote {request.tex_path} and {out.parent / fig_name}/ (not compiled: --tex-only)")
-    return BuildResult(Outcome.NO_TEX, request.tex_path, figures, None,
-                       f"TeX not found (latexmk, pdflatex): wrote {request.tex_path}; to build the PDF install "
-                       f"the Debian packages {TEX_PACKAGES}")
+        context.update(long_horizon_context(inputs, figdir, context.get("extra_sections", ())))
+        return render(context), [r.file for r in refs]
 
-
-def tex_available_in(environ: Mapping[str, str]) -> bool:
-    """:func:`tex_available` for the PATH of ``environ``."""
-    path = environ.get("PATH", os.defpath)
-    return shutil.which("latexmk", path=path) is not None and shutil.which("pdflatex", path=path) is not None
+    result = build_document(request.target, compose, tex_only=request.tex_only, environ=environ)
+    out = request.out
+    if out.parent.resolve() == request.run_dir.resolve():  # removed when the folder gets a new run
+        add_derived(request.run_dir, [result.tex, *result.figures, request.target.owner_record]
+                    + ([out] if result.pdf is not None else []))
+    return result

@@ -295,12 +295,16 @@ def test_report_out_name_is_not_a_latexmk_option(run_dir, tmp_path, monkeypatch,
 
 @needs_tex
 def test_tex_runs_without_shell_escape_even_when_the_environment_enables_it(tmp_path):
-    from etdac.reports import build
-    (tmp_path / "report.tex").write_text(
-        "\\documentclass{article}\\begin{document}\\immediate\\write18{touch marker}x\\end{document}\n")
-    build._compile(tmp_path, dict(os.environ, shell_escape="t"))  # texmf.cnf's switch, as an env var
-    assert (tmp_path / "report.pdf").exists()
-    assert not (tmp_path / "marker").exists()
+    from etdac.reports import DocumentTarget, Outcome, build_document
+    marker = tmp_path / "marker"
+
+    def compose(figdir):
+        return ("\\documentclass{article}\\begin{document}\\immediate\\write18{touch " + str(marker)
+                + "}x\\end{document}\n"), []
+    # texmf.cnf's switch, as an env var: the document builder's -no-shell-escape wins
+    res = build_document(DocumentTarget(tmp_path / "doc.pdf"), compose, environ=dict(os.environ, shell_escape="t"))
+    assert res.outcome is Outcome.PDF and (tmp_path / "doc.pdf").read_bytes().startswith(b"%PDF")
+    assert not marker.exists()
 
 
 # --------------------------------------------------------------------------

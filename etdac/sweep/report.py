@@ -1,18 +1,14 @@
 """``etdac sweep report DIR``: figures, the measured trade-off and a PDF of a sweep folder.
 
 Built with the run report's machinery (:mod:`etdac.reports`: the LaTeX-safe
-jinja2 environment, the figure style and ``latexmk`` build), with this
-package's own template ``templates/sweep.tex.j2``.  Everything is produced
-in a temporary folder and moved into place when complete.
+jinja2 environment, the figure style and :func:`~etdac.reports.build_document`,
+which places any document safely), with this package's own template
+``templates/sweep.tex.j2``.
 """
 
 from __future__ import annotations
 
 import math
-import os
-import shutil
-import tempfile
-from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
 
@@ -20,20 +16,12 @@ import numpy as np
 
 from ..integrators.settings import SolverSettings
 from ..model.errors import InputError
+from ..reports.document import BuildResult
 from .analysis import RESPONSES, Columns, columns, pareto_mask, point_stats, tradeoff
 from .store import read_meta, read_table
 
 _LABEL = {"total_i": r"mean$_i$ total$_i$ [events]", "min_i": r"mean$_i$ min$_i$ [s]",
           "low_i": r"mean$_i$ low$_i$ [s]", **RESPONSES}
-
-
-@dataclass(frozen=True)
-class SweepReport:
-    pdf: Path | None
-    tex: Path
-    figures: tuple
-    message: str
-    tex_only: bool = False
 
 
 def _fig(rows: int, cols: int, height: float):
@@ -178,16 +166,15 @@ def _render(context: dict) -> str:
 
 
 def build_sweep_report(folder: Path, pdf: Path | None = None, tex_only: bool = False,
-                       environ: dict | None = None) -> SweepReport:
+                       environ: dict | None = None) -> BuildResult:
     """Figures (``<stem>-figures/``), ``.tex`` and PDF of a sweep folder (default ``DIR/sweep-report.pdf``).
 
-    Uses :mod:`etdac.reports.build`'s rules: nothing is replaced that the report
-    builder did not write (its owner record), and everything is moved into place
-    only when complete.
+    Placed by :func:`etdac.reports.build_document`, as the run report is:
+    nothing is replaced that the report builder did not write (its owner
+    record), and everything is moved into place only when complete.
     """
-    from ..reports import build as B
+    from ..reports import DocumentTarget, build_document
     from ..reports.figures import save_pdf
-    environ = dict(os.environ if environ is None else environ)
     folder = Path(folder)
     meta = read_meta(folder)
     table = read_table(folder)
@@ -198,37 +185,20 @@ def build_sweep_report(folder: Path, pdf: Path | None = None, tex_only: bool = F
         table = table.filter(pc.is_in(table.column("key"), value_set=wanted))
     if table is None or table.num_rows == 0:
         raise InputError(str(folder), "has no result rows of its sweep yet", "run the sweep first")
-    request = B.ReportRequest(folder, pdf or folder / "sweep-report.pdf", tex_only=tex_only)
-    pdf, figdir = request.out, request.out.parent / request.figure_dir_name
-    if not pdf.parent.is_dir():
-        raise InputError("--out", f"folder {str(pdf.parent)!r} does not exist", "create it first")
-    B._check_replaceable(request)
+    target = DocumentTarget(pdf or folder / "sweep-report.pdf")
+    target.check_replaceable()  # before the statistics: a refused target costs nothing
     axes = [a["name"] for a in meta.get("axes", [])]
     c = columns(table, axes)
     if c.size == 0:
         raise InputError(str(folder), "has no run that reached t_final", "see the error rows: etdac sweep ... --csv")
     stats, effects = point_stats(c), tradeoff(c)
     keys = ["total_i", "min_i"] + (["low_i"] if np.any(np.isfinite(c.per_agent["low_i"])) else [])
-    build = Path(tempfile.mkdtemp(dir=pdf.parent, prefix=".etdac-sweep-report."))
-    fig_name = request.figure_dir_name
-    try:
-        (build / fig_name).mkdir()
+
+    def compose(figdir: Path) -> tuple[str, list[str]]:
         figs = {"pareto.pdf": pareto_figure(c, axes), "seeds.pdf": effect_figure(stats, axes, keys),
                 "tradeoff.pdf": effect_figure(stats, axes, ["min_interval", "err_final_max", "broadcasts_per_agent_s"])}
         for name, fig in figs.items():
-            save_pdf(fig, build / fig_name / name)
-        tex = build / f"{B._JOB}.tex"
-        tex.write_text(_render(_context(meta, table, c, stats, effects, fig_name, list(figs))), encoding="utf-8")
-        made = B._compile(build, environ) if not tex_only and B.tex_available_in(environ) else None
-        B._write_owner_record(build / fig_name, tex, made)
-        B._move_into_place(build / fig_name, figdir)
-        B._move_into_place(tex, request.tex_path)
-        figures = tuple(figdir / n for n in figs)
-        if made is not None:
-            B._move_into_place(made, pdf)
-            return SweepReport(pdf, request.tex_path, figures, f"wrote {pdf} (figures in {figdir}/)")
-    finally:
-        shutil.rmtree(build, ignore_errors=True)
-    return SweepReport(None, request.tex_path, figures,
-                       f"wrote {request.tex_path} and {figdir}/ (PDF not built: "
-                       f"{'--tex-only' if tex_only else 'TeX not found; install ' + B.TEX_PACKAGES})", tex_only)
+            save_pdf(fig, figdir / name)
+        return _render(_context(meta, table, c, stats, effects, target.figure_dir_name, list(figs))), list(figs)
+
+    return build_document(target, compose, tex_only=tex_only, environ=environ)

@@ -6,12 +6,12 @@ import contextlib
 import enum
 import hashlib
 import hmac
-import io
 import json
 import math
 import os
 import tempfile
 import zipfile
+import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -185,7 +185,7 @@ class HybridSolution:
 
     __str__ = __repr__
 
-    def save(self, directory) -> None:
+    def save(self, directory) -> dict:
         """Write this solution as ``directory/solution.npz`` + ``directory/solution.json``.
 
         The npz holds every array (steps, jumps as an event log plus the
@@ -195,9 +195,10 @@ class HybridSolution:
         the scalars, stats, settings and names, and the npz's SHA-256.  Both
         are written atomically, the sidecar last.  For runs that keep their
         dense output; long runs keep the event log and use
-        :func:`etdac.integrators.replay.replay` instead.
+        :func:`etdac.integrators.replay.replay` instead.  Returns the
+        SHA-256 of both files by name.
         """
-        save_solution(self, directory)
+        return save_solution(self, directory)
 
     @classmethod
     def load(cls, directory) -> "HybridSolution":
@@ -308,12 +309,25 @@ def _array_specs(n: dict, jump_states: bool) -> dict:
     return specs
 
 
-def _atomic(path: Path, write) -> None:
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.")
+def _atomic(path: Path, write) -> str:
+    """Write ``path`` via ``write(fh)`` on a temporary file in the same folder and a rename; its SHA-256.
+
+    The digest is read back from the temporary file (not kept while writing:
+    the zip writer seeks back to its headers), before the rename, so it is the
+    digest of exactly what is renamed into place.
+    """
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
-        with os.fdopen(fd, "wb") as fh:
+        with os.fdopen(fd, "w+b") as fh:
             write(fh)
+            fh.flush()
+            fh.seek(0)
+            digest = hashlib.file_digest(fh, "sha256").hexdigest()
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(tmp, 0o666 & ~umask)  # mkstemp creates 0600; results are meant to be shared
         os.replace(tmp, path)
+        return digest
     except BaseException:
         with contextlib.suppress(OSError):
             os.unlink(tmp)
@@ -335,28 +349,48 @@ def _jump_arrays(jumps) -> dict:
     return out
 
 
-def save_solution(sol: "HybridSolution", directory) -> None:
-    """Write ``sol`` as ``directory/solution.npz`` and ``directory/solution.json`` (see :meth:`HybridSolution.save`)."""
-    out = Path(directory)
+def _arrays(sol: "HybridSolution") -> dict:
     arrays = {k: np.ascontiguousarray(getattr(sol, k)) for k in
               ("t0", "h", "y0", "G", "j", "phase", "mode", "x_start", "x_end", "p", "samples_t", "samples_j")}
     arrays["samples_x"] = np.asarray(sol.samples_x, dtype=float).reshape(-1, sol.x_start.size)
     arrays.update(_jump_arrays(sol.jumps))
+    return arrays
+
+
+def solution_nbytes(sol: "HybridSolution") -> int:
+    """Bytes of the arrays :meth:`HybridSolution.save` writes (``solution.npz`` is this plus ~1 kB of headers).
+
+    The dense output dominates: ``8 (d + 1) n`` bytes per step for ``n``
+    states and a degree-``d`` interpolant (the 20 s paper run: 37 867 steps,
+    n = 64, d = 4, 114 MB).
+    """
+    arrays = _arrays(sol)
+    return int(sum(a.nbytes for a in arrays.values()))
+
+
+def save_solution(sol: "HybridSolution", directory) -> dict:
+    """Write ``sol`` as ``directory/solution.npz`` and ``directory/solution.json`` (see :meth:`HybridSolution.save`).
+
+    Returns the SHA-256 of both files by name (a run folder's manifest records
+    them without reading the files again).  The npz is written uncompressed
+    straight to its temporary file (numpy writes arrays in 16 MB chunks), so
+    saving needs no second copy of the solution in memory.
+    """
+    out = Path(directory)
+    arrays = _arrays(sol)
     counts = {"steps": sol.n_steps, "state": int(sol.x_start.size), "degree": int(sol.G.shape[2]),
               "modes": int(sol.mode.shape[1]), "jumps": len(sol.jumps), "fired": int(arrays["jump_guards"].size),
               "samples": int(arrays["samples_t"].size), "params": int(arrays["p"].size),
               "guards": len(sol.guard_names)}
-    buf = io.BytesIO()
-    np.savez(buf, **arrays)
-    data = buf.getvalue()
+    digest = _atomic(out / SOLUTION_NPZ, lambda fh: np.savez(fh, **arrays))
     meta = {"schema": _SCHEMA, "version": SCHEMA_VERSION, "counts": counts,
             "jump_states": "jump_x_before" in arrays, "t_start": sol.t_start, "t_end": sol.t_end,
             "termination": sol.termination.name, "stats": sol.stats.as_dict(), "settings": sol.settings.as_dict(),
             "state_names": list(sol.state_names), "guard_names": list(sol.guard_names),
-            "p_names": list(sol.p_names), "npz_sha256": hashlib.sha256(data).hexdigest()}
+            "p_names": list(sol.p_names), "npz_sha256": digest}
     text = json.dumps(meta, indent=1, allow_nan=False, default=float) + "\n"
-    _atomic(out / SOLUTION_NPZ, lambda fh: fh.write(data))  # the sidecar last: it names the npz's digest
-    _atomic(out / SOLUTION_JSON, lambda fh: fh.write(text.encode()))
+    # the sidecar last: it names the npz's digest
+    return {SOLUTION_NPZ: digest, SOLUTION_JSON: _atomic(out / SOLUTION_JSON, lambda fh: fh.write(text.encode()))}
 
 
 def _meta(path: Path) -> dict:
@@ -421,26 +455,54 @@ def _check_arrays(path: Path, a: dict, n: dict) -> None:
          "jump times must ascend and brackets be >= 0")
 
 
+def _check_members(path: Path, zf: zipfile.ZipFile, specs: dict) -> None:
+    """Each member stored (not deflated), with the ``.npy`` header and size its array needs, before any
+    array is allocated.
+
+    The sidecar's counts fix every array's dtype and shape; a member whose
+    header claims another one (a huge shape would exhaust memory in
+    ``np.load``), that is deflated (it could expand without bound) or whose
+    size does not match its header is refused.
+    """
+    fmt = np.lib.format
+    for k, (dtype, shape) in specs.items():
+        info = zf.getinfo(f"{k}.npy")
+        if info.compress_type != zipfile.ZIP_STORED:
+            raise _bad(path, f"array {k} is compressed; etdac writes solutions uncompressed")
+        with zf.open(info) as fh:
+            version = fmt.read_magic(fh)
+            read = fmt.read_array_header_1_0 if version == (1, 0) else fmt.read_array_header_2_0
+            got_shape, fortran, got_dtype = read(fh, max_header_size=10000)
+            header = fh.tell()
+        nbytes = int(np.dtype(dtype).itemsize * math.prod(shape))
+        if got_dtype != np.dtype(dtype) or tuple(got_shape) != shape or fortran or info.file_size != header + nbytes:
+            raise _bad(path, f"array {k} is {got_dtype}{tuple(got_shape)}, expected {np.dtype(dtype)}{shape}")
+
+
 def load_solution(directory) -> "HybridSolution":
     """Read a solution written by :meth:`HybridSolution.save`, checking every field (see there)."""
     d = Path(directory)
     meta = _meta(d / SOLUTION_JSON)
     n = meta["counts"]
     path = d / SOLUTION_NPZ
-    try:
-        data = path.read_bytes()
-    except OSError as err:
-        raise _bad(path, f"cannot be read ({err.strerror or err})") from None
-    if not hmac.compare_digest(hashlib.sha256(data).hexdigest(), meta["npz_sha256"]):
-        raise _bad(path, f"does not match the SHA-256 recorded in {SOLUTION_JSON}")
     specs = _array_specs(n, meta["jump_states"])
     try:
-        with np.load(io.BytesIO(data), allow_pickle=False) as z:
-            if set(z.files) != set(specs):
-                raise _bad(path, f"holds arrays {sorted(z.files)}, expected {sorted(specs)}")
-            arrays = {k: z[k] for k in specs}
-    except (ValueError, OSError, zipfile.BadZipFile) as err:
-        raise _bad(path, f"is not a readable npz ({err})") from None
+        # one open file: the bytes that are hashed are the bytes that are read
+        with open(path, "rb") as fh:
+            if not hmac.compare_digest(hashlib.file_digest(fh, "sha256").hexdigest(), meta["npz_sha256"]):
+                raise _bad(path, f"does not match the SHA-256 recorded in {SOLUTION_JSON}")
+            fh.seek(0)
+            with np.load(fh, allow_pickle=False) as z:
+                if set(z.files) != set(specs):
+                    raise _bad(path, f"holds arrays {sorted(z.files)}, expected {sorted(specs)}")
+                _check_members(path, z.zip, specs)
+                arrays = {k: z[k] for k in specs}
+    except FileNotFoundError:
+        raise _bad(path, "is missing") from None
+    except SolutionFileError:
+        raise
+    except (ValueError, OSError, EOFError, zipfile.BadZipFile, zlib.error) as err:
+        raise _bad(path, f"is not a readable npz ({type(err).__name__}: {err})") from None
     for k, (dtype, shape) in specs.items():
         if arrays[k].dtype != dtype or arrays[k].shape != shape:
             raise _bad(path, f"array {k} is {arrays[k].dtype}{arrays[k].shape}, expected {np.dtype(dtype)}{shape}")

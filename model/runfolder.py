@@ -1,15 +1,18 @@
 """A run folder as one consistent result: atomic files and a manifest of their hashes.
 
 ``etdac simulate`` writes ``summary.json``, ``events.csv`` and
-``trajectory.npz`` and, last, ``manifest.json``: a fresh run id and the
-SHA-256 of each file.  Results derived from the run (``verification.json``,
+``trajectory.npz`` (and, when it keeps it, the dense solution
+``solution.npz`` + ``solution.json``) and, last, ``manifest.json``: a fresh
+run id and the SHA-256 of each file.  Results derived from the run (``verification.json``,
 a report built into the folder) are added to the manifest's ``derived``
 table when they are written.  So
 
 * a folder without a manifest is incomplete (an interrupted simulate) or not
   a run folder, and is refused;
 * a file whose hash differs belongs to another run (a mixed or tampered
-  folder), and is refused;
+  folder), and is refused; this holds for every file the manifest lists, the
+  optional ones (the saved solution) included, and a file it does not list
+  (a ``solution.npz`` copied in) is not this run's (:func:`has_run_file`);
 * a derived file not in the current manifest comes from an older run and is
   not presented as this run's; simulate into an old folder removes the derived
   files etdac wrote there (and only those: a hash match proves etdac wrote
@@ -31,7 +34,7 @@ from pathlib import Path
 from .errors import InputError
 
 __all__ = ["MANIFEST", "RUN_FILES", "atomic_write", "file_sha256", "begin_run", "finish_run", "check_run",
-           "add_derived", "is_derived"]
+           "has_run_file", "add_derived", "is_derived"]
 
 MANIFEST = "manifest.json"
 RUN_FILES = ("summary.json", "events.csv", "trajectory.npz")
@@ -109,7 +112,9 @@ def begin_run(folder: Path) -> None:
     (folder / MANIFEST).unlink(missing_ok=True)
     if old is None:
         return
-    for name, digest in old.get("derived", {}).items():
+    # the old run's optional files (a saved solution) go too: the new run may not write them
+    optional = {k: v for k, v in old["files"].items() if k not in RUN_FILES}
+    for name, digest in {**optional, **old.get("derived", {})}.items():
         path = _inside(folder, name)
         if _matches(path, digest):
             path.unlink()
@@ -119,10 +124,15 @@ def begin_run(folder: Path) -> None:
                 parent = parent.parent
 
 
-def finish_run(folder: Path, names: Iterable[str] = RUN_FILES) -> str:
-    """Record ``names`` (written into ``folder``) as one run; returns its new run id."""
+def finish_run(folder: Path, names: Iterable[str] = RUN_FILES, digests: dict | None = None) -> str:
+    """Record ``names`` (written into ``folder``; :data:`RUN_FILES` and optional ones) as one run.
+
+    ``digests`` are SHA-256 the writer already computed (the saved solution's,
+    100 MB and more, is not read a second time).  Returns the new run id.
+    """
     run_id = uuid.uuid4().hex
-    files = {name: file_sha256(folder / name) for name in names}
+    digests = digests or {}
+    files = {name: digests.get(name) or file_sha256(folder / name) for name in names}
     _write(folder, {"format": _FORMAT, "run_id": run_id, "files": files, "derived": {}})
     return run_id
 
@@ -145,13 +155,19 @@ def check_run(folder: Path) -> str:
         raise InputError(str(folder), f"has no valid {MANIFEST}: not a complete etdac run (simulate was "
                          "interrupted, or the folder was not written by etdac simulate)",
                          "run etdac simulate --out DIR again")
-    for name in RUN_FILES:
+    for name in (*RUN_FILES, *sorted(set(m["files"]) - set(RUN_FILES))):
         path = _inside(folder, name)
         if name not in m["files"] or not _matches(path, m["files"][name]):
             state = "is missing" if path is None or not path.exists() else "differs from the run that wrote it"
             raise InputError(str(folder / name), f"{state}: the folder mixes files of different runs or was "
                              "changed after simulate", "run etdac simulate --out DIR again")
     return m["run_id"]
+
+
+def has_run_file(folder: Path, name: str) -> bool:
+    """Whether the folder's manifest lists ``name`` as a file of its run (checked by :func:`check_run`)."""
+    m = _read(folder)
+    return m is not None and name in m["files"]
 
 
 def add_derived(folder: Path, paths: Iterable[Path]) -> None:

@@ -114,7 +114,7 @@ def test_replay_reproduces_an_event_log_bit_for_bit(run, backend):
     dense = replay(sc, settings, p=cl.system.p_value, expected=log.jumps)
     assert dense.has_dense and dense.n_steps > 0 and same_events(dense.jumps, log.jumps)
     other = dataclasses.replace(sc, z0=(sc.z0[0] + 1e-9,) + sc.z0[1:])
-    with pytest.raises(ReplayMismatch, match="event log"):
+    with pytest.raises(ReplayMismatch, match="does not reproduce"):
         replay(other, settings, expected=log.jumps)
     with pytest.raises(ReplayMismatch, match="parameter vector"):
         replay(sc, settings, p=cl.system.p_value + 1e-12)

@@ -54,7 +54,10 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     from .integrators.settings import Backend, Budgets, SolverSettings, StepControl
     from .integrators.tableau import TABLEAUS
     from .progress import Stages, interactive
-    from .run import TrajectoryContent, check_sample_grid, prepare_out_dir
+    from .run import SolutionPolicy, TrajectoryContent, check_sample_grid, prepare_out_dir
+    if args.solution == "always" and args.record == "events":
+        raise InputError("--solution", "always saves the dense output, which --record events does not keep",
+                         "use --record dense, or drop --solution always")
     sc = load_target_scenario(args.scenario, args.t_final, getattr(args, "set", None))
     out = prepare_out_dir(args.out)
     settings = SolverSettings(tableau=TABLEAUS[args.method], backend=Backend(args.backend),
@@ -68,8 +71,10 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         run, report = simulate_and_verify(sc, settings, out, stages, args, dense)
     else:
         run, report = simulate_and_write(sc, settings, out, stages, args.quiet, dense, args.sample_dt,
-                                         TrajectoryContent(args.trajectory))[0], None
+                                         TrajectoryContent(args.trajectory), SolutionPolicy(args.solution))[0], None
+    from .model.runfolder import has_run_file
     print(f"wrote {out}/events.csv, summary.json, trajectory.npz"
+          + (", solution.npz, solution.json" if has_run_file(out, "solution.npz") else "")
           + (", verification.json, windows.npz" if report is not None else "") + f"; {stages.line()}")
     sol = run.solution
     if not sol.termination.success:
@@ -120,6 +125,10 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--max-memory", type=_bytes("--max-memory"), default=DEFAULT_MAX_MEMORY, metavar="SIZE",
                    help="memory budget of the run's result, e.g. 500M or 8G (default 4G); the run ends with a "
                         "'memory budget' termination instead of exhausting the machine")
+    s.add_argument("--solution", choices=("auto", "always", "never"), default="auto",
+                   help="save the dense solution as solution.npz + solution.json, which verify DIR loads instead "
+                        "of replaying the run: auto (default) when the run kept its dense output and it is at most "
+                        "256 MiB (the 20 s paper run: 114 MB), always (any size; needs --record dense), never")
     s.add_argument("--verify", action="store_true",
                    help="also check Theorems 1-2 and write verification.json and windows.npz; with --record "
                         "events the run is verified segment by segment while it is simulated (streaming)")

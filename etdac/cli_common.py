@@ -11,6 +11,7 @@ import math
 import sys
 
 from .console import print_table2
+from .model.errors import InputError
 
 def _positive(name: str):
     def parse(text: str) -> float:
@@ -50,19 +51,24 @@ def add_set_option(p: argparse.ArgumentParser) -> None:
 
 
 def simulate_and_write(sc, settings, out, stages, quiet: bool, dense: bool | None, sample_dt: float,
-                       content=None):
+                       content=None, solution=None):
     """Choose the loop (and say which), simulate with a progress bar, write the run folder.
 
     Returns ``(run, summary)``.  ``dense`` as in
     :func:`etdac.integrators.auto.choose_backend`; grid samples at
     ``sample_dt`` are kept whenever the dense output is not; ``content`` is
-    what ``trajectory.npz`` holds (default :attr:`~etdac.run.TrajectoryContent.REPORT`).
+    what ``trajectory.npz`` holds (default :attr:`~etdac.run.TrajectoryContent.REPORT`), ``solution``
+    whether the dense solution is saved (default :attr:`~etdac.run.SolutionPolicy.AUTO`).
     """
     from .integrators.hybrid import Record
-    from .run import TrajectoryContent, choose, run_scenario, write_outputs
+    from .run import SolutionPolicy, TrajectoryContent, choose, run_scenario, write_outputs
+    solution = solution or SolutionPolicy.AUTO
     with stages.stage("prepare"):
         cl, settings, choice = choose(sc, settings, dense)
         if settings.recording.record is Record.EVENTS:
+            if solution is SolutionPolicy.ALWAYS:
+                raise InputError("--solution", "always saves the dense output, and this run keeps only its event "
+                                 f"log ({choice.reason})", "add --record dense, or drop --solution always")
             settings = settings.with_recording(Record.EVENTS, sample_dt)
     if not quiet:
         print(f"backend: {choice.reason}")
@@ -73,7 +79,7 @@ def simulate_and_write(sc, settings, out, stages, quiet: bool, dense: bool | Non
         progress(run.solution.t_end)
     with stages.stage("write"):
         summ = write_outputs(run, out, stages.times["simulate"], sample_dt=sample_dt,
-                             content=content or TrajectoryContent.REPORT)
+                             content=content or TrajectoryContent.REPORT, solution=solution)
     sol = run.solution
     print(f"{sc.name}: t in [0, {sol.t_end:g}] s, {len(sol.jumps)} jumps, {sol.stats.steps} steps, "
           f"simulation {stages.times['simulate']:.1f} s wall; {sol.termination.value}")

@@ -1,10 +1,10 @@
 """``etdac verify TARGET``: check Theorems 1-2 on a run folder or a scenario file.
 
-TARGET is a ``simulate`` output folder (its ``summary.json`` holds the
-resolved scenario and the solver settings; the run is re-simulated, which is
-deterministic, and must reproduce ``events.csv`` exactly) or a ``.toml``
-scenario, which is simulated first.  Writes ``verification.json`` (and
-optionally JUnit XML) atomically and prints a table.
+TARGET is a ``simulate`` output folder (verified from its saved solution
+``solution.npz`` when it has one, else replayed bit for bit from
+``summary.json`` -- see etdac.verify_run; the output says which) or a
+``.toml`` scenario, which is simulated first.  Writes ``verification.json``
+(and optionally JUnit XML) atomically and prints a table.
 
 Exit codes: 0 every required check passed, 3 a required check did not pass,
 2 bad input (one line on stderr, nothing written), 1 internal failure.
@@ -13,8 +13,6 @@ Exit codes: 0 every required check passed, 3 a required check did not pass,
 from __future__ import annotations
 
 import argparse
-import csv
-import json
 import math
 import os
 import sys
@@ -58,9 +56,8 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
 class _Job:
     """A validated request: what to simulate, where to write, what to require."""
 
-    scenario: object
+    scenario: object          # None for a run folder (verify_run reads it)
     settings: object
-    events_csv: Path | None
     out: Path
     junit: Path | None
     required: tuple
@@ -73,7 +70,7 @@ def run(args: argparse.Namespace) -> int:
     """Run ``etdac verify``; returns the exit code."""
     try:
         job = _job(args)
-        report = _verify(job)
+        report, source = _verify(job)
         _write(job, report)
     except InputError as err:
         print(str(err), file=sys.stderr)
@@ -83,6 +80,7 @@ def run(args: argparse.Namespace) -> int:
         if os.environ.get("ETDAC_DEBUG"):
             traceback.print_exc()
         return EXIT_INTERNAL
+    print(f"solution: {source.description}")
     print(report.table())
     failed = report.failed(job.required)
     if failed:
@@ -116,13 +114,12 @@ def _job(args) -> _Job:
         if args.set:
             raise InputError("--set", "a run folder is verified as it was simulated",
                              "give --set to `etdac simulate` (or verify a SCENARIO.toml with --set)")
-        scenario, settings = _from_folder(target)
-        events, default_out = target / "events.csv", target
+        scenario, settings, default_out = None, None, target   # read (and checked) by verify_run
     elif target.suffix == ".toml" or target.is_file():
         scenario, settings = _from_toml(target, args.set)
         if args.t_final is not None:
             scenario = scenario.with_t_final(args.t_final)
-        events, default_out = None, default_out_dir(scenario.name, target.stem)
+        default_out = default_out_dir(scenario.name, target.stem)
     else:
         raise InputError("TARGET", f"{str(target)!r} is neither a run folder nor a scenario file",
                          "give a simulate output folder or a .toml scenario")
@@ -131,7 +128,7 @@ def _job(args) -> _Job:
         prepare_out_dir(Path(args.junit).parent, "--junit")
         if Path(args.junit).is_dir():
             raise InputError("--junit", f"{args.junit!r} is a folder", "give a file name such as checks.xml")
-    return _Job(scenario, settings, events, out, Path(args.junit) if args.junit else None, required, mi,
+    return _Job(scenario, settings, out, Path(args.junit) if args.junit else None, required, mi,
                 target if target.is_dir() else None, args.window_s)
 
 
@@ -141,84 +138,21 @@ def _from_toml(path: Path, sets: list[str] | None = None):
     return load_target_scenario(str(path), None, sets), SolverSettings()
 
 
-def _from_folder(folder: Path):
-    from .integrators.settings import Backend, SolverSettings
-    from .model.scenario import scenario_from_dict
-    from .model.runfolder import check_run
-    check_run(folder)  # one complete run, unchanged since simulate wrote it
-    where = folder / "summary.json"
-    try:
-        data = json.loads(where.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise InputError(str(where), "not found; the folder is not a simulate output",
-                         "run `etdac simulate --out DIR` first") from None
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
-        raise InputError(str(where), f"cannot be read as JSON: {err}") from None
-    for key in ("scenario", "solver"):
-        if not isinstance(data, dict) or not isinstance(data.get(key), dict):
-            raise InputError(f"{where}: {key}", "missing or not a table")
-    scenario = scenario_from_dict(data["scenario"], source=f"{where}: scenario")
-    try:
-        settings = SolverSettings.from_dict(data["solver"])
-    except (TypeError, ValueError) as err:
-        raise InputError(f"{where}: solver", str(err)) from None
-    if settings.backend is Backend.ASYNC or not settings.recording.dense:
-        how = ("used the asynchronous integrator" if settings.backend is Backend.ASYNC
-               else "was recorded with --record events")
-        raise InputError(f"{where}: solver", f"this run {how}, which keeps only the event log; the checks need "
-                         "every step's dense output", "simulate again with --record dense, or simulate and verify in "
-                         "one streaming pass (etdac simulate --record events --verify, or etdac verify SCENARIO.toml)")
-    return scenario, settings
-
-
 def _verify(job: _Job):
-    from .integrators.hybrid import simulate
-    from .model.closed_loop import build_closed_loop
+    """The report and where its solution came from (:class:`etdac.verify_run.Source`)."""
     from .verification import VerifySettings, verify
+    from .verify_run import Source, verify_folder, with_source
     vs = VerifySettings(min_interval=job.min_interval, window_s=job.window_s)
-    if job.events_csv is None:         # a scenario: simulate and verify in one streaming pass
-        from .integrators.hybrid import resolve_backend
-        from .integrators.settings import Backend
-        cl = build_closed_loop(job.scenario)
-        if resolve_backend(job.settings.backend, cl.system, job.settings.tableau) is Backend.NATIVE:
-            from .streaming import simulate_verified
-            return simulate_verified(job.scenario, job.settings, vs)[1]
-    cl = build_closed_loop(job.scenario)
-    sol = simulate(cl.system, job.settings)
-    if job.events_csv is not None:
-        _compare_events(job.events_csv, sol, job.scenario.n_agents)
-    return verify(sol, cl, settings=vs)
-
-
-def _read_events(path: Path) -> list:
-    try:
-        with path.open(newline="", encoding="utf-8") as fh:
-            rows = list(csv.DictReader(fh))
-    except FileNotFoundError:
-        raise InputError(str(path), "not found", "the run folder must contain events.csv") from None
-    except (OSError, UnicodeDecodeError, csv.Error) as err:
-        raise InputError(str(path), f"cannot be read as CSV: {type(err).__name__}: {err}", "re-run simulate") from None
-    out = []
-    for k, row in enumerate(rows, 2):
-        try:
-            out.append((int(row["agent"]) - 1, float(row["time"])))
-        except (KeyError, TypeError, ValueError):
-            raise InputError(f"{path}: line {k}", "needs integer `agent` and number `time` columns") from None
-    return out
-
-
-def _compare_events(path: Path, sol, n_agents: int) -> None:
-    """The re-simulation must reproduce every broadcast of ``events.csv`` bit for bit."""
-    stored = _read_events(path)
-    fresh = [(i, sol.t_start) for i in range(n_agents)] + [(int(g), float(r.t)) for r in sol.jumps for g in r.guards]
-    for k, (a, b) in enumerate(zip(stored, fresh)):
-        if a != b:
-            raise InputError(str(path), f"row {k + 2} is agent {a[0] + 1} at t = {a[1]!r} but re-simulating "
-                             f"summary.json gives agent {b[0] + 1} at t = {b[1]!r}",
-                             "the folder does not come from this scenario and solver; re-run simulate")
-    if len(stored) != len(fresh):
-        raise InputError(str(path), f"has {len(stored)} broadcasts, re-simulating summary.json gives {len(fresh)}",
-                         "re-run simulate")
+    if job.run_folder is not None:
+        return verify_folder(job.run_folder, vs)
+    from .integrators.hybrid import resolve_backend, simulate
+    from .integrators.settings import Backend
+    from .model.closed_loop import build_closed_loop
+    cl = build_closed_loop(job.scenario)   # a scenario: simulate and verify in one streaming pass where possible
+    if resolve_backend(job.settings.backend, cl.system, job.settings.tableau) is Backend.NATIVE:
+        from .streaming import simulate_verified
+        return with_source(simulate_verified(job.scenario, job.settings, vs)[1], Source.SIMULATED)
+    return with_source(verify(simulate(cl.system, job.settings), cl, settings=vs), Source.SIMULATED)
 
 
 def _write(job: _Job, report) -> None:

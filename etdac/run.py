@@ -44,6 +44,9 @@ class Run:
     solution: HybridSolution
     settings: SolverSettings
     choice: BackendChoice | None = None
+    #: length [s] of the segments the run was simulated in (streaming verification), None for one piece:
+    #: replaying the run reproduces its events only with the same segments (:mod:`.integrators.segments`)
+    segment: float | None = None
 
 
 def choose(scenario: Scenario, settings: SolverSettings | None = None, dense: bool | None = None
@@ -280,6 +283,7 @@ def summary(run: Run, wall_time: float) -> dict:
         # code is keyed by the structure alone, so p is what a rerun needs)
         "parameters": parameter_record(sc),
         "solver": run.settings.as_dict(),
+        "segment_s": run.segment,
         "stats": {k: (float(v) if isinstance(v, (np.floating, float)) else v)
                   for k, v in sol.stats.as_dict().items()},
         "versions": versions(),
@@ -367,13 +371,47 @@ def prepare_out_dir(out: str | os.PathLike, option: str = "--out") -> Path:
     return p
 
 
+class SolutionPolicy(enum.Enum):
+    """Whether a run folder keeps the dense solution (``solution.npz`` + ``solution.json``, ``simulate --solution``).
+
+    ``verify DIR`` loads a saved solution; without one it takes the one replay
+    path (:mod:`etdac.integrators.replay`), which re-simulates the recorded
+    run bit for bit.  Saving costs disk (``8 (d + 1) n`` bytes per step: 114 MB
+    for the 20 s paper run) and write time (~0.2 s for that run); replaying
+    costs the simulation again (~0.5 s for it).
+    """
+
+    #: save it when the run kept its dense output and the arrays are at most :data:`SOLUTION_AUTO_BYTES`
+    AUTO = "auto"
+    #: save it whenever the run kept its dense output, whatever its size
+    ALWAYS = "always"
+    #: never save it (verify replays)
+    NEVER = "never"
+
+
+#: Largest solution ``SolutionPolicy.AUTO`` saves: 256 MiB, about 45 s of the paper scenario.  Beyond it
+#: replaying (seconds) is cheaper than the disk, and long runs keep the event log anyway.
+SOLUTION_AUTO_BYTES = 256 << 20
+
+
+def keeps_solution(sol: HybridSolution, policy: SolutionPolicy) -> bool:
+    """Whether ``policy`` saves ``sol`` (only dense solutions are saved: an event log is replayed)."""
+    if policy is SolutionPolicy.NEVER or not sol.has_dense:
+        return False
+    from .integrators.solution import solution_nbytes
+    return policy is SolutionPolicy.ALWAYS or solution_nbytes(sol) <= SOLUTION_AUTO_BYTES
+
+
 def write_outputs(run: Run, out: Path, wall_time: float, sample_dt: float = 1e-3,
-                  content: TrajectoryContent = TrajectoryContent.REPORT) -> dict:
+                  content: TrajectoryContent = TrajectoryContent.REPORT,
+                  solution: SolutionPolicy = SolutionPolicy.AUTO) -> dict:
     """Write events.csv, summary.json and trajectory.npz into ``out`` as one run (:mod:`..model.runfolder`).
 
-    Each file is written atomically and the manifest last, so an interrupted
-    write leaves a folder that verify and report refuse; results derived from
-    a previous run in ``out`` are removed.
+    With ``solution`` (:class:`SolutionPolicy`) also the dense solution
+    (``solution.npz``, ``solution.json``), recorded in the manifest like the
+    other files.  Each file is written atomically and the manifest last, so an
+    interrupted write leaves a folder that verify and report refuse; results
+    derived from a previous run in ``out`` (and its saved solution) are removed.
     """
     sc = run.scenario
     summ = summary(run, wall_time)
@@ -385,7 +423,11 @@ def write_outputs(run: Run, out: Path, wall_time: float, sample_dt: float = 1e-3
     atomic_write(out / "trajectory.npz", npz)
     atomic_write(out / "events.csv", _events_csv(*broadcasts(run.solution, sc.n_agents)))
     atomic_write(out / "summary.json", summary_bytes)
-    finish_run(out, RUN_FILES)
+    names, digests = RUN_FILES, {}
+    if keeps_solution(run.solution, solution):
+        digests = run.solution.save(out)
+        names = (*RUN_FILES, *digests)
+    finish_run(out, names, digests)
     return summ
 
 

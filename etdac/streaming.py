@@ -89,7 +89,7 @@ def simulate_verified(scenario, settings, verify_settings=None, *, segment: floa
     keep = _Collector()
     report = verify_stream(cl, settings, verify_settings, segment=segment, on_piece=keep, progress=progress)
     keep.stats.wall_time = time.perf_counter() - w0
-    return Run(scenario, cl, keep.solution(cl.system, settings, cl.system.x0), settings), report
+    return Run(scenario, cl, keep.solution(cl.system, settings, cl.system.x0), settings, segment=segment), report
 
 
 def simulate_and_verify(sc, settings, out: Path, stages, args, dense: bool | None):
@@ -101,7 +101,7 @@ def simulate_and_verify(sc, settings, out: Path, stages, args, dense: bool | Non
     ``--backend async``, get the checks that need only the event log and samples).
     """
     from .cli_common import simulate_and_write
-    from .run import TrajectoryContent, add_derived, write_outputs
+    from .run import SolutionPolicy, TrajectoryContent, add_derived, write_outputs
     from .verification import VerifySettings, verify
     vs = VerifySettings(window_s=args.window_s)
     content = TrajectoryContent(args.trajectory)
@@ -111,7 +111,8 @@ def simulate_and_verify(sc, settings, out: Path, stages, args, dense: bool | Non
         with stages.stage("write"):
             write_outputs(run, out, stages.times["simulate + verify"], sample_dt=args.sample_dt, content=content)
     else:
-        run, _ = simulate_and_write(sc, settings, out, stages, args.quiet, dense, args.sample_dt, content)
+        run, _ = simulate_and_write(sc, settings, out, stages, args.quiet, dense, args.sample_dt, content,
+                                    SolutionPolicy(args.solution))
         with stages.stage("verify"):
             from .model.closed_loop import build_closed_loop
             report = verify(run.solution, run.closed_loop or build_closed_loop(sc), settings=vs)

@@ -29,10 +29,14 @@ def paper_run(tmp_path_factory) -> tuple[Path, subprocess.CompletedProcess]:
     return out, proc
 
 
-def test_simulate_writes_the_three_files(paper_run):
+def test_simulate_writes_the_run_files_and_the_dense_solution(paper_run):
     out, proc = paper_run
     assert proc.returncode == 0, proc.stderr
-    assert sorted(p.name for p in out.iterdir()) == ["events.csv", "manifest.json", "summary.json", "trajectory.npz"]
+    assert sorted(p.name for p in out.iterdir()) == ["events.csv", "manifest.json", "solution.json", "solution.npz",
+                                                     "summary.json", "trajectory.npz"]
+    manifest = json.loads((out / "manifest.json").read_text())
+    assert sorted(manifest["files"]) == ["events.csv", "solution.json", "solution.npz", "summary.json",
+                                         "trajectory.npz"]
 
 
 def test_events_csv_has_initial_broadcasts_and_repr_times(paper_run):
@@ -234,7 +238,7 @@ def test_bad_options_exit_2(tmp_path):
     assert proc.returncode == 2 and "--out" in proc.stderr
 
 
-def test_async_backend_gives_the_same_broadcasts_and_verify_refuses_it(paper_run, tmp_path):
+def test_async_backend_gives_the_same_broadcasts_and_verify_replays_it(paper_run, tmp_path):
     out_async = tmp_path / "async"
     proc = _run(["simulate", "--out", str(out_async), "--t-final", str(T_SHORT), "--backend", "async", "--quiet"])
     assert proc.returncode == 0, proc.stderr
@@ -247,8 +251,16 @@ def test_async_backend_gives_the_same_broadcasts_and_verify_refuses_it(paper_run
     # rtol 1e-12 get over this horizon (README: event-time sensitivity)
     assert [a for a, _ in got] == [a for a, _ in ref]
     assert max(abs(t1 - t2) for (_, t1), (_, t2) in zip(got, ref)) < 1e-9
+    # verify replays it with the asynchronous integrator (events.csv reproduced bit for bit): the checks that
+    # need V at the step nodes are not run, so the default required ones are not passed (exit 3), as with
+    # simulate --backend async --verify
     proc = _run(["verify", str(out_async)])
-    assert proc.returncode == 2 and "dense output" in proc.stderr
+    assert proc.returncode == 3, proc.stderr
+    assert "solution: replayed by the asynchronous integrator" in proc.stdout
+    report = json.loads((out_async / "verification.json").read_text())
+    status = {c["id"]: c["status"] for c in report["checks"]}
+    assert report["run"]["source"] == "replay-async" and status["thm1.invariants"] == "inconclusive"
+    assert all(c["details"].get("not_run") for c in report["checks"] if c["id"] == "thm1.flow_inequality")
 
 
 def test_async_run_builds_no_global_closed_loop(monkeypatch):

@@ -54,6 +54,7 @@ class CompiledSystem:
         self.n_modes = sx.n_modes
         sw = [ph.switches if ph.switches is not None else ca.SX(0, 1) for ph in sx.phases]
         ind = [ca.vertcat(sx.guards, s) for s in sw]
+        self._ind_exprs = tuple(ind)
         self.steps = tuple(self._build_step(ph.rhs, ind[k], k) for k, ph in enumerate(sx.phases))
         self.indicators = tuple(ca.Function(f"indicators_{k}", [t, x, m, p], [ind[k]])
                                 for k in range(len(sx.phases)))
@@ -93,6 +94,32 @@ class CompiledSystem:
         S = ca.horzcat(*samples) if samples else ca.SX(0, 0)
         return ca.Function(f"step_{k}", [t, y, m, h, p], [y1, ca.horzcat(*errs), G, S],
                            ["t", "y", "m", "h", "p"], ["y1", "err", "G", "S"])
+
+    @functools.lru_cache(maxsize=None)
+    def dense_indicators(self, k: int) -> tuple[ca.Function, tuple[ca.Function, ...]]:
+        """Phase ``k``'s indicators on a step's dense output, for the compiled loop.
+
+        Both take ``(t0, h, theta, y0, G, m, p)`` with ``G`` the step's
+        ``n_state x d`` dense-output coefficients and evaluate the indicators
+        at ``t0 + theta h`` on :math:`y_0 + \\sum_k G_{:,k} \\theta^k`, summed
+        in the order of ``dense()`` in ``native_loop.c`` (powers by repeated
+        multiplication, terms added from the lowest), so C and generated code
+        give the same state bit for bit.  The first returns every indicator;
+        the second, one Function per indicator, computes only the dense-output
+        components and operations that indicator depends on: bracketing a
+        crossing needs one indicator, not all of them and the whole state.
+        """
+        sx, d = self.system, self.tableau.dense.shape[1]
+        t0, h, th = ca.SX.sym("t0"), ca.SX.sym("h"), ca.SX.sym("theta")
+        y0, G = ca.SX.sym("y0", sx.n_state), ca.SX.sym("G", sx.n_state, d)
+        y, power = y0, th
+        for col in range(d):
+            y = y + G[:, col] * power
+            power = power * th
+        ind = ca.substitute(self._ind_exprs[k], ca.vertcat(sx.t, sx.x), ca.vertcat(t0 + th * h, y))
+        args = [t0, h, th, y0, G, sx.m, sx.p]
+        every = ca.Function(f"dense_indicators_{k}", args, [ind])
+        return every, tuple(ca.Function(f"dense_indicator_{k}_{i}", args, [ind[i]]) for i in range(ind.numel()))
 
     @functools.cached_property
     def thetas(self) -> np.ndarray:

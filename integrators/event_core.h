@@ -12,7 +12,9 @@
  *                m_k s_k < -switch_tol).  Every indicator is the model's own
  *                function evaluated on the dense-output state, guards included.
  *   detection    on ns samples theta_m = (m + 1) / ns; the earliest sample index
- *                at which any indicator is crossed decides; every indicator
+ *                at which any indicator is crossed decides (samples after it
+ *                are never needed: with a fill callback they are computed in
+ *                order and only up to that index); every indicator
  *                crossed first at that sample is bracketed between the previous
  *                sample and it (Anderson-Bjorck, ab_bracket.h, to xtol in theta)
  *                in the shifted form (g, or m s + switch_tol), and the earliest
@@ -45,6 +47,7 @@ typedef struct {
   double (*value)(void *ctx, int idx, double th);  /* raw indicator idx at theta */
   void (*all)(void *ctx, double th, double *v);    /* all ni raw indicators at theta */
   void *ctx;
+  void (*fill)(void *ctx, long long m);  /* NULL: S is complete; else writes sample m into S */
 } EcIndicators;
 
 /* One indicator in the shifted form the bracketing works on. */
@@ -88,11 +91,13 @@ static void ec_refine(const EcIndicators *E, int idx, double lo, long long mstar
 static int ec_earliest(const EcIndicators *E, double xtol, double h, double *v, EcStop *stop) {
   long long mstar = E->ns;
   stop->have = 0; stop->idx = -1; stop->theta = 2.0; stop->width = 0.0; stop->iters = 0;
-  for (int idx = 0; idx < E->ni && mstar > 0; idx++) {
-    Ind I;
-    ec_ind(&I, E, idx);
-    for (long long m = 0; m < mstar; m++)
+  for (long long m = 0; m < E->ns && mstar == E->ns; m++) {
+    if (E->fill) E->fill(E->ctx, m);
+    for (int idx = 0; idx < E->ni; idx++) {
+      Ind I;
+      ec_ind(&I, E, idx);
       if (crossed(&I, ec_sample(&I, m))) { mstar = m; break; }
+    }
   }
   if (mstar == E->ns) return 0;
   double lo = mstar == 0 ? 0.0 : E->thetas[mstar - 1], hi = E->thetas[mstar];

@@ -191,11 +191,11 @@ class NativeModel:
         # source, hence from the key, unless $ETDAC_CFLAGS sets them), so a
         # cached build is found without running CasADi's code generator
         # (0.1-0.3 s per run on the paper model).
-        key = "\0".join([ca.__version__, os.environ.get("ETDAC_CFLAGS", ""), _CFLAGS_POLICY, head,
+        key = "\0".join([ca.__version__, os.environ.get("ETDAC_CFLAGS", ""), _LOOP_CFLAGS_POLICY, head,
                          expand_includes(loop)] + [f.serialize() for f in fns])
         def make() -> tuple[str, list[str]]:  # only when no authentic build exists, under the build lock
             source = _source(fns, head, loop)
-            return source, _cflags(len(source))
+            return source, _loop_cflags(len(source))
         self.so_path = obtain_library("etdac", key, make)
         self.lib = load_library(self.so_path)
         nx = cs.system.n_state
@@ -316,8 +316,14 @@ def _functions(cs: CompiledSystem) -> list[ca.Function]:
     sysm = cs.system
     fns = []
     for k in range(len(sysm.phases)):
-        fns += [_dense_fn(cs.steps[k], f"m_step_{k}"), _dense_fn(cs.indicators[k], f"m_ind_{k}"),
-                _dense_fn(cs.switch_rates[k], f"m_rate_{k}"), _dense_fn(cs.rhs[k], f"m_rhs_{k}")]
+        # the step without its indicator samples: the loop samples lazily, up to the first crossing
+        ins = cs.steps[k].sx_in()
+        step = ca.Function(f"m_step_{k}", ins, [ca.densify(o) for o in cs.steps[k].call(ins)[:3]])
+        every, ones = cs.dense_indicators(k)
+        fns += [step, _dense_fn(cs.indicators[k], f"m_ind_{k}"),
+                _dense_fn(cs.switch_rates[k], f"m_rate_{k}"), _dense_fn(cs.rhs[k], f"m_rhs_{k}"),
+                _dense_fn(every, f"m_dind_{k}")]
+        fns += [_dense_fn(f, f"m_dind_{k}_{i}") for i, f in enumerate(ones)]
     fns.append(_dense_fn(cs.guard_fn, "m_guards"))
     J = ca.horzcat(*sysm.jumps) if sysm.jumps else ca.SX(sysm.n_state, 0)
     fns.append(ca.Function("m_jumps", [sysm.t, sysm.x, sysm.p], [ca.densify(J)]))
@@ -341,7 +347,14 @@ def _header(cs: CompiledSystem) -> str:
         works = ", ".join(f"{prefix}_{k}_work" for k in range(nph))
         return (f"static int (*{kind}[])(const double**, double**, long long*, double*, int) = {{{names}}};\n"
                 f"static int (*{kind}_WORK[])(long long*, long long*, long long*, long long*) = {{{works}}};\n")
+    ni = sysm.n_guards + sysm.n_modes
+    ones = ", ".join(f"m_dind_{k}_{i}" for k in range(nph) for i in range(ni)) or "0"
+    one_works = ", ".join(f"m_dind_{k}_{i}_work" for k in range(nph) for i in range(ni)) or "0"
     tables = (table("STEP", "m_step") + table("IND", "m_ind") + table("RATE", "m_rate") + table("RHS", "m_rhs")
+              + table("DIND", "m_dind")
+              + "/* IND1[k * (NG + NM) + i]: indicator i of phase k alone on the dense output */\n"
+              f"static int (*IND1[])(const double**, double**, long long*, double*, int) = {{{ones}}};\n"
+              f"static int (*IND1_WORK[])(long long*, long long*, long long*, long long*) = {{{one_works}}};\n"
               + "#define GUARD m_guards\n#define GUARD_WORK m_guards_work\n"
                 "#define JUMPS m_jumps\n#define JUMPS_WORK m_jumps_work\n")
     return head + "\0" + tables
@@ -371,11 +384,30 @@ _CFLAGS_POLICY = f"-O1 up to {OPTIMISE_MAX_SOURCE} bytes, else -O0"
 
 
 def _cflags(source_size: int = 0) -> list[str]:
-    """``$ETDAC_CFLAGS``, else ``-O1`` (-O2 doubles the build time for little
-    run-time gain on this code), or ``-O0`` for a source above OPTIMISE_MAX_SOURCE."""
+    """``$ETDAC_CFLAGS``, else ``-O1``, or ``-O0`` for a source above OPTIMISE_MAX_SOURCE.
+
+    The verification kernel's flags, and the compiled loop's beyond
+    LOOP_O2_MAX_SOURCE (:func:`_loop_cflags`)."""
     if os.environ.get("ETDAC_CFLAGS"):
         return os.environ["ETDAC_CFLAGS"].split()
     return ["-O1"] if source_size <= OPTIMISE_MAX_SOURCE else ["-O0"]
+
+
+#: Loop sources up to this size are compiled at -O2 (measured on the paper model, 0.7 MB with DP5,
+#: warm loop on 100 s: 1.2 s of CPU against 1.45 s at -O1; the build 4.6 s of CPU against 3.3 s).
+#: Beyond it -O2's build time grows faster than the source (DOP853 paper model, 1.4 MB: 17 s
+#: against 7 s at -O1), so :func:`_cflags` decides.  No ``-march``: a cached library must run on
+#: every machine of the same kind, not only on the CPU that built it.
+LOOP_O2_MAX_SOURCE = 1_000_000
+
+_LOOP_CFLAGS_POLICY = f"-O2 up to {LOOP_O2_MAX_SOURCE} bytes, then {_CFLAGS_POLICY}"
+
+
+def _loop_cflags(source_size: int) -> list[str]:
+    """Flags of the compiled loop: ``$ETDAC_CFLAGS``, else -O2 up to LOOP_O2_MAX_SOURCE, else :func:`_cflags`."""
+    if not os.environ.get("ETDAC_CFLAGS") and source_size <= LOOP_O2_MAX_SOURCE:
+        return ["-O2"]
+    return _cflags(source_size)
 
 
 def expand_includes(source: str) -> str:

@@ -3,8 +3,10 @@
  * This file is compiled together with CasADi-generated code for one
  * HybridSystem (see native.py), which defines before this point:
  *   NX NG NM NP NPH ND NS NERR ERRNORM_DOP853 ORDER ERROR_ORDER N_ALL_STAGES
- *   and the tables STEP[], IND[], RATE[], RHS[] (one per phase), GUARD, JUMPS
- *   with their *_WORK counterparts.
+ *   and the tables STEP[] (the step without indicator samples), IND[], RATE[],
+ *   RHS[], DIND[] (the indicators on a step's dense output; one per phase),
+ *   IND1[] (each indicator alone on the dense output), GUARD, JUMPS with their
+ *   *_WORK counterparts.
  * The per-step rules -- step-size control, error norm, initial step, event
  * detection on the dense output, bracketing and re-check, mode locking, the
  * simultaneity and storm rules -- are not written here but in step_control.h
@@ -129,14 +131,18 @@ typedef struct {
   double mem_steps, mem_jumps, mem_fired, mem_samples; /* each table's share */
 } Run;
 
-static void dense(const double *y0, const double *G, double th, double *out) {
-  /* G is column-major (NX x ND), as CasADi writes dense matrices. */
-  int i, k;
-  double p = th;
-  for (i = 0; i < NX; i++) out[i] = y0[i];
-  for (k = 0; k < ND; k++) {
-    for (i = 0; i < NX; i++) out[i] += G[k * NX + i] * p;
-    p *= th;
+/* y0 + sum_k G[:, k] theta^(k+1).  G is column-major (NX x ND), as CasADi
+ * writes dense matrices.  The powers come first and each component is summed
+ * from the lowest term, the order CompiledSystem.dense_indicators generates,
+ * so both give the same state bit for bit; restrict and the component loop
+ * innermost let the compiler vectorise it. */
+static void dense(const double *restrict y0, const double *restrict G, double th, double *restrict out) {
+  double pw[ND > 0 ? ND : 1], p = th;
+  for (int k = 0; k < ND; k++) { pw[k] = p; p *= th; }
+  for (int i = 0; i < NX; i++) {
+    double acc = y0[i];
+    for (int k = 0; k < ND; k++) acc += G[k * NX + i] * pw[k];
+    out[i] = acc;
   }
 }
 
@@ -317,28 +323,48 @@ static double initial_step(Run *run) {
   return h;
 }
 
-/* The indicators of one accepted step, on its dense output (callbacks of event_core.h). */
-typedef struct { Run *run; double t, h; const double *y0, *G; } StepDense;
+/* The indicators of one accepted step, on its dense output (callbacks of
+ * event_core.h).  Generated functions of (t0, h, theta, y0, G, m, p) evaluate
+ * the dense output themselves, only the components they need: a bracket
+ * iterates on one indicator (IND1), not on all of them and the whole state. */
+typedef struct { Run *run; double t, h; const double *y0, *G, *y1; double *S; } StepDense;
+
+static void dense_call(StepDense *D, ca_fun f, double th, double *out) {
+  const double *arg[8] = {&D->t, &D->h, &th, D->y0, D->G, D->run->mode, D->run->p, NULL};
+  double *res[2] = {out, NULL};
+  call(f, arg, res);
+  D->run->r->stats.function_calls++;
+}
 
 static void step_all(void *ctx, double th, double *v) {
   StepDense *D = ctx;
-  double y[NX > 0 ? NX : 1];
-  dense(D->y0, D->G, th, y);
-  indicators(D->run, D->t + th * D->h, y, D->run->mode, v);
+  dense_call(D, DIND[D->run->phase], th, v);
 }
 
 static double step_one(void *ctx, int idx, double th) {
-  double v[NG + NM + 1];
-  step_all(ctx, th, v);
-  return v[idx];
+  StepDense *D = ctx;
+  double v;
+  dense_call(D, IND1[D->run->phase * (NG + NM) + idx], th, &v);
+  return v;
+}
+
+/* Sample m of every indicator into column m of S, when detection first needs it.
+ * theta = 1 is the step's end y1 itself (as the Python loop's step function
+ * samples it), so the guards seen there are those the next step starts from. */
+static void step_fill(void *ctx, long long m) {
+  StepDense *D = ctx;
+  double th = D->run->thetas[m];
+  if (th == 1.0) indicators(D->run, D->t + D->h, D->y1, D->run->mode, D->S + m * (NG + NM));
+  else step_all(ctx, th, D->S + m * (NG + NM));
 }
 
 /* Earliest crossing in the step: returns 1 and sets theta/width if any. */
-static int earliest(Run *run, double h, const double *G, const double *S, double *theta, double *width) {
-  StepDense D = {run, run->t, h, run->x, G};
-  /* S is (NG + NM) x NS, column-major */
+static int earliest(Run *run, double h, const double *G, const double *y1, double *S, double *theta,
+                    double *width) {
+  StepDense D = {run, run->t, h, run->x, G, y1, S};
+  /* S is (NG + NM) x NS, column-major, filled up to the first crossed sample */
   EcIndicators E = {NG + NM, NG, run->mode, run->s->switch_tol, S, 1, NG + NM, NS, run->thetas,
-                    step_one, step_all, &D};
+                    step_one, step_all, &D, step_fill};
   double v[NG + NM + 1];
   EcStop stop;
   int found = ec_earliest(&E, run->s->root_tol / h, h, v, &stop);
@@ -429,7 +455,8 @@ int etdac_simulate(const double *x0, const double *p, const double *phase_starts
   int work_failed = run.storm.t == NULL;
   for (k = 0; k < NPH; k++)
     work_failed |= ensure_work(STEP_WORK[k]) | ensure_work(IND_WORK[k]) | ensure_work(RATE_WORK[k])
-                   | ensure_work(RHS_WORK[k]);
+                   | ensure_work(RHS_WORK[k]) | ensure_work(DIND_WORK[k]);
+  for (k = 0; k < NPH * (NG + NM); k++) work_failed |= ensure_work(IND1_WORK[k]);
   work_failed |= ensure_work(GUARD_WORK) | ensure_work(JUMPS_WORK);
   if (work_failed) { free(run.storm.t); r->termination = 4; return -1; }
 
@@ -461,7 +488,7 @@ int etdac_simulate(const double *x0, const double *p, const double *phase_starts
     if (++attempts > s->max_steps) { term = 3; break; }
     {
       const double *arg[6] = {&run.t, run.x, run.mode, &h, run.p, NULL};
-      double *res[5] = {y1, err, G, S, NULL};
+      double *res[4] = {y1, err, G, NULL};
       call(STEP[run.phase], arg, res);
     }
     r->stats.function_calls++;
@@ -477,7 +504,7 @@ int etdac_simulate(const double *x0, const double *p, const double *phase_starts
     prev_rejected = 0;
     r->stats.steps++;
     double theta, width;
-    int stop = earliest(&run, h, G, S, &theta, &width);
+    int stop = earliest(&run, h, G, y1, S, &theta, &width);
     run.have_last = 0;
     memcpy(run.last_x0, run.x, sizeof(double) * NX);
     if (!stop) {

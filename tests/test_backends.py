@@ -108,3 +108,30 @@ def test_cached_library_is_found_without_code_generation(paper_loop, monkeypatch
     other = build_closed_loop(dataclasses.replace(sc, references=refs))
     with pytest.raises(AssertionError, match="code generation ran"):
         native.NativeModel(compile_system(other.system, DP5))
+
+
+@pytest.mark.parametrize("tableau", [DP5, DOP853], ids=lambda t: t.name)
+def test_dense_indicators_are_the_indicators_on_the_dense_output(paper_loop, tableau):
+    """What the compiled loop samples and brackets: the indicator Function at t0 + theta h on
+    y0 + sum_k G[:, k] theta^(k+1) (summed from the lowest term, as native_loop.c's dense() does), and
+    each indicator's own Function equal to its entry of the whole set, bit for bit."""
+    from etdac.integrators.compiled import compile_system
+    s = paper_loop.system
+    cs = compile_system(s, tableau)
+    rng = np.random.default_rng(1)
+    d = tableau.dense.shape[1]
+    G = rng.normal(scale=0.05, size=(s.n_state, d))
+    mode = rng.choice([-1.0, 1.0], size=s.n_modes)
+    t0, h = 0.37, 2e-3
+    for k in range(len(s.phases)):
+        every, ones = cs.dense_indicators(k)
+        assert len(ones) == s.n_guards + s.n_modes
+        for th in (0.0, 0.125, 0.3, 0.875, 1.0):
+            y, power = s.x0.copy(), th
+            for c in range(d):
+                y = y + G[:, c] * power
+                power *= th
+            ref = np.asarray(cs.indicators[k](t0 + th * h, y, mode, s.p_value)).ravel()
+            v = np.asarray(every(t0, h, th, s.x0, G, mode, s.p_value)).ravel()
+            np.testing.assert_array_equal(v, ref)
+            assert [float(f(t0, h, th, s.x0, G, mode, s.p_value)) for f in ones] == list(v)

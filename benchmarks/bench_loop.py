@@ -47,7 +47,11 @@ def _child(T: float, events_out: str) -> None:
     from etdac.integrators.hybrid import Backend, Record, SolverSettings, simulate
     from etdac.model.closed_loop import build_closed_loop
     from etdac.model.scenario import paper_scenario
-    settings = SolverSettings(backend=Backend.NATIVE, record=Record.EVENTS, sample_dt=1e-3)
+    try:
+        from etdac.integrators.settings import Recording
+        settings = SolverSettings(backend=Backend.NATIVE, recording=Recording(Record.EVENTS, sample_dt=1e-3))
+    except ImportError:  # a baseline from before the settings were grouped (3700c98)
+        settings = SolverSettings(backend=Backend.NATIVE, record=Record.EVENTS, sample_dt=1e-3)
     simulate(build_closed_loop(paper_scenario().with_t_final(0.05)).system, settings)  # build or load
     system = build_closed_loop(paper_scenario().with_t_final(T)).system
     c0 = time.thread_time()

@@ -53,7 +53,7 @@ def _child(mode: str, T: float, out: str) -> None:
     write_verification(Path(out), rep)
     limits = {cid: {"status": rep.get(cid).status.value, "reason": rep.get(cid).reason}
               for cid in ("thm1.convergence", "thm1.gain_convergence", "thm2.uniform_over_time")}
-    print(json.dumps({"wall": wall, "cpu": cpu, "jumps": rep.run["jumps"], "steps": rep.run["steps"],
+    print(json.dumps({"wall": wall, "cpu": cpu, "jumps": rep.run.jumps, "steps": rep.run.steps,
                       "statuses": {c.id: c.status.value for c in rep.checks}, "limits": limits}))
 
 

@@ -241,4 +241,4 @@ def verify_folder(folder: Path, settings=None, progress=None):
 
 def with_source(report, source: Source):
     """``(report with run.source recorded, source)``."""
-    return dataclasses.replace(report, run={**report.run, "source": source.value}), source
+    return dataclasses.replace(report, run=dataclasses.replace(report.run, source=source.value)), source

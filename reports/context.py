@@ -214,12 +214,11 @@ def margin_tex(value: float | None) -> Tex:
 
 
 def _tolerance(c: CheckResult) -> Tex:
-    tol = c.tolerance or {}
-    rtol, atol = tol.get("rtol"), tol.get("atol")
+    rtol, atol = c.rtol, c.atol
     parts = []
-    if isinstance(rtol, (int, float)) and rtol > 0:
+    if rtol is not None and rtol > 0:
         parts.append(f"${math_num(rtol, 2)}$ rel.")
-    if isinstance(atol, (int, float)) and atol > 0:
+    if atol is not None and atol > 0:
         parts.append(f"${math_num(atol, 2)}$ abs.")
     return Tex(" + ".join(parts) or "exact")
 
@@ -241,21 +240,29 @@ def _check_row(c: CheckResult) -> dict:
             "where": describe_where(c.where), "reason": prose_tex(c.reason)}
 
 
+#: The rows of the constants table: the symbol's name (for :func:`symbol_tex`) and the field of
+#: :class:`~etdac.verification.constants.ComponentConstants` it shows, in the order of the proofs.
+_CONSTANT_ROWS = (("n_k", lambda c: c.n), ("lambda2", lambda c: c.lambda2), ("eps1", lambda c: c.eps1),
+                  ("eps2", lambda c: c.eps2), ("eps_bar", lambda c: c.eps_bar), ("theta1", lambda c: c.theta1),
+                  ("theta2", lambda c: c.theta2), ("theta_admissible", lambda c: c.theta_admissible),
+                  ("mu_bar1", lambda c: c.mu_bar1), ("applicable", lambda c: c.applicable))
+
+
+def _constant_cell(x) -> Tex:
+    if isinstance(x, bool):
+        return Tex("yes" if x else "no")
+    if isinstance(x, int):
+        return Tex(r"\num{%d}" % x)
+    return Tex(r"\num[round-mode=figures,round-precision=4]{%.6g}" % x)
+
+
 def _constant_table(v: VerificationReport) -> tuple[list[Tex], list[tuple[Tex, list[Tex]]]]:
     """Columns (phase, component) and rows (constant symbol, values) of the proofs' constants."""
-    dicts = [c.to_dict() for phase in v.constants for c in phase]  # the numbering of the paper: from 1
-    columns = [Tex(f"phase {d['phase']}, agents {escape(agent_ranges(list(d['agents'])))}") for d in dicts]
-    skip = {"phase", "agents", "note", "theta_min"}
-    names = [k for k, val in dicts[0].items() if k not in skip and not k.endswith("_source")] if dicts else []
-    rows = []
-    for name in names:
-        vals = []
-        for d in dicts:
-            x = d.get(name)
-            vals.append(Tex("yes" if x is True else "no" if x is False else
-                            (r"\num{%d}" % x if isinstance(x, int) else r"\num[round-mode=figures,round-precision=4]{%.6g}" % x)
-                            if isinstance(x, (int, float)) else "--"))
-        rows.append((symbol_tex(name), vals))
+    comps = [c for phase in v.constants for c in phase]
+    # the numbering of the paper: phases and agents from 1
+    columns = [Tex(f"phase {c.phase + 1}, agents {escape(agent_ranges([a + 1 for a in c.agents]))}") for c in comps]
+    rows = [(symbol_tex(name), [_constant_cell(field(c)) for c in comps]) for name, field in _CONSTANT_ROWS] \
+        if comps else []
     return columns, rows
 
 

@@ -52,8 +52,8 @@ def mechanism(rep: VerificationReport) -> dict:
     series, their log-log slope and correlation and the ratio's range.
     """
     ws = rep.windows
-    judged = rep.get("thm1.convergence").details.get("windows_judged", [])   # the windows the verdicts used
-    sel = np.array([k for k in judged if isinstance(k, int) and 0 <= k < ws.size], dtype=int)
+    judged = rep.get("thm1.convergence").judged_windows   # the windows the verdicts used
+    sel = np.array([k for k in judged if k < ws.size], dtype=int)
     if sel.size < 3:
         sel = np.arange(ws.size)
     n = ws.rate.shape[1]
@@ -169,10 +169,10 @@ def section(rep: VerificationReport | None, files: tuple = (), m: dict | None = 
                f"{_fmt(m['r33_max'])} times the window's own low_i^W of (33), so the intervals shrink as (33) "
                f"predicts from the growth of sup |e_i| ({_fmt(m['e_first'])} to {_fmt(m['e_last'])}) and of "
                f"sum_j c_ij." if m.get("r33_min") is not None else ""))
-    return {"available": True, "horizon": _fmt(rep.run.get("t_end"), 4), "width": _fmt(ws.width),
+    return {"available": True, "horizon": _fmt(rep.run.t_end, 4), "width": _fmt(ws.width),
             "rows": rows, "envelopes": Tex(files[0]) if files else None,
             "mechanism": Tex(files[1]) if len(files) > 1 else None,
-            "mechanism_text": Tex(text), "rule": prose_tex(rep.get("thm1.convergence").tolerance.get("rule", "")),
+            "mechanism_text": Tex(text), "rule": prose_tex(rep.get("thm1.convergence").rule),
             "source": escape("Gauss-Lobatto nodes of every step" if ws.source == "nodes" else "grid samples")}
 
 
@@ -186,7 +186,7 @@ def claims_summary(*reports: VerificationReport) -> dict:
     for rep in reports:
         if rep is None:
             continue
-        horizon = _fmt(rep.run.get("t_end"), 4)
+        horizon = _fmt(rep.run.t_end, 4)
         for c in rep.checks:
             seen.setdefault(c.id, []).append((c.status, horizon))
     out = {"holds": [], "contradicted": [], "open": []}

@@ -33,7 +33,7 @@ def test_streamed_run_writes_windows_and_an_event_log(long_run):
     with np.load(folder / "windows.npz") as z:
         np.testing.assert_array_equal(z["xt_max"], rep.windows.xt_max)
     # the kept event log is the one the streamed checks saw
-    assert len(run.solution.jumps) == rep.run["jumps"]
+    assert len(run.solution.jumps) == rep.run.jumps
     assert int(rep.windows.events.sum()) == sum(r.total for r in rep.table2) == run.solution.jumps.guards.size
     assert rep.get("thm1.flow_inequality").status is Status.PASS
     # phase 2 (after the 6 s switch) never starts: the limits are judged on the only phase's windows

@@ -210,6 +210,52 @@ def test_verification_is_read_through_the_typed_report(paper_run, tmp_path):
     assert "Not verified" in tex and "unknown check id" in tex and "50\\%" not in tex
 
 
+@pytest.mark.parametrize("field, value, problem", [
+    (("checks", 0, "tolerance", "rtol"), "1e-9", "tolerance rtol"),
+    (("checks", 0, "tolerance", "rule"), 3, "tolerance rule"),
+    (("checks", 1, "details", "windows_judged"), [0, "1"], "windows_judged"),
+    (("run", "steps"), -1, "run steps"),
+    (("run", "extra"), 1, "unknown fields"),
+])
+def test_typed_fields_of_verification_json_are_checked_on_reading(paper_run, tmp_path, field, value, problem):
+    """What the report reads through the typed accessors (rtol, atol, rule, judged windows, run) is checked once,
+    when verification.json is read: a wrong type makes the report say 'not verified' and why."""
+    run = tmp_path / "run"
+    shutil.copytree(paper_run, run)
+    summary = json.loads((run / "summary.json").read_text())
+    doc = _typed_report(summary["scenario"]).to_dict()
+    target = doc
+    for key in field[:-1]:
+        target = target[key]
+    target[field[-1]] = value
+    (run / "verification.json").write_text(json.dumps(doc))
+    add_derived(run, [run / "verification.json"])
+    inputs = load_run(run)
+    assert inputs.verification is None and problem in inputs.verification_problem
+
+
+def test_reports_read_verification_only_through_typed_fields():
+    """No module of reports/ walks the dict fields of a verification report (details, tolerance; .get or [...]
+    on run or settings) or its JSON form (to_dict): they use the typed accessors (rtol, atol, rule,
+    judged_windows, RunCoverage's fields)."""
+    import ast
+    import etdac.reports
+    offenders = []
+    for path in sorted(Path(etdac.reports.__file__).parent.glob("*.py")):
+        tree = ast.parse(path.read_text(encoding="utf-8"))
+        for node in ast.walk(tree):
+            inner = None
+            if isinstance(node, ast.Attribute) and node.attr == "get":
+                inner = node.value
+            elif isinstance(node, ast.Subscript):
+                inner = node.value
+            if isinstance(inner, ast.Attribute) and inner.attr in ("details", "tolerance", "run", "settings"):
+                offenders.append(f"{path.name}:{node.lineno} .{inner.attr}")
+            if isinstance(node, ast.Attribute) and node.attr in ("to_dict", "details", "tolerance"):
+                offenders.append(f"{path.name}:{node.lineno} .{node.attr}")   # dict fields: use the accessors
+    assert offenders == []
+
+
 def test_bad_inputs_raise_input_error(tmp_path, paper_run):
     with pytest.raises(InputError, match="not a run folder"):
         load_run(tmp_path / "missing")

@@ -53,7 +53,7 @@ def test_the_replayed_dense_solution_is_the_saved_one_bit_for_bit(saved):
 def test_verify_loads_the_saved_solution_and_replay_gives_the_same_report(saved, tmp_path):
     folder, run = saved
     from_saved, source = verify_folder(folder)
-    assert source is Source.SAVED and from_saved.run["source"] == "saved"
+    assert source is Source.SAVED and from_saved.run.source == "saved"
     bare = tmp_path / "bare"
     write_outputs(run, bare, 1.0, solution=SolutionPolicy.NEVER)
     assert not (bare / SOLUTION_NPZ).exists()

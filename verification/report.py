@@ -66,6 +66,67 @@ class Table2Row:
 
 
 @dataclass(frozen=True)
+class RunCoverage:
+    """What part of a run a report covers and where its solution came from.
+
+    Attributes
+    ----------
+    t_end : float
+        End of the verified interval [s].
+    termination : str or None
+        How the run ended (``Termination.value``), None before anything was fed.
+    complete : bool
+        Whether the run reached ``t_final``.
+    steps, jumps, pieces : int
+        Steps and jumps verified, and the pieces (chunks or segments) they came in.
+    source : str or None
+        Where ``etdac verify`` took the solution from (``etdac.verify_run.Source``
+        value: ``saved``, ``replay``, ``replay-segments``, ``replay-async``,
+        ``simulated``); None when the report was made in memory.
+    """
+
+    t_end: float = 0.0
+    termination: str | None = None
+    complete: bool = False
+    steps: int = 0
+    jumps: int = 0
+    pieces: int = 0
+    source: str | None = None
+
+    def __post_init__(self) -> None:
+        if isinstance(self.t_end, bool) or not isinstance(self.t_end, (int, float)) or not math.isfinite(self.t_end):
+            raise ValueError(f"run t_end must be a finite number, got {self.t_end!r}")
+        for name in ("termination", "source"):
+            if getattr(self, name) is not None and not isinstance(getattr(self, name), str):
+                raise ValueError(f"run {name} must be a string or null")
+        if not isinstance(self.complete, bool):
+            raise ValueError("run complete must be true or false")
+        for name in ("steps", "jumps", "pieces"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v < 0:
+                raise ValueError(f"run {name} must be an integer >= 0, got {v!r}")
+
+    def to_dict(self) -> dict:
+        d = dict(self.__dict__)
+        if d["source"] is None:
+            del d["source"]
+        return d
+
+    @classmethod
+    def from_dict(cls, d) -> "RunCoverage":
+        """Inverse of :meth:`to_dict`; ``ValueError`` naming the field when malformed (untrusted JSON)."""
+        if not isinstance(d, dict):
+            raise ValueError("verification.json: run must be an object")
+        unknown = set(d) - set(cls.__dataclass_fields__)
+        if unknown:
+            raise ValueError(f"verification.json: run has unknown fields {', '.join(sorted(map(str, unknown)))}")
+        try:
+            return cls(**d)
+        except ValueError as err:
+            raise ValueError(f"verification.json: {err}") from None
+
+
+@dataclass(frozen=True)
 class VerificationReport:
     """Outcome of :func:`etdac.verification.verify`.
 
@@ -77,8 +138,8 @@ class VerificationReport:
     table2 : tuple of Table2Row
     scenario : dict
         The resolved scenario (``Scenario.to_dict()``).
-    run : dict
-        Horizon, termination, steps, jumps of the verified solution.
+    run : RunCoverage
+        Horizon, termination, steps, jumps of the verified solution, and its source.
     notes : tuple of str
     settings : dict
     windows : WindowSeries or None
@@ -89,7 +150,7 @@ class VerificationReport:
     constants: tuple
     table2: tuple
     scenario: dict
-    run: dict = field(default_factory=dict)
+    run: RunCoverage = field(default_factory=RunCoverage)
     notes: tuple = ()
     settings: dict = field(default_factory=dict)
     windows: WindowSeries | None = None
@@ -98,6 +159,8 @@ class VerificationReport:
         ids = [c.id for c in self.checks]
         if len(set(ids)) != len(ids):
             raise ValueError(f"duplicate check ids in a report: {ids}")
+        if not isinstance(self.run, RunCoverage):
+            raise ValueError(f"a report's run must be a RunCoverage, got {type(self.run).__name__}")
 
     @property
     def ids(self) -> tuple:
@@ -131,7 +194,7 @@ class VerificationReport:
             "constants": {"note": self.notes[0] if self.notes else "",
                           "components": [c.to_dict() for phase in self.constants for c in phase]},
             "table2": [r.to_dict() for r in self.table2],
-            "scenario": self.scenario, "run": self.run, "notes": list(self.notes), "settings": self.settings,
+            "scenario": self.scenario, "run": self.run.to_dict(), "notes": list(self.notes), "settings": self.settings,
             "windows": self.windows.to_dict() if self.windows is not None else None,
         })
 
@@ -172,14 +235,15 @@ class VerificationReport:
         if not isinstance(rows, list):
             raise ValueError("verification.json: table2 must be a list")
         table2 = tuple(Table2Row.from_dict(r) for r in rows)
-        for name in ("scenario", "run", "settings"):
+        for name in ("scenario", "settings"):
             if not isinstance(d.get(name, {}), dict):
                 raise ValueError(f"verification.json: {name} must be an object")
         notes = d.get("notes", [])
         if not (isinstance(notes, list) and all(isinstance(n, str) for n in notes)):
             raise ValueError("verification.json: notes must be a list of strings")
         windows = WindowSeries.from_dict(d["windows"]) if d.get("windows") is not None else None
-        return cls(tuple(checks), constants, table2, d.get("scenario", {}), d.get("run", {}), tuple(notes),
+        return cls(tuple(checks), constants, table2, d.get("scenario", {}), RunCoverage.from_dict(d.get("run", {})),
+                   tuple(notes),
                    d.get("settings", {}), windows)
 
     @classmethod

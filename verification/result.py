@@ -255,6 +255,41 @@ class CheckResult:
             raise ValueError(f"{self.id}: points must be >= 0")
         if self.status is not Status.PASS and not self.reason:
             raise ValueError(f"{self.id}: a {self.status.value} result needs a reason")
+        # the fields consumers read through the typed accessors below: checked here, once, so that
+        # a report from verification.json (untrusted) has them right or is refused
+        for name in ("rtol", "atol"):
+            v = self.tolerance.get(name)
+            if v is not None and not (isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+                                      and v >= 0):
+                raise ValueError(f"{self.id}: tolerance {name} must be a finite number >= 0, got {v!r}")
+        if not isinstance(self.tolerance.get("rule", ""), str):
+            raise ValueError(f"{self.id}: tolerance rule must be a string")
+        judged = self.details.get("windows_judged", [])
+        if not (isinstance(judged, (list, tuple)) and all(isinstance(k, int) and not isinstance(k, bool) and k >= 0
+                                                           for k in judged)):
+            raise ValueError(f"{self.id}: details windows_judged must be a list of window indices >= 0")
+
+    @property
+    def rtol(self) -> float | None:
+        """Relative part of a pointwise check's tolerance (None for the rule-based limit checks)."""
+        v = self.tolerance.get("rtol")
+        return None if v is None else float(v)
+
+    @property
+    def atol(self) -> float | None:
+        """Absolute part of a pointwise check's tolerance (None for the rule-based limit checks)."""
+        v = self.tolerance.get("atol")
+        return None if v is None else float(v)
+
+    @property
+    def rule(self) -> str:
+        """The decision rule in words (the pointwise tolerance rule, or a limit check's statistical rule)."""
+        return self.tolerance.get("rule", "")
+
+    @property
+    def judged_windows(self) -> tuple[int, ...]:
+        """Indices of the windows a limit verdict was judged on (empty for the pointwise checks)."""
+        return tuple(self.details.get("windows_judged", ()))
 
     def to_dict(self) -> dict:
         return {"id": self.id, "claim": self.claim, "equation": self.equation,

@@ -29,7 +29,7 @@ from .context import VerifySettings, build_context
 from .ids import PROOF_STEP_IDS
 from .invariants import Invariants
 from .proof import PROOF_STEPS
-from .report import VerificationReport
+from .report import RunCoverage, VerificationReport
 from .result import CheckResult, Link, LinkKind, LinkPool, Status
 from .theorem1 import IntegratedBound, JumpNonincrease, ProofStep
 from .theorem2 import MinInterval, active_pairs, firings, required_min_interval
@@ -209,7 +209,7 @@ class StreamVerifier:
                          "requirement fails")
         if not self.dense:
             notes.append(NOT_RUN)
-        return VerificationReport(tuple(checks), self.consts, rows, cl.scenario.to_dict(), dict(self.run),
+        return VerificationReport(tuple(checks), self.consts, rows, cl.scenario.to_dict(), RunCoverage(**self.run),
                                   tuple(notes), _settings_dict(s), ws)
 
 

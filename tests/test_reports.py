@@ -256,6 +256,31 @@ def test_reports_read_verification_only_through_typed_fields():
     assert offenders == []
 
 
+def test_report_validates_the_scenario_of_summary_json_once(paper_run, tmp_path, monkeypatch):
+    """etdac report DIR: the scenario is parsed, built and its rules checked once (issue 8), also with a
+    verification report and a long-horizon folder next to it."""
+    from etdac.model import scenario as S
+    from etdac.verify_run import verify_folder
+    from etdac.streaming import write_verification
+    run = tmp_path / "run"
+    shutil.copytree(paper_run, run)
+    add_derived(run, write_verification(run, verify_folder(run)[0]))
+    calls = {"parse": 0, "build": 0, "post_init": 0, "references": 0}
+
+    def counting(name, fn):
+        def wrapper(*args, **kwargs):
+            calls[name] += 1
+            return fn(*args, **kwargs)
+        return wrapper
+    monkeypatch.setattr(S, "parse", counting("parse", S.parse))
+    monkeypatch.setattr(S, "_build", counting("build", S._build))
+    monkeypatch.setattr(S, "check_references", counting("references", S.check_references))
+    monkeypatch.setattr(S.Scenario, "__post_init__", counting("post_init", S.Scenario.__post_init__))
+    tex = _tex(run, run / "report.pdf")
+    assert "Not verified" not in tex
+    assert calls == {"parse": 1, "build": 1, "post_init": 1, "references": 1}
+
+
 def test_bad_inputs_raise_input_error(tmp_path, paper_run):
     with pytest.raises(InputError, match="not a run folder"):
         load_run(tmp_path / "missing")

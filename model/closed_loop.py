@@ -3,17 +3,18 @@
 The expressions are written in ``(t, x, m, p)``: the numeric parameters (gains
 and the references' literals, :mod:`.pvector`) are the input ``p``, so they
 depend on the scenario's structure only and are built once per structure and
-process (:func:`structure_key`).  A :class:`ClosedLoop` binds them to one
-scenario's values: its :class:`HybridSystem` carries ``p`` for the
-integrators, its analysis Functions (``flows``, ``outputs``, ``lyapunov``)
-have ``p`` substituted, for verification and plots.
+process (:func:`structure_key`), Functions included.  A :class:`ClosedLoop`
+pairs them with one scenario's values ``p_value``: its :class:`HybridSystem`
+carries them for the integrators, and its analysis Functions (``flows``,
+``outputs``, ``lyapunov``, for verification and plots) take ``p`` as an input
+like the system's, so code generated from them (the verification kernel) is
+also built once per structure.
 """
 
 from __future__ import annotations
 
 import collections
-import functools
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
 import casadi as ca
@@ -55,12 +56,13 @@ class ClosedLoop:
     system : HybridSystem
         Mode-locked flow per topology phase, guards ``f_i``, jump maps
         ``x_hat_i <- x_i, f_i <- fbar_i``, switching functions ``(e, eta)``.
-    t, xs : casadi.SX
-        Time and state symbols the expressions are written in.
+    t, xs, p : casadi.SX
+        Time, state and parameter symbols the expressions are written in
+        (``p`` is ``system.p``; this scenario's values are :attr:`p_value`).
     flows : tuple of casadi.Function
-        The true (non-locked) flow map per phase, ``(t, x) -> dx/dt``.
+        The true (non-locked) flow map per phase, ``(t, x, p) -> dx/dt``.
     outputs : tuple of casadi.Function
-        Per phase, ``(t, state) ->`` the named outputs :data:`OUTPUT_NAMES`.
+        Per phase, ``(t, state, p) ->`` the named outputs :data:`OUTPUT_NAMES`.
     components : tuple of tuple of tuple of int
         Connected components of each phase (0-based agents).
     p_layout : ParameterLayout
@@ -72,18 +74,24 @@ class ClosedLoop:
     system: HybridSystem
     t: ca.SX
     xs: ca.SX
+    p: ca.SX
     flows: tuple
     outputs: tuple
     components: tuple
     p_layout: ParameterLayout
-    _flow_exprs: tuple
+    _sym: "_Symbolic"
+
+    @property
+    def p_value(self) -> np.ndarray:
+        """This scenario's parameter values, the ``p`` input of every Function (:attr:`p_layout` order)."""
+        return self.system.p_value
 
     def lyapunov(self, phase: int) -> ca.Function:
         """V and its derivative along the flow, per component of ``phase``.
 
-        Returns a Function ``(t, x, theta1, theta2) -> (V, Vdot, V1, V2, V3)``,
-        each a vector with one entry per component, ``theta1``/``theta2`` one
-        entry per component.
+        Returns a Function ``(t, x, p, theta1, theta2) -> (V, Vdot, V1, V2,
+        V3)``, each a vector with one entry per component, ``theta1``/``theta2``
+        one entry per component; built once per structure.
 
         Notes
         -----
@@ -98,46 +106,55 @@ class ClosedLoop:
         in ``C``.  ``Vdot = jtimes(V, x, F) + dV/dt`` with ``F`` the true flow
         map, never a finite difference.
         """
-        return self._lyapunov(phase)
+        return self.derived(("lyapunov", phase), lambda: _lyapunov(self._sym, self.layout, self.components[phase], phase))
 
-    @functools.lru_cache(maxsize=None)
-    def _lyapunov(self, phase: int) -> ca.Function:
-        comps = self.components[phase]
-        th1, th2 = ca.SX.sym("theta1", len(comps)), ca.SX.sym("theta2", len(comps))
-        lay, par = self.layout, self.scenario.parameters
-        xt = self.outputs_expr(phase)["xtilde"]
-        c, ch, f = self.xs[lay.c], self.xs[lay.c_hat], self.xs[lay.f]
-        ratio = lay.per_pair(par.sigma) / lay.per_pair(par.nu)  # numeric: V is an analysis Function
-        V1, V2, V3 = [], [], []
-        for k, comp in enumerate(comps):
-            members = set(comp)
-            V1.append(0.5 * ca.sumsqr(ca.vertcat(*[xt[i] for i in comp])))
-            V2.append(th1[k] * ca.sum1(ca.vertcat(*[f[i] for i in comp])))
-            v3 = ca.SX(0)
-            for p, (i, j) in enumerate(lay.pairs):
-                if i in members and j in members:
-                    v3 += 0.25 * ((c[p] - th2[k]) ** 2 + ratio[p] * (ch[p] - th2[k]) ** 2)
-            V3.append(v3)
-        V1, V2, V3 = ca.vertcat(*V1), ca.vertcat(*V2), ca.vertcat(*V3)
-        V = V1 + V2 + V3
-        Vdot = ca.jtimes(V, self.xs, self._flow_exprs[phase]) + ca.jacobian(V, self.t)
-        return ca.Function(f"lyapunov_{phase}", [self.t, self.xs, th1, th2], [V, Vdot, V1, V2, V3],
-                           ["t", "x", "theta1", "theta2"], ["V", "Vdot", "V1", "V2", "V3"])
+    def derived(self, key, build):
+        """``build()``, kept with this structure's expressions under ``key``: built once per structure.
+
+        For the Functions later layers derive from the closed loop (they take
+        ``p`` as an input, so every scenario of the structure shares them).
+        """
+        cache = self._sym.derived
+        if key not in cache:
+            cache[key] = build()
+        return cache[key]
 
     def outputs_expr(self, phase: int) -> dict:
-        """The named outputs of ``phase`` as SX expressions of ``(t, x)``."""
-        f = self.outputs[phase]
-        vals = f.call({"t": self.t, "state": self.xs})
-        return {k: vals[k] for k in OUTPUT_NAMES}
+        """The named outputs of ``phase`` as SX expressions of ``(t, x, p)``."""
+        return dict(zip(OUTPUT_NAMES, self._sym.outputs[phase]))
 
     def evaluate_outputs(self, phase: int, t: np.ndarray, X: np.ndarray) -> dict:
-        """Named outputs at many points ``(t[k], X[k])`` of one phase, in one call."""
+        """Named outputs at many points ``(t[k], X[k])`` of one phase, at :attr:`p_value`, in one call."""
         t = np.asarray(t, dtype=float).reshape(-1)
         X = np.asarray(X, dtype=float).reshape(t.size, -1)
         if t.size == 0:
             return {k: np.zeros((0, int(self.outputs[phase].size1_out(k)))) for k in OUTPUT_NAMES}
-        res = self.outputs[phase].map(t.size)(t[None, :], X.T)
+        res = self.outputs[phase].map(t.size)(t[None, :], X.T, self.p_value)  # p: one column, broadcast
         return {k: np.asarray(res[i]).T for i, k in enumerate(OUTPUT_NAMES)}
+
+
+def _lyapunov(sym: "_Symbolic", lay: StateLayout, comps: tuple, phase: int) -> ca.Function:
+    """The Function of :meth:`ClosedLoop.lyapunov`, in the structure's symbols ``(t, x, p)``."""
+    th1, th2 = ca.SX.sym("theta1", len(comps)), ca.SX.sym("theta2", len(comps))
+    xs = sym.xs
+    xt = sym.outputs[phase][OUTPUT_NAMES.index("xtilde")]
+    c, ch, f = xs[lay.c], xs[lay.c_hat], xs[lay.f]
+    ratio = sym.params.sigma / sym.params.nu if lay.n_edges else ca.SX(0, 1)
+    V1, V2, V3 = [], [], []
+    for k, comp in enumerate(comps):
+        members = set(comp)
+        V1.append(0.5 * ca.sumsqr(ca.vertcat(*[xt[i] for i in comp])))
+        V2.append(th1[k] * ca.sum1(ca.vertcat(*[f[i] for i in comp])))
+        v3 = ca.SX(0)
+        for q, (i, j) in enumerate(lay.pairs):
+            if i in members and j in members:
+                v3 += 0.25 * ((c[q] - th2[k]) ** 2 + ratio[q] * (ch[q] - th2[k]) ** 2)
+        V3.append(v3)
+    V1, V2, V3 = ca.vertcat(*V1), ca.vertcat(*V2), ca.vertcat(*V3)
+    V = V1 + V2 + V3
+    Vdot = ca.jtimes(V, xs, sym.flows[phase]) + ca.jacobian(V, sym.t)
+    return ca.Function(f"lyapunov_{phase}", [sym.t, xs, sym.p, th1, th2], [V, Vdot, V1, V2, V3],
+                       ["t", "x", "p", "theta1", "theta2"], ["V", "Vdot", "V1", "V2", "V3"])
 
 
 class _Params:
@@ -217,12 +234,18 @@ class _Symbolic:
     xs: ca.SX
     m: ca.SX
     p: ca.SX
+    params: _Params     # p split by name
     locked: tuple       # per phase: mode-locked flow
     switches: tuple     # per phase: (e, eta locked)
     flows: tuple        # per phase: the true flow
     outputs: tuple      # per phase: the named outputs, OUTPUT_NAMES order
     guards: ca.SX
     jumps: tuple
+    flow_fns: tuple     # per phase: Function (t, x, p) -> dx/dt of the true flow
+    output_fns: tuple   # per phase: Function (t, state, p) -> OUTPUT_NAMES
+    #: Functions derived from these expressions by later layers (V, its derivatives,
+    #: dr/dt, the verification kernel), built on first use and kept per structure.
+    derived: dict = field(default_factory=dict)
 
 
 #: Symbolic closed loops of the structures built in this process (a sweep
@@ -258,8 +281,12 @@ def _symbolic(sc: Scenario, pl: ParameterLayout) -> _Symbolic:
         xp[lay.x_hat.start + i] = x_now[i]
         xp[lay.f.start + i] = P.fbar[i]
         jumps.append(xp)
-    sym = _Symbolic(t, xs, m, p, tuple(locked), tuple(switches), tuple(flows), tuple(outputs),
-                    xs[lay.f], tuple(jumps))
+    flow_fns = tuple(ca.Function(f"flow_{k}", [t, xs, p], [flows[k]], ["t", "x", "p"], ["dxdt"])
+                     for k in range(len(flows)))
+    output_fns = tuple(ca.Function(f"outputs_{k}", [t, xs, p], list(outputs[k]), ["t", "state", "p"],
+                                   list(OUTPUT_NAMES)) for k in range(len(outputs)))
+    sym = _Symbolic(t, xs, m, p, P, tuple(locked), tuple(switches), tuple(flows), tuple(outputs),
+                    xs[lay.f], tuple(jumps), flow_fns, output_fns)
     _STRUCTURES[key] = sym
     while len(_STRUCTURES) > _STRUCTURES_MAX:
         _STRUCTURES.popitem(last=False)
@@ -286,28 +313,17 @@ def build_closed_loop(scenario: Scenario) -> ClosedLoop:
     pv = pl.values(sc)
     sym = _symbolic(sc, pl)
     t, xs, p = sym.t, sym.xs, sym.p
-    p_dm = ca.DM(pv)
-
-    def bind(expr: ca.SX) -> ca.SX:  # this scenario's values into an analysis expression
-        return ca.substitute(expr, p, p_dm) if pl.size else expr
-    phases, flows, outputs, flow_exprs = [], [], [], []
-    for k, ph in enumerate(sc.phases):
-        phases.append(FlowPhase(float(ph.start), sym.locked[k], sym.switches[k],
-                                f"phase {k + 1} (t >= {ph.start:g} s)"))
-        true_flow = bind(sym.flows[k])
-        flow_exprs.append(true_flow)
-        flows.append(ca.Function(f"flow_{k}", [t, xs], [true_flow], ["t", "x"], ["dxdt"]))
-        outputs.append(ca.Function(f"outputs_{k}", [t, xs], [bind(o) for o in sym.outputs[k]],
-                                   ["t", "state"], list(OUTPUT_NAMES)))
+    phases = tuple(FlowPhase(float(ph.start), sym.locked[k], sym.switches[k], f"phase {k + 1} (t >= {ph.start:g} s)")
+                   for k, ph in enumerate(sc.phases))
     system = HybridSystem(
-        name=sc.name, t=t, x=xs, m=sym.m, phases=tuple(phases), guards=sym.guards, jumps=sym.jumps,
+        name=sc.name, t=t, x=xs, m=sym.m, phases=phases, guards=sym.guards, jumps=sym.jumps,
         x0=lay.pack(sc.z0, sc.c0, sc.c_hat0, sc.parameters.fbar, np.asarray(sc.z0) + _r0(sc)),
         t_final=float(sc.t_final), state_names=lay.names(),
         guard_names=tuple(f"agent {i + 1}" for i in range(n)),
         switch_names=tuple([f"e[{i + 1}]" for i in range(n)] + [f"eta[{i + 1}]" for i in range(n)]),
         p=p, p_value=pv, p_names=pl.names(sc.edges), structure=structure_key(sc))
     comps = tuple(lay.components(k) for k in range(len(sc.phases)))
-    return ClosedLoop(sc, lay, system, t, xs, tuple(flows), tuple(outputs), comps, pl, tuple(flow_exprs))
+    return ClosedLoop(sc, lay, system, t, xs, p, sym.flow_fns, sym.output_fns, comps, pl, sym)
 
 
 def _r0(sc: Scenario) -> np.ndarray:

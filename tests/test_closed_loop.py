@@ -129,7 +129,7 @@ def test_true_flow_equals_paper_equations(model):
             # A few operations per term and <= 8 terms per sum: 32 eps times the
             # sum of |terms| bounds the rounding of any evaluation order.
             tol = 32 * EPS * (scale + np.abs(want))
-            got = np.asarray(cl.flows[k](t, y)).reshape(-1)
+            got = np.asarray(cl.flows[k](t, y, cl.p_value)).reshape(-1)
             assert np.all(np.abs(got - want) <= tol), (k, np.abs(got - want).max())
             other = np_loop.rhs(t, y, k)
             assert np.all(np.abs(other - want) <= tol)
@@ -233,7 +233,7 @@ def samples(paper_short):
     outs = {}
     for k in np.unique(phase):
         sel = phase == k
-        flow[sel] = np.asarray(cl.flows[k].map(int(sel.sum()))(ts[sel][None, :], xs[sel].T)).T
+        flow[sel] = np.asarray(cl.flows[k].map(int(sel.sum()))(ts[sel][None, :], xs[sel].T, cl.p_value)).T
         o = cl.evaluate_outputs(int(k), ts[sel], xs[sel])
         for key, v in o.items():
             outs.setdefault(key, np.empty((xs.shape[0], v.shape[1])))[sel] = v
@@ -315,7 +315,7 @@ def test_jump_records_follow_the_trigger_and_reset(paper_short):
         others = np.setdiff1d(np.arange(sc.n_agents), fired)
         k = sc.phase_at(r.t)
         fb, fa = r.x_before[lay.f], r.x_after[lay.f]
-        fdot = np.asarray(cl.flows[k](r.t, r.x_before)).reshape(-1)[lay.f]
+        fdot = np.asarray(cl.flows[k](r.t, r.x_before, cl.p_value)).reshape(-1)[lay.f]
         # eq. (7): the located agent has f <= 0, at most |f'| * bracket below;
         # co-firing agents reach 0 within the simultaneity window; the others
         # have not triggered.
@@ -349,7 +349,7 @@ def test_lyapunov_derivative_matches_finite_difference(paper_short):
     ncomp = len(cl.components[k])
     th1, th2 = np.full(ncomp, 2.0), np.full(ncomp, 55.0)
     # |dV/dx| |F| + |dV/dt| as the scale of V' (no cancellation allowance needed).
-    V_sx = lyap(cl.t, cl.xs, th1, th2)[0]
+    V_sx = lyap(cl.t, cl.xs, cl.p_value, th1, th2)[0]
     grad = ca.Function("g", [cl.t, cl.xs], [ca.jacobian(V_sx, cl.xs), ca.jacobian(V_sx, cl.t)])
     steps = np.flatnonzero((sol.phase == k) & (sol.h > 1e-5))
     assert steps.size > 20
@@ -357,14 +357,14 @@ def test_lyapunov_derivative_matches_finite_difference(paper_short):
         h = sol.h[s]
         tm = sol.t0[s] + 0.5 * h
         dth = 1e-3  # delta = 1e-3 h inside the step: no kink (the step is one mode)
-        Vp = float(lyap(tm + dth * h, sol.evaluate_step(s, 0.5 + dth), th1, th2)[0])
-        Vm = float(lyap(tm - dth * h, sol.evaluate_step(s, 0.5 - dth), th1, th2)[0])
+        Vp = float(lyap(tm + dth * h, sol.evaluate_step(s, 0.5 + dth), cl.p_value, th1, th2)[0])
+        Vm = float(lyap(tm - dth * h, sol.evaluate_step(s, 0.5 - dth), cl.p_value, th1, th2)[0])
         fd = (Vp - Vm) / (2 * dth * h)
         x = sol.evaluate_step(s, 0.5)
-        out = lyap(tm, x, th1, th2)
+        out = lyap(tm, x, cl.p_value, th1, th2)
         V, Vdot = float(out[0]), float(out[1])
         gx, gt = grad(tm, x)
-        F = np.asarray(cl.flows[k](tm, x)).reshape(-1)
+        F = np.asarray(cl.flows[k](tm, x, cl.p_value)).reshape(-1)
         scale = float(np.abs(np.asarray(gx)).reshape(-1) @ np.abs(F) + abs(float(gt)))
         # Error budget of fd - V': (i) the dense output's derivative differs from
         # the flow by ~ local error / h <= 1e-12 |x| / h  (relative 1e-7 for

@@ -111,7 +111,7 @@ def test_values_reach_every_term_through_p():
             got = np.asarray(rhs[k](t, y, m, sysm.p_value)).reshape(-1)
             scale = np.abs(want) + np.abs(y).max() * 1e3
             assert np.all(np.abs(got - want) <= 64 * EPS * scale), k
-            true = np.asarray(cl.flows[k](t, y)).reshape(-1)
+            true = np.asarray(cl.flows[k](t, y, sysm.p_value)).reshape(-1)
             assert np.all(np.abs(true - want) <= 64 * EPS * scale), k
         J = np.asarray(jumps(t, y, sysm.p_value))
         r = np_loop.r(t)
@@ -122,7 +122,8 @@ def test_values_reach_every_term_through_p():
 
 @pytest.mark.skipif(native.compiler() is None, reason="needs a C compiler")
 def test_other_values_and_seed_do_not_call_the_compiler(tmp_path):
-    """Empty cache: the paper scenario builds C once; other f, delta, beta, sigma, ... and seed reuse it."""
+    """Empty cache: the paper scenario builds C once (the event loop and the verification kernel); other
+    f, delta, beta, sigma, ... and seed reuse both (the analysis Functions take p like the system's)."""
     log = tmp_path / "cc.log"
     cc = tmp_path / "cc"
     real = native.compiler()
@@ -136,10 +137,14 @@ def test_other_values_and_seed_do_not_call_the_compiler(tmp_path):
         from etdac.integrators.hybrid import Backend, SolverSettings, simulate
         from etdac.model.closed_loop import build_closed_loop
         from etdac.model.scenario import load_scenario, paper_scenario
+        from etdac.verification import verify
+        from etdac.verification.kernel import point_kernel
         sc = (paper_scenario() if sys.argv[1] == "paper" else load_scenario(sys.argv[1])).with_t_final(0.02)
-        sol = simulate(build_closed_loop(sc).system, SolverSettings(backend=Backend.NATIVE))
+        cl = build_closed_loop(sc)
+        sol = simulate(cl.system, SolverSettings(backend=Backend.NATIVE))
         assert sol.termination.success and len(sol.jumps) > 8, sol.termination
-        print(len(sol.jumps))
+        assert point_kernel(cl) is not None
+        print(len(sol.jumps), verify(sol, cl).get("thm1.invariants").status)
     """)
     counts = []
     for target in ("paper", str(other), "paper"):
@@ -147,9 +152,9 @@ def test_other_values_and_seed_do_not_call_the_compiler(tmp_path):
                               timeout=600)
         assert proc.returncode == 0, proc.stderr[-2000:]
         counts.append(log.read_text().count("\n") if log.exists() else 0)
-    assert counts == [1, 1, 1], counts  # one compiler invocation in all: the first run's
+    assert counts == [2, 2, 2], counts  # two compiler invocations in all, both the first run's
     libraries = sorted(p.name for p in (tmp_path / "cache").iterdir() if p.suffix == ".so")
-    assert len(libraries) == 1, libraries
+    assert len(libraries) == 2, libraries
 
 
 @pytest.mark.skipif(native.compiler() is None, reason="needs a C compiler")

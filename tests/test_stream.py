@@ -141,7 +141,7 @@ def test_generated_kernel_evaluates_the_same_expressions_as_casadi():
         X = np.tile(cl.system.x0, (n, 1)) * (1 + 0.3 * rng.standard_normal((n, cl.layout.size)))
         t = rng.uniform(0, 10, n)
         th = np.linspace(2.0, 3.0, len(cl.components[phase]))
-        out, der = kern(phase, t, X, th, 2 * th)
+        out, der = kern(phase, t, X, cl.p_value, th, 2 * th)
         ref_out, ref_der = evaluate_outputs(cl, phase, t, X), evaluate_derivatives(cl, phase, t, X, th, 2 * th)
         for got, ref in ((out, ref_out), (der, ref_der)):
             assert set(got) == set(ref)

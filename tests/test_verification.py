@@ -169,9 +169,9 @@ def test_vdot_matches_finite_difference_of_V(paper):
         t = sol.t0[s] + theta * sol.h[s]
         x = sol.evaluate_step(s, theta)
         xp, xm = sol.evaluate_step(s, theta + h / sol.h[s]), sol.evaluate_step(s, theta - h / sol.h[s])
-        Vp = float(lyap(t + h, xp, c.theta1, c.theta2)[0])
-        Vm = float(lyap(t - h, xm, c.theta1, c.theta2)[0])
-        Vdot = float(lyap(t, x, c.theta1, c.theta2)[1])
+        Vp = float(lyap(t + h, xp, cl.p_value, c.theta1, c.theta2)[0])
+        Vm = float(lyap(t - h, xm, cl.p_value, c.theta1, c.theta2)[0])
+        Vdot = float(lyap(t, x, cl.p_value, c.theta1, c.theta2)[1])
         assert (Vp - Vm) / (2 * h) == pytest.approx(Vdot, rel=1e-5)
 
 

@@ -10,11 +10,12 @@ mapped over the points in chunks; there is no per-point Python loop.
 
 from __future__ import annotations
 
-import functools
 from dataclasses import dataclass
 
 import casadi as ca
 import numpy as np
+
+from .derivatives import DER_NAMES, derivatives_function
 
 #: Largest number of points per mapped CasADi call (bounds memory).
 CHUNK = 20000
@@ -67,40 +68,15 @@ class PhaseSamples:
         return int(self.t.size)
 
 
-DER_NAMES = ("V", "Vdot", "V1", "V1dot", "V2dot", "V3dot", "fdot", "chatdot")
-
-
-@functools.lru_cache(maxsize=None)
-def _derivatives_cached(cl, phase: int) -> ca.Function:
-    """``(t, x, theta1, theta2) ->`` V, its parts' derivatives along the true flow, fdot, chatdot.
-
-    Derivatives are ``jtimes(V_k, x, F) + dV_k/dt`` with ``F`` the true
-    (non-mode-locked) flow map of eqs. (2), (5), (8), (9); never finite differences.
-    """
-    lay = cl.layout
-    ncomp = len(cl.components[phase])
-    th1, th2 = ca.SX.sym("theta1", ncomp), ca.SX.sym("theta2", ncomp)
-    V, Vdot, V1, V2, V3 = cl.lyapunov(phase)(cl.t, cl.xs, th1, th2)
-    F = cl.flows[phase](cl.t, cl.xs)
-
-    def ddt(expr):
-        return ca.jtimes(expr, cl.xs, F) + ca.jacobian(expr, cl.t)
-
-    return ca.Function(f"verify_{phase}", [cl.t, cl.xs, th1, th2],
-                       [V, Vdot, V1, ddt(V1), ddt(V2), ddt(V3), F[lay.f], F[lay.c_hat]],
-                       ["t", "x", "theta1", "theta2"], list(DER_NAMES))
-
-
 def evaluate_derivatives(cl, phase: int, t: np.ndarray, X: np.ndarray, theta1: np.ndarray,
                          theta2: np.ndarray) -> dict:
     """:data:`DER_NAMES` at points ``(t[k], X[k])`` of ``phase`` (mapped, chunked)."""
-    fn = _derivatives_cached(cl, phase)
+    fn = derivatives_function(cl, phase)
     parts = []
     for a in range(0, t.size, CHUNK):
         b = min(a + CHUNK, t.size)
         m = fn.map(b - a)
-        res = m(t[None, a:b], X[a:b].T, np.tile(theta1[:, None], (1, b - a)),
-                np.tile(theta2[:, None], (1, b - a)))
+        res = m(t[None, a:b], X[a:b].T, cl.p_value, theta1, theta2)  # one column each: broadcast
         parts.append([np.asarray(v).T for v in res])
     if not parts:
         return {k: np.zeros((0, int(fn.size1_out(k)))) for k in DER_NAMES}
@@ -120,23 +96,17 @@ def evaluate_outputs(cl, phase: int, t: np.ndarray, X: np.ndarray) -> dict:
     from ..model.closed_loop import OUTPUT_NAMES
     from ..model.outputs_numpy import NUMPY_OUTPUTS, numpy_outputs
     out = numpy_outputs(cl.scenario, phase, t, X)
-    rdot = _rdot_function(cl, phase)
-    parts = [np.asarray(rdot.map(min(CHUNK, t.size - a))(t[None, a:a + CHUNK])).T for a in range(0, t.size, CHUNK)]
+    rdot, p = _rdot_function(cl, phase), cl.p_value
+    parts = [np.asarray(rdot.map(min(CHUNK, t.size - a))(t[None, a:a + CHUNK], p)).T for a in range(0, t.size, CHUNK)]
     out["rdot"] = np.concatenate(parts) if parts else np.zeros((0, cl.scenario.n_agents))
     assert set(out) == set(OUTPUT_NAMES) and set(NUMPY_OUTPUTS) | {"rdot"} == set(OUTPUT_NAMES)
     return {k: out[k] for k in OUTPUT_NAMES}
 
 
-_RDOT: dict = {}
-
-
 def _rdot_function(cl, phase: int) -> ca.Function:
-    """``t -> dr/dt`` of ``cl``'s references (kept per closed loop and phase)."""
-    key = (id(cl), phase)
-    if key not in _RDOT or _RDOT[key][0] is not cl:
-        expr = cl.outputs_expr(phase)["rdot"]
-        _RDOT[key] = (cl, ca.Function(f"rdot_{phase}", [cl.t], [expr]))
-    return _RDOT[key][1]
+    """``(t, p) -> dr/dt`` of ``cl``'s references (kept per structure and phase)."""
+    return cl.derived(("rdot", phase),
+                      lambda: ca.Function(f"rdot_{phase}", [cl.t, cl.p], [cl.outputs_expr(phase)["rdot"]]))
 
 
 def evaluate_all(cl, phase: int, t: np.ndarray, X: np.ndarray, theta1: np.ndarray,
@@ -147,7 +117,7 @@ def evaluate_all(cl, phase: int, t: np.ndarray, X: np.ndarray, theta1: np.ndarra
     kern = point_kernel(cl)
     if kern is None:
         return evaluate_outputs(cl, phase, t, X), evaluate_derivatives(cl, phase, t, X, theta1, theta2)
-    return kern(phase, t, X, theta1, theta2)
+    return kern(phase, t, X, cl.p_value, theta1, theta2)
 
 
 def sample_phases(sol, cl, constants, nodes: int = 5) -> tuple:

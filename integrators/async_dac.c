@@ -457,9 +457,7 @@ static int time_event(Sim *S) {
     return 2;
   }
   /* a topology switch: new phase, re-lock every mode, fire guards already <= 0 */
-  long long ph = 0;
-  for (long long k = 0; k < M->nph; k++) if (te >= M->phase_start[k]) ph = k;
-  S->phase = ph;
+  S->phase = ec_phase_at(M->phase_start, M->nph, te);
   for (long long i = 0; i < S->n; i++) determine_modes(S, i);
   nf = 0;
   for (long long i = 0; i < S->n; i++) if (S->Y0[S->off[i] + 1] <= 0.0) fired[nf++] = i;
@@ -531,8 +529,7 @@ int etdac_async_simulate(const AModel *M, const ASettings *s, AResult *r, poll_c
     S.t0[i] = M->phase_start[0];
     S.me[i] = S.meta[i] = 1.0;
   }
-  S.phase = 0;
-  for (long long k = 0; k < M->nph; k++) if (S.t0[0] >= M->phase_start[k]) S.phase = k;
+  S.phase = ec_phase_at(M->phase_start, M->nph, S.t0[0]);
   for (long long i = 0; i < n; i++) {
     determine_modes(&S, i);
     S.hnext[i] = initial_step(&S, i);

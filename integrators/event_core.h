@@ -31,6 +31,9 @@
  *                the window), fires in the same jump, in ascending order.
  *   storm        more than storm_events jumps within storm_window seconds end the
  *                run (EVENT_STORM).
+ *   phases       the topology phase of time t is the last one whose start is
+ *                <= t (right-continuous; times before the first start are in
+ *                phase 0): ec_phase_at, the rule of etdac.model.layout.phase_index.
  *
  * The includer provides nothing; indicators are reached through callbacks.
  */
@@ -161,4 +164,11 @@ static int ec_storm_push(EcStorm *R, double t, double window, long long max_even
   R->n++;
   while (R->n && R->t[R->head] < t - window) { R->head = (R->head + 1) % R->cap; R->n--; }
   return R->n <= max_events;
+}
+
+/* The phase of time t among n ascending phase starts (the contract's "phases"). */
+static long long ec_phase_at(const double *starts, long long n, double t) {
+  long long k = 0;
+  for (long long i = 0; i < n; i++) if (t >= starts[i]) k = i;
+  return k;
 }

@@ -146,12 +146,6 @@ static void dense(const double *restrict y0, const double *restrict G, double th
   }
 }
 
-static long long phase_at(Run *run, double t) {
-  long long k = 0, i;
-  for (i = 0; i < run->n_phases; i++) if (t >= run->phase_starts[i]) k = i;
-  return k;
-}
-
 static void indicators(Run *run, double t, const double *x, const double *m, double *out) {
   const double *arg[5] = {&t, x, m, run->p, NULL};
   double *res[2] = {out, NULL};
@@ -380,7 +374,7 @@ static void reach_time_event(Run *run, double tev) {
   run->tev_idx++;
   run->r->stats.time_event_stops++;
   if (tev < run->tev[run->n_tev - 1]) {
-    run->phase = phase_at(run, tev);
+    run->phase = ec_phase_at(run->phase_starts, run->n_phases, tev);
     determine_modes(run);
   }
 }
@@ -442,7 +436,7 @@ int etdac_simulate(const double *x0, const double *p, const double *phase_starts
   for (k = 0; k < NM; k++) run.mode[k] = 1.0;
   run.tev = tev; run.n_tev = n_tev;
   run.phase_starts = phase_starts; run.n_phases = n_phases;
-  run.phase = phase_at(&run, run.t);
+  run.phase = ec_phase_at(phase_starts, n_phases, run.t);
   /* Python range-checks the settings; C checks again what sizes memory. */
   if (s->storm_events < 1 || s->storm_events > 100000000 || n_tev < 1 || n_phases < 1) {
     r->termination = -1; return -1;

@@ -42,6 +42,8 @@ def _sweep(**changes):
     ({"solver": {"rtol": 5.0}}, "solver.rtol", "out of range"),
     ({"verify": "yes"}, "verify", "true or false"),
     ({"colour": 1}, "colour", "unknown key"),
+    ({"run": {"window_s": 0.0}}, "run.window_s", "out of range"),
+    ({"run": {"window_s": 1.0}}, "run.window_s", "out of range"),   # longer than the 0.05 s horizon
 ])
 def test_invalid_sweeps_name_the_field(change, field, words):
     with pytest.raises(SweepError) as exc:
@@ -165,6 +167,64 @@ def test_tradeoff_recovers_known_elasticities_and_signs():
     assert eff[("min_interval", "delta")].verdict == "confirmed"
     assert eff[("err_final_max", "delta")].verdict == "contradicted"       # the made-up data says the opposite
     assert eff[("err_final_max", "fbar")].verdict == "inconclusive"        # no effect: the CI contains 0
+    # the window-trend responses are missing here (no run had judged windows): not measured, not guessed
+    assert eff[("trend_xt_max_slope_per_s", "fbar")].verdict == "not measured"
+
+
+def test_tradeoff_of_the_window_trend_is_linear_in_the_slope():
+    """slope = -2e-3 + 1e-3 log(fbar) + N(0, 1e-4): negative and positive values, fitted as they are (no log);
+    b = 1e-3 per unit of log(fbar), i.e. +0.69e-3 /s per doubling; delta has no effect."""
+    rng = np.random.default_rng(2)
+    f, d = np.meshgrid([5.0, 10, 20, 40], [0.25, 1, 4])
+    f, d = np.repeat(f.ravel(), 5), np.repeat(d.ravel(), 5)
+    slope = -2e-3 + 1e-3 * np.log(f) + 1e-4 * rng.standard_normal(f.size)
+    assert (slope < 0).any() and (slope > 0).any()
+    ones = np.ones(f.size)
+    c = Columns({"fbar": f, "delta": d}, np.zeros(f.size, int), np.zeros(f.size),
+                {"min_interval": ones, "err_final_max": ones, "trend_xt_max_slope_per_s": slope}, {})
+    eff = {(e.response, e.parameter): e for e in tradeoff(c)}
+    e = eff[("trend_xt_max_slope_per_s", "fbar")]
+    assert e.scale == "linear" and abs(e.slope - 1e-3) < e.half_width < 1e-4 and e.verdict == "confirmed"
+    assert e.change_per_doubling == pytest.approx(e.slope * math.log(2))
+    assert eff[("trend_xt_max_slope_per_s", "delta")].verdict == "inconclusive"
+
+
+@pytest.mark.skipif(not __import__("etdac.integrators.native", fromlist=["x"]).compiler(), reason="needs gcc")
+def test_trend_columns_say_what_the_windows_of_the_run_say():
+    """The trend columns of a 12 s paper run (1 s windows), recomputed by hand from the run itself: the slope
+    is scipy's Theil-Sen slope of max_i |x~_i| over the grid samples of each window starting at or after
+    6 s (the link failure) + 1 s, and the final-window rate is the broadcasts of the event log in [11, 12) s
+    per agent per second."""
+    from scipy.stats import theilslopes
+    from etdac.integrators.settings import SolverSettings
+    from etdac.model.scenario import scenario_from_dict
+    from etdac.run import run_scenario
+    from etdac.sweep.worker import trend_columns, window_evidence
+    sw = sweep_from_dict({**TINY, "t_final": 12.0, "seeds": 1, "axes": {"fbar": [10.0]}, "solver": {},
+                          "run": {"sample_dt": 0.01, "window_s": 1.0}})
+    spec = sw.runs[0]
+    sc = scenario_from_dict(spec.scenario)
+    run = run_scenario(sc, SolverSettings.from_dict(spec.solver))
+    row = trend_columns(window_evidence(run, spec.window_s))
+    sol, cl = run.solution, run.closed_loop
+    t, X = sol.samples_t, sol.samples_x.reshape(sol.samples_t.size, -1)
+    xt = np.zeros((t.size, sc.n_agents))
+    phase = np.array([sc.phase_at(v) for v in t])
+    for k in np.unique(phase):
+        xt[phase == k] = cl.evaluate_outputs(int(k), t[phase == k], X[phase == k])["xtilde"]
+    starts = np.arange(7.0, 12.0)
+    wmax = [np.abs(xt[(t >= a) & (t < a + 1)]).max() for a in starts]
+    ref = theilslopes(wmax, starts + 0.5, alpha=0.95)
+    assert (row["windows_judged"], row["window_s"], row["windows_source"]) == (5, 1.0, "grid")
+    assert row["trend_xt_max_slope_per_s"] == pytest.approx(ref.slope, rel=1e-9)
+    assert (row["trend_xt_max_slope_lo_per_s"], row["trend_xt_max_slope_hi_per_s"]) == pytest.approx(
+        (ref.low_slope, ref.high_slope), rel=1e-9)
+    assert row["xt_max_final_window"] == pytest.approx(wmax[-1], rel=1e-12)
+    ev = np.concatenate([sol.event_times(i) for i in range(sc.n_agents)])
+    assert row["rate_final_window_per_agent_s"] == pytest.approx(((ev >= 11) & (ev < 12)).sum() / sc.n_agents)
+    # 12 s is far below the 2/mu2 = 200 s the limit rule needs to fail: never fail
+    assert {row[f"verdict_{c}"] for c in ("thm1_convergence", "thm1_gain_convergence",
+                                           "thm2_uniform_over_time")} <= {"pass", "inconclusive"}
 
 
 # -- end to end on a LocalCluster --------------------------------------------------
@@ -194,6 +254,13 @@ def _cluster_phases(sw, sw_err, out, client, execute, run_sweep):
     for col in ("total_i", "min_i", "err_final_max", "broadcasts_per_agent_s", "jumps"):
         assert remote[col] == local[col]
     assert remote["p_fbar"] == dict(sw.runs[1].values)["fbar"]
+    # every measured column carries its unit in the Parquet schema
+    import pyarrow.parquet as pq
+    schema = pq.read_schema(ResultStore(out).part_files()[0])
+    for col, unit in (("trend_xt_max_slope_per_s", b"reference units per s"), ("min_interval", b"s"),
+                      ("rate_final_window_per_agent_s", b"1/s (broadcasts per agent per s)")):
+        assert schema.field(col).metadata[b"unit"] == unit
+    assert remote["verdict_thm1_convergence"] == "inconclusive" and remote["windows_judged"] == 0
     # rerun: nothing to compute
     again = run_sweep(sw_err, "", out, client=client, log=lambda *_: None)
     assert (again.computed, again.skipped) == (0, 5)
@@ -216,11 +283,18 @@ def _cluster_phases(sw, sw_err, out, client, execute, run_sweep):
         build_sweep_report(out, tex_only=True)
 
 
-def test_verified_row_carries_table2_and_theorem2_holds():
-    """With verify = true a row has low_i of Table 2 and every check; Theorem 2: min_i >= low_i for every agent."""
+@pytest.mark.parametrize("backend", ["python", "auto"])
+def test_verified_row_carries_table2_and_theorem2_holds(backend):
+    """With verify = true a row has low_i of Table 2 and every check; Theorem 2: min_i >= low_i for every agent.
+    auto (the compiled loop): verified while simulated, segment by segment (streaming, the windows at the step
+    nodes); python: the dense run verified whole."""
+    from etdac.integrators.native import compiler
     from etdac.sweep.worker import execute
-    sw = _sweep(verify=True, seeds=1, axes={"fbar": [10.0]})
+    if backend == "auto" and compiler() is None:
+        pytest.skip("needs gcc")
+    sw = _sweep(verify=True, seeds=1, axes={"fbar": [10.0]}, solver={"backend": backend})
     row = execute(sw.runs[0])
+    assert row["windows_source"] == "nodes" and row["backend"] == ("python" if backend == "python" else "native")
     assert row["verified"] and row["check_thm2_min_interval_bound_status"] == "pass"
     low, mins, total = np.array(row["low_i"]), np.array(row["min_i"]), np.array(row["total_i"])
     assert np.all(low > 0) and np.all(mins >= low)
@@ -228,3 +302,30 @@ def test_verified_row_carries_table2_and_theorem2_holds():
     assert np.all(low <= 10.0 / 1.0)
     assert row["broadcasts_per_agent_s"] == pytest.approx(total.mean() / 0.05)
     assert 0 < row["err_final_rms"] <= row["err_final_max"]
+
+
+def test_verified_row_is_the_streaming_verification_of_etdac_verify():
+    """verify = true on the compiled loop: the row's statuses and margins are those of the streaming pass of
+    `etdac verify SCENARIO.toml` (1 s segments, nothing dense kept), bit for bit, over a 2.5 s horizon that
+    crosses two segment boundaries; Theorem 2 holds per agent (min_i >= low_i)."""
+    from etdac.integrators.native import compiler
+    if compiler() is None:
+        pytest.skip("needs gcc")
+    from etdac.integrators.settings import SolverSettings
+    from etdac.model.scenario import scenario_from_dict
+    from etdac.streaming import simulate_verified
+    from etdac.sweep.worker import execute
+    from etdac.verification import VerifySettings
+    sw = _sweep(verify=True, seeds=1, t_final=2.5, axes={"fbar": [10.0]}, solver={},
+                run={"sample_dt": 0.01, "window_s": 0.5})
+    spec = sw.runs[0]
+    row = execute(spec)
+    run, rep = simulate_verified(scenario_from_dict(spec.scenario), SolverSettings.from_dict(spec.solver),
+                                 VerifySettings(window_s=0.5))
+    assert not run.solution.has_dense and rep.run.pieces == 3
+    for c in rep.checks:
+        cid = c.id.replace(".", "_")
+        assert row[f"check_{cid}_status"] == c.status.value, cid
+        assert (row[f"check_{cid}_margin"] == c.margin) or (c.margin is None and math.isnan(row[f"check_{cid}_margin"]))
+    assert row["total_i"] == [len(run.solution.event_times(i)) for i in range(8)]
+    assert np.all(np.array(row["min_i"]) >= np.array(row["low_i"]))

@@ -9,6 +9,10 @@ with respect to ``fbar`` and ``delta``, from an ordinary least-squares fit
 over every run (seeds as replicates), each with a 95 % confidence interval
 and a verdict: ``confirmed`` (the interval excludes 0 on the claimed side),
 ``contradicted`` (it excludes 0 on the other side) or ``inconclusive``.
+Two more claims use the window trend (issue 9's windows): the effect of
+``fbar`` and ``delta`` on the Theil-Sen slope of the per-window max
+``|x_tilde|`` (a larger slope is slower convergence), measured when the
+horizon gives at least 3 judged windows.
 """
 
 from __future__ import annotations
@@ -19,16 +23,29 @@ from dataclasses import dataclass
 
 import numpy as np
 
-#: the paper's Section III-E claims: (response, parameter, sign of the claimed effect, words)
+#: the paper's Section III-E claims: (response, parameter, sign of the claimed effect, words, scale).
+#: scale "log": an elasticity d log y / d log p; "linear": d y / d log p (the window-trend slope changes
+#: sign, so it is regressed as it is).
 CLAIMS = (
-    ("min_interval", "fbar", +1, "a larger fbar raises the smallest inter-event interval"),
-    ("min_interval", "delta", -1, "a smaller delta raises the smallest inter-event interval"),
-    ("err_final_max", "fbar", +1, "a larger fbar slows convergence (larger final-window error)"),
-    ("err_final_max", "delta", -1, "a smaller delta slows convergence (larger final-window error)"),
+    ("min_interval", "fbar", +1, "a larger fbar raises the smallest inter-event interval", "log"),
+    ("min_interval", "delta", -1, "a smaller delta raises the smallest inter-event interval", "log"),
+    ("err_final_max", "fbar", +1, "a larger fbar slows convergence (larger final-window error)", "log"),
+    ("err_final_max", "delta", -1, "a smaller delta slows convergence (larger final-window error)", "log"),
+    ("trend_xt_max_slope_per_s", "fbar", +1,
+     "a larger fbar slows convergence (the per-window max error decays slower or grows faster)", "linear"),
+    ("trend_xt_max_slope_per_s", "delta", -1,
+     "a smaller delta slows convergence (the per-window max error decays slower or grows faster)", "linear"),
 )
+#: short names of the responses in the report's tables
+SHORT = {"min_interval": "min interval", "err_final_max": "final max error",
+         "trend_xt_max_slope_per_s": "window-trend slope"}
 RESPONSES = {"min_interval": "min interval [s]",
              "err_final_max": r"final max $|\tilde x_i|$ [unit of $r$]",
-             "broadcasts_per_agent_s": "broadcasts/(agent s) [1/s]"}
+             "broadcasts_per_agent_s": "broadcasts/(agent s) [1/s]",
+             "trend_xt_max_slope_per_s": r"slope of window max $|\tilde x_i|$ [unit of $r$/s]",
+             "rate_final_window_per_agent_s": "final-window broadcasts/(agent s) [1/s]"}
+#: the limit checks whose per-run verdicts the report counts
+VERDICTS = ("verdict_thm1_convergence", "verdict_thm1_gain_convergence", "verdict_thm2_uniform_over_time")
 
 
 def t_interval(x: np.ndarray, level: float = 0.95) -> tuple[float, float, int]:
@@ -65,6 +82,7 @@ class Columns:
     seed: np.ndarray
     resp: dict            # column -> (R,)
     per_agent: dict       # total_i, min_i, low_i -> (R, n)
+    verdicts: dict = None  # verdict_<check> -> (R,) "pass" | "fail" | "inconclusive" | "" (no windows)
 
     @property
     def size(self) -> int:
@@ -89,7 +107,8 @@ def columns(table, axes: list[str]) -> Columns:
         return np.array([[np.nan if v is None else v for v in x] + [np.nan] * (n - len(x)) for x in lists], dtype=float)
 
     return Columns(params, np.array([r["point"] for r in rows], dtype=int), np.array([r["seed"] for r in rows]),
-                   {c: arr(c) for c in RESPONSES}, {c: mat(c) for c in ("total_i", "min_i", "low_i")})
+                   {c: arr(c) for c in RESPONSES}, {c: mat(c) for c in ("total_i", "min_i", "low_i")},
+                   {v: np.array([r.get(v) or "" for r in rows], dtype=object) for v in VERDICTS})
 
 
 @dataclass(frozen=True)
@@ -127,15 +146,17 @@ class Effect:
     parameter: str
     claimed_sign: int
     claim: str
-    slope: float          # d log(response) / d log(parameter), other swept parameters held fixed
+    slope: float          # d log(response) / d log(parameter) ("log"), d response / d log(parameter) ("linear")
     half_width: float     # 95 % CI half-width of the slope
     runs: int
-    verdict: str          # confirmed | contradicted | inconclusive | not swept
+    verdict: str          # confirmed | contradicted | inconclusive | not swept | not measured
+    scale: str = "log"
 
     @property
     def change_per_doubling(self) -> float:
-        """Relative change of the response when the parameter doubles: ``2**slope - 1``."""
-        return 2.0 ** self.slope - 1.0
+        """Change of the response when the parameter doubles: relative, ``2**slope - 1`` ("log");
+        absolute, ``slope ln 2`` in the response's units ("linear")."""
+        return 2.0 ** self.slope - 1.0 if self.scale == "log" else self.slope * math.log(2.0)
 
 
 def _ols(X: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:
@@ -149,24 +170,31 @@ def _ols(X: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:
 
 
 def tradeoff(c: Columns) -> list[Effect]:
-    """The four claims of Section III-E as measured elasticities with 95 % confidence intervals.
+    """The claims of Section III-E as measured effects with 95 % confidence intervals.
 
-    Model: ``log y = b0 + sum_a b_a log p_a + noise`` over all ok runs, with
-    every swept scalar axis ``a`` that takes at least two positive values as
-    a regressor (so the effect of fbar is measured at fixed delta and vice
-    versa); the seeds are the replicates that give the noise.
+    Model: ``g(y) = b0 + sum_a b_a log p_a + noise`` over all ok runs with a
+    finite response, ``g = log`` (elasticities: min interval, final-window
+    error) or the identity (the window-trend slope, which may be negative),
+    with every swept scalar axis ``a`` that takes at least two positive
+    values as a regressor (so the effect of fbar is measured at fixed delta
+    and vice versa); the seeds are the replicates that give the noise.  A
+    response no run measured (window trends of runs too short for 3 judged
+    windows) is "not measured".
     """
     from scipy import stats
     regs = [a for a, v in c.params.items() if np.unique(v).size >= 2 and np.all(v > 0)]
     effects = []
-    for resp, param, sign, words in CLAIMS:
+    for resp, param, sign, words, scale in CLAIMS:
         if param not in regs:
-            effects.append(Effect(resp, param, sign, words, math.nan, math.nan, 0, "not swept"))
+            effects.append(Effect(resp, param, sign, words, math.nan, math.nan, 0, "not swept", scale))
             continue
-        y = c.resp[resp]
-        ok = np.isfinite(y) & (y > 0)
+        y = c.resp.get(resp, np.full(c.size, np.nan))
+        ok = np.isfinite(y) & ((y > 0) if scale == "log" else True)
+        if ok.sum() < len(regs) + 2:  # no residual degree of freedom: nothing to measure
+            effects.append(Effect(resp, param, sign, words, math.nan, math.nan, int(ok.sum()), "not measured", scale))
+            continue
         X = np.column_stack([np.ones(ok.sum())] + [np.log(c.params[a][ok]) for a in regs])
-        beta, se, dof = _ols(X, np.log(y[ok]))
+        beta, se, dof = _ols(X, np.log(y[ok]) if scale == "log" else y[ok])
         k = 1 + regs.index(param)
         half = float(stats.t.ppf(0.975, dof) * se[k]) if dof > 0 else math.nan
         lo, hi = beta[k] - half, beta[k] + half
@@ -178,5 +206,14 @@ def tradeoff(c: Columns) -> list[Effect]:
             verdict = "contradicted"
         else:
             verdict = "inconclusive"
-        effects.append(Effect(resp, param, sign, words, float(beta[k]), half, int(ok.sum()), verdict))
+        effects.append(Effect(resp, param, sign, words, float(beta[k]), half, int(ok.sum()), verdict, scale))
     return effects
+
+
+def verdict_counts(c: Columns) -> dict:
+    """Per limit check: how many ok runs it passed, failed, left inconclusive (and how many had no verdict)."""
+    out = {}
+    for name, v in (c.verdicts or {}).items():
+        out[name] = {s: int(np.sum(v == s)) for s in ("pass", "fail", "inconclusive")}
+        out[name]["none"] = int(v.size - sum(out[name].values()))
+    return out

@@ -124,8 +124,8 @@ def run_sweep(sweep: Sweep, source_text: str, out: Path, *, scheduler: str | Non
     store = ResultStore(out)
     store.prepare(sweep, source_text)
     done = store.keys(include_errors=not retry_errors)
-    # seed-major order: the first tasks the workers pick up are different parameter points, so that
-    # workers do not compile the same model side by side and later seeds find it in the cache
+    # seed-major order: the first tasks the workers pick up are different parameter points (a worker
+    # that needs a model another one is building waits on the cache's build lock, then loads it)
     seed_rank = {s: k for k, s in enumerate(sweep.seeds)}
     todo = sorted((r for r in sweep.runs if r.key not in done), key=lambda r: (seed_rank[r.seed], r.point))
     w0 = time.perf_counter()

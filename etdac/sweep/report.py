@@ -17,7 +17,7 @@ import numpy as np
 from ..integrators.settings import SolverSettings
 from ..model.errors import InputError
 from ..reports.document import BuildResult
-from .analysis import RESPONSES, Columns, columns, pareto_mask, point_stats, tradeoff
+from .analysis import RESPONSES, SHORT, VERDICTS, Columns, columns, pareto_mask, point_stats, tradeoff, verdict_counts
 from .store import read_meta, read_table
 
 _LABEL = {"total_i": r"mean$_i$ total$_i$ [events]", "min_i": r"mean$_i$ min$_i$ [s]",
@@ -139,13 +139,33 @@ def _context(meta: dict, table, c: Columns, stats, effects, fig_dir: str, figure
     ms = {"min_i": 1e3, "low_i": 1e3}  # the table gives intervals in ms
     point_rows = [{"label": Tex(", ".join(f"{escape(k)} = {num(v, 4)}" for k, v in s.values.items())),
                    "seeds": s.seeds, **{k: pm(s.stats[k], ms.get(k, 1.0)) for k in
-                                        ("total_i", "min_i", "low_i", "broadcasts_per_agent_s", "err_final_max")}}
+                                        ("total_i", "min_i", "low_i", "broadcasts_per_agent_s", "err_final_max")},
+                   "trend": pm(s.stats["trend_xt_max_slope_per_s"], 1e3)}  # 1e-3 /s: the slopes are ~1e-4
                   for s in stats]
-    eff_rows = [{"claim": escape(e.claim), "resp": escape(e.response), "param": escape(e.parameter),
-                 "slope": Tex("--") if not math.isfinite(e.slope) else Tex(f"{e.slope:+.3f}"),
-                 "ci": Tex("--") if not math.isfinite(e.half_width) else Tex(f"$\\pm$ {e.half_width:.3f}"),
-                 "doubling": Tex("--") if not math.isfinite(e.slope) else Tex(f"{100 * e.change_per_doubling:+.1f}\\,\\%"),
-                 "runs": e.runs, "verdict": escape(e.verdict)} for e in effects]
+    def sig(v):  # two significant digits with a sign, e.g. +$5.8\times10^{-4}$
+        return Tex(("+" if v > 0 else "") + num(v, 2))
+
+    def doubling(e):
+        if not math.isfinite(e.slope):
+            return Tex("--")
+        if e.scale == "log":
+            return Tex(f"{100 * e.change_per_doubling:+.1f}\\,\\%")
+        return Tex(f"{sig(e.change_per_doubling)}\\,/s")
+
+    def b(e, v):  # elasticities are O(1); slopes of |x~| per s are small: significant digits
+        if not math.isfinite(v):
+            return Tex("--")
+        return Tex(f"{v:+.3f}") if e.scale == "log" else sig(v)
+
+    eff_rows = [{"claim": escape(e.claim), "resp": escape(SHORT.get(e.response, e.response)),
+                 "param": escape(e.parameter),
+                 "slope": b(e, e.slope),
+                 "ci": Tex("--") if not math.isfinite(e.half_width) else
+                 Tex("$\\pm$ " + (f"{e.half_width:.3f}" if e.scale == "log" else num(e.half_width, 2))),
+                 "doubling": doubling(e), "runs": e.runs, "verdict": escape(e.verdict)} for e in effects]
+    counts = verdict_counts(c)
+    verdict_rows = [{"check": escape(v.removeprefix("verdict_").replace("_", ".", 1)), **counts[v]}
+                    for v in VERDICTS if v in counts]
     errors = [{"key": escape(r["key"]), "message": escape((r.get("message") or "")[:160])}
               for r in rows if r["status"] != "ok"][:20]
     return {"name": escape(meta["name"]), "source": escape(meta.get("source", "")), "runs": len(rows),
@@ -156,7 +176,14 @@ def _context(meta: dict, table, c: Columns, stats, effects, fig_dir: str, figure
             "solver": [(escape(k), escape(str(v))) for k, v in _solver(meta).table_rows()],
             "points": point_rows, "effects": eff_rows, "errors": errors, "figure_dir": fig_dir,
             "figures": figures, "notes": [escape(n) for n in meta.get("notes", [])],
-            "has_low": bool(np.any(np.isfinite(c.per_agent["low_i"]))) if c.per_agent["low_i"].size else False}
+            "has_low": bool(np.any(np.isfinite(c.per_agent["low_i"]))) if c.per_agent["low_i"].size else False,
+            "has_trend": has_trend(c), "verdicts": verdict_rows,
+            "window_s": num(next((r.get("window_s") for r in rows if r.get("window_s") is not None), None))}
+
+
+def has_trend(c: Columns) -> bool:
+    """Whether any run had enough judged windows for a window-trend slope."""
+    return bool(np.any(np.isfinite(c.resp["trend_xt_max_slope_per_s"])))
 
 
 def _render(context: dict) -> str:
@@ -196,7 +223,8 @@ def build_sweep_report(folder: Path, pdf: Path | None = None, tex_only: bool = F
 
     def compose(figdir: Path) -> tuple[str, list[str]]:
         figs = {"pareto.pdf": pareto_figure(c, axes), "seeds.pdf": effect_figure(stats, axes, keys),
-                "tradeoff.pdf": effect_figure(stats, axes, ["min_interval", "err_final_max", "broadcasts_per_agent_s"])}
+                "tradeoff.pdf": effect_figure(stats, axes, ["min_interval", "err_final_max", "broadcasts_per_agent_s"]
+                                              + (["trend_xt_max_slope_per_s"] if has_trend(c) else []))}
         for name, fig in figs.items():
             save_pdf(fig, figdir / name)
         return _render(_context(meta, table, c, stats, effects, target.figure_dir_name, list(figs))), list(figs)

@@ -56,7 +56,7 @@ _TOP_KEYS = ("name", "base", "t_final", "seeds", "verify", "axes", "design", "so
 _TOP_REQUIRED = ("name", "axes", "seeds")
 _DESIGN_KEYS = ("method", "samples", "seed")
 _SOLVER_KEYS = ("method", "rtol", "atol", "backend", "max_step", "storm_events", "storm_window")
-_RUN_KEYS = ("retries", "sample_dt", "error_window")
+_RUN_KEYS = ("retries", "sample_dt", "error_window", "window_s")
 _AXIS_KEYS = ("range", "scale")
 #: a sweep beyond this many runs is almost certainly a typo (and would not fit one Parquet table comfortably)
 MAX_RUNS = 200_000
@@ -207,13 +207,21 @@ class RunSpec:
     verify: bool
     sample_dt: float
     error_window: float
+    window_s: float = 10.0
 
 
-def run_key(scenario: Scenario, solver: SolverSettings, verify: bool, error_window: float) -> str:
+#: What a row holds; part of every key, so a table written with other columns (before the window-trend
+#: columns, or with dense verification) is recomputed rather than mixed with new rows.
+ROW_VERSION = 2
+
+
+def run_key(scenario: Scenario, solver: SolverSettings, verify: bool, error_window: float,
+            window_s: float = 10.0) -> str:
     """Key of a run: SHA-256 of the resolved scenario, the solver settings, what is measured and etdac's version."""
     from .. import __version__
     text = json.dumps({"scenario": scenario.content_hash(), "solver": solver.as_dict(), "verify": bool(verify),
-                       "error_window": error_window, "etdac": __version__},
+                       "error_window": error_window, "window_s": window_s, "row": ROW_VERSION,
+                       "etdac": __version__},
                       sort_keys=True, separators=(",", ":"), allow_nan=False)
     return hashlib.sha256(text.encode("ascii")).hexdigest()[:24]
 
@@ -283,7 +291,8 @@ def _solver(t: Mapping, verify: bool, sample_dt: float) -> SolverSettings:
     if backend not in ("auto", "native", "python"):
         raise SweepError("solver.backend", f"expected 'auto', 'native' or 'python', got {_describe(backend)}",
                          "the sweep needs the global loop (async keeps no grid samples)")
-    record = Record.DENSE if verify else Record.EVENTS
+    # events only, verified or not: a verified run is verified while it is simulated (streaming)
+    record = Record.EVENTS
     try:
         steps = StepControl(**{k: kw[k] for k in ("rtol", "atol", "max_step") if k in kw})
         events = EventRules(**{k: kw[k] for k in ("storm_window", "storm_events") if k in kw})
@@ -347,6 +356,12 @@ def sweep_from_dict(data: object, *, source: str = "<dict>", path: Path | None =
         raise SweepError("run.sample_dt", f"{sample_dt:g} s is out of range", f"use a grid in (0, {t_final / 10:g}] s")
     if not 0 < ew <= 1:
         raise SweepError("run.error_window", f"{ew:g} is not a fraction in (0, 1]", "e.g. 0.1 (the last 10 % of the horizon)")
+    window_s = _number(run_t.get("window_s", min(10.0, t_final)), "run.window_s")  # VerifySettings: 10 s
+    if not 0 < window_s <= t_final:
+        raise SweepError("run.window_s", f"{window_s:g} s is out of range",
+                         f"use a window of the trend columns in (0, {t_final:g}] s (default 10 s, at most t_final)")
+    if t_final / window_s > 100_000:
+        raise SweepError("run.window_s", f"{window_s:g} s gives more than 100000 windows", "use longer windows")
     solver = _solver(_table(top.get("solver", {}), "solver", _SOLVER_KEYS), verify, sample_dt)
     notes = top.get("notes", [])
     if not (isinstance(notes, list) and all(isinstance(s, str) and len(s) <= 2000 for s in notes)):
@@ -364,7 +379,8 @@ def sweep_from_dict(data: object, *, source: str = "<dict>", path: Path | None =
         for m in range(design_pts.shape[0]):
             values = tuple(zip(names, tuple(g) + tuple(col[m] for col in mapped)))
             for seed in seeds:
-                runs.append(_resolve(base, values, seed, t_final, solver, verify, sample_dt, ew, point, source))
+                runs.append(_resolve(base, values, seed, t_final, solver, verify, sample_dt, ew, point, source,
+                                     window_s))
             point += 1
     keys = [r.key for r in runs]
     if len(set(keys)) != len(keys):
@@ -376,7 +392,7 @@ def _format_values(values: tuple) -> str:
     return ", ".join(f"{k}={v!r}" for k, v in values)
 
 
-def _resolve(base, values, seed, t_final, solver, verify, sample_dt, ew, point, source) -> RunSpec:
+def _resolve(base, values, seed, t_final, solver, verify, sample_dt, ew, point, source, window_s) -> RunSpec:
     d = copy.deepcopy(base)
     for name, v in values:
         _apply(d, name, v)
@@ -387,8 +403,8 @@ def _resolve(base, values, seed, t_final, solver, verify, sample_dt, ew, point, 
     except InputError as err:
         raise SweepError(f"{source}: point {_format_values(values)}, seed {seed}: {err.field}", err.problem,
                          err.fix or "change the axis values") from None
-    return RunSpec(run_key(sc, solver, verify, ew), point, seed, values, sc.to_dict(), solver.as_dict(),
-                   verify, sample_dt, ew)
+    return RunSpec(run_key(sc, solver, verify, ew, window_s), point, seed, values, sc.to_dict(), solver.as_dict(),
+                   verify, sample_dt, ew, window_s)
 
 
 def load_sweep(path: str | Path) -> Sweep:

@@ -31,6 +31,30 @@ PARTS = "parts"
 #: columns every row has (error rows leave the measurements null)
 REQUIRED = ("key", "point", "seed", "status", "termination", "message")
 _LIST_COLUMNS = ("total_i", "min_i", "mean_interval_i", "low_i")
+#: Unit of every measured column, kept in the Parquet schema as field metadata ``unit`` (and in
+#: ``sweep.json``); "reference units" are those of r_i(t), x_i, x_tilde_i.
+UNITS = {
+    "t_end": "s", "wall_s": "s", "cpu_s": "s", "jumps": "count", "steps": "count",
+    "total_i": "count per agent", "min_i": "s per agent", "mean_interval_i": "s per agent", "low_i": "s per agent",
+    "broadcasts_per_agent": "count", "broadcasts_per_agent_s": "1/s (broadcasts per agent per s)",
+    "min_interval": "s", "mean_interval": "s",
+    "err_final_max": "reference units", "err_final_rms": "reference units", "err_final_samples": "count",
+    "window_s": "s", "windows_judged": "count", "windows_source": "nodes (Gauss-Lobatto) | grid (sample_dt)",
+    "trend_xt_max_slope_per_s": "reference units per s", "trend_xt_max_slope_lo_per_s": "reference units per s",
+    "trend_xt_max_slope_hi_per_s": "reference units per s",
+    "rate_final_window_per_agent_s": "1/s (broadcasts per agent per s)", "xt_max_final_window": "reference units",
+    "verdict_thm1_convergence": "pass | fail | inconclusive", "verdict_thm1_gain_convergence": "pass | fail | inconclusive",
+    "verdict_thm2_uniform_over_time": "pass | fail | inconclusive",
+}
+
+
+def unit_of(column: str) -> str | None:
+    """The unit of a column (``check_*_margin`` in the check's own units: see verification.json)."""
+    if column in UNITS:
+        return UNITS[column]
+    if column.startswith("check_") and column.endswith("_margin"):
+        return "the check's units (s for thm2.*, V units for thm1/proof steps)"
+    return None
 
 
 def _pa():
@@ -77,7 +101,8 @@ def _schema(rows: list[dict]):
             t = pa.list_(pa.int64() if v and all(isinstance(x, int) for x in v) and k == "total_i" else pa.float64())
         else:
             t = pa.string()
-        fields.append(pa.field(k, t))
+        unit = unit_of(k)
+        fields.append(pa.field(k, t, metadata={"unit": unit} if unit else None))
     return pa.schema(fields)
 
 
@@ -111,7 +136,7 @@ class ResultStore:
                 "seeds": list(sweep.seeds), "verify": sweep.verify, "solver": sweep.solver.as_dict(),
                 "runs": [{"key": r.key, "point": r.point, "seed": r.seed,
                           **value_columns(r.values)} for r in sweep.runs],
-                "notes": list(sweep.notes)}
+                "notes": list(sweep.notes), "units": UNITS}
         atomic_write(meta_path, json.dumps(meta, indent=1, allow_nan=False) + "\n")
 
     # -- reading ----------------------------------------------------------------

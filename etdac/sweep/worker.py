@@ -1,7 +1,9 @@
 """What a Dask worker does with one run: rebuild, simulate, (verify), measure -> one row.
 
 The task is plain data (:class:`~etdac.sweep.spec.RunSpec`): the resolved
-scenario in file form and the solver settings as a dict.  The worker
+scenario in file form and the solver settings as a dict.  A verified run is
+simulated and verified in one streaming pass (memory flat with the horizon);
+every run that reaches t_final gets the window-trend columns.  The worker
 rebuilds the closed loop from it; nothing CasADi is pickled.  The compiled
 model comes from the worker machine's cache (``$ETDAC_CACHE``), so a structure
 is built by gcc once per machine, not once per run.
@@ -62,6 +64,80 @@ def _checks(report) -> dict:
     return row
 
 
+def simulate_and_verify(sc, settings, window_s: float):
+    """``(run, report)``: simulated and, in one streaming pass, verified (memory flat with the horizon).
+
+    The compiled loop runs in 1 s segments, each verified at the Gauss-Lobatto
+    nodes of its steps and dropped (:func:`etdac.streaming.simulate_verified`,
+    what ``etdac verify SCENARIO.toml`` does); the run keeps its event log and
+    grid samples only.  Without the compiled loop (``backend = "python"``, no C
+    compiler) the run is simulated with dense output and verified whole.
+    """
+    from ..integrators.settings import Backend, Record
+    from ..model.errors import InputError
+    from ..run import run_scenario
+    from ..streaming import simulate_verified
+    from ..verification import VerifySettings, verify
+    vs = VerifySettings(window_s=window_s)
+    if settings.backend is not Backend.PYTHON:
+        try:
+            return simulate_verified(sc, settings, vs)
+        except InputError as err:
+            if err.field != "--backend":  # only "needs the compiled loop" falls back
+                raise
+    run = run_scenario(sc, settings.with_recording(Record.DENSE))
+    return run, verify(run.solution, run.closed_loop, settings=vs)
+
+
+def window_evidence(run, window_s: float):
+    """The windows and limit verdicts of an unverified run, from its event log and grid samples.
+
+    The same :class:`~etdac.verification.StreamVerifier` as ``etdac verify``
+    on an event-log run (``windows.source == "grid"``): per-window max
+    ``|x_tilde|`` on the ``sample_dt`` grid, exact broadcast counts and
+    intervals from the event log.
+    """
+    from ..model.closed_loop import build_closed_loop
+    from ..verification import StreamVerifier, VerifySettings
+    v = StreamVerifier(run.closed_loop or build_closed_loop(run.scenario), VerifySettings(window_s=window_s))
+    v.feed(run.solution)
+    return v.report()
+
+
+#: the limit checks whose verdicts are columns (``verdict_<id>``)
+LIMIT_CHECKS = ("thm1.convergence", "thm1.gain_convergence", "thm2.uniform_over_time")
+
+
+def trend_columns(report) -> dict:
+    """Window-trend columns of a row from a verification report (units in the names; see store.UNITS).
+
+    ``trend_xt_max_slope_per_s`` (with ``_lo``/``_hi``, the 95 % CI) is the
+    Theil-Sen slope of the per-window ``max_i |x_tilde_i|`` over the windows
+    the limit checks judge (after the last topology switch and its transient:
+    :func:`etdac.verification.asymptotic.judged_windows`), NaN with fewer than
+    3 of them; ``rate_final_window_per_agent_s`` is the broadcast rate in the
+    last window the run covers at least half of (:func:`~etdac.verification.trend.fit`
+    is the one slope estimator).
+    """
+    from ..verification.trend import fit
+    ws = report.windows
+    sel = np.array(report.get("thm1.convergence").judged_windows, dtype=int)
+    out = {"window_s": float(ws.width) if ws is not None else math.nan,
+           "windows_source": ws.source if ws is not None else "", "windows_judged": int(sel.size)}
+    slope = lo = hi = math.nan
+    if ws is not None and sel.size:
+        _, s, ci = fit(ws.mid[sel], np.nanmax(ws.xt_max[sel], axis=1), report.settings.get("confidence", 0.95))
+        if s is not None:
+            slope, (lo, hi) = s, ci
+    out.update(trend_xt_max_slope_per_s=slope, trend_xt_max_slope_lo_per_s=lo, trend_xt_max_slope_hi_per_s=hi)
+    full = np.flatnonzero(ws.covered >= ws.width / 2) if ws is not None else np.zeros(0, int)
+    out["rate_final_window_per_agent_s"] = float(np.mean(ws.rate[full[-1]])) if full.size else math.nan
+    out["xt_max_final_window"] = float(np.nanmax(ws.xt_max[full[-1]])) if full.size else math.nan
+    for cid in LIMIT_CHECKS:
+        out[f"verdict_{cid.replace('.', '_')}"] = report.get(cid).status.value
+    return out
+
+
 def execute(spec: RunSpec) -> dict:
     """Run one sweep point on this process and return its row (raises on internal failures, for Dask to retry)."""
     from ..integrators.settings import SolverSettings
@@ -70,7 +146,10 @@ def execute(spec: RunSpec) -> dict:
     w0, c0 = time.perf_counter(), time.process_time()
     sc = scenario_from_dict(spec.scenario)
     settings = SolverSettings.from_dict(spec.solver)
-    run = run_scenario(sc, settings)
+    if spec.verify:
+        run, report = simulate_and_verify(sc, settings, spec.window_s)
+    else:
+        run, report = run_scenario(sc, settings), None
     sol = run.solution
     n = sc.n_agents
     total, mins, means = _interval_stats(sol, n)
@@ -90,12 +169,12 @@ def execute(spec: RunSpec) -> dict:
         "err_final_max": err_max, "err_final_rms": err_rms, "err_final_samples": err_n,
         "low_i": [math.nan] * n, "verified": False,
     }
-    if spec.verify and sol.termination.success:
-        from ..verification import verify
-        report = verify(sol, run.closed_loop)
-        row["low_i"] = [float(r.low) for r in report.table2]
-        row["verified"] = True
-        row.update(_checks(report))
+    if sol.termination.success:
+        if report is not None:
+            row["low_i"] = [float(r.low) for r in report.table2]
+            row["verified"] = True
+            row.update(_checks(report))
+        row.update(trend_columns(report if report is not None else window_evidence(run, spec.window_s)))
     row["wall_s"] = time.perf_counter() - w0
     row["cpu_s"] = time.process_time() - c0  # this process's CPU: wall_s / cpu_s > 1 means a shared core
     row["worker_pid"] = os.getpid()

@@ -1,4 +1,4 @@
-"""Hostile inputs, tampered files and faults (issue 12).
+"""Hostile inputs and tampered files (issue 12; signals and event storms: test_faults.py).
 
 Each test reproduces one attack or accident that used to crash, run foreign
 code or lose results, and checks what happens now.  Code-execution tests plant
@@ -17,7 +17,7 @@ from pathlib import Path
 import pytest
 
 from etdac.integrators import native
-from etdac.integrators.settings import Budgets, Recording, SolverSettings
+from etdac.integrators.settings import SolverSettings
 
 T_RUN = 0.05
 
@@ -131,7 +131,7 @@ def test_compiled_loop_refuses_settings_that_bypass_validation(paper_scenario_sh
         from etdac.integrators.compiled import compile_system
         from etdac.integrators.hybrid import time_events
         from etdac.integrators.native import native_model
-        from etdac.integrators.settings import Budgets, Recording, SolverSettings
+        from etdac.integrators.settings import SolverSettings
         from etdac.model.closed_loop import build_closed_loop
         from etdac.model.scenario import paper_scenario
         cl = build_closed_loop(paper_scenario().with_t_final(0.01))
@@ -453,119 +453,7 @@ def test_mixed_folder_is_refused(run_dir, tmp_path, capsys, fast_figures):
 
 
 # --------------------------------------------------------------------------
-# 7. SIGINT / SIGTERM stop the compiled loops
-# --------------------------------------------------------------------------
-def _paper(t_final: float):
-    from etdac.model.scenario import paper_scenario
-    return paper_scenario().with_t_final(t_final)
-
-
-@pytest.mark.parametrize("backend", ["native", "python", "async"])
-def test_sigint_stops_the_loop_at_once(backend, deadline):
-    # before: "Exception ignored on calling ctypes callback function ... KeyboardInterrupt", run went on to rc 0
-    import signal
-    import threading
-    import time
-
-    from etdac.integrators.settings import Backend, Record
-    from etdac.run import run_scenario
-    if backend != "python" and native.compiler() is None:
-        pytest.skip("no C compiler")
-    settings = SolverSettings(backend=Backend(backend), recording=Recording(Record.EVENTS))
-    import dataclasses
-    run_scenario(_paper(1000.0), dataclasses.replace(settings, budgets=Budgets(max_steps=10)))  # build (or load) the library first
-    sent = []
-    timer = threading.Timer(0.5, lambda: (sent.append(time.perf_counter()), os.kill(os.getpid(), signal.SIGINT)))
-    with deadline(60):
-        timer.start()
-        with pytest.raises(KeyboardInterrupt):
-            run_scenario(_paper(1000.0), settings)  # minutes of work
-        stopped = time.perf_counter()
-    # Measured 0.14 s idle; the bound is loose so that a loaded CI machine cannot
-    # fail it, yet far below the minutes the run needs, so a lost signal still fails.
-    assert sent and stopped - sent[0] < 10.0
-
-
-@needs_cc
-@pytest.mark.parametrize("sig, rc", [("SIGINT", 130), ("SIGTERM", 143)])
-def test_cli_exits_130_143_and_leaves_no_temporary_files(tmp_path, sig, rc):
-    import signal
-    import time
-    out = tmp_path / "run"
-    proc = subprocess.Popen([sys.executable, "-m", "etdac.cli", "simulate", "--t-final", "1000", "--record",
-                             "events", "--out", str(out), "--quiet"], stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True)
-    maps = Path(f"/proc/{proc.pid}/maps")
-    t0 = time.monotonic()
-    while proc.poll() is None and "etdac_" not in maps.read_text() and time.monotonic() - t0 < 120:
-        time.sleep(0.05)  # until the compiled loop is loaded, i.e. about to run
-    time.sleep(0.5)
-    sent = time.monotonic()
-    proc.send_signal(getattr(signal, sig))
-    _, err = proc.communicate(timeout=60)
-    waited = time.monotonic() - sent
-    assert proc.returncode == rc, err
-    assert waited < 15.0, waited  # measured ~0.15 s; loose for a loaded machine, far below the run's minutes
-    assert not out.exists() or not list(out.rglob("*.tmp"))
-
-
-# --------------------------------------------------------------------------
-# 8. event storms end within a step and a memory budget
-# --------------------------------------------------------------------------
-def _storm(t_final: float = 1.0):
-    from etdac.model.scenario import scenario_from_dict
-    d = _paper(t_final).to_dict()
-    d["parameters"]["beta"] = 1e12  # events ~1e-8 s apart: slower than the 1e-9 s storm window
-    return scenario_from_dict(d)
-
-
-@pytest.mark.parametrize("backend, record", [("native", "dense"), ("python", "dense"), ("native", "events"),
-                                             ("async", "events")])
-def test_event_storm_ends_on_the_memory_budget(backend, record, deadline):
-    # before: 300 000 steps reached t = 0.003 s, memory grew ~60 MB/s until the OOM killer
-    from etdac.integrators.settings import Backend, Record
-    from etdac.integrators.solution import Termination
-    from etdac.run import run_scenario
-    if backend != "python" and native.compiler() is None:
-        pytest.skip("no C compiler")
-    budget = 4 << 20  # the result may take 1 MiB
-    settings = SolverSettings(backend=Backend(backend), recording=Recording(Record(record)),
-                              budgets=Budgets(max_memory=budget))
-    with deadline(60):
-        sol = run_scenario(_storm(), settings).solution
-    assert sol.termination is Termination.MEMORY_BUDGET
-    assert sol.t_end < 0.01
-    per_jump = 8 * 4 + (2 * 8 * sol.x_end.size if record == "dense" else 0)
-    assert len(sol.jumps) * per_jump <= settings.budgets.result_bytes  # the recorded jumps fit the budget
-    assert "memory budget" in sol.termination.value and "--max-memory" in sol.termination.value
-
-
-@pytest.mark.parametrize("backend", ["native", "python"])
-def test_event_storm_ends_on_the_step_budget(backend, deadline):
-    from etdac.integrators.settings import Backend
-    from etdac.integrators.solution import Termination
-    from etdac.run import run_scenario
-    if backend != "python" and native.compiler() is None:
-        pytest.skip("no C compiler")
-    with deadline(60):
-        sol = run_scenario(_storm(), SolverSettings(backend=Backend(backend), budgets=Budgets(max_steps=500))).solution
-    assert sol.termination is Termination.MAX_STEPS and "--max-steps" in sol.termination.value
-    assert sol.stats.steps + sol.stats.rejected_steps == 500
-
-
-@needs_cc
-def test_cli_storm_names_the_limit_and_exits_1(tmp_path):
-    import resource
-    toml = tmp_path / "storm.toml"
-    toml.write_text(_storm().to_toml())
-    proc = _cli(["simulate", str(toml), "--out", str(tmp_path / "o"), "--max-memory", "16M", "--quiet"])
-    assert proc.returncode == 1
-    assert "memory budget" in proc.stderr and "Traceback" not in proc.stderr
-    assert resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss < 2 << 20  # kB: well under 2 GB
-
-
-# --------------------------------------------------------------------------
-# 9. what can be checked is checked before integrating
+# 7. what can be checked is checked before integrating (signals and storms: test_faults.py)
 # --------------------------------------------------------------------------
 @pytest.mark.parametrize("argv", [["--sample-dt", "1e-9"], ["--out", "{file}/sub"], ["--out", "/proc/etdac-x"],
                                   ["--max-memory", "1e99"], ["--max-steps", "0"]])
@@ -592,7 +480,7 @@ class _nothing:
 
 
 # --------------------------------------------------------------------------
-# 10. exit codes: bad input is 2 and one line, whatever the file holds
+# 8. exit codes: bad input is 2 and one line, whatever the file holds
 # --------------------------------------------------------------------------
 _PAPER_TOML = (Path(__file__).parents[1] / "scenarios" / "paper.toml").read_text()
 
@@ -688,9 +576,9 @@ def test_text_starting_with_a_bracket_is_not_an_optional_argument():
 @needs_tex
 def test_note_starting_with_a_bracket_builds(tmp_path, fast_figures):
     # before: "[unclosed" after \item broke the PDF build
-    from etdac.model.scenario import scenario_from_dict
+    from etdac.model.scenario import paper_scenario, scenario_from_dict
     from etdac.run import run_scenario, write_outputs
-    d = _paper(0.02).to_dict()
+    d = paper_scenario().with_t_final(0.02).to_dict()
     d["notes"] = ["[unclosed note", "[x] a bracketed label"]
     folder = tmp_path / "run"
     write_outputs(run_scenario(scenario_from_dict(d)), folder, 1.0)

@@ -137,5 +137,8 @@ def test_modules_stay_small():
     sources = list(MODULES.values())
     sources += [p for p in Path(etdac.integrators.__file__).parent.iterdir() if p.suffix in (".c", ".h")]
     sources += list(Path(etdac.verification.__file__).parent.glob("*.[ch]"))
+    repo = Path(__file__).resolve().parents[1]
+    sources += list((repo / "tests").glob("*.py")) + list((repo / "benchmarks").glob("*.py"))
+    assert len(sources) > len(MODULES) + 20  # the C files, the tests and the benchmarks were found
     long = {str(p.name): n for p in sources if (n := len(p.read_text(encoding="utf-8").splitlines())) > MAX_LINES}
     assert not long, long

@@ -38,7 +38,12 @@ __all__ = ["MANIFEST", "RUN_FILES", "atomic_write", "file_sha256", "begin_run", 
 
 MANIFEST = "manifest.json"
 RUN_FILES = ("summary.json", "events.csv", "trajectory.npz")
-_FORMAT = "etdac-run/1"
+#: The run folder's format.  2: summary.json's ``solver`` is the grouped settings form
+#: (``SolverSettings.as_dict``, settings schema 2).  A folder of an older format is
+#: refused by :func:`check_run` naming both versions (re-simulating takes seconds;
+#: reading old settings by guesswork could hand C a misread value).
+_FORMAT = "etdac-run/2"
+_FORMAT_PREFIX = "etdac-run/"
 #: A manifest is small; anything larger is not ours (and is not read into memory).
 _MAX_MANIFEST_BYTES = 1 << 20
 
@@ -72,8 +77,8 @@ def file_sha256(path: Path) -> str:
         return hashlib.file_digest(fh, "sha256").hexdigest()
 
 
-def _read(folder: Path) -> dict | None:
-    """The manifest as a dict, or None when absent or not a manifest."""
+def _read(folder: Path, any_version: bool = False) -> dict | None:
+    """The manifest as a dict, or None when absent or not a manifest (of this format, unless ``any_version``)."""
     path = folder / MANIFEST
     try:
         if not path.is_file() or path.stat().st_size > _MAX_MANIFEST_BYTES:
@@ -81,8 +86,10 @@ def _read(folder: Path) -> dict | None:
         data = json.loads(path.read_text(encoding="utf-8"))
     except (OSError, UnicodeDecodeError, ValueError):
         return None
-    ok = (isinstance(data, dict) and data.get("format") == _FORMAT and isinstance(data.get("run_id"), str)
-          and isinstance(data.get("files"), dict) and isinstance(data.get("derived", {}), dict))
+    fmt = data.get("format") if isinstance(data, dict) else None
+    ok = (isinstance(fmt, str) and (fmt == _FORMAT or (any_version and fmt.startswith(_FORMAT_PREFIX)))
+          and isinstance(data.get("run_id"), str) and isinstance(data.get("files"), dict)
+          and isinstance(data.get("derived", {}), dict))
     return data if ok else None
 
 
@@ -108,7 +115,7 @@ def begin_run(folder: Path) -> None:
     still matches (etdac wrote them, nobody changed them); folders they leave
     empty are removed too.  Nothing else is touched.
     """
-    old = _read(folder)
+    old = _read(folder, any_version=True)  # an older etdac's derived files go too
     (folder / MANIFEST).unlink(missing_ok=True)
     if old is None:
         return
@@ -147,14 +154,18 @@ def check_run(folder: Path) -> str:
     Raises
     ------
     InputError
-        No manifest (an interrupted simulate, or not a simulate output), or a
-        run file missing or changed since simulate wrote it.
+        No manifest (an interrupted simulate, or not a simulate output), a
+        manifest of another run folder format (an older etdac), or a run file
+        missing or changed since simulate wrote it.
     """
-    m = _read(folder)
+    m = _read(folder, any_version=True)
     if m is None:
         raise InputError(str(folder), f"has no valid {MANIFEST}: not a complete etdac run (simulate was "
                          "interrupted, or the folder was not written by etdac simulate)",
                          "run etdac simulate --out DIR again")
+    if m["format"] != _FORMAT:
+        raise InputError(str(folder), f"was written by another etdac version (run folder format {m['format']}; "
+                         f"this version reads {_FORMAT})", "simulate again with this version")
     for name in (*RUN_FILES, *sorted(set(m["files"]) - set(RUN_FILES))):
         path = _inside(folder, name)
         if name not in m["files"] or not _matches(path, m["files"][name]):

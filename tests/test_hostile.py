@@ -92,16 +92,26 @@ def test_solver_settings_refuse_other_forms(edit, words):
         SolverSettings.from_dict(d)
 
 
-def test_verify_and_report_of_a_flat_summary_refuse_in_one_line(run_dir, tmp_path, capsys):
-    """A summary.json of an etdac before the settings were grouped: exit 2 naming the fix, nothing written."""
+def _old_format(folder: Path) -> None:
+    m = json.loads((folder / "manifest.json").read_text())
+    assert m["format"] == "etdac-run/2"
+    (folder / "manifest.json").write_text(json.dumps({**m, "format": "etdac-run/1"}))
+
+
+@pytest.mark.parametrize("old_folder, words", [(True, "run folder format etdac-run/1; this version reads etdac-run/2"),
+                                               (False, "flat form of an older etdac")])
+def test_runs_of_older_versions_are_refused_in_one_line(run_dir, tmp_path, capsys, old_folder, words):
+    """A format-1 folder (flat settings) by its version; flat settings in a format-2 folder by their form."""
     from etdac.cli import main
     flat = {k: v for g in SolverSettings().as_dict().values() if isinstance(g, dict) for k, v in g.items()}
     folder = _tampered(run_dir, tmp_path, lambda s: s.__setitem__("solver", {**flat, "tableau": "DP5"}))
+    if old_folder:
+        _old_format(folder)
     before = sorted(p.name for p in folder.iterdir())
-    for cmd in (["verify", str(folder)], ["report", str(folder), "--tex-only"]):
-        assert main(cmd) == 2
+    for cmd in (["verify", str(folder)], ["report", str(folder), "--tex-only"], ["plot", str(folder), "x"]):
+        assert main(cmd) == 2, cmd
         line = _one_line(capsys.readouterr().err)
-        assert "flat form of an older etdac" in line and "simulate again" in line
+        assert words in line and "simulate again" in line, line
     assert sorted(p.name for p in folder.iterdir()) == before
 
 

@@ -309,25 +309,37 @@ def _array_specs(n: dict, jump_states: bool) -> dict:
     return specs
 
 
-def _atomic(path: Path, write) -> str:
-    """Write ``path`` via ``write(fh)`` on a temporary file in the same folder and a rename; its SHA-256.
+class _HashingWriter:
+    """A write-only stream that hashes what it passes on.
 
-    The digest is read back from the temporary file (not kept while writing:
-    the zip writer seeks back to its headers), before the rename, so it is the
-    digest of exactly what is renamed into place.
+    It has no ``tell``/``seek``, so ``zipfile`` writes the npz in one forward
+    pass (sizes in data descriptors instead of seeking back to the headers) and
+    the digest is of exactly the bytes written, with no second read of the file.
     """
+
+    def __init__(self, fh) -> None:
+        self.fh, self.hash = fh, hashlib.sha256()
+
+    def write(self, data) -> int:
+        self.hash.update(data)
+        return self.fh.write(data)
+
+    def flush(self) -> None:
+        self.fh.flush()
+
+
+def _atomic(path: Path, write) -> str:
+    """Write ``path`` via ``write(stream)`` on a temporary file in the same folder and a rename; its SHA-256."""
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
-        with os.fdopen(fd, "w+b") as fh:
-            write(fh)
-            fh.flush()
-            fh.seek(0)
-            digest = hashlib.file_digest(fh, "sha256").hexdigest()
+        with os.fdopen(fd, "wb") as fh:
+            stream = _HashingWriter(fh)
+            write(stream)
         umask = os.umask(0)
         os.umask(umask)
         os.chmod(tmp, 0o666 & ~umask)  # mkstemp creates 0600; results are meant to be shared
         os.replace(tmp, path)
-        return digest
+        return stream.hash.hexdigest()
     except BaseException:
         with contextlib.suppress(OSError):
             os.unlink(tmp)
@@ -368,6 +380,14 @@ def solution_nbytes(sol: "HybridSolution") -> int:
     return int(sum(a.nbytes for a in arrays.values()))
 
 
+def _write_npz(stream, arrays: dict) -> None:
+    """``arrays`` as an uncompressed npz (what ``np.savez`` writes; ``np.load`` reads it) in one forward pass."""
+    with zipfile.ZipFile(stream, "w", compression=zipfile.ZIP_STORED, allowZip64=True) as zf:
+        for name, value in arrays.items():
+            with zf.open(f"{name}.npy", "w", force_zip64=True) as fh:
+                np.lib.format.write_array(fh, value, allow_pickle=False)
+
+
 def save_solution(sol: "HybridSolution", directory) -> dict:
     """Write ``sol`` as ``directory/solution.npz`` and ``directory/solution.json`` (see :meth:`HybridSolution.save`).
 
@@ -382,7 +402,7 @@ def save_solution(sol: "HybridSolution", directory) -> dict:
               "modes": int(sol.mode.shape[1]), "jumps": len(sol.jumps), "fired": int(arrays["jump_guards"].size),
               "samples": int(arrays["samples_t"].size), "params": int(arrays["p"].size),
               "guards": len(sol.guard_names)}
-    digest = _atomic(out / SOLUTION_NPZ, lambda fh: np.savez(fh, **arrays))
+    digest = _atomic(out / SOLUTION_NPZ, lambda stream: _write_npz(stream, arrays))
     meta = {"schema": _SCHEMA, "version": SCHEMA_VERSION, "counts": counts,
             "jump_states": "jump_x_before" in arrays, "t_start": sol.t_start, "t_end": sol.t_end,
             "termination": sol.termination.name, "stats": sol.stats.as_dict(), "settings": sol.settings.as_dict(),
@@ -455,28 +475,49 @@ def _check_arrays(path: Path, a: dict, n: dict) -> None:
          "jump times must ascend and brackets be >= 0")
 
 
-def _check_members(path: Path, zf: zipfile.ZipFile, specs: dict) -> None:
-    """Each member stored (not deflated), with the ``.npy`` header and size its array needs, before any
-    array is allocated.
+def _read_members(path: Path, fh, specs: dict) -> dict:
+    """The arrays of an npz whose SHA-256 was checked: each member stored (not deflated), with the ``.npy``
+    header its array needs, read straight from the file at its offset.
 
     The sidecar's counts fix every array's dtype and shape; a member whose
-    header claims another one (a huge shape would exhaust memory in
-    ``np.load``), that is deflated (it could expand without bound) or whose
-    size does not match its header is refused.
+    header claims another one (a huge shape would exhaust memory), that is
+    deflated (it could expand without bound) or whose size does not match its
+    header is refused before anything is allocated.  Reading at the offsets
+    (``np.fromfile``, one copy) instead of through ``zipfile`` (a CRC per
+    chunk and a second copy) halves the load time; the digest already vouches
+    for every byte.
     """
+    import struct
     fmt = np.lib.format
+    with zipfile.ZipFile(fh) as zf:
+        infos = {i.filename: i for i in zf.infolist()}
+    names = {k[:-4] for k in infos if k.endswith(".npy")}
+    if names != set(specs) or len(infos) != len(specs):
+        raise _bad(path, f"holds arrays {sorted(infos)}, expected {sorted(specs)}")
+    arrays = {}
     for k, (dtype, shape) in specs.items():
-        info = zf.getinfo(f"{k}.npy")
+        info = infos[f"{k}.npy"]
         if info.compress_type != zipfile.ZIP_STORED:
             raise _bad(path, f"array {k} is compressed; etdac writes solutions uncompressed")
-        with zf.open(info) as fh:
-            version = fmt.read_magic(fh)
-            read = fmt.read_array_header_1_0 if version == (1, 0) else fmt.read_array_header_2_0
-            got_shape, fortran, got_dtype = read(fh, max_header_size=10000)
-            header = fh.tell()
+        fh.seek(info.header_offset)
+        local = fh.read(30)
+        if len(local) != 30 or local[:4] != b"PK\x03\x04":
+            raise _bad(path, f"array {k} has no local zip header")
+        name_len, extra_len = struct.unpack("<HH", local[26:30])
+        start = info.header_offset + 30 + name_len + extra_len
+        fh.seek(start)
+        version = fmt.read_magic(fh)
+        read = fmt.read_array_header_1_0 if version == (1, 0) else fmt.read_array_header_2_0
+        got_shape, fortran, got_dtype = read(fh, max_header_size=10000)
+        header = fh.tell() - start
         nbytes = int(np.dtype(dtype).itemsize * math.prod(shape))
         if got_dtype != np.dtype(dtype) or tuple(got_shape) != shape or fortran or info.file_size != header + nbytes:
             raise _bad(path, f"array {k} is {got_dtype}{tuple(got_shape)}, expected {np.dtype(dtype)}{shape}")
+        a = np.fromfile(fh, dtype=dtype, count=math.prod(shape))
+        if a.size != math.prod(shape):
+            raise _bad(path, f"array {k} is truncated")
+        arrays[k] = a.reshape(shape)
+    return arrays
 
 
 def load_solution(directory) -> "HybridSolution":
@@ -491,12 +532,7 @@ def load_solution(directory) -> "HybridSolution":
         with open(path, "rb") as fh:
             if not hmac.compare_digest(hashlib.file_digest(fh, "sha256").hexdigest(), meta["npz_sha256"]):
                 raise _bad(path, f"does not match the SHA-256 recorded in {SOLUTION_JSON}")
-            fh.seek(0)
-            with np.load(fh, allow_pickle=False) as z:
-                if set(z.files) != set(specs):
-                    raise _bad(path, f"holds arrays {sorted(z.files)}, expected {sorted(specs)}")
-                _check_members(path, z.zip, specs)
-                arrays = {k: z[k] for k in specs}
+            arrays = _read_members(path, fh, specs)
     except FileNotFoundError:
         raise _bad(path, "is missing") from None
     except SolutionFileError:
@@ -511,7 +547,9 @@ def load_solution(directory) -> "HybridSolution":
     jumps = log
     if meta["jump_states"]:
         xb, xa = arrays["jump_x_before"], arrays["jump_x_after"]
-        jumps = tuple(JumpRecord(r.t, r.j, r.guards, xb[k], xa[k], r.bracket) for k, r in enumerate(log))
+        # from plain lists: building the records through EventLog.__getitem__ costs 3x as much
+        t, br, off, g = (arrays[k].tolist() for k in ("jump_t", "jump_bracket", "jump_offsets", "jump_guards"))
+        jumps = tuple(JumpRecord(t[k], k + 1, tuple(g[off[k]:off[k + 1]]), xb[k], xa[k], br[k]) for k in range(len(t)))
     stats = SolverStats(**meta["stats"])
     return HybridSolution(
         t0=arrays["t0"], h=arrays["h"], y0=arrays["y0"], G=arrays["G"], j=arrays["j"], phase=arrays["phase"],

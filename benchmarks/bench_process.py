@@ -2,6 +2,7 @@
 
     python benchmarks/bench_process.py                 # every target, best and median of 3 runs
     python benchmarks/bench_process.py --repeat 5 --only help events dense
+    python benchmarks/bench_process.py --only dense dense-nosol verify-saved verify-replay   # the saved solution
 
 Each command runs as its own process (``python -m etdac.cli ...``) after one
 warm-up run (so the compiled-model cache is warm, as a user's second run
@@ -45,6 +46,11 @@ CASES = (
     Case("help", ("--help",), 0.4),
     Case("events", ("simulate", "--out", "{tmp}/events", "--record", "events", "--quiet"), 1.5),
     Case("dense", ("simulate", "--out", "{tmp}/dense", "--quiet"), 3.0, 300.0),
+    # the same without writing the dense solution (solution.npz, 114 MB): what saving it costs
+    Case("dense-nosol", ("simulate", "--out", "{tmp}/dense-nosol", "--solution", "never", "--quiet"), 3.0, 300.0),
+    # verify DIR from the saved solution, and by the replay path (no solution.npz)
+    Case("verify-saved", ("verify", "{tmp}/dense", "--out", "{tmp}/v-saved"), None),
+    Case("verify-replay", ("verify", "{tmp}/dense-nosol", "--out", "{tmp}/v-replay"), None),
     Case("async1k", ("simulate", "{tmp}/ring1k.toml", "--t-final", "0.2", "--backend", "async",
                      "--out", "{tmp}/a1k", "--quiet"), 6.0),
     Case("async10k", ("simulate", "{tmp}/ring10k.toml", "--t-final", "0.05", "--backend", "async",
@@ -114,6 +120,10 @@ def paper_stages(tmp: str) -> dict:
 
 
 def prepare(tmp: str, names: set[str]) -> None:
+    for name, folder, extra in (("verify-saved", "dense", ()), ("verify-replay", "dense-nosol", ("--solution", "never"))):
+        if name in names:  # the folders the verify cases read
+            subprocess.run([sys.executable, "-m", "etdac.cli", "simulate", "--out", f"{tmp}/{folder}", *extra,
+                            "--quiet"], check=True, stdout=subprocess.DEVNULL)
     for n, name in ((1000, "async1k"), (10000, "async10k")):
         if name in names:
             subprocess.run([sys.executable, "-m", "etdac.cli", "scenario", "generate", "--agents", str(n),
@@ -128,7 +138,7 @@ def main() -> int:
     args = ap.parse_args()
     cases = [c for c in CASES if not args.only or c.name in args.only]
     print(f"{os.cpu_count()} cores; python {sys.version.split()[0]}; ETDAC_CACHE={os.environ.get('ETDAC_CACHE', '~/.cache/etdac')}")
-    print(f"{'command':<9} {'target':>14} {'wall best':>10} {'wall med':>9} {'CPU med':>8} {'peak RSS':>9}  "
+    print(f"{'command':<13} {'target':>14} {'wall best':>10} {'wall med':>9} {'CPU med':>8} {'peak RSS':>9}  "
           f"{'load 1/5 min':>12}  met (wall | CPU)")
     with tempfile.TemporaryDirectory(prefix="etdac-bench-") as tmp:
         prepare(tmp, {c.name for c in cases})
@@ -148,10 +158,10 @@ def main() -> int:
                 target.append(f"{c.rss_target_mb:g} MB")
             limit = c.wall_target if c.wall_target is not None else c.cpu_target
             met_wall = "-" if c.wall_target is None else ("yes" if min(walls) <= c.wall_target else "no")
-            met_cpu = "yes" if statistics.median(cpus) <= limit else "no"
+            met_cpu = "-" if limit is None else ("yes" if statistics.median(cpus) <= limit else "no")
             if c.rss_target_mb is not None and rss > c.rss_target_mb:
                 met_wall, met_cpu = met_wall + " (RSS no)", met_cpu + " (RSS no)"
-            print(f"{c.name:<9} {', '.join(target):>14} {min(walls):9.2f}s {statistics.median(walls):8.2f}s "
+            print(f"{c.name:<13} {', '.join(target):>14} {min(walls):9.2f}s {statistics.median(walls):8.2f}s "
                   f"{statistics.median(cpus):7.2f}s {rss:7.0f}MB  {before + ' -> ' + load():>12}  "
                   f"{met_wall} | {met_cpu}")
             sys.stdout.flush()

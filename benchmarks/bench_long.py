@@ -44,9 +44,9 @@ def _child(mode: str, T: float, out: str) -> None:
         return
     from etdac.streaming import write_verification
     from etdac.verification import verify_stream
-    from etdac.verification.kernel import point_kernel
+    from etdac.verification.kernel import check_kernel
     list(simulate_segments(cl.system, settings, 0.05))
-    point_kernel(cl)                                             # warm: build or load the verification kernel
+    check_kernel(cl)                                             # warm: build or load the check kernel
     w0, c0 = time.perf_counter(), time.process_time()
     rep = verify_stream(cl, settings, segment=1.0)
     wall, cpu = time.perf_counter() - w0, time.process_time() - c0

@@ -138,12 +138,12 @@ def test_other_values_and_seed_do_not_call_the_compiler(tmp_path):
         from etdac.model.closed_loop import build_closed_loop
         from etdac.model.scenario import load_scenario, paper_scenario
         from etdac.verification import verify
-        from etdac.verification.kernel import point_kernel
+        from etdac.verification.kernel import check_kernel
         sc = (paper_scenario() if sys.argv[1] == "paper" else load_scenario(sys.argv[1])).with_t_final(0.02)
         cl = build_closed_loop(sc)
         sol = simulate(cl.system, SolverSettings(backend=Backend.NATIVE))
         assert sol.termination.success and len(sol.jumps) > 8, sol.termination
-        assert point_kernel(cl) is not None
+        assert check_kernel(cl).lib is not None
         print(len(sol.jumps), verify(sol, cl).get("thm1.invariants").status)
     """)
     counts = []

@@ -129,21 +129,39 @@ def test_event_log_run_runs_the_windowed_checks_only():
 
 
 @needs_native
-def test_generated_kernel_evaluates_the_same_expressions_as_casadi():
-    from etdac.verification.kernel import point_kernel
-    from etdac.verification.samples import evaluate_derivatives, evaluate_outputs
+def test_generated_kernel_equals_casadi_virtual_machine():
+    """The generated C and CasADi's VM evaluate the same links; the C fold and summarise() pick the same
+    worst point, margin, allowance and violation count for every link (violations included)."""
+    from etdac.verification.constants import proof_constants
+    from etdac.verification.kernel import CheckKernel
+    from etdac.verification.result import Tolerance
     sc = paper_scenario().with_t_final(10.0)
     cl = build_closed_loop(sc)
-    kern = point_kernel(cl)
+    consts = proof_constants(sc, cl.components)
+    compiled, vm = CheckKernel(cl, True), CheckKernel(cl, False)
     rng = np.random.default_rng(1)
+    tol = Tolerance(rtol=1e-9, atol=1e-12)
     for phase in range(len(cl.components)):
-        n = 50
+        n = 200
         X = np.tile(cl.system.x0, (n, 1)) * (1 + 0.3 * rng.standard_normal((n, cl.layout.size)))
-        t = rng.uniform(0, 10, n)
+        X[::7, cl.layout.f] *= -1.0                      # f_i < 0 and asymmetric gains: violations
+        t, j = np.sort(rng.uniform(0, 10, n)), np.arange(n)
         th = np.linspace(2.0, 3.0, len(cl.components[phase]))
-        out, der = kern(phase, t, X, cl.p_value, th, 2 * th)
-        ref_out, ref_der = evaluate_outputs(cl, phase, t, X), evaluate_derivatives(cl, phase, t, X, th, 2 * th)
-        for got, ref in ((out, ref_out), (der, ref_der)):
-            assert set(got) == set(ref)
-            for k in ref:
-                np.testing.assert_allclose(got[k], ref[k], rtol=1e-12, atol=1e-12 * (1 + np.abs(ref[k]).max()))
+        const = [dataclasses.replace(c, theta1=a, theta2=2 * a) for c, a in zip(consts[phase], th)]
+        for which in (0, 1):
+            accs = []
+            for kern in (compiled, vm):
+                flows, jumps = kern.accumulators()
+                acc = flows[phase] if which == 0 else jumps
+                ex = kern.evaluate(phase, which, t, X, j, 1e-6, cl.p_value, const, tol, acc)
+                accs.append((acc, ex))
+            (a, ex_a), (b, ex_b) = accs
+            for name in ex_a:
+                np.testing.assert_allclose(ex_a[name], ex_b[name], rtol=1e-12, atol=1e-12 * (1 + np.abs(ex_b[name]).max()))
+            bad = 0
+            for k in range(len(a.specs)):
+                x, y = a.column(k), b.column(k)
+                assert (x.violations, x.points, x.where) == (y.violations, y.points, y.where), a.specs[k].label
+                assert x.margin == pytest.approx(y.margin, rel=1e-9, abs=1e-9)
+                bad += x.violations
+            assert bad > 0

@@ -9,8 +9,7 @@ import numpy as np
 
 from .constants import proof_constants
 from .result import Tolerance
-from .samples import evaluate_all, sample_phases
-from .terms import component_terms
+from .samples import sample_phases
 
 
 @dataclass(frozen=True)
@@ -91,14 +90,13 @@ class JumpRows:
     j: np.ndarray
     phase: np.ndarray
     comp: np.ndarray          # component index within the phase
-    agents: tuple             # per row, the 0-based firing agents of that component
+    fired: np.ndarray         # 0-based firing agents of all rows, row after row
+    fired_start: np.ndarray   # row r's agents are fired[fired_start[r]:fired_start[r + 1]]
     V_before: np.ndarray
     V_after: np.ndarray
     predicted: np.ndarray     # theta1 * sum (fbar_i - f_i(t-)) over the firing agents
-    x_before: np.ndarray      # per jump (not per row): states and df/dt on both sides
+    x_before: np.ndarray      # per jump (not per row): the states on both sides
     x_after: np.ndarray
-    fdot_before: np.ndarray
-    fdot_after: np.ndarray
     jt: np.ndarray            # per jump: time and hybrid index
     jj: np.ndarray
 
@@ -106,60 +104,80 @@ class JumpRows:
     def size(self) -> int:
         return int(self.t.size)
 
+    def agents(self, r: int) -> tuple:
+        """The 0-based firing agents of row ``r``."""
+        return tuple(int(a) for a in self.fired[self.fired_start[r]:self.fired_start[r + 1]])
+
+    @property
+    def first_agent(self) -> np.ndarray:
+        return self.fired[self.fired_start[:-1]]
+
 
 @dataclass(frozen=True, eq=False)
 class Context:
-    """Inputs shared by all checks."""
+    """Inputs shared by all checks of one run or chunk (the pointwise links are already folded into
+    ``links``, one :class:`~.links.LinkAccumulator` per phase, and ``jump_links``)."""
 
     sol: object
     cl: object
     settings: VerifySettings
     constants: tuple          # [phase][component] ComponentConstants
     samples: tuple            # [phase] PhaseSamples
-    terms: tuple              # [phase][component] ComponentTerms
     jumps: JumpRows
+    links: list
+    jump_links: object
 
 
-def build_context(sol, cl, settings: VerifySettings, consts: tuple | None = None) -> Context:
-    """Sample the solution (a whole run or one chunk of it) and evaluate everything the checks need."""
+def build_context(sol, cl, settings: VerifySettings, consts: tuple | None = None, accumulators=None) -> Context:
+    """Sample the solution (a whole run or one chunk of it), evaluate everything the checks need and fold
+    the pointwise links into ``accumulators`` (``(flow per phase, jumps)``; fresh ones when None)."""
+    from .kernel import check_kernel
     if consts is None:
         consts = proof_constants(cl.scenario, cl.components, theta1=settings.theta1, theta2=settings.theta2)
-    samples = sample_phases(sol, cl, consts, settings.nodes)
-    terms = tuple(tuple(component_terms(cl, ps, k, c) for k, c in enumerate(consts[ps.phase])) for ps in samples)
-    return Context(sol, cl, settings, consts, samples, terms, _jump_rows(sol, cl, consts))
+    kernel = check_kernel(cl)
+    flows, jumps = accumulators if accumulators is not None else kernel.accumulators()
+    samples = sample_phases(sol, cl, consts, settings.nodes, kernel, flows, settings.tolerance)
+    rows = _jump_rows(sol, cl, consts, kernel, jumps, settings.tolerance)
+    return Context(sol, cl, settings, consts, samples, rows, flows, jumps)
 
 
-def _jump_rows(sol, cl, consts) -> JumpRows:
-    rows = {k: [] for k in ("t", "j", "phase", "comp", "agents", "Vb", "Va", "pred")}
+def _jump_rows(sol, cl, consts, kernel, acc, tol) -> JumpRows:
+    """Evaluate the states on both sides of every jump (V; the invariants folded into ``acc``)."""
+    lay = cl.layout
+    nx, m = lay.size, len(sol.jumps)
     fbar = np.asarray(cl.scenario.parameters.fbar)
-    f_slice = cl.layout.f
-    by_phase: dict = {}
-    nx, n = cl.layout.size, cl.layout.n_agents
-    xb_all = np.array([r.x_before for r in sol.jumps]).reshape(-1, nx)
-    xa_all = np.array([r.x_after for r in sol.jumps]).reshape(-1, nx)
-    fdb, fda = np.zeros((len(sol.jumps), n)), np.zeros((len(sol.jumps), n))
-    index = {id(r): m for m, r in enumerate(sol.jumps)}
-    for r in sol.jumps:
-        by_phase.setdefault(cl.layout.phase_at(r.t), []).append(r)
-    for k, recs in sorted(by_phase.items()):
-        t = np.array([r.t for r in recs])
-        th1 = np.array([c.theta1 for c in consts[k]])
-        th2 = np.array([c.theta2 for c in consts[k]])
-        rows_of = [index[id(r)] for r in recs]
-        db = evaluate_all(cl, k, t, xb_all[rows_of], th1, th2)[1]
-        da = evaluate_all(cl, k, t, xa_all[rows_of], th1, th2)[1]
-        Vb, Va = db["V"], da["V"]
-        fdb[rows_of], fda[rows_of] = db["fdot"], da["fdot"]
-        for m, r in enumerate(recs):
-            for ci, comp in enumerate(cl.components[k]):
-                fired = tuple(g for g in r.guards if g in comp)
-                if not fired:
-                    continue
-                f_before = r.x_before[f_slice][list(fired)]
-                rows["t"].append(r.t), rows["j"].append(r.j), rows["phase"].append(k), rows["comp"].append(ci)
-                rows["agents"].append(fired), rows["Vb"].append(Vb[m, ci]), rows["Va"].append(Va[m, ci])
-                rows["pred"].append(consts[k][ci].theta1 * float((fbar[list(fired)] - f_before).sum()))
-    arr = {k: np.asarray(v, dtype=float) for k, v in rows.items() if k != "agents"}
-    return JumpRows(arr["t"], arr["j"].astype(int), arr["phase"].astype(int), arr["comp"].astype(int),
-                    tuple(rows["agents"]), arr["Vb"], arr["Va"], arr["pred"], xb_all, xa_all, fdb, fda,
-                    np.array([r.t for r in sol.jumps], dtype=float), np.array([r.j for r in sol.jumps], dtype=int))
+    root_tol = float(sol.settings.events.root_tol)
+    jt = np.array([r.t for r in sol.jumps], dtype=float)
+    jj = np.array([r.j for r in sol.jumps], dtype=np.int64)
+    xb = np.array([r.x_before for r in sol.jumps], dtype=float).reshape(m, nx)
+    xa = np.array([r.x_after for r in sol.jumps], dtype=float).reshape(m, nx)
+    br = np.maximum(np.array([r.bracket for r in sol.jumps], dtype=float), root_tol)
+    phase = np.array([lay.phase_at(t) for t in jt], dtype=np.int64)
+    ncomp = max(len(c) for c in cl.components)
+    Vb, Va = np.zeros((m, ncomp)), np.zeros((m, ncomp))
+    comp_of = np.zeros((len(cl.components), lay.n_agents), dtype=np.int64)
+    th1_of = np.zeros((len(cl.components), ncomp))
+    for k, comps in enumerate(cl.components):
+        for ci, comp in enumerate(comps):
+            comp_of[k, list(comp)] = ci
+            th1_of[k, ci] = consts[k][ci].theta1
+    for k in np.unique(phase):
+        s = phase == k
+        nc, c = len(cl.components[k]), consts[k]
+        Vb[s, :nc] = kernel.evaluate(int(k), 1, jt[s], xb[s], jj[s] - 1, br[s], cl.p_value, c, tol, acc)["V"]
+        Va[s, :nc] = kernel.evaluate(int(k), 1, jt[s], xa[s], jj[s], br[s], cl.p_value, c, tol, acc)["V"]
+    # one row per (jump, component of a firing agent), in jump order then component order
+    n_g = np.array([len(r.guards) for r in sol.jumps], dtype=np.int64)
+    g = np.fromiter((a for r in sol.jumps for a in r.guards), dtype=np.int64, count=int(n_g.sum()))
+    rec = np.repeat(np.arange(m), n_g)
+    ci = comp_of[phase[rec], g]
+    order = np.lexsort((ci, rec))                     # stable: agents keep their guard order inside a row
+    rec, ci, g = rec[order], ci[order], g[order]
+    new = np.r_[True, (np.diff(rec) != 0) | (np.diff(ci) != 0)] if rec.size else np.zeros(0, dtype=bool)
+    start = np.flatnonzero(new)
+    row_of = np.cumsum(new) - 1
+    rr, rc = rec[start], ci[start]
+    reset = np.zeros(start.size)
+    np.add.at(reset, row_of, fbar[g] - xb[rec, lay.f.start + g])
+    return JumpRows(jt[rr], jj[rr], phase[rr], rc, g, np.r_[start, g.size], Vb[rr, rc], Va[rr, rc],
+                    th1_of[phase[rr], rc] * reset, xb, xa, jt, jj)

@@ -3,101 +3,81 @@
 ``c_ij = c_ji``, ``c_hat_ij = c_hat_ji`` (gains are stored per directed pair,
 so this is a real check), ``c_ij >= c_hat_ij >= 1``, ``0 <= f_i <= fbar_i``,
 ``df_i/dt <= 0`` and ``sum_i u_i = 0`` on each component, at every sample
-point and at both sides of every jump.
+point and at both sides of every jump.  The links are symbolic
+(:class:`~.links.LinkSpec`); :mod:`.kernel` evaluates and reduces them.
 """
 
 from __future__ import annotations
 
-import numpy as np
+import casadi as ca
 
-from .context import Context
-from .result import CheckResult, Link, LinkKind, LinkPool, Status, per_label
-
-
-def _flat(label, slack, scale, t, j, tol, phase=None, comp=None, agent=None, edge=None, pairs=(),
-          kind=LinkKind.INEQUALITY, extra=None):
-    """A 2-D link: per-point-per-index arrays (N x m), t and j per point, index arrays of length m."""
-    arr = lambda idx: None if idx is None else np.asarray(idx)  # noqa: E731
-    return Link(label, slack, scale, t, j, comp, phase, arr(agent), arr(edge), pairs, tol, kind, extra)
-
-
-def _states(ctx: Context):
-    """(t, j, X, phase, fdot, bracket) blocks: every phase's samples, then the states before and after each jump."""
-    root_tol = float(ctx.sol.settings.events.root_tol)
-    for ps in ctx.samples:
-        yield ps.t, ps.j, ps.x, ps.phase, ps.der["fdot"], root_tol
-    J = ctx.jumps
-    if J.jt.size:
-        br = np.maximum(np.array([r.bracket for r in ctx.sol.jumps]), root_tol)[:, None]
-        yield J.jt, J.jj - 1, J.x_before, None, J.fdot_before, br
-        yield J.jt, J.jj, J.x_after, None, J.fdot_after, br
-
+from .links import LinkSpec
+from .result import CheckResult, LinkKind, LinkPool, Status, per_label
+from .terms import Params
 
 #: How the event-location allowance of ``f_i >= 0`` is computed (reported with the result).
 F_ATOL_RULE = ("|df_i/dt| at the point x max(root_tol, the jump's root bracket): f at a reported event time "
                "(the bracket's right end) may be that far below 0")
 
 
-def _state_links(ctx: Context) -> list:
-    lay, par = ctx.cl.layout, ctx.cl.scenario.parameters
-    tol = ctx.settings.tolerance
-    E = lay.n_edges
-    fbar = np.asarray(par.fbar)
-    agents, edges = np.arange(lay.n_agents), np.arange(0, 2 * E, 2)
+def state_links(cl, fdot, phase: int | None) -> list:
+    """Links on the state alone (gains, resources), at sample points of ``phase`` or (None) at jumps.
+
+    ``fdot`` (SX, per agent) sets the event-location allowance of ``f_i >= 0``.
+    """
+    lay = cl.layout
+    xs = cl.xs
+    c, ch, f = xs[lay.c], xs[lay.c_hat], xs[lay.f]
+    fbar = Params(cl).fbar
     links = []
-    for t, j, X, phase, fdot, bracket in _states(ctx):
-        c, ch, f = X[:, lay.c], X[:, lay.c_hat], X[:, lay.f]
-        kw = dict(phase=phase, pairs=lay.pairs)
-        for name, g in (("c", c), ("c_hat", ch)):
-            a, b = g[:, 0::2], g[:, 1::2]
-            links.append(_flat(f"{name}_ij = {name}_ji", -np.abs(a - b), np.abs(a) + np.abs(b), t, j, tol,
-                               edge=edges, kind=LinkKind.EQUALITY, **kw))
-        allp = np.arange(2 * E)
-        links.append(_flat("c_ij >= c_hat_ij", c - ch, np.abs(c) + np.abs(ch), t, j, tol, edge=allp, **kw))
-        links.append(_flat("c_hat_ij >= 1", ch - 1.0, np.abs(ch) + 1.0, t, j, tol, edge=allp, **kw))
-        links.append(_flat("f_i >= 0", f, np.abs(f), t, j, tol, phase=phase, agent=agents,
-                           extra=np.abs(fdot) * bracket))
-        links.append(_flat("f_i <= fbar_i", fbar - f, np.abs(f) + fbar, t, j, tol, phase=phase, agent=agents))
+    for name, g in (("c", c), ("c_hat", ch)):
+        for e in range(lay.n_edges):
+            a, b = g[2 * e], g[2 * e + 1]
+            links.append(LinkSpec(f"{name}_ij = {name}_ji", -ca.fabs(a - b), ca.fabs(a) + ca.fabs(b), phase,
+                                  edge=2 * e, kind=LinkKind.EQUALITY))
+    for p in range(2 * lay.n_edges):
+        links.append(LinkSpec("c_ij >= c_hat_ij", c[p] - ch[p], ca.fabs(c[p]) + ca.fabs(ch[p]), phase, edge=p))
+    for p in range(2 * lay.n_edges):
+        links.append(LinkSpec("c_hat_ij >= 1", ch[p] - 1.0, ca.fabs(ch[p]) + 1.0, phase, edge=p))
+    for i in range(lay.n_agents):
+        links.append(LinkSpec("f_i >= 0", f[i], ca.fabs(f[i]), phase, agent=i, extra=ca.fabs(fdot[i])))
+    for i in range(lay.n_agents):
+        links.append(LinkSpec("f_i <= fbar_i", fbar[i] - f[i], ca.fabs(f[i]) + ca.fabs(fbar[i]), phase, agent=i))
     return links
 
 
-def _flow_links(ctx: Context) -> list:
-    tol, links = ctx.settings.tolerance, []
-    for ps in ctx.samples:
-        fd = ps.der["fdot"]
-        links.append(_flat("df_i/dt <= 0", -fd, np.abs(fd), ps.t, ps.j, tol, phase=ps.phase,
-                           agent=np.arange(fd.shape[1])))
-        u = ps.out["u"]
-        for comp in ctx.cl.components[ps.phase]:
-            uc = u[:, list(comp)]
-            links.append(Link("sum_i u_i = 0 on the component", -np.abs(uc.sum(1)), np.abs(uc).sum(1), ps.t, ps.j,
-                              tuple(comp), ps.phase, tolerance=tol, kind=LinkKind.EQUALITY))
+def flow_links(cl, phase: int, out: dict, der: dict) -> list:
+    """Links that hold during flows: ``df_i/dt <= 0`` and ``sum_i u_i = 0`` per component."""
+    fd, u = der["fdot"], out["u"]
+    links = [LinkSpec("df_i/dt <= 0", -fd[i], ca.fabs(fd[i]), phase, agent=i) for i in range(cl.layout.n_agents)]
+    for comp in cl.components[phase]:
+        uc = ca.vertcat(*[u[i] for i in comp])
+        links.append(LinkSpec("sum_i u_i = 0 on the component", -ca.fabs(ca.sum1(uc)), ca.sum1(ca.fabs(uc)), phase,
+                              tuple(comp), kind=LinkKind.EQUALITY))
     return links
+
+
+def monotone_links(cl, phase: int, der: dict) -> list:
+    """``dc_hat_ij/dt >= 0`` (eq. 9 with ``c >= c_hat``), per directed pair (part of ``thm1.gain_convergence``)."""
+    lay = cl.layout
+    nu = Params(cl).nu
+    d, c, ch = der["chatdot"], cl.xs[lay.c], cl.xs[lay.c_hat]
+    return [LinkSpec("dc_hat_ij/dt >= 0", d[p], nu[p] * (ca.fabs(c[p]) + ca.fabs(ch[p])), phase, edge=p)
+            for p in range(2 * lay.n_edges)]
 
 
 class Invariants:
-    """``thm1.invariants`` (Section III-C, eqs. (3), (5), (8), (9)), reduced chunk by chunk."""
+    """``thm1.invariants`` (Section III-C, eqs. (3), (5), (8), (9)) from the kernel's reduced links."""
 
     def __init__(self, settings) -> None:
-        self.settings, self.pool = settings, LinkPool()
+        self.settings = settings
 
-    def update(self, ctx: Context) -> None:
-        self.pool.add(_state_links(ctx) + _flow_links(ctx),
-                      sum(ps.size for ps in ctx.samples) + 2 * int(ctx.jumps.jt.size))
-
-    def result(self) -> CheckResult:
-        status, margin, where, summaries = self.pool.reduce()
+    def result(self, pool: LinkPool) -> CheckResult:
+        status, margin, where, summaries = pool.reduce()
         reason = {Status.FAIL: f"an invariant is violated: {where.step if where else ''}",
                   Status.INCONCLUSIVE: "nothing to check"}.get(status, "")
         tolerance = {**self.settings.tolerance.to_dict(), "f_atol_rule": F_ATOL_RULE}
         return CheckResult("thm1.invariants", "c_ij = c_ji, c_hat_ij = c_hat_ji, c_ij >= c_hat_ij >= 1, "
                            "0 <= f_i <= fbar_i, df_i/dt <= 0, sum_i u_i = 0 on each component",
-                           "Section III-C, (3), (5), (8), (9)", status, margin, where, self.pool.points, tolerance,
+                           "Section III-C, (3), (5), (8), (9)", status, margin, where, pool.points, tolerance,
                            {"links": per_label(summaries)}, reason)
-
-
-def invariants(ctx: Context) -> CheckResult:
-    """``thm1.invariants`` on one context."""
-    acc = Invariants(ctx.settings)
-    acc.update(ctx)
-    return acc.result()

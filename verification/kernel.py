@@ -1,15 +1,19 @@
-"""The closed loop's outputs and V-derivatives at many points, as generated C.
+"""Every pointwise check at every sample point, as generated C.
 
-Verification evaluates ``ClosedLoop.outputs`` and the derivatives of V
-(:func:`.derivatives.derivatives_function`) at every Gauss-Lobatto node of every
-step: tens of millions of points on a long run.  Through CasADi's virtual
-machine that costs ~15 us per point plus the conversion of the results; here
-the same CasADi expressions are generated as C (``casadi.CodeGenerator``),
-driven by a loop over the points that writes into a NumPy buffer, compiled
-once per model with :func:`etdac.integrators.native.build_library` and
-cached.  The parameters ``p`` are an argument of the generated code, so the
-kernel is built once per structure, whatever the values.  Without a C compiler
-the CasADi path is used; both evaluate the same expressions (a test compares them).
+Verification evaluates, at every Gauss-Lobatto node of every step (tens of
+millions of points on a long run), the closed loop's outputs, V and its
+derivatives along the true flow (:func:`.derivatives.derivatives_function`), the
+sums of Appendix A (:mod:`.terms`) and from them every link of eqs.
+(16)-(26), of the invariants and of the gains' monotonicity
+(:mod:`.proof`, :mod:`.invariants`).  All of it is one CasADi Function per
+phase, generated as C (``casadi.CodeGenerator``) with a driver that loops
+over the points, writes the few per-point values later stages need
+(``x_tilde``, ``e``, V and ``||x_tilde||^2`` per component) and folds each
+link's slack into its accumulator row (:mod:`.links`): no per-point array of
+a link is ever made.  The library is compiled once per model with
+:func:`etdac.integrators.native.build_library` and cached.  Without a C
+compiler the same Functions run in CasADi's virtual machine and the links are
+reduced by :func:`~.result.summarise` (a test compares the two).
 """
 
 from __future__ import annotations
@@ -17,93 +21,218 @@ from __future__ import annotations
 import ctypes
 import os
 import tempfile
+from dataclasses import dataclass
 from pathlib import Path
 
 import casadi as ca
 import numpy as np
 
+from .links import ACC_WIDTH, LinkAccumulator
+from .result import Link, Tolerance, summarise
+
 _D = ctypes.POINTER(ctypes.c_double)
 
-
-class PointKernel:
-    """``(t, X, p, theta1, theta2) ->`` (outputs, derivatives) of every phase, in C."""
-
-    def __init__(self, cl) -> None:
-        from ..integrators.native import _cflags, build_library
-        from ..model.closed_loop import OUTPUT_NAMES
-        from .derivatives import DER_NAMES, derivatives_function
-        self.layout = []          # per phase: [(name, kind, offset, size)]
-        fns, drivers = [], []
-        for k in range(len(cl.components)):
-            ncomp = len(cl.components[k])
-            th1, th2 = ca.SX.sym("theta1", ncomp), ca.SX.sym("theta2", ncomp)
-            outs = cl.outputs[k](cl.t, cl.xs, cl.p)
-            ders = derivatives_function(cl, k)(cl.t, cl.xs, cl.p, th1, th2)
-            parts, lay, off = [], [], 0
-            for name, e in list(zip(OUTPUT_NAMES, outs)) + list(zip(DER_NAMES, ders)):
-                kind = "out" if len(lay) < len(OUTPUT_NAMES) else "der"
-                e = ca.densify(ca.vec(e))
-                lay.append((name, kind, off, int(e.numel())))
-                off += int(e.numel())
-                parts.append(e)
-            f = ca.Function(f"vk_{k}", [cl.t, cl.xs, cl.p, th1, th2], [ca.vertcat(*parts)])
-            fns.append(f)
-            self.layout.append((lay, off))
-            drivers.append(_driver(k, f, cl.layout.size, off))
-        with tempfile.TemporaryDirectory() as tmp:
-            cg = ca.CodeGenerator("vk.c", {"with_header": False, "casadi_real": "double", "casadi_int": "long long"})
-            for f in fns:
-                cg.add(f)
-            cg.generate(tmp + os.sep)
-            source = Path(tmp, "vk.c").read_text() + "\n".join(drivers)
-        self.lib = ctypes.CDLL(str(build_library(source, "etdac_verify", _cflags(len(source)))))
-        self.nx, self.np = cl.layout.size, cl.p_layout.size
-        self.fn = []
-        for k in range(len(fns)):
-            f = getattr(self.lib, f"etdac_vk_{k}")
-            f.restype = ctypes.c_int
-            f.argtypes = [ctypes.c_longlong, _D, _D, _D, _D, _D, _D]
-            self.fn.append(f)
-
-    def __call__(self, phase: int, t, X, p, theta1, theta2) -> tuple[dict, dict]:
-        lay, nrow = self.layout[phase]
-        t = np.ascontiguousarray(t, dtype=float)
-        X = np.ascontiguousarray(X, dtype=float).reshape(t.size, self.nx)
-        pv = np.ascontiguousarray(np.append(np.asarray(p, dtype=float).reshape(self.np), 0.0))  # never NULL
-        th1, th2 = np.ascontiguousarray(theta1, dtype=float), np.ascontiguousarray(theta2, dtype=float)
-        out = np.empty((t.size, nrow))
-        if t.size:
-            p = lambda a: a.ctypes.data_as(_D)  # noqa: E731
-            if self.fn[phase](t.size, p(t), p(X), p(pv), p(th1), p(th2), p(out)) != 0:
-                raise RuntimeError("the generated verification kernel failed")
-        res = {"out": {}, "der": {}}
-        for name, kind, off, size in lay:
-            res[kind][name] = out[:, off:off + size]
-        return res["out"], res["der"]
+#: Per-point values a phase's flow function exports, with their widths (n agents, m components).
+FLOW_EXPORTS = ("xtilde", "e", "V", "xt2")
 
 
-def _driver(k: int, f: ca.Function, nx: int, nrow: int) -> str:
+@dataclass(frozen=True, eq=False)
+class _Fn:
+    """One generated Function: ``(t, x, theta1, theta2) -> [exports, slack, scale, extra]``."""
+
+    name: str
+    fn: ca.Function
+    exports: tuple          # ((name, offset, size), ...)
+    n_exp: int
+    specs: list             # [(check id, LinkSpec)]
+
+    @property
+    def n_links(self) -> int:
+        return len(self.specs)
+
+
+def _function(name: str, cl, ins: list, exports: list, specs: list) -> _Fn:
+    parts, lay, off = [], [], 0
+    for ename, e in exports:
+        e = ca.densify(ca.vec(e))
+        lay.append((ename, off, int(e.numel())))
+        off += int(e.numel())
+        parts.append(e)
+    links = [s for _, s in specs]
+    parts += [ca.vertcat(*[s.slack for s in links]), ca.vertcat(*[s.scale for s in links]),
+              ca.vertcat(*[s.extra if s.extra is not None else ca.SX(0) for s in links])]
+    # outputs, V-derivatives and terms are built separately and repeat subexpressions
+    # (e, dx_hat, |dx_hat| + mu, ...): common subexpression elimination evaluates each once
+    fn = ca.Function(name, [cl.t, cl.xs, cl.p, *ins], [ca.cse(ca.densify(ca.vertcat(*parts)))])
+    return _Fn(name, fn, tuple(lay), off, specs)
+
+
+def phase_functions(cl, k: int) -> tuple[_Fn, _Fn]:
+    """The flow and the jump Function of phase ``k``, ``(t, x, p, theta1, theta2, consts) ->`` row, with
+    their links (check id, LinkSpec); ``consts`` holds ``eps_bar`` then ``mu_bar1`` of each component."""
+    from .derivatives import DER_NAMES, derivatives_function
+    from .invariants import flow_links, monotone_links, state_links
+    from .proof import PROOF_STEPS, eq26
+    from .terms import component_terms
+    ncomp = len(cl.components[k])
+    th1, th2 = ca.SX.sym("theta1", ncomp), ca.SX.sym("theta2", ncomp)
+    kc = ca.SX.sym("consts", 2 * ncomp)
+    out = cl.outputs_expr(k)
+    der = dict(zip(DER_NAMES, derivatives_function(cl, k)(cl.t, cl.xs, cl.p, th1, th2)))
+    terms = [component_terms(cl, k, m, out, der, th1[m], th2[m], kc[m], kc[ncomp + m]) for m in range(ncomp)]
+    specs = [("thm1.flow_inequality", s) for T in terms for s in eq26(T)]
+    for cid, (_, _, build) in PROOF_STEPS.items():
+        specs += [(cid, s) for T in terms for s in build(T)]
+    specs += [("thm1.invariants", s) for s in state_links(cl, der["fdot"], k) + flow_links(cl, k, out, der)]
+    specs += [("monotone", s) for s in monotone_links(cl, k, der)]
+    ins = [th1, th2, kc]
+    flow = _function(f"ck_flow_{k}", cl, ins,
+                     [("xtilde", out["xtilde"]), ("e", out["e"]), ("V", der["V"]),
+                      ("xt2", ca.vertcat(*[T.sum_xt2 for T in terms]))], specs)
+    jump = _function(f"ck_jump_{k}", cl, ins, [("V", der["V"])],
+                     [("thm1.invariants", s) for s in state_links(cl, der["fdot"], None)])
+    return flow, jump
+
+
+_REDUCE = r"""
+#include <math.h>
+#include <string.h>
+/* Fold one point's links into their accumulator rows (verification/links.py documents the row):
+   the worst point is the most negative violating one (a non-finite slack is the worst), else the
+   smallest slack; the first in feeding order on ties. */
+static void etdac_fold(const double *slack, const double *scale, const double *extra, long long L, double t,
+                       double j, double br, double rtol, double atol, double *acc) {
+  long long l;
+  for (l = 0; l < L; l++) {
+    double s = slack[l], allowed = rtol * fabs(scale[l]) + atol + extra[l] * br;
+    double *a = acc + l * %(W)d;
+    int bad = (s < -allowed) || !isfinite(s);
+    a[5] += 1.0;
+    if (bad) {
+      double key = isfinite(s) ? s : -INFINITY;
+      a[4] += 1.0;
+      if (a[6] == 0.0 || key < a[7]) { a[6] = 1.0; a[7] = key; a[0] = s; a[1] = allowed; a[2] = t; a[3] = j; }
+    } else if (a[6] == 0.0 && s < a[0]) { a[0] = s; a[1] = allowed; a[2] = t; a[3] = j; }
+  }
+}
+""" % {"W": ACC_WIDTH}
+
+
+def _driver(f: _Fn, nx: int) -> str:
+    fn, L, E = f.fn, f.n_links, f.n_exp
     return f"""
-int etdac_vk_{k}(long long n, const double *t, const double *X, const double *p, const double *th1,
-                 const double *th2, double *out) {{
-  const double *arg[{max(f.sz_arg(), 5)}];
-  double *res[{max(f.sz_res(), 1)}];
-  long long iw[{max(f.sz_iw(), 1)}];
-  double w[{max(f.sz_w(), 1)}];
+int etdac_{f.name}(long long n, const double *t, const double *X, const double *jj, const double *br,
+                   const double *p, const double *th1, const double *th2, const double *kc, double rtol,
+                   double atol, double *exports, double *acc) {{
+  const double *arg[{max(fn.sz_arg(), 6)}];
+  double *res[{max(fn.sz_res(), 1)}];
+  long long iw[{max(fn.sz_iw(), 1)}];
+  double w[{max(fn.sz_w(), 1)}];
+  static double row[{E + 3 * L}];
   long long i;
   for (i = 0; i < n; i++) {{
-    arg[0] = t + i; arg[1] = X + i * {nx}; arg[2] = p; arg[3] = th1; arg[4] = th2;
-    res[0] = out + i * {nrow};
-    if (vk_{k}(arg, res, iw, w, 0)) return 1;
+    arg[0] = t + i; arg[1] = X + i * {nx}; arg[2] = p; arg[3] = th1; arg[4] = th2; arg[5] = kc;
+    res[0] = row;
+    if ({f.name}(arg, res, iw, w, 0)) return 1;
+    memcpy(exports + i * {max(E, 1)}, row, {E} * sizeof(double));
+    etdac_fold(row + {E}, row + {E + L}, row + {E + 2 * L}, {L}, t[i], jj[i], br[i], rtol, atol, acc);
   }}
   return 0;
 }}
 """
 
 
-def point_kernel(cl) -> PointKernel | None:
-    """The compiled kernel of ``cl``'s structure (built once per structure and kept), or None without a C compiler."""
+class CheckKernel:
+    """The flow and jump Functions of every phase of ``cl``'s structure, compiled or in the VM.
+
+    Parameters, thetas and the components' ``eps_bar``, ``mu_bar1`` are
+    arguments, so one kernel serves every scenario of a structure.
+    """
+
+    def __init__(self, cl, compiled: bool) -> None:
+        self.nx, self.np = cl.layout.size, cl.p_layout.size
+        self.pairs = cl.layout.pairs
+        self.fns = [phase_functions(cl, k) for k in range(len(cl.components))]
+        self.lib = None
+        if compiled:
+            from ..integrators.native import _cflags, build_library
+            with tempfile.TemporaryDirectory() as tmp:
+                cg = ca.CodeGenerator("ck.c", {"with_header": False, "casadi_real": "double",
+                                               "casadi_int": "long long"})
+                for pair in self.fns:
+                    for f in pair:
+                        cg.add(f.fn)
+                cg.generate(tmp + os.sep)
+                source = (Path(tmp, "ck.c").read_text() + _REDUCE
+                          + "\n".join(_driver(f, self.nx) for pair in self.fns for f in pair))
+            self.lib = ctypes.CDLL(str(build_library(source, "etdac_checks", _cflags(len(source)))))
+            self.c_fns = {}
+            for pair in self.fns:
+                for f in pair:
+                    cf = getattr(self.lib, f"etdac_{f.name}")
+                    cf.restype = ctypes.c_int
+                    cf.argtypes = [ctypes.c_longlong, _D, _D, _D, _D, _D, _D, _D, _D, ctypes.c_double,
+                                   ctypes.c_double, _D, _D]
+                    self.c_fns[f.name] = cf
+
+    def accumulators(self) -> tuple[list, LinkAccumulator]:
+        """Fresh accumulators: one per phase for the flow points, one for the states at jumps."""
+        flows = [LinkAccumulator(fl.specs, self.pairs) for fl, _ in self.fns]
+        return flows, LinkAccumulator(self.fns[0][1].specs, self.pairs)
+
+    def evaluate(self, phase: int, which: int, t, X, j, br, p, constants, tol: Tolerance,
+                 acc: LinkAccumulator) -> dict:
+        """Fold the links of ``phase``'s flow (``which = 0``) or jump (1) Function at the points into ``acc``.
+
+        ``p`` is the closed loop's ``p_value``, ``constants`` the phase's ComponentConstants (thetas,
+        eps_bar, mu_bar1); returns the exported per-point values by name (arrays N x size).
+        """
+        f = self.fns[phase][which]
+        t = np.ascontiguousarray(t, dtype=float).reshape(-1)
+        n = t.size
+        X = np.ascontiguousarray(X, dtype=float).reshape(n, self.nx)
+        jj = np.ascontiguousarray(j, dtype=float).reshape(n)
+        br = np.ascontiguousarray(np.broadcast_to(br, (n,)), dtype=float)
+        pv = np.ascontiguousarray(np.append(np.asarray(p, dtype=float).reshape(self.np), 0.0))  # never NULL
+        th1 = np.array([c.theta1 for c in constants], dtype=float)
+        th2 = np.array([c.theta2 for c in constants], dtype=float)
+        kc = np.array([c.eps_bar for c in constants] + [c.mu_bar1 for c in constants], dtype=float)
+        exports = np.empty((n, max(f.n_exp, 1)))
+        acc.points += n
+        if n and self.lib is not None:
+            a = lambda v: v.ctypes.data_as(_D)  # noqa: E731
+            if self.c_fns[f.name](n, a(t), a(X), a(jj), a(br), a(pv), a(th1), a(th2), a(kc), tol.rtol, tol.atol,
+                                  a(exports), a(acc.rows)) != 0:
+                raise RuntimeError("the generated verification kernel failed")
+        elif n:
+            exports = self._vm(f, t, X, jj, br, pv[:self.np], th1, th2, kc, tol, acc)
+        return {name: exports[:, off:off + size] for name, off, size in f.exports}
+
+    @staticmethod
+    def _vm(f: _Fn, t, X, jj, br, p, th1, th2, kc, tol, acc) -> np.ndarray:
+        """CasADi's virtual machine, mapped over the points; links reduced by :func:`summarise`."""
+        from .samples import CHUNK
+        rows = []
+        for a in range(0, t.size, CHUNK):
+            b = min(a + CHUNK, t.size)
+            res = f.fn.map(b - a)(t[None, a:b], X[a:b].T, p, th1, th2, kc)   # one column each: broadcast
+            rows.append(np.asarray(res).T)
+        R = np.concatenate(rows)
+        E, L = f.n_exp, f.n_links
+        for k, (_, s) in enumerate(f.specs):
+            # one column as a 2-D link (N x 1): its agent/edge index is the column's
+            extra = R[:, E + 2 * L + k:E + 2 * L + k + 1] * br[:, None] if s.extra is not None else None
+            lk = Link(s.label, R[:, E + k:E + k + 1], R[:, E + L + k:E + L + k + 1], t, jj.astype(np.int64), s.component, s.phase,
+                      None if s.agent is None else np.array([s.agent]), None if s.edge is None else np.array([s.edge]),
+                      acc.pairs, tol, s.kind, extra)
+            summ = summarise(lk)
+            if summ is not None:
+                acc.add_vm(k, summ)
+        return R[:, :max(E, 1)]
+
+
+def check_kernel(cl) -> CheckKernel:
+    """The kernel of ``cl``'s structure (built once per structure and kept with it)."""
     from ..integrators.native import compiler
-    if os.environ.get("ETDAC_VERIFY_KERNEL", "c") == "casadi" or compiler() is None:
-        return None
-    return cl.derived("point_kernel", lambda: PointKernel(cl))
+    compiled = os.environ.get("ETDAC_VERIFY_KERNEL", "c") != "casadi" and compiler() is not None
+    return cl.derived(("check_kernel", compiled), lambda: CheckKernel(cl, compiled))

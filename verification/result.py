@@ -410,6 +410,18 @@ class LinkPool:
                 self._by_key[key] = merge(self._by_key.get(key), s)
         self.points += int(points)
 
+    def copy(self) -> "LinkPool":
+        out = LinkPool()
+        out._by_key, out.points = dict(self._by_key), self.points
+        return out
+
+    def add_summaries(self, summaries, points: int = 0) -> None:
+        """Merge summaries reduced elsewhere (the generated kernel's links, :mod:`.links`)."""
+        for s in summaries:
+            key = ("summary", s.label, s.where.phase, s.where.component)
+            self._by_key[key] = merge(self._by_key.get(key), s)
+        self.points += int(points)
+
     @property
     def summaries(self) -> list:
         return list(self._by_key.values())

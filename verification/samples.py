@@ -4,20 +4,17 @@ Inside a step the solution is smooth (steps are cut at every jump, mode
 switch and topology switch), so the nodes of each step, which include both of
 its ends, see every point where an inequality could be tightest next to a
 jump, and the Lobatto weights integrate ``||x_tilde||^2`` along the step
-(exact for polynomials of degree ``2 nodes - 3``).  All CasADi evaluations are
-mapped over the points in chunks; there is no per-point Python loop.
+(exact for polynomials of degree ``2 nodes - 3``).  The points are evaluated
+by the generated check kernel (:mod:`.kernel`); there is no per-point Python loop.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 
-import casadi as ca
 import numpy as np
 
-from .derivatives import DER_NAMES, derivatives_function
-
-#: Largest number of points per mapped CasADi call (bounds memory).
+#: Largest number of points per mapped CasADi call of the kernel's virtual-machine path (bounds memory).
 CHUNK = 20000
 
 
@@ -47,10 +44,9 @@ class PhaseSamples:
         Quadrature weight ``h * w_node`` of each point.
     x : ndarray, shape (N, n_state)
     out : dict of ndarray
-        ``ClosedLoop.outputs`` at the points.
+        ``xtilde`` and ``e`` (N x n_agents) at the points.
     der : dict of ndarray
-        ``V, Vdot, V1, V1dot, V2dot, V3dot`` (N x n_components) and ``fdot``,
-        ``chatdot`` from the true flow map.
+        ``V`` and ``xt2 = ||x_tilde||^2`` per component (N x n_components).
     """
 
     phase: int
@@ -68,73 +64,28 @@ class PhaseSamples:
         return int(self.t.size)
 
 
-def evaluate_derivatives(cl, phase: int, t: np.ndarray, X: np.ndarray, theta1: np.ndarray,
-                         theta2: np.ndarray) -> dict:
-    """:data:`DER_NAMES` at points ``(t[k], X[k])`` of ``phase`` (mapped, chunked)."""
-    fn = derivatives_function(cl, phase)
-    parts = []
-    for a in range(0, t.size, CHUNK):
-        b = min(a + CHUNK, t.size)
-        m = fn.map(b - a)
-        res = m(t[None, a:b], X[a:b].T, cl.p_value, theta1, theta2)  # one column each: broadcast
-        parts.append([np.asarray(v).T for v in res])
-    if not parts:
-        return {k: np.zeros((0, int(fn.size1_out(k)))) for k in DER_NAMES}
-    return {k: np.concatenate([p[i] for p in parts]) for i, k in enumerate(DER_NAMES)}
+def sample_phases(sol, cl, constants, nodes: int, kernel, accumulators, tolerance) -> tuple:
+    """:class:`PhaseSamples` of every phase at ``nodes`` Gauss-Lobatto nodes per step.
 
-
-def evaluate_outputs(cl, phase: int, t: np.ndarray, X: np.ndarray) -> dict:
-    """The named outputs of ``ClosedLoop.outputs`` at the points ``(t, X)``.
-
-    Those that are vector formulas of the state (x, e, u, eta, q, ...) with
-    NumPy (:func:`~etdac.model.outputs_numpy.numpy_outputs`, equal to the
-    CasADi Functions to round-off: ``tests/test_outputs_numpy.py``; mapping
-    the CasADi Function over 3e5 points cost a third of ``verify``), ``rdot``
-    (CasADi's derivative of the references, a function of ``t`` alone) from
-    CasADi in chunks of :data:`CHUNK` points.
+    Every pointwise link of the phase is evaluated at the nodes and folded
+    into ``accumulators[phase]`` by the :class:`~.kernel.CheckKernel` on the way.
     """
-    from ..model.closed_loop import OUTPUT_NAMES
-    from ..model.outputs_numpy import NUMPY_OUTPUTS, numpy_outputs
-    out = numpy_outputs(cl.scenario, phase, t, X)
-    rdot, p = _rdot_function(cl, phase), cl.p_value
-    parts = [np.asarray(rdot.map(min(CHUNK, t.size - a))(t[None, a:a + CHUNK], p)).T for a in range(0, t.size, CHUNK)]
-    out["rdot"] = np.concatenate(parts) if parts else np.zeros((0, cl.scenario.n_agents))
-    assert set(out) == set(OUTPUT_NAMES) and set(NUMPY_OUTPUTS) | {"rdot"} == set(OUTPUT_NAMES)
-    return {k: out[k] for k in OUTPUT_NAMES}
-
-
-def _rdot_function(cl, phase: int) -> ca.Function:
-    """``(t, p) -> dr/dt`` of ``cl``'s references (kept per structure and phase)."""
-    return cl.derived(("rdot", phase),
-                      lambda: ca.Function(f"rdot_{phase}", [cl.t, cl.p], [cl.outputs_expr(phase)["rdot"]]))
-
-
-def evaluate_all(cl, phase: int, t: np.ndarray, X: np.ndarray, theta1: np.ndarray,
-                 theta2: np.ndarray) -> tuple[dict, dict]:
-    """Outputs and :data:`DER_NAMES` at points ``(t[k], X[k])``: generated C when a compiler exists
-    (:mod:`.kernel`), else CasADi's virtual machine; the same expressions either way."""
-    from .kernel import point_kernel
-    kern = point_kernel(cl)
-    if kern is None:
-        return evaluate_outputs(cl, phase, t, X), evaluate_derivatives(cl, phase, t, X, theta1, theta2)
-    return kern(phase, t, X, cl.p_value, theta1, theta2)
-
-
-def sample_phases(sol, cl, constants, nodes: int = 5) -> tuple:
-    """:class:`PhaseSamples` of every phase at ``nodes`` Gauss-Lobatto nodes per step."""
+    root_tol = float(sol.settings.events.root_tol)
     theta, w = lobatto(nodes)
     out = []
     for k in range(len(cl.components)):
         steps = np.flatnonzero(sol.phase == k)
         powers = theta[:, None] ** np.arange(1, sol.G.shape[2] + 1)[None, :]
-        X = sol.y0[steps, None, :] + np.einsum("pk,snk->spn", powers, sol.G[steps])
+        # G is (steps, state, order): a batched matrix product (twice einsum's speed here)
+        X = sol.y0[steps, None, :] + np.matmul(sol.G[steps], powers.T).transpose(0, 2, 1)
         t = sol.t0[steps, None] + sol.h[steps, None] * theta[None, :]
         flat = (steps.size * nodes,)
         X = X.reshape(flat + (sol.y0.shape[1],))
         t = t.reshape(flat)
-        th1 = np.array([c.theta1 for c in constants[k]])
-        th2 = np.array([c.theta2 for c in constants[k]])
+        j = np.repeat(sol.j[steps], nodes)
+        ex = kernel.evaluate(k, 0, t, X, j, root_tol, cl.p_value, constants[k], tolerance, accumulators[k])
         out.append(PhaseSamples(
-            k, t, np.repeat(sol.j[steps], nodes), np.repeat(steps, nodes), np.tile(np.arange(nodes), steps.size),
-            (sol.h[steps, None] * w[None, :]).reshape(flat), X, *evaluate_all(cl, k, t, X, th1, th2)))
+            k, t, j, np.repeat(steps, nodes), np.tile(np.arange(nodes), steps.size),
+            (sol.h[steps, None] * w[None, :]).reshape(flat), X, {"xtilde": ex["xtilde"], "e": ex["e"]},
+            {"V": ex["V"], "xt2": ex["xt2"]}))
     return tuple(out)

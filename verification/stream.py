@@ -28,6 +28,7 @@ from .constants import CONNECTIVITY_NOTE, proof_constants
 from .context import VerifySettings, build_context
 from .ids import PROOF_STEP_IDS
 from .invariants import Invariants
+from .kernel import check_kernel
 from .proof import PROOF_STEPS
 from .report import RunCoverage, VerificationReport
 from .result import CheckResult, Link, LinkKind, LinkPool, Status
@@ -50,21 +51,14 @@ GRID_SUPS = ("not run: low_i needs the sups of |e_i| and c_ij along every inter-
              "event log and is judged.")
 
 
-def monotone_links(ctx) -> list:
-    """``dc_hat/dt >= 0`` at every sample (eq. 9 with c >= c_hat) and ``c_hat`` unchanged by jumps."""
-    lay, tol, links = ctx.cl.layout, ctx.settings.tolerance, []
-    nu = lay.per_pair(ctx.cl.scenario.parameters.nu)
-    for ps in ctx.samples:
-        d = ps.der["chatdot"]
-        scale = nu * (np.abs(ps.x[:, lay.c]) + np.abs(ps.x[:, lay.c_hat]))
-        links.append(Link("dc_hat_ij/dt >= 0", d, scale, ps.t, ps.j, None, ps.phase, edge=np.arange(d.shape[1]),
-                          pairs=lay.pairs, tolerance=tol))
-    J = ctx.jumps
-    if J.jt.size:
-        b, a = J.x_before[:, lay.c_hat], J.x_after[:, lay.c_hat]
-        links.append(Link("c_hat unchanged by a jump", -np.abs(a - b).max(1), np.abs(b).max(1), J.jt, J.jj,
-                          tolerance=tol, kind=LinkKind.EQUALITY))
-    return links
+def jump_monotone_links(ctx) -> list:
+    """``c_hat`` unchanged by a jump (eq. 9 holds only during flows; the jump map must leave it)."""
+    lay, tol, J = ctx.cl.layout, ctx.settings.tolerance, ctx.jumps
+    if not J.jt.size:
+        return []
+    b, a = J.x_before[:, lay.c_hat], J.x_after[:, lay.c_hat]
+    return [Link("c_hat unchanged by a jump", -np.abs(a - b).max(1), np.abs(b).max(1), J.jt, J.jj,
+                 tolerance=tol, kind=LinkKind.EQUALITY)]
 
 
 class StreamVerifier:
@@ -88,12 +82,13 @@ class StreamVerifier:
         self.settings = s = settings or VerifySettings()
         self.consts = proof_constants(cl.scenario, cl.components, theta1=s.theta1, theta2=s.theta2)
         t0 = float(cl.system.t0)
+        self.flow_links, self.jump_links = [], None   # the generated kernel's, built at the first dense piece
         self.flow = ProofStep(None, s)
         self.jumps = JumpNonincrease(s)
         self.integrated = IntegratedBound(s, self.consts)
         self.proof = {cid: ProofStep(cid, s) for cid in PROOF_STEP_IDS}
         self.invariants = Invariants(s)
-        self.monotone = LinkPool()
+        self.monotone = LinkPool()        # the jump side; the flow side is in the kernel's accumulators
         self.min_interval = MinInterval(cl, s, t0)
         self.windows = WindowAccumulator(cl, s.window_s, t0)
         self.act = active_pairs(cl)
@@ -120,15 +115,12 @@ class StreamVerifier:
         r["pieces"] += 1
 
     def _feed_dense(self, piece) -> None:
-        ctx = build_context(piece, self.cl, self.settings, self.consts)
-        self.flow.update(ctx)
+        if self.jump_links is None:
+            self.flow_links, self.jump_links = check_kernel(self.cl).accumulators()
+        ctx = build_context(piece, self.cl, self.settings, self.consts, (self.flow_links, self.jump_links))
         self.jumps.update(ctx)
         self.integrated.update(ctx)
-        for acc in self.proof.values():
-            acc.update(ctx)
-        self.invariants.update(ctx)
-        links = monotone_links(ctx)
-        self.monotone.add(links, sum(ps.size for ps in ctx.samples) + int(ctx.jumps.jt.size))
+        self.monotone.add(jump_monotone_links(ctx), int(ctx.jumps.jt.size))
         self.min_interval.update(ctx)
         feed_context(self.windows, ctx, self.act)
         fa, ft, _, _ = firings(piece)
@@ -177,9 +169,10 @@ class StreamVerifier:
         switch = float(cl.scenario.phases[-1].start)
         sel = judged_windows(ws, switch, s.window_s if s.transient_s is None else s.transient_s)
         rows, mi = self.min_interval.result()
+        comps = cl.components
         if self.dense:
-            checks = [self.flow.result(), self.jumps.result(), self.integrated.result(cl)]
-            checks += [acc.result() for acc in self.proof.values()]
+            checks = [self.flow.result(self.flow_links, comps), self.jumps.result(), self.integrated.result(cl)]
+            checks += [acc.result(self.flow_links, comps) for acc in self.proof.values()]
         else:
             checks = [_not_run("thm1.flow_inequality", "during flows dV/dt <= -gamma ||x_tilde||^2 + mu_bar1 "
                                "exp(-mu2 t)", "(26)"),
@@ -189,8 +182,14 @@ class StreamVerifier:
             checks += [_not_run(cid, PROOF_STEPS[cid][0], PROOF_STEPS[cid][1]) for cid in PROOF_STEP_IDS]
         checks.append(convergence(ws, cl, TrendRule(s.convergence_band, rule_h, s.confidence), sel))
         gap_band = s.gain_band * float(np.nanmax(ws.c_hat_max)) if np.isfinite(ws.c_hat_max).any() else s.gain_band
-        checks.append(gain_convergence(ws, cl, TrendRule(gap_band, rule_h, s.confidence), sel, self.monotone))
-        checks.append(self.invariants.result() if self.dense else
+        monotone = self.monotone.copy()
+        for acc in self.flow_links:
+            monotone.add_summaries(acc.summaries("monotone"), acc.points)
+        checks.append(gain_convergence(ws, cl, TrendRule(gap_band, rule_h, s.confidence), sel, monotone))
+        invariants = LinkPool()
+        for acc in [*self.flow_links, self.jump_links] if self.dense else []:
+            invariants.add_summaries(acc.summaries("thm1.invariants"), acc.points)
+        checks.append(self.invariants.result(invariants) if self.dense else
                       _not_run("thm1.invariants", "c_ij = c_ji, c >= c_hat >= 1, 0 <= f <= fbar, sum u = 0",
                                "Section III-C"))
         if not self.dense:

@@ -1,7 +1,8 @@
 """Checks of Theorem 1: the flow inequality (26), jumps, the integrated bound (27).
 
-Each function takes the shared :class:`~.context.Context` and returns one
-:class:`~.result.CheckResult`.
+The proof's links are evaluated and reduced by the generated kernel
+(:mod:`.kernel`); the classes here turn the reductions into
+:class:`~.result.CheckResult` objects and carry what spans chunks.
 """
 
 from __future__ import annotations
@@ -9,16 +10,12 @@ from __future__ import annotations
 import numpy as np
 
 from .context import Context
-from .proof import PROOF_STEPS, eq26
+from .proof import PROOF_STEPS
 from .result import CheckResult, Link, LinkPool, Status, per_label
 
 
 #: Events listed one by one in ``thm1.jump_nonincrease`` details (the rest are counted, not listed).
 MAX_LISTED_EVENTS = 2000
-
-
-def _all_terms(ctx: Context):
-    return [T for phase in ctx.terms for T in phase]
 
 
 def _result(cid: str, claim: str, equation: str, pool: LinkPool, ctx_settings, details: dict | None = None,
@@ -33,40 +30,39 @@ def _result(cid: str, claim: str, equation: str, pool: LinkPool, ctx_settings, d
 
 
 class ProofStep:
-    """``proof.eq17`` ... ``proof.eq25`` (and, with ``cid = None``, ``thm1.flow_inequality`` (26)),
-    on every sample point of every component, reduced chunk by chunk."""
+    """``proof.eq17`` ... ``proof.eq25`` (and, with ``cid = None``, ``thm1.flow_inequality`` (26)), on
+    every sample point of every component: the generated kernel folds the links into accumulators
+    (:mod:`.kernel`); this turns their summaries into the check's result."""
 
     def __init__(self, cid: str | None, settings) -> None:
-        self.cid, self.settings, self.pool = cid, settings, LinkPool()
+        self.cid, self.settings = cid, settings
 
-    def update(self, ctx: Context) -> None:
-        build = PROOF_STEPS[self.cid][2] if self.cid else eq26
-        terms = _all_terms(ctx)
-        self.pool.add([lk for T in terms for lk in build(T, self.settings.tolerance)], sum(T.t.size for T in terms))
+    @property
+    def check_id(self) -> str:
+        return self.cid or "thm1.flow_inequality"
 
-    def result(self) -> CheckResult:
+    def pool(self, accumulators, components) -> LinkPool:
+        """The check's links over the flow accumulators of every phase (points: samples x components)."""
+        pool = LinkPool()
+        for acc, comps in zip(accumulators, components):
+            pool.add_summaries(acc.summaries(self.check_id), acc.points * len(comps))
+        return pool
+
+    def result(self, accumulators, components) -> CheckResult:
+        pool = self.pool(accumulators, components)
         if self.cid is None:
             return _result("thm1.flow_inequality",
                            "during flows dV/dt <= -gamma ||x_tilde||^2 + mu_bar1 exp(-mu2 t), per component "
-                           "(dV/dt by jtimes along the true flow)", "(26)", self.pool, self.settings,
+                           "(dV/dt by jtimes along the true flow)", "(26)", pool, self.settings,
                            fail_reason="dV/dt exceeds the bound of (26)")
         claim, equation, _ = PROOF_STEPS[self.cid]
-        return _result(self.cid, claim, equation, self.pool, self.settings,
+        return _result(self.cid, claim, equation, pool, self.settings,
                        fail_reason="a step of the proof does not hold at a sample point")
 
 
-def proof_step(ctx: Context, cid: str) -> CheckResult:
-    """One of ``proof.eq17`` ... ``proof.eq25`` on one context (a whole run or a chunk)."""
-    acc = ProofStep(cid, ctx.settings)
-    acc.update(ctx)
-    return acc.result()
-
-
-def flow_inequality(ctx: Context) -> CheckResult:
-    """``thm1.flow_inequality``: dV/dt <= -gamma||x~||^2 + mu_bar1 exp(-mu2 t) during flows (eq. 26)."""
-    acc = ProofStep(None, ctx.settings)
-    acc.update(ctx)
-    return acc.result()
+def proof_step(ctx: Context, cid: str | None) -> CheckResult:
+    """One of ``proof.eq17`` ... ``proof.eq25`` (None: ``thm1.flow_inequality``) on one context."""
+    return ProofStep(cid, ctx.settings).result(ctx.links, ctx.cl.components)
 
 
 class JumpNonincrease:
@@ -83,7 +79,7 @@ class JumpNonincrease:
             for ci in np.unique(J.comp[J.phase == k]):
                 m = (J.phase == k) & (J.comp == ci)
                 comp = ctx.cl.components[k][ci]
-                agent = np.array([J.agents[r][0] for r in np.flatnonzero(m)])
+                agent = J.first_agent[m]
                 links.append(Link("V(after jump) <= V(before jump)", J.V_before[m] - J.V_after[m],
                                   np.abs(J.V_before[m]) + np.abs(J.V_after[m]), J.t[m], J.j[m], tuple(comp), int(k),
                                   agent=agent, tolerance=self.settings.tolerance))
@@ -92,7 +88,7 @@ class JumpNonincrease:
             return
         dV = J.V_after - J.V_before
         room = MAX_LISTED_EVENTS - len(self.events)
-        self.events += [{"t": float(J.t[r]), "j": int(J.j[r]), "agents": [a + 1 for a in J.agents[r]],
+        self.events += [{"t": float(J.t[r]), "j": int(J.j[r]), "agents": [a + 1 for a in J.agents(r)],
                          "dV": float(dV[r]), "theta1_times_reset": float(J.predicted[r])}
                         for r in range(min(room, J.size))]
         self.n += J.size
@@ -143,8 +139,8 @@ class IntegratedBound:
 
     def update(self, ctx: Context) -> None:
         J = ctx.jumps
-        for ps, phase_terms in zip(ctx.samples, ctx.terms):
-            for ci, T in enumerate(phase_terms):
+        for ps in ctx.samples:
+            for ci in range(len(ctx.constants[ps.phase])):
                 m = (J.phase == ps.phase) & (J.comp == ci)
                 jumps = np.column_stack([J.j[m], (J.V_after - J.V_before)[m]]) if m.any() else np.zeros((0, 2))
                 key = (ps.phase, ci)
@@ -154,18 +150,19 @@ class IntegratedBound:
                         st.pending = np.concatenate([st.pending, jumps])
                         st.sum_dV += float(jumps[:, 1].sum())
                     continue
-                self._chunk(ctx, ps, ci, T, jumps)
+                self._chunk(ctx, ps, ci, jumps)
 
-    def _chunk(self, ctx, ps, ci, T, jumps) -> None:
-        par, c, nodes = ctx.cl.scenario.parameters, T.const, self.settings.nodes
+    def _chunk(self, ctx, ps, ci, jumps) -> None:
+        par, c, nodes = ctx.cl.scenario.parameters, ctx.constants[ps.phase][ci], self.settings.nodes
+        V, xt2 = ps.der["V"][:, ci], ps.der["xt2"][:, ci]
         key = (ps.phase, ci)
         first = key not in self.state
         if first:
-            self.state[key] = _Running(float(ps.t[0]), float(T.V[0]))
+            self.state[key] = _Running(float(ps.t[0]), float(V[0]))
         st = self.state[key]
         st.sum_dV += float(jumps[:, 1].sum())
         steps = ps.size // nodes
-        integral = (ps.weight * T.sum_xt2).reshape(steps, nodes).sum(1)
+        integral = (ps.weight * xt2).reshape(steps, nodes).sum(1)
         cum_end = st.integral + np.cumsum(integral)
         cum_start = cum_end - integral
         st.integral = float(cum_end[-1])
@@ -176,7 +173,7 @@ class IntegratedBound:
         if first:      # the phase start itself: W = bound by construction
             ends, cum = ends[1:], cum[1:]
         t, j = ps.t[ends], ps.j[ends]
-        W = T.V[ends] + par.gamma * cum
+        W = V[ends] + par.gamma * cum
         tight = st.V_tau + c.mu_bar1 / par.mu2 * (np.exp(-par.mu2 * st.tau) - np.exp(-par.mu2 * t))
         loose = np.full_like(t, st.V_tau + c.mu_bar1 / par.mu2 * np.exp(-par.mu2 * st.tau))
         allj = np.concatenate([st.pending, jumps])
@@ -187,7 +184,7 @@ class IntegratedBound:
         st.base_dV += float(allj[used, 1].sum())
         st.pending = allj[~used]
         tol = self.settings.tolerance
-        mk = lambda label, b: Link(label, b - W, np.abs(W) + np.abs(b), t, j, T.agents, ps.phase,  # noqa: E731
+        mk = lambda label, b: Link(label, b - W, np.abs(W) + np.abs(b), t, j, c.agents, ps.phase,  # noqa: E731
                                    tolerance=tol)
         self.pool.add([mk("(27) first inequality: <= V(tau) + mu_bar1/mu2 (e^{-mu2 tau} - e^{-mu2 t})", tight)],
                       t.size + int(first))

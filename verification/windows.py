@@ -140,22 +140,23 @@ class WindowAccumulator:
         return self.rows[k]
 
     def add_points(self, t, weight, xt, e, c, c_hat, act) -> None:
-        """Points at times ``t`` with quadrature weights; ``act`` (N x P) the links' a_ij there."""
+        """Points at times ``t`` (non-decreasing) with quadrature weights; ``act`` (P,) the links' a_ij there."""
         if t.size == 0:
             return
         k = np.floor((t - self.t0) / self.width).astype(np.int64)
         # a point exactly on a window boundary that ends a step belongs to the window it ends
-        for kk in np.unique(k):
-            m = k == kk
-            r = self._row(int(kk))
-            r["xt_max"] = np.maximum(r["xt_max"], np.abs(xt[m]).max(0))
-            r["xt_int"] += (weight[m, None] * xt[m] ** 2).sum(0)
-            r["w"] += float(weight[m].sum())
-            r["e_max"] = np.maximum(r["e_max"], np.abs(e[m]).max(0))
-            a = act[m] > 0
-            for name, v in (("c_sup", c[m]), ("gap_max", c[m] - c_hat[m]), ("c_hat_max", c_hat[m])):
+        cuts = np.r_[0, np.flatnonzero(np.diff(k)) + 1, t.size]
+        a = np.asarray(act) > 0
+        for lo, hi in zip(cuts[:-1], cuts[1:]):
+            r = self._row(int(k[lo]))
+            r["xt_max"] = np.maximum(r["xt_max"], np.abs(xt[lo:hi]).max(0))
+            r["xt_int"] += weight[lo:hi] @ xt[lo:hi] ** 2
+            r["w"] += float(weight[lo:hi].sum())
+            r["e_max"] = np.maximum(r["e_max"], np.abs(e[lo:hi]).max(0))
+            cc, ch = c[lo:hi], c_hat[lo:hi]
+            for name, v in (("c_sup", cc.max(0)), ("gap_max", (cc - ch).max(0)), ("c_hat_max", ch.max(0))):
                 # fmax ignores NaN: a pair whose link is inactive in the whole window stays NaN
-                r[name] = np.fmax(r[name], np.fmax.reduce(np.where(a, v, np.nan), axis=0))
+                r[name] = np.fmax(r[name], np.where(a, v, np.nan))
         self.t_end = max(self.t_end, float(t.max()))
 
     def add_events(self, agents: np.ndarray, times: np.ndarray) -> None:
@@ -194,8 +195,8 @@ def feed_context(acc: WindowAccumulator, ctx, act_per_phase: np.ndarray) -> None
     lay = acc.cl.layout
     for ps in ctx.samples:
         if ps.size:
-            act = np.broadcast_to(act_per_phase[ps.phase], (ps.size, acc.P))
-            acc.add_points(ps.t, ps.weight, ps.out["xtilde"], ps.out["e"], ps.x[:, lay.c], ps.x[:, lay.c_hat], act)
+            acc.add_points(ps.t, ps.weight, ps.out["xtilde"], ps.out["e"], ps.x[:, lay.c], ps.x[:, lay.c_hat],
+                           act_per_phase[ps.phase])
 
 
 def feed_grid(acc: WindowAccumulator, sol, act_per_phase: np.ndarray, sample_dt: float) -> None:
@@ -209,6 +210,5 @@ def feed_grid(acc: WindowAccumulator, sol, act_per_phase: np.ndarray, sample_dt:
     for k in np.unique(phase):
         m = phase == k
         out = cl.evaluate_outputs(int(k), t[m], X[m])
-        act = np.broadcast_to(act_per_phase[k], (int(m.sum()), acc.P))
         acc.add_points(t[m], np.full(int(m.sum()), sample_dt), out["xtilde"], out["e"], X[m][:, lay.c],
-                       X[m][:, lay.c_hat], act)
+                       X[m][:, lay.c_hat], act_per_phase[k])

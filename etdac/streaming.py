@@ -73,14 +73,15 @@ def simulate_verified(scenario, settings, verify_settings=None, *, segment: floa
     checks that need only the event log and the samples run on it.
     """
     from .model.closed_loop import build_closed_loop
-    from .verification import verify, verify_stream
+    from .verification import ScenarioLoop, verify, verify_stream
+    if settings.backend is Backend.ASYNC:
+        # event log and grid samples only: the checks read the scenario, never the global closed loop
+        from .run import run_scenario
+        run = run_scenario(scenario, settings, progress)
+        return run, verify(run.solution, ScenarioLoop(scenario), settings=verify_settings)
     cl = build_closed_loop(scenario)
     backend = resolve_backend(settings.backend, cl.system, settings.tableau)
     w0 = time.perf_counter()
-    if backend is Backend.ASYNC:
-        from .run import run_scenario
-        run = run_scenario(scenario, dataclasses.replace(settings, backend=backend), progress)
-        return run, verify(run.solution, run.closed_loop or cl, settings=verify_settings)
     if backend is not Backend.NATIVE:
         from .model.errors import InputError
         raise InputError("--backend", "streaming verification needs the compiled loop (a C compiler)",
@@ -115,7 +116,10 @@ def simulate_and_verify(sc, settings, out: Path, stages, args, dense: bool | Non
                                     SolutionPolicy(args.solution))
         with stages.stage("verify"):
             from .model.closed_loop import build_closed_loop
-            report = verify(run.solution, run.closed_loop or build_closed_loop(sc), settings=vs)
+            from .verification import ScenarioLoop
+            # without dense output (--backend async, --record events) the checks need only the scenario
+            loop = run.closed_loop or (build_closed_loop(sc) if run.solution.has_dense else ScenarioLoop(sc))
+            report = verify(run.solution, loop, settings=vs)
     add_derived(out, write_verification(out, report))
     return run, report
 

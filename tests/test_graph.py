@@ -44,6 +44,13 @@ def test_lambda2_of_ring(n):
     assert algebraic_connectivity(n, ring(n)) == pytest.approx(2 * (1 - np.cos(2 * np.pi / n)), abs=1e-12)
 
 
+@pytest.mark.parametrize("n", [201, 250, 600])
+def test_lambda2_of_large_ring_and_path_sparse_solver(n):
+    """Above DENSE_MAX agents the sparse shift-invert solver gives the closed forms too."""
+    assert algebraic_connectivity(n, ring(n)) == pytest.approx(2 * (1 - np.cos(2 * np.pi / n)), rel=1e-9)
+    assert algebraic_connectivity(n, path(n)) == pytest.approx(2 * (1 - np.cos(np.pi / n)), rel=1e-9)
+
+
 @pytest.mark.parametrize("n", range(2, 11))
 def test_lambda2_of_complete_graph(n):
     assert algebraic_connectivity(n, complete(n)) == pytest.approx(n, abs=1e-12)

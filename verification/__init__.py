@@ -5,10 +5,12 @@
 """
 
 from .api import StreamVerifier, verify, verify_stream
+from .stream import ScenarioLoop
 from .context import VerifySettings
 from .ids import CHECK_IDS, DEFAULT_REQUIRED, CheckId
 from .report import SCHEMA_VERSION, RunCoverage, Table2Row, VerificationReport
 from .result import CheckResult, Location, Status, Tolerance
 
-__all__ = ["verify", "verify_stream", "StreamVerifier", "VerifySettings", "VerificationReport", "RunCoverage", "CheckResult", "Location", "Status", "Tolerance",
+__all__ = ["verify", "verify_stream", "StreamVerifier", "ScenarioLoop", "VerifySettings", "VerificationReport",
+           "RunCoverage", "CheckResult", "Location", "Status", "Tolerance",
            "DEFAULT_REQUIRED", "CHECK_IDS", "CheckId", "SCHEMA_VERSION", "Table2Row"]

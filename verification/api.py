@@ -20,8 +20,9 @@ def verify(solution, closed_loop, *, settings: VerifySettings | None = None, **o
         From ``etdac.integrators.hybrid.simulate(closed_loop.system)``; with
         dense output every check runs, with only the event log and grid
         samples the windowed ones (see :mod:`.stream`).
-    closed_loop : ClosedLoop
-        The closed loop the solution belongs to.
+    closed_loop : ClosedLoop or ScenarioLoop
+        The closed loop the solution belongs to; for a run without dense
+        output a :class:`~.stream.ScenarioLoop` of its scenario is enough (no CasADi model is built).
     settings : VerifySettings, optional
     **options
         Fields of :class:`VerifySettings` (``theta1``, ``theta2``, ``tolerance``,
@@ -44,7 +45,7 @@ def verify(solution, closed_loop, *, settings: VerifySettings | None = None, **o
     with ``min_interval``, ``user.min_interval``.
     """
     settings = dataclasses.replace(settings or VerifySettings(), **options)
-    if solution.y0.shape[1] != closed_loop.layout.size and solution.has_dense:
+    if solution.has_dense and solution.y0.shape[1] != closed_loop.layout.size:
         raise ValueError("the solution's state does not match the closed loop's layout")
     v = StreamVerifier(closed_loop, settings)
     if solution.has_dense:

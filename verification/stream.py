@@ -20,6 +20,8 @@ need V at every step's nodes, or the sups of ``|e_i|`` along every interval
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
 from ..integrators.solution import EventLog
@@ -49,6 +51,33 @@ GRID_SUPS = ("not run: low_i needs the sups of |e_i| and c_ij along every inter-
              "low_i and would report violations that are not there. Table 2's min_i and total_i are exact (event "
              "log); its low_i and the windows' low_i^W are grid estimates. thm2.uniform_over_time needs only the "
              "event log and is judged.")
+
+
+@dataclass(frozen=True, eq=False)
+class ScenarioLoop:
+    """What the event-log checks read from a closed loop, made from the scenario alone.
+
+    Event-log runs (``Record.EVENTS`` stored, ``--backend async``) need the
+    layout, the components and ``x_tilde``, ``e`` at the grid samples (NumPy,
+    :func:`~etdac.model.outputs_numpy.numpy_outputs`, equal to the CasADi
+    outputs to round-off); building the global CasADi closed loop for them
+    cost more than the simulation on large networks (11 s for 1 000 agents).
+    A piece with dense output needs the real :class:`ClosedLoop`.
+    """
+
+    scenario: object
+
+    @property
+    def layout(self):
+        return self.scenario.layout
+
+    @property
+    def components(self) -> tuple:
+        return tuple(self.scenario.layout.components(k) for k in range(len(self.scenario.phases)))
+
+    def evaluate_outputs(self, phase: int, t, X) -> dict:
+        from ..model.outputs_numpy import numpy_outputs
+        return numpy_outputs(self.scenario, phase, t, X, ("xtilde", "e"))
 
 
 def jump_monotone_links(ctx) -> list:
@@ -81,7 +110,7 @@ class StreamVerifier:
         self.cl = cl = closed_loop
         self.settings = s = settings or VerifySettings()
         self.consts = proof_constants(cl.scenario, cl.components, theta1=s.theta1, theta2=s.theta2)
-        t0 = float(cl.system.t0)
+        t0 = float(cl.scenario.phases[0].start)
         self.flow_links, self.jump_links = [], None   # the generated kernel's, built at the first dense piece
         self.flow = ProofStep(None, s)
         self.jumps = JumpNonincrease(s)
@@ -104,6 +133,8 @@ class StreamVerifier:
         elif self.dense != dense:
             raise ValueError("all pieces of a run must have dense output, or none")
         if dense:
+            if isinstance(self.cl, ScenarioLoop):
+                raise ValueError("a run with dense output is verified against its ClosedLoop (build_closed_loop)")
             self._feed_dense(piece)
         else:
             self._feed_events(piece)

@@ -70,7 +70,10 @@ class MinInterval:
     def __init__(self, cl, settings, t_start: float) -> None:
         self.cl, self.settings, self.pool = cl, settings, LinkPool()
         lay = cl.layout
-        self.own = [[p for p, (a, _) in enumerate(lay.pairs) if a == i] for i in range(lay.n_agents)]
+        owner = lay.pair_array[:, 0] if len(lay.pairs) else np.zeros(0, dtype=np.int64)
+        order = np.argsort(owner, kind="stable")       # pairs owned by agent i, in pair order
+        self.own = [list(map(int, o)) for o in np.split(order, np.searchsorted(owner[order],
+                                                                                 np.arange(1, lay.n_agents)))]
         self.agents = [_AgentState(t_start, len(o)) for o in self.own]
         self.act = active_pairs(cl)
         self.t_end, self.j_end = t_start, 0

@@ -128,6 +128,38 @@ def test_event_log_run_runs_the_windowed_checks_only():
     assert [row.min for row in rep.table2] == [float(np.diff(np.r_[0.0, t]).min()) for t in times]
 
 
+def test_event_log_checks_from_the_scenario_alone_equal_those_from_the_closed_loop(monkeypatch):
+    """An async run verified against ScenarioLoop (no CasADi model) gives the closed loop's windows, Table 2
+    and verdicts; simulate_verified on the async backend never builds the global closed loop."""
+    from etdac import streaming
+    from etdac.integrators.async_dac import simulate_async
+    from etdac.integrators.settings import Record, Recording
+    from etdac.model import closed_loop as closed_loop_module
+    from etdac.verification import ScenarioLoop
+    sc = paper_scenario().with_t_final(0.6)
+    settings = SolverSettings(backend=Backend.ASYNC, recording=Recording(Record.EVENTS, sample_dt=0.01))
+    sol = simulate_async(sc, settings)
+    cl = build_closed_loop(sc)
+    ref = verify(sol, cl, window_s=0.1)
+    got = verify(sol, ScenarioLoop(sc), window_s=0.1)
+    assert [c.status for c in got.checks] == [c.status for c in ref.checks]
+    assert got.table2 == ref.table2
+    for name in ("xt_max", "xt_rms", "e_max", "min_interval", "low", "gap_max", "c_hat_max", "events"):
+        np.testing.assert_allclose(getattr(got.windows, name), getattr(ref.windows, name), rtol=1e-12)
+    from etdac.integrators.hybrid import simulate
+    dense = simulate(build_closed_loop(paper_scenario().with_t_final(0.02)).system)
+    with pytest.raises(ValueError, match="ClosedLoop"):     # V at the nodes needs the model
+        StreamVerifier(ScenarioLoop(sc)).feed(dense)
+
+    def no_model(*a, **k):
+        raise AssertionError("the global closed loop was built")
+    monkeypatch.setattr(closed_loop_module, "build_closed_loop", no_model)
+    monkeypatch.setattr("etdac.run.build_closed_loop", no_model)
+    run, rep = streaming.simulate_verified(sc, settings, None)
+    assert run.closed_loop is None and rep.windows.size > 0
+    assert "not run" in rep.get("proof.eq21").reason and "not run" not in rep.get("thm2.uniform_over_time").reason
+
+
 @needs_native
 def test_generated_kernel_equals_casadi_virtual_machine():
     """The generated C and CasADi's VM evaluate the same links; the C fold and summarise() pick the same

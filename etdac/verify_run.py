@@ -209,20 +209,21 @@ def verify_folder(folder: Path, settings=None, progress=None):
     from .integrators.solution import SOLUTION_JSON, SOLUTION_NPZ, HybridSolution
     from .model.closed_loop import build_closed_loop
     from .model.runfolder import has_run_file
-    from .verification import StreamVerifier, verify
+    from .verification import ScenarioLoop, StreamVerifier, verify
     rec = read_run(folder)
-    cl = build_closed_loop(rec.scenario)
     expected = (rec.agents, rec.times)
     at = (str(folder / "events.csv"), rec.scenario.n_agents + 2)   # header, then the initial broadcasts
     if has_run_file(folder, SOLUTION_NPZ) and has_run_file(folder, SOLUTION_JSON):
         sol = HybridSolution.load(folder)
         if sol.has_dense:
+            cl = build_closed_loop(rec.scenario)
             check_belongs(sol, rec, cl)
             return with_source(verify(sol, cl, settings=settings), Source.SAVED)
     s = rec.settings
-    if s.backend is Backend.ASYNC:
-        (sol,) = replay_pieces(rec.scenario, s, closed_loop=cl, p=rec.p, expected=expected, progress=progress, expected_at=at)
-        return with_source(verify(sol, cl, settings=settings), Source.REPLAY_ASYNC)
+    if s.backend is Backend.ASYNC:   # event log and grid samples: the checks need the scenario, not the closed loop
+        (sol,) = replay_pieces(rec.scenario, s, p=rec.p, expected=expected, progress=progress, expected_at=at)
+        return with_source(verify(sol, ScenarioLoop(rec.scenario), settings=settings), Source.REPLAY_ASYNC)
+    cl = build_closed_loop(rec.scenario)
     if rec.segment is None:
         need = _dense_bytes_estimate(rec)
         if s.recording.record is Record.EVENTS and need > s.budgets.result_bytes:

@@ -25,6 +25,7 @@ import numpy as np
 
 from ..model.closed_loop import build_closed_loop
 from ..model.errors import InputError
+from ..model.pvector import ParameterLayout
 from .async_dac import simulate_async
 from .hybrid import simulate
 from .settings import Backend, Record, SolverSettings
@@ -145,20 +146,23 @@ def replay_pieces(scenario, settings: SolverSettings, *, closed_loop=None, p=Non
         raise ValueError("replay needs the backend that ran (the recorded settings name it), not auto")
     if segment is not None and settings.backend is not Backend.NATIVE:
         raise ValueError(f"only the compiled loop runs in segments; the recorded backend is {settings.backend.value}")
-    cl = closed_loop if closed_loop is not None else build_closed_loop(scenario)
     if p is not None:
+        # the closed loop's system.p_value, from the scenario alone: the async kernel needs no closed loop
+        p_value = ParameterLayout.of(scenario).values(scenario)
         recorded = np.asarray(p, dtype=float).reshape(-1)
-        if recorded.shape != cl.system.p_value.shape or not np.array_equal(recorded, cl.system.p_value):
+        if recorded.shape != p_value.shape or not np.array_equal(recorded, p_value):
             raise ReplayMismatch("parameters.values", "the recorded parameter vector p differs from the scenario's",
                                  "replay with the scenario the run recorded")
     match = _Matcher(expected, *expected_at)
     if settings.backend is Backend.ASYNC:  # events only: the asynchronous kernel keeps no global dense output
         pieces = iter([simulate_async(scenario, settings.with_recording(Record.EVENTS))])
-    elif segment is not None:
-        from .segments import simulate_segments
-        pieces = simulate_segments(cl.system, settings, segment, progress=progress)
     else:
-        pieces = iter([simulate(cl.system, settings.with_recording(record), progress=progress)])
+        cl = closed_loop if closed_loop is not None else build_closed_loop(scenario)
+        if segment is not None:
+            from .segments import simulate_segments
+            pieces = simulate_segments(cl.system, settings, segment, progress=progress)
+        else:
+            pieces = iter([simulate(cl.system, settings.with_recording(record), progress=progress)])
     for piece in pieces:
         match.piece(piece)
         yield piece

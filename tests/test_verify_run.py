@@ -234,3 +234,22 @@ def test_a_one_piece_event_log_too_large_to_replay_is_refused(tmp_path, monkeypa
     monkeypatch.setattr(vr, "_dense_bytes_estimate", lambda rec: 2.0 * rec.settings.budgets.result_bytes)
     with pytest.raises(InputError, match="memory budget"):
         verify_folder(tmp_path / "ev")
+
+
+def test_an_async_run_folder_is_verified_from_its_scenario_without_the_closed_loop(tmp_path, monkeypatch):
+    """verify DIR of an async run replays it and judges the event-log checks against the scenario: the global
+    closed loop (seconds for large networks) is never built, and the checks that need it say not run."""
+    settings = SolverSettings(backend=Backend.ASYNC, recording=Recording(Record.EVENTS, sample_dt=0.01))
+    run = run_scenario(paper_scenario().with_t_final(T), settings)
+    folder = tmp_path / "async"
+    write_outputs(run, folder, 1.0, sample_dt=0.01)
+
+    def no_model(*a, **k):
+        raise AssertionError("the global closed loop was built")
+    monkeypatch.setattr("etdac.model.closed_loop.build_closed_loop", no_model)
+    monkeypatch.setattr("etdac.integrators.replay.build_closed_loop", no_model)
+    report, source = verify_folder(folder)
+    assert source is Source.REPLAY_ASYNC
+    assert sum(row.total for row in report.table2) == int(report.windows.events.sum()) > 50
+    assert "not run" in report.get("proof.eq21").reason
+    assert "not run" not in report.get("thm2.uniform_over_time").reason

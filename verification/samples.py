@@ -75,17 +75,20 @@ def sample_phases(sol, cl, constants, nodes: int, kernel, accumulators, toleranc
     out = []
     for k in range(len(cl.components)):
         steps = np.flatnonzero(sol.phase == k)
+        # a chunk inside one phase is a range of steps: a slice reads the arrays without copying them
+        sel = slice(int(steps[0]), int(steps[-1]) + 1) if steps.size and steps[-1] - steps[0] + 1 == steps.size \
+            else steps
         powers = theta[:, None] ** np.arange(1, sol.G.shape[2] + 1)[None, :]
         # G is (steps, state, order): a batched matrix product (twice einsum's speed here)
-        X = sol.y0[steps, None, :] + np.matmul(sol.G[steps], powers.T).transpose(0, 2, 1)
-        t = sol.t0[steps, None] + sol.h[steps, None] * theta[None, :]
+        X = sol.y0[sel, None, :] + np.matmul(sol.G[sel], powers.T).transpose(0, 2, 1)
+        t = sol.t0[sel, None] + sol.h[sel, None] * theta[None, :]
         flat = (steps.size * nodes,)
         X = X.reshape(flat + (sol.y0.shape[1],))
         t = t.reshape(flat)
-        j = np.repeat(sol.j[steps], nodes)
+        j = np.repeat(sol.j[sel], nodes)
         ex = kernel.evaluate(k, 0, t, X, j, root_tol, cl.p_value, constants[k], tolerance, accumulators[k])
         out.append(PhaseSamples(
             k, t, j, np.repeat(steps, nodes), np.tile(np.arange(nodes), steps.size),
-            (sol.h[steps, None] * w[None, :]).reshape(flat), X, {"xtilde": ex["xtilde"], "e": ex["e"]},
+            (sol.h[sel, None] * w[None, :]).reshape(flat), X, {"xtilde": ex["xtilde"], "e": ex["e"]},
             {"V": ex["V"], "xt2": ex["xt2"]}))
     return tuple(out)

@@ -293,16 +293,23 @@ def verification_section(inputs: RunInputs) -> dict:
     if v is None:
         settings = inputs.solver
         if not settings.recording.dense:
-            how = ("the asynchronous per-agent integrator" if settings.backend is Backend.ASYNC
-                   else "--record events")
-            why = (f"this run was simulated with {how}, which keeps the event log and grid samples but not "
-                   "the dense output the checks evaluate")
-            fix = (r"simulate with dense output (\texttt{etdac paper SCENARIO}, or \texttt{etdac simulate} "
-                   r"with \texttt{--record dense}) to check the paper's claims")
+            how = (escape("the asynchronous per-agent integrator") if settings.backend is Backend.ASYNC
+                   else Tex(r"\texttt{-{}-record events}"))   # -{}-: not an en dash
+            why = Tex(escape("this run was simulated with ") + how + escape(
+                ", which keeps the event log and grid samples, not the dense output the checks evaluate, and it "
+                "has not been verified"))
+            if settings.backend is Backend.ASYNC:
+                fix = (r"run \texttt{etdac verify DIR}: it replays the run with the asynchronous integrator and "
+                       r"runs the checks that need only the event log and the samples (the others say why they "
+                       r"were not run); \texttt{etdac paper SCENARIO} checks every claim")
+            else:
+                fix = (r"run \texttt{etdac verify DIR}: it replays the run bit for bit with its dense output "
+                       r"(segment by segment when it was simulated in segments) and checks every claim; then "
+                       r"rebuild the report")
         else:
-            why = inputs.verification_problem or "verification.json is missing"
+            why = escape(inputs.verification_problem or "verification.json is missing")
             fix = r"run \texttt{etdac verify DIR} on the run folder and rebuild the report to check the paper's claims"
-        return {"available": False, "why": escape(why), "fix": Tex(fix), "checks": [], "columns": [],
+        return {"available": False, "why": why, "fix": Tex(fix), "checks": [], "columns": [],
                 "constants": [], "verdict": Tex(""), "notes": []}
     rows = [_check_row(c) for c in v.checks]
     columns, constants = _constant_table(v)

@@ -147,7 +147,8 @@ def test_report_on_an_async_run_says_what_is_missing_and_refuses_without_samples
     tex = res.tex.read_text()
     assert res.outcome is Outcome.TEX_ONLY
     assert "asynchronous per-agent integrator" in tex and "dense output" in tex  # in the checks and figures
-    assert r"\textbf{Not verified.}" in tex and "etdac verify DIR" not in tex  # not told to run what refuses
+    # not verified yet, and told what verify DIR does for it (a replay; the node checks are not run)
+    assert r"\textbf{Not verified.}" in tex and "etdac verify DIR" in tex and "asynchronous integrator" in tex
     from etdac.reports.inputs import load_run
     from etdac.reports.build import check_drawable
     check_drawable(load_run(out))

@@ -64,6 +64,32 @@ class _Collector:
             samples_j=cat(self.sj, np.int64), samples_x=sx)
 
 
+def _malloc_trim():
+    try:
+        import ctypes
+        return ctypes.CDLL(None).malloc_trim  # glibc; elsewhere there is nothing to call
+    except (OSError, AttributeError):
+        return None
+
+
+_TRIM = _malloc_trim()
+
+
+def release_freed_memory() -> None:
+    """Return the heap freed by the last segment to the system (glibc ``malloc_trim``).
+
+    A segment's dense output and the verifier's node evaluations (tens of MB)
+    are freed after each segment, but glibc keeps the freed pages, and their
+    fragments are reused unevenly, so the peak RSS of a streamed run grew with
+    the horizon (sweep rows verified over 30 / 100 / 300 s: 131 / 210 / 319 MB)
+    although the live data do not (tracemalloc: ~4 MB after 40 s).  Trimming
+    after every 1 s segment costs a few ms and keeps the RSS flat (measured:
+    72-77 MB over a 60 s run, 103-128 MB without).
+    """
+    if _TRIM is not None:
+        _TRIM(0)
+
+
 def simulate_verified(scenario, settings, verify_settings=None, *, segment: float = 1.0, progress=None):
     """Simulate ``scenario`` and verify it in one streaming pass.
 
@@ -88,7 +114,12 @@ def simulate_verified(scenario, settings, verify_settings=None, *, segment: floa
                          "install gcc, or simulate with --record dense and verify the stored run")
     settings = dataclasses.replace(settings, backend=backend).with_recording(Record.EVENTS)
     keep = _Collector()
-    report = verify_stream(cl, settings, verify_settings, segment=segment, on_piece=keep, progress=progress)
+
+    def on_piece(seg: HybridSolution) -> None:
+        keep(seg)
+        release_freed_memory()
+
+    report = verify_stream(cl, settings, verify_settings, segment=segment, on_piece=on_piece, progress=progress)
     keep.stats.wall_time = time.perf_counter() - w0
     return Run(scenario, cl, keep.solution(cl.system, settings, cl.system.x0), settings, segment=segment), report
 

@@ -102,7 +102,7 @@ def _long_horizon(sc, out: Path, args: argparse.Namespace) -> None:
     import time
     from .integrators.settings import Record, Recording, SolverSettings
     from .reports.long_horizon import LONG_DIR
-    from .run import write_outputs
+    from .run import add_derived, write_outputs
     from .streaming import simulate_verified, write_verification
     target = out / LONG_DIR
     if target.is_dir():
@@ -119,7 +119,7 @@ def _long_horizon(sc, out: Path, args: argparse.Namespace) -> None:
         return
     wall = time.perf_counter() - w0
     write_outputs(run, target, wall, sample_dt=0.1)
-    write_verification(target, report)
+    add_derived(target, write_verification(target, report))   # the report shows it only when recorded
     c = report.get("thm1.convergence")
     print(f"long horizon: {T:g} s simulated and verified in streaming mode in {wall:.1f} s; thm1.convergence "
           f"{c.status.value}; wrote {target}/")

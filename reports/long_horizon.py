@@ -15,6 +15,7 @@ import numpy as np
 from matplotlib.figure import Figure
 from matplotlib.ticker import FuncFormatter, LogLocator, NullFormatter
 
+from ..model.runfolder import is_derived
 from ..verification import Status, VerificationReport
 from .figures import WIDTH, Plot, Series, save_pdf
 from .latex import Tex, escape, escape_code
@@ -31,8 +32,16 @@ LIMIT_CHECKS = ("thm1.convergence", "thm1.gain_convergence", "thm2.uniform_over_
 
 
 def load_long_report(run_dir: Path) -> VerificationReport | None:
-    """The verification report with windows to show: ``<run>/long_horizon`` first, else the run's own."""
-    for where in (run_dir / LONG_DIR / "verification.json", run_dir / "verification.json"):
+    """The verification report with windows to show: ``<run>/long_horizon`` first, else the run's own.
+
+    Only a ``verification.json`` its folder's manifest records as derived from that folder's
+    current run is shown (as :func:`~.inputs.load_run` does for the run's own): a leftover of an
+    older long run, or a file put there by hand, is not presented as this run's.
+    """
+    for folder in (run_dir / LONG_DIR, run_dir):
+        where = folder / "verification.json"
+        if not is_derived(folder, "verification.json"):
+            continue
         try:
             rep = VerificationReport.from_json(where.read_text(encoding="utf-8"))
         except (OSError, UnicodeDecodeError, ValueError):

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import shutil
+
 import numpy as np
 import pytest
 
@@ -22,7 +24,8 @@ def long_run(tmp_path_factory):
     run, rep = simulate_verified(paper_scenario().with_t_final(3.0), SolverSettings(
         recording=Recording(Record.EVENTS, sample_dt=0.05)), VerifySettings(window_s=0.25, transient_s=0.0))
     write_outputs(run, folder, 1.0, sample_dt=0.05)
-    write_verification(folder, rep)
+    from etdac.model.runfolder import add_derived
+    add_derived(folder, write_verification(folder, rep))   # as simulate --verify records it
     return folder, run, rep
 
 
@@ -46,6 +49,11 @@ def test_report_has_the_long_horizon_section_and_the_claims(long_run, tmp_path):
     folder, _, rep = long_run
     found = LH.load_long_report(folder)
     assert found is not None and found.ids == rep.ids
+    stray = tmp_path / "stray"   # the same file, not recorded in the folder's manifest: not shown
+    shutil.copytree(folder, stray)
+    from etdac.model.runfolder import finish_run
+    finish_run(stray)
+    assert LH.load_long_report(stray) is None
     m = LH.mechanism(found)
     assert m["y"].size == 12 and np.all(m["predictor"] > 0) and m["loglog_slope"] is not None
     res = build_report(ReportRequest(folder, folder / "report.pdf", tex_only=True))

@@ -258,7 +258,7 @@ def test_reports_read_verification_only_through_typed_fields():
 
 def test_report_validates_the_scenario_of_summary_json_once(paper_run, tmp_path, monkeypatch):
     """etdac report DIR: the scenario is parsed, built and its rules checked once (issue 8), also with a
-    verification report and a long-horizon folder next to it."""
+    verification report beside it."""
     from etdac.model import scenario as S
     from etdac.verify_run import verify_folder
     from etdac.streaming import write_verification

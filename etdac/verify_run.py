@@ -175,6 +175,14 @@ def check_belongs(sol, rec: RecordedRun, cl) -> None:
         problems.append("its initial state differs from the recorded scenario's")
     if tuple(sol.state_names) != tuple(cl.system.state_names) or tuple(sol.guard_names) != tuple(cl.system.guard_names):
         problems.append("its state or guard names differ from the closed loop's")
+    sysm = cl.system
+    # shapes and index ranges the checks index with (the sidecar's counts only make them self-consistent)
+    if sol.y0.shape[1:] != (sysm.n_state,) or sol.mode.shape[1:] != (sysm.n_modes,) \
+            or sol.G.shape[2:] != (rec.settings.tableau.dense.shape[1],):
+        problems.append("its state, mode or interpolant sizes differ from the closed loop's and the tableau's")
+    elif sol.n_steps and (int(sol.phase.max()) >= len(rec.scenario.phases)
+                          or float(sol.t0[0]) < sol.t_start or float(sol.t0[-1] + sol.h[-1]) > sol.t_end):
+        problems.append("its steps leave the recorded horizon or name a topology phase the scenario does not have")
     if sol.termination.name != rec.summary.get("termination") or sol.t_end != rec.summary.get("t_end"):
         problems.append("its termination or end time differs from summary.json's")
     a, t = firings(sol.jumps)

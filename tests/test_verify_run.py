@@ -135,6 +135,26 @@ def test_a_damaged_solution_with_a_matching_manifest_is_bad_input(saved, tmp_pat
     assert not (bad / "verification.json").exists()
 
 
+@pytest.mark.parametrize("what", ["phase", "degree"])
+def test_a_consistent_solution_of_the_wrong_shape_is_bad_input(saved, tmp_path, capsys, what):
+    """Arrays that agree with their own sidecar but not with the run (a phase index the scenario does not
+    have, another interpolant degree) are refused in one line, not an IndexError in the checks."""
+    from etdac.cli import main
+    folder, run = saved
+    bad = tmp_path / "bad"
+    shutil.copytree(folder, bad)
+    sol = HybridSolution.load(bad)
+    if what == "phase":
+        sol = dataclasses.replace(sol, phase=sol.phase + 5)
+    else:
+        sol = dataclasses.replace(sol, G=np.concatenate([sol.G, np.zeros(sol.G.shape[:2] + (1,))], axis=2))
+    sol.save(bad)
+    finish_run(bad, ("summary.json", "events.csv", "trajectory.npz", SOLUTION_NPZ, SOLUTION_JSON))
+    assert main(["verify", str(bad)]) == 2
+    line = _one_line(capsys.readouterr().err)
+    assert "does not belong to this run" in line and ("phase" in line or "interpolant" in line)
+
+
 def test_a_solution_the_manifest_does_not_list_is_not_used(saved, tmp_path, capsys):
     from etdac.cli import main
     folder, _ = saved

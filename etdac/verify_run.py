@@ -237,9 +237,11 @@ def verify_folder(folder: Path, settings=None, progress=None):
         if s.recording.record is Record.EVENTS and need > s.budgets.result_bytes:
             raise InputError(str(folder), f"was simulated in one piece with --record events; replaying it needs its "
                              f"dense output at once (~{need / 1e9:.3g} GB), above the memory budget of "
-                             f"{s.budgets.result_bytes / 1e9:.3g} GB", "simulate it with --record events --verify (verified "
-                             "in segments while it runs), or verify SCENARIO.toml --t-final T (one streaming pass)")
-        (sol,) = replay_pieces(rec.scenario, s, closed_loop=cl, p=rec.p, expected=expected, progress=progress, expected_at=at)
+                             f"{s.budgets.result_bytes / 1e9:.3g} GB", "simulate it with --record events --verify "
+                             "(verified in segments while it runs), or verify SCENARIO.toml --t-final T (one streaming "
+                             "pass)")
+        (sol,) = replay_pieces(rec.scenario, s, closed_loop=cl, p=rec.p, expected=expected, progress=progress,
+                               expected_at=at)
         return with_source(verify(sol, cl, settings=settings), Source.REPLAY)
     v = StreamVerifier(cl, settings)
     for piece in replay_pieces(rec.scenario, s, closed_loop=cl, p=rec.p, expected=expected, segment=rec.segment,

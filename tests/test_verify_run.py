@@ -246,7 +246,8 @@ def test_segments_replay_in_their_own_segments(tmp_path):
 def test_a_one_piece_event_log_too_large_to_replay_is_refused(tmp_path, monkeypatch):
     import etdac.verify_run as vr
     from etdac.model.errors import InputError
-    run = run_scenario(paper_scenario().with_t_final(0.05), SolverSettings(recording=Recording(Record.EVENTS, sample_dt=0.01)))
+    run = run_scenario(paper_scenario().with_t_final(0.05),
+                       SolverSettings(recording=Recording(Record.EVENTS, sample_dt=0.01)))
     write_outputs(run, tmp_path / "ev", 1.0, sample_dt=0.01)
     need = vr._dense_bytes_estimate(read_run(tmp_path / "ev"))
     (again,) = replay_pieces(run.scenario, run.settings)       # the estimate is the dense output's size

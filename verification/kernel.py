@@ -95,19 +95,24 @@ def phase_functions(cl, k: int) -> tuple[_Fn, _Fn]:
 
 
 _REDUCE = r"""
+#include <float.h>
 #include <math.h>
 #include <string.h>
 /* Fold one point's links into their accumulator rows (verification/links.py documents the row):
    the worst point is the most negative violating one (a non-finite slack is the worst), else the
-   smallest slack; the first in feeding order on ties. */
+   smallest slack; the first in feeding order on ties.  Points are counted by the caller. */
 static void etdac_fold(const double *slack, const double *scale, const double *extra, long long L, double t,
                        double j, double br, double rtol, double atol, double *acc) {
   long long l;
   for (l = 0; l < L; l++) {
-    double s = slack[l], allowed = rtol * fabs(scale[l]) + atol + extra[l] * br;
-    double *a = acc + l * %(W)d;
-    int bad = (s < -allowed) || !isfinite(s);
-    a[5] += 1.0;
+    double s = slack[l], allowed, *a = acc + l * %(W)d;
+    int bad;
+    if (s >= 0.0 && s <= DBL_MAX) {  /* finite and >= 0: cannot violate (allowed >= 0), the common case */
+      if (s < a[0] && a[6] == 0.0) { a[0] = s; a[1] = rtol * fabs(scale[l]) + atol + extra[l] * br; a[2] = t; a[3] = j; }
+      continue;
+    }
+    allowed = rtol * fabs(scale[l]) + atol + extra[l] * br;
+    bad = (s < -allowed) || !isfinite(s);
     if (bad) {
       double key = isfinite(s) ? s : -INFINITY;
       a[4] += 1.0;
@@ -137,6 +142,7 @@ int etdac_{f.name}(long long n, const double *t, const double *X, const double *
     memcpy(exports + i * {max(E, 1)}, row, {E} * sizeof(double));
     etdac_fold(row + {E}, row + {E + L}, row + {E + 2 * L}, {L}, t[i], jj[i], br[i], rtol, atol, acc);
   }}
+  for (i = 0; i < {L}; i++) acc[i * {ACC_WIDTH} + 5] += (double)n;
   return 0;
 }}
 """

@@ -197,3 +197,25 @@ def test_generated_kernel_equals_casadi_virtual_machine():
                 assert x.margin == pytest.approx(y.margin, rel=1e-9, abs=1e-9)
                 bad += x.violations
             assert bad > 0
+
+
+def test_window_events_and_minimum_intervals_fed_in_chunks():
+    """Per window and agent: broadcasts counted, and the shortest interval ending in the window (from the
+    agent's previous broadcast, or t0), whatever the chunks the events come in."""
+    from etdac.verification.windows import WindowAccumulator
+    cl = build_closed_loop(paper_scenario().with_t_final(1.0))
+    rng = np.random.default_rng(3)
+    times = np.sort(rng.uniform(0.0, 1.0, 400))
+    agents = rng.integers(0, 8, times.size)
+    acc = WindowAccumulator(cl, 0.1, 0.0)
+    for part in np.array_split(np.arange(times.size), 7):
+        acc.add_events(agents[part], times[part])
+    ws = acc.finish(1.0, cl.layout.pairs)
+    for i in range(8):
+        t_i = times[agents == i]
+        tau = np.diff(np.r_[0.0, t_i])
+        k = np.floor(t_i / 0.1).astype(int)
+        for w in range(10):
+            assert ws.events[w, i] == np.sum(k == w)
+            want = tau[k == w].min() if np.any(k == w) else np.nan
+            np.testing.assert_equal(ws.min_interval[w, i], want)

@@ -152,10 +152,10 @@ class StreamVerifier:
         self.jumps.update(ctx)
         self.integrated.update(ctx)
         self.monotone.add(jump_monotone_links(ctx), int(ctx.jumps.jt.size))
-        self.min_interval.update(ctx)
+        fired = firings(piece)
+        self.min_interval.update(ctx, fired)
         feed_context(self.windows, ctx, self.act)
-        fa, ft, _, _ = firings(piece)
-        self.windows.add_events(fa, ft)
+        self.windows.add_events(fired[0], fired[1])
 
     def _feed_events(self, piece) -> None:
         log = piece.jumps

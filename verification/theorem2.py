@@ -78,12 +78,14 @@ class MinInterval:
         self.act = active_pairs(cl)
         self.t_end, self.j_end = t_start, 0
 
-    def update(self, ctx: Context) -> None:
-        """Add a chunk with dense output: sups per step over its Lobatto nodes."""
+    def update(self, ctx: Context, fired=None) -> None:
+        """Add a chunk with dense output: sups per step over its Lobatto nodes (``fired``: its
+        :func:`firings`, when the caller has them)."""
         sol = ctx.sol
         e_sup, c_sup = step_sups(ctx)
         j_max = max(int(sol.j.max()) if sol.n_steps else 0, max((r.j for r in sol.jumps), default=0))
-        self.update_arrays(sol.t0 + sol.h / 2, sol.phase, e_sup, c_sup, firings(sol), float(sol.t_end), j_max)
+        self.update_arrays(sol.t0 + sol.h / 2, sol.phase, e_sup, c_sup, fired if fired is not None else firings(sol),
+                           float(sol.t_end), j_max)
 
     def update_arrays(self, mid, phase, e_sup, c_sup, fired, t_end: float, j_max: int) -> None:
         """Add pieces of flow at times ``mid`` (steps, or grid samples) with their sups, and the broadcasts

@@ -161,13 +161,27 @@ class WindowAccumulator:
 
     def add_events(self, agents: np.ndarray, times: np.ndarray) -> None:
         """Broadcasts after t = 0 in time order; intervals are assigned to the window they end in."""
-        for a, t in zip(agents.tolist(), times.tolist()):
-            r = self._row(int(math.floor((t - self.t0) / self.width)))
-            r["events"][a] += 1
-            tau = t - self.last_event[a]
-            if not tau >= r["min_interval"][a]:
-                r["min_interval"][a] = tau
-            self.last_event[a] = t
+        agents, times = np.asarray(agents, dtype=np.int64), np.asarray(times, dtype=float)
+        if agents.size == 0:
+            return
+        # each agent's events in time order (stable sort), its interval from its previous event
+        order = np.argsort(agents, kind="stable")
+        a, t = agents[order], times[order]
+        first = np.r_[True, a[1:] != a[:-1]]
+        prev = np.r_[0.0, t[:-1]]
+        prev[first] = self.last_event[a[first]]
+        tau = t - prev
+        last = np.r_[a[1:] != a[:-1], True]
+        self.last_event[a[last]] = t[last]
+        k = np.floor((t - self.t0) / self.width).astype(np.int64)
+        for kk in np.unique(k):
+            m = k == kk
+            r = self._row(int(kk))
+            np.add.at(r["events"], a[m], 1)
+            low = np.full(self.n, np.inf)
+            np.minimum.at(low, a[m], tau[m])
+            cur = r["min_interval"]                  # NaN until the window has an interval of the agent
+            r["min_interval"] = np.where(np.isfinite(low) & ~(cur <= low), low, cur)
 
     def finish(self, t_end: float, pairs: tuple) -> WindowSeries:
         t_end = max(self.t_end, float(t_end))

@@ -92,6 +92,8 @@ def test_keys_are_stable_and_change_with_what_the_run_computes():
     assert [r.key for r in a.runs] == [r.key for r in b.runs] and len({r.key for r in a.runs}) == 4
     assert {r.key for r in _sweep(solver={"backend": "python", "rtol": 1e-10}).runs}.isdisjoint(r.key for r in a.runs)
     assert {r.key for r in _sweep(verify=True).runs}.isdisjoint(r.key for r in a.runs)
+    # the windows of the trend columns are part of what a row measures
+    assert {r.key for r in _sweep(run={"sample_dt": 0.005, "window_s": 0.01}).runs}.isdisjoint(r.key for r in a.runs)
     # the same resolved scenario reached through a different file gives the same key
     same = _sweep(axes={"fbar": [20.0, 10.0]})
     assert {r.key for r in same.runs} == {r.key for r in a.runs}

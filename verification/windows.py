@@ -150,7 +150,8 @@ class WindowAccumulator:
         for lo, hi in zip(cuts[:-1], cuts[1:]):
             r = self._row(int(k[lo]))
             r["xt_max"] = np.maximum(r["xt_max"], np.abs(xt[lo:hi]).max(0))
-            r["xt_int"] += weight[lo:hi] @ xt[lo:hi] ** 2
+            # elementwise, not a BLAS gemv: OpenBLAS threads spin on the second core for this size
+            r["xt_int"] += (weight[lo:hi, None] * xt[lo:hi] ** 2).sum(0)
             r["w"] += float(weight[lo:hi].sum())
             r["e_max"] = np.maximum(r["e_max"], np.abs(e[lo:hi]).max(0))
             cc, ch = c[lo:hi], c_hat[lo:hi]

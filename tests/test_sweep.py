@@ -102,6 +102,50 @@ def test_keys_are_stable_and_change_with_what_the_run_computes():
     assert z[0] != z[1] and all(-5 <= v <= 5 for v in z[0] + z[1])
 
 
+def test_keys_and_specs_carry_the_digest_of_the_source_that_computes_a_row(tmp_path, monkeypatch):
+    from etdac.sweep import codeid, spec, worker
+    a = _sweep()
+    assert all(r.code == codeid.code_digest() for r in a.runs)
+    # other code (a changed loop or check) gives other keys, so a rerun recomputes instead of reusing old rows
+    monkeypatch.setattr(spec, "code_digest", lambda: "0" * 24)
+    assert {r.key for r in _sweep().runs}.isdisjoint(r.key for r in a.runs)
+    # a worker running other code than the client refuses the run before integrating
+    with pytest.raises(RuntimeError, match="other etdac code"):
+        worker.execute(dataclasses.replace(a.runs[0], code="f" * 24))
+
+
+def test_code_digest_follows_every_source_file_and_only_those(tmp_path, monkeypatch):
+    from etdac.sweep import codeid
+    folders = {}
+    for package in codeid._PACKAGES:
+        folders[package] = tmp_path / package
+        folders[package].mkdir()
+        for name in ("a.py", "k.c", "k.h", "notes.txt"):
+            (folders[package] / name).write_text(f"{package} {name}\n")
+    monkeypatch.setattr(codeid, "_folder", folders.__getitem__)
+
+    def digest():
+        codeid.code_digest.cache_clear()
+        return codeid.code_digest()
+
+    try:
+        d0 = digest()
+        (folders["etdac.verification"] / "notes.txt").write_text("not source\n")
+        assert digest() == d0
+        for package, name in (("etdac.integrators", "k.h"), ("etdac.model", "k.c"), ("etdac.sweep", "a.py")):
+            path = folders[package] / name
+            old = path.read_text()
+            path.write_text(old + " ")
+            assert digest() != d0, (package, name)
+            path.write_text(old)
+            assert digest() == d0
+        # a file moved between packages is another code base
+        (folders["etdac.model"] / "a.py").rename(folders["etdac"] / "b.py")
+        assert digest() != d0
+    finally:
+        codeid.code_digest.cache_clear()
+
+
 def test_initial_range_axes_move_the_draws():
     sw = _sweep(axes={"z.hi": [-4.0]}, seeds=3)
     for r in sw.runs:

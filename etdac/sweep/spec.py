@@ -46,6 +46,7 @@ from ..integrators.settings import Backend, EventRules, Record, Recording, Solve
 from ..integrators.tableau import TABLEAUS
 from ..model.errors import InputError
 from ..model.scenario import Scenario, scenario_from_dict
+from .codeid import code_digest
 
 __all__ = ["SweepError", "Axis", "RunSpec", "Sweep", "load_sweep", "sweep_from_dict", "run_key"]
 
@@ -196,6 +197,9 @@ class RunSpec:
 
     ``scenario`` is the resolved scenario in file form (``Scenario.to_dict()``,
     random draws included), so a worker rebuilds exactly this closed loop.
+    ``code`` is the client's :func:`.codeid.code_digest`, part of ``key``: a
+    worker running other code (an external cluster started from another
+    checkout) refuses the run instead of filing its row under this key.
     """
 
     key: str
@@ -208,6 +212,7 @@ class RunSpec:
     sample_dt: float
     error_window: float
     window_s: float = 10.0
+    code: str = ""
 
 
 #: What a row holds; part of every key, so a table written with other columns (before the window-trend
@@ -217,11 +222,15 @@ ROW_VERSION = 2
 
 def run_key(scenario: Scenario, solver: SolverSettings, verify: bool, error_window: float,
             window_s: float = 10.0) -> str:
-    """Key of a run: SHA-256 of the resolved scenario, the solver settings, what is measured and etdac's version."""
+    """Key of a run: SHA-256 of the resolved scenario, the solver settings, what is measured and etdac's code.
+
+    The code is etdac's version and the digest of its row-determining source (:func:`.codeid.code_digest`):
+    a sweep folder rerun after the code changed recomputes its rows instead of mixing old and new.
+    """
     from .. import __version__
     text = json.dumps({"scenario": scenario.content_hash(), "solver": solver.as_dict(), "verify": bool(verify),
                        "error_window": error_window, "window_s": window_s, "row": ROW_VERSION,
-                       "etdac": __version__},
+                       "etdac": __version__, "code": code_digest()},
                       sort_keys=True, separators=(",", ":"), allow_nan=False)
     return hashlib.sha256(text.encode("ascii")).hexdigest()[:24]
 
@@ -404,7 +413,7 @@ def _resolve(base, values, seed, t_final, solver, verify, sample_dt, ew, point, 
         raise SweepError(f"{source}: point {_format_values(values)}, seed {seed}: {err.field}", err.problem,
                          err.fix or "change the axis values") from None
     return RunSpec(run_key(sc, solver, verify, ew, window_s), point, seed, values, sc.to_dict(), solver.as_dict(),
-                   verify, sample_dt, ew, window_s)
+                   verify, sample_dt, ew, window_s, code_digest())
 
 
 def load_sweep(path: str | Path) -> Sweep:

@@ -143,6 +143,11 @@ def execute(spec: RunSpec) -> dict:
     from ..integrators.settings import SolverSettings
     from ..model.scenario import scenario_from_dict
     from ..run import run_scenario
+    from .codeid import code_digest
+    if spec.code != code_digest():
+        # a row computed by other code than the key names would be reused by every rerun
+        raise RuntimeError(f"this worker runs other etdac code (source digest {code_digest()}) than the client "
+                           f"({spec.code or 'none'}): start the workers from the same etdac checkout")
     w0, c0 = time.perf_counter(), time.process_time()
     sc = scenario_from_dict(spec.scenario)
     settings = SolverSettings.from_dict(spec.solver)

@@ -28,6 +28,19 @@ def _combine(verdicts: list) -> Status:
     return min((v.status for v, _ in verdicts), key=_ORDER.get) if verdicts else Status.INCONCLUSIVE
 
 
+def join_reasons(items, noun: str) -> str:
+    """Join per-agent or per-component reasons, naming once those that share a reason.
+
+    ``items`` are ``(label, reason)`` pairs in order; eight agents that are all
+    "too short" read as one clause instead of eight equal ones.
+    """
+    groups: dict[str, list[str]] = {}
+    for label, reason in items:
+        groups.setdefault(reason, []).append(label)
+    return "; ".join(f"{noun if len(labels) == 1 else noun + 's'} {', '.join(labels)}: {reason}"
+                     for reason, labels in groups.items())
+
+
 def _result(cid, claim, equation, verdicts, band, ws, sel, extra, rule_text) -> CheckResult:
     status = _combine(verdicts)
     per = [{"component": [a + 1 for a in comp], **v.to_dict()} for v, comp in verdicts]
@@ -37,8 +50,8 @@ def _result(cid, claim, equation, verdicts, band, ws, sel, extra, rule_text) -> 
         if v.final is not None:
             margin = band - v.final
             where = Location(t=v.t_to, component=tuple(a + 1 for a in comp), step="max over the final windows")
-        reason = "; ".join(f"component {{{','.join(str(a + 1) for a in c)}}}: {x.reason}" for x, c in verdicts
-                           if x.reason and x.status is status)
+        reason = join_reasons([("{" + ",".join(str(a + 1) for a in c) + "}", x.reason) for x, c in verdicts
+                               if x.reason and x.status is status], "component")
     return CheckResult(cid, claim, equation, status, margin, where, int(sel.size), {"rule": rule_text},
                        {"components": per, "band": band, "windows_judged": [int(k) for k in sel],
                         "window_s": ws.width, **extra}, reason if status is not Status.PASS else "")
@@ -153,7 +166,8 @@ def uniform_over_time(ws: WindowSeries, cl, rule: TrendRule, sel: np.ndarray) ->
     e = worst[1] if worst else None
     margin = e["min_final_windows"] if e else None
     where = Location(agent=e["agent"], step="smallest interval over the final windows") if e else None
-    reason = "; ".join(f"agent {x['agent']}: {x['reason']}" for x in per if x["status"] == status.value and x["reason"])
+    reason = join_reasons([(str(x["agent"]), x["reason"]) for x in per if x["status"] == status.value and x["reason"]],
+                          "agent")
     return CheckResult("thm2.uniform_over_time", "the minimum inter-event interval has a positive lower bound uniform "
                        "over time ('for any time', Theorem 2): the per-window minima do not shrink",
                        "Theorem 2, (33)", status, margin, where, int(np.isfinite(ws.min_interval[sel]).sum()),

@@ -351,10 +351,15 @@ def _samples_note(solver: SolverSettings) -> Tex:
                "not every step's dense output, so the curves are drawn through those samples.")
 
 
+def settings_rows(solver: SolverSettings) -> list[tuple[Tex, Tex]]:
+    """The solver settings as (label, value with its unit) rows, for the run and the sweep reports."""
+    return _kv_rows(dict(solver.table_rows()))
+
+
 def solver_section(summary: Mapping, solver: SolverSettings) -> dict:
     """Settings, statistics, termination and wall times of the run (each with its definition)."""
     stats = summary.get("stats") if isinstance(summary.get("stats"), Mapping) else {}
-    return {"settings": _kv_rows(dict(solver.table_rows())), "stats": _kv_rows(stats),
+    return {"settings": settings_rows(solver), "stats": _kv_rows(stats),
             "termination": escape(summary.get("termination_message", summary.get("termination", "unknown"))),
             "t_end": num(summary.get("t_end")), "wall_time": fixed(summary.get("wall_time"), 2),
             "loop_time": fixed(stats.get("wall_time"), 2)}

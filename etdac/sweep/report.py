@@ -16,6 +16,7 @@ import numpy as np
 
 from ..integrators.settings import SolverSettings
 from ..model.errors import InputError
+from ..reports.context import settings_rows
 from ..reports.document import BuildResult
 from .analysis import RESPONSES, SHORT, VERDICTS, Columns, columns, pareto_mask, point_stats, tradeoff, verdict_counts
 from .store import read_meta, read_table
@@ -173,7 +174,7 @@ def _context(meta: dict, table, c: Columns, stats, effects, fig_dir: str, figure
             "seeds": len(meta.get("seeds", [])), "t_final": num(rows[0].get("t_end") if rows else None),
             "axes": [{"name": escape(a["name"]), "how": escape("sampled " + a["scale"] + f" in [{a['lo']:g}, {a['hi']:g}]"
                       if a["sampled"] else "grid")} for a in axes],
-            "solver": [(escape(k), escape(str(v))) for k, v in _solver(meta).table_rows()],
+            "solver": settings_rows(_solver(meta)),
             "points": point_rows, "effects": eff_rows, "errors": errors, "figure_dir": fig_dir,
             "figures": figures, "notes": [escape(n) for n in meta.get("notes", [])],
             "has_low": bool(np.any(np.isfinite(c.per_agent["low_i"]))) if c.per_agent["low_i"].size else False,

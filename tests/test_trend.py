@@ -102,3 +102,6 @@ def test_equal_reasons_are_named_once_and_different_ones_each():
     # every label appears exactly once, each with its own reason, in first-seen order of the reasons
     assert join_reasons(mixed, "component") == "components {1,2}, {4,5}: grows; component {3}: flat"
     assert join_reasons([], "agent") == ""
+    # the same component twice with one reason (two signals judged alike) is one label
+    assert join_reasons([("{1,2}", "too short"), ("{1,2}", "too short"), ("{3}", "too short")], "component") \
+        == "components {1,2}, {3}: too short"

@@ -36,7 +36,9 @@ def join_reasons(items, noun: str) -> str:
     """
     groups: dict[str, list[str]] = {}
     for label, reason in items:
-        groups.setdefault(reason, []).append(label)
+        labels = groups.setdefault(reason, [])
+        if label not in labels:   # a component judged on two signals with one reason is named once
+            labels.append(label)
     return "; ".join(f"{noun if len(labels) == 1 else noun + 's'} {', '.join(labels)}: {reason}"
                      for reason, labels in groups.items())
 

@@ -29,6 +29,7 @@
 #include <stdlib.h>
 #include <string.h>
 
+#include "loop_codes.h"
 #include "step_control.h"
 #include "event_core.h"
 #include "buffers.h"
@@ -85,7 +86,7 @@ typedef struct {
   long long *jstart, *jcount, *fired;
   double t_end;
   double *x_end; /* caller's buffer of gx_size */
-  int termination; /* 0 t_final, 1 storm, 2 underflow, 3 max steps, 4 non-finite / no memory */
+  int termination; /* a LOOP_* code of loop_codes.h */
   AStats stats;
   /* grid samples (sample_dt > 0): time, jumps so far, state in StateLayout order */
   long long n_samples, cap_samples;
@@ -142,10 +143,10 @@ static void attempt(Sim *S, long long i) {
         S->key[i] = te; S->kind[i] = K_PARK; S->full[i] = 0;
         return;
       }
-      S->term = 2; S->key[i] = t; S->kind[i] = K_PARK;
+      S->term = LOOP_UNDERFLOW; S->key[i] = t; S->kind[i] = K_PARK;
       return;
     }
-    if (++S->attempts > s->max_steps) { S->term = 3; S->key[i] = t; S->kind[i] = K_PARK; return; }
+    if (++S->attempts > s->max_steps) { S->term = LOOP_MAX_STEPS; S->key[i] = t; S->kind[i] = K_PARK; return; }
     step(S, i, t, h, y1, err, G, Smp);
     double en = error_norm(S, i, y1, err);
     if (en > 1.0) {
@@ -366,7 +367,7 @@ static int time_event(Sim *S) {
   return ok;
 }
 
-/* As in native_loop.c: polled every POLL_EVERY events; non-zero stops the run (termination 6). */
+/* As in native_loop.c: polled every POLL_EVERY events; non-zero stops the run (LOOP_INTERRUPTED). */
 typedef int (*poll_cb)(double, int);
 #define POLL_EVERY 4096
 
@@ -378,10 +379,10 @@ int etdac_async_simulate(const AModel *M, const ASettings *s, AResult *r, poll_c
   S.ns = s->n_samples < MAXS ? s->n_samples : MAXS;
   for (long long m = 0; m < S.ns; m++) S.thetas[m] = (double)(m + 1) / S.ns;
   S.exponent = -1.0 / (M->error_order + 1);
-  if (n < 1 || s->storm_events < 1 || s->storm_events > 100000000) { r->termination = -1; return -1; }
+  if (n < 1 || s->storm_events < 1 || s->storm_events > STORM_EVENTS_MAX) { r->termination = LOOP_REFUSED; return -1; }
   S.off = malloc(sizeof(long long) * (n + 1));
   S.nl = malloc(sizeof(long long) * (n + 1));
-  if (!S.off || !S.nl) { free(S.off); free(S.nl); r->termination = 4; return -1; }
+  if (!S.off || !S.nl) { free(S.off); free(S.nl); r->termination = LOOP_NO_MEMORY; return -1; }
   long long tot = 0, maxnl = 0;
   for (long long i = 0; i < n; i++) {
     S.off[i] = tot;
@@ -414,7 +415,7 @@ int etdac_async_simulate(const AModel *M, const ASettings *s, AResult *r, poll_c
                    S.prevrej, S.full, S.heap, S.pos, S.stamp, S.list, S.cand, S.K, S.ytmp,
                    S.ytmp2, S.err, S.Gtmp, S.storm.t};
     for (size_t q = 0; q < sizeof(all) / sizeof(all[0]); q++)
-      if (!all[q]) { r->termination = 4; goto cleanup; }
+      if (!all[q]) { r->termination = LOOP_NO_MEMORY; goto cleanup; }
   }
   for (long long i = 0; i < n; i++) {
     long long o = S.off[i], q0 = M->poff[i], D = M->poff[i + 1] - q0;
@@ -439,14 +440,14 @@ int etdac_async_simulate(const AModel *M, const ASettings *s, AResult *r, poll_c
   long long passes = 0;
   while (term < 0) {
     long long k = S.heap[0];
-    if (poll && ++passes % POLL_EVERY == 0 && poll(S.key[k], 0)) { term = 6; break; }
+    if (poll && ++passes % POLL_EVERY == 0 && poll(S.key[k], 0)) { term = LOOP_INTERRUPTED; break; }
     int ok = 1;
     int rs = sample_until(&S, S.key[k]);
-    if (rs) { term = rs == -2 ? 5 : 4; break; }
+    if (rs) { term = rs == -2 ? LOOP_MEMORY_BUDGET : LOOP_NO_MEMORY; break; }
     switch (S.kind[k]) {
       case K_PARK:
         ok = time_event(&S);
-        if (ok == 2) term = 0;
+        if (ok == 2) term = LOOP_T_FINAL;
         break;
       case K_STEP: {
         long long o = S.off[k];
@@ -460,13 +461,13 @@ int etdac_async_simulate(const AModel *M, const ASettings *s, AResult *r, poll_c
         ok = stop(&S, k);
         break;
     }
-    if (ok < 0) { term = ok == -2 ? 5 : 4; break; }
-    if (ok == 0) { term = 1; break; }
+    if (ok < 0) { term = ok == -2 ? LOOP_MEMORY_BUDGET : LOOP_NO_MEMORY; break; }
+    if (ok == 0) { term = LOOP_STORM; break; }
     if (S.term >= 0) { term = S.term; break; }
   }
   r->termination = term;
   r->t_end = S.tev_idx > 0 ? M->tev[S.tev_idx - 1] : M->phase_start[0];
-  if (term != 0) {
+  if (term != LOOP_T_FINAL) {
     double tmin = INFINITY;
     for (long long i = 0; i < n; i++) if (S.t0[i] < tmin) tmin = S.t0[i];
     r->t_end = tmin;

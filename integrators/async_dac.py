@@ -48,16 +48,14 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from ..model import expressions as ex
+from .codes import termination_of
 from .native import Poll, build_library, copy_array, load_library
 from .settings import Backend, Record, SolverSettings
-from .solution import HybridSolution, JumpRecord, SolverStats, Termination
+from .solution import HybridSolution, JumpRecord, SolverStats
 from .tableau import DP5
 
 if TYPE_CHECKING:
     from ..model.scenario import Scenario
-
-_TERMINATION = {0: Termination.REACHED_T_FINAL, 1: Termination.EVENT_STORM,
-                2: Termination.STEP_SIZE_UNDERFLOW, 3: Termination.MAX_STEPS, 5: Termination.MEMORY_BUDGET}
 
 #: ``record_states=None`` records x_before/x_after (an O(n) copy per jump)
 #: only up to this many agents.
@@ -429,8 +427,7 @@ def simulate_async(scenario: Scenario, settings: SolverSettings | None = None, *
 
 
 def _solution(res, sc, lay, settings, wall, x_end, record_states) -> HybridSolution:
-    if res.termination not in _TERMINATION:
-        raise MemoryError("the asynchronous integrator could not allocate its buffers")
+    termination = termination_of(res.termination, "the asynchronous integrator")
     K, nx = res.n_jumps, lay.size
 
     arr = copy_array
@@ -456,7 +453,7 @@ def _solution(res, sc, lay, settings, wall, x_end, record_states) -> HybridSolut
         jumps=jumps, t_start=float(sc.phases[0].start), t_end=float(res.t_end),
         x_start=lay.pack(sc.z0, sc.c0, sc.c_hat0, sc.parameters.fbar,
                          np.asarray(sc.z0) + np.array([float(r(sc.phases[0].start)) for r in sc.references])),
-        x_end=x_end, termination=_TERMINATION[res.termination], stats=stats, settings=info,
+        x_end=x_end, termination=termination, stats=stats, settings=info,
         state_names=lay.names(), guard_names=tuple(f"agent {i + 1}" for i in range(sc.n_agents)),
         samples_t=arr(res.st, (M,)), samples_j=arr(res.sj, (M,), np.int64), samples_x=arr(res.sx, (M, nx)))
 

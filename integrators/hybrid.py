@@ -22,6 +22,7 @@ from ..model.system import HybridSystem
 from . import native
 from .compiled import CompiledSystem, compile_system
 from .rootfind import bracket_sign_change
+from .codes import Interrupted
 from .solution import EventLog, HybridSolution, JumpRecord, SolverStats, Termination
 # Settings live in their own module; they are re-exported here, where users look.
 from .settings import Backend, Record, SolverSettings  # noqa: F401
@@ -346,6 +347,8 @@ def simulate(system: HybridSystem, settings: SolverSettings | None = None, *,
     # so, as in the C loops, signals only record themselves and the loop polls.
     with native.Poll() as poll:
         termination = _loop(run, h, poll)
+    if termination is None:  # the signal's handler returned instead of raising: no result
+        raise Interrupted("the Python event loop was stopped by a signal; the run is incomplete")
     run.stats.wall_time = time.perf_counter() - wall0
     return _solution(run, termination)
 

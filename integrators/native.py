@@ -30,12 +30,10 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 
+from .codes import termination_of
 from .compiled import CompiledSystem
-from .solution import EventLog, HybridSolution, JumpRecord, SolverStats, Termination
+from .solution import EventLog, HybridSolution, JumpRecord, SolverStats
 from .tableau import ErrorNorm
-
-_TERMINATION = {0: Termination.REACHED_T_FINAL, 1: Termination.EVENT_STORM,
-                2: Termination.STEP_SIZE_UNDERFLOW, 3: Termination.MAX_STEPS, 5: Termination.MEMORY_BUDGET}
 
 
 def compiler() -> str | None:
@@ -141,7 +139,9 @@ class Poll:
     and SIGTERM only record themselves; the C loop calls this every few
     thousand passes and stops when a signal is pending; on leaving the block
     the previous handlers are restored and the signal is delivered to them
-    (KeyboardInterrupt for SIGINT), as if it had arrived just then.
+    (KeyboardInterrupt for SIGINT), as if it had arrived just then.  A signal
+    that is ignored (``SIG_IGN``: a job started in the background of a script
+    ignores SIGINT) stays ignored: no handler is installed over it.
     """
 
     SIGNALS = (signal.SIGINT, signal.SIGTERM)
@@ -167,7 +167,8 @@ class Poll:
 
     def __enter__(self) -> "Poll":
         if threading.current_thread() is threading.main_thread():  # only there can handlers be set
-            self._old = {sig: signal.signal(sig, self._record) for sig in self.SIGNALS}
+            self._old = {sig: signal.signal(sig, self._record) for sig in self.SIGNALS
+                         if signal.getsignal(sig) is not signal.SIG_IGN}
         return self
 
     def __exit__(self, *exc) -> None:
@@ -246,10 +247,7 @@ class NativeModel:
             self.lib.etdac_free(ctypes.byref(res))
 
     def _solution(self, sysm, res, settings, wall: float, t_start: float, x_start: np.ndarray) -> HybridSolution:
-        if res.termination == -1:
-            raise ValueError("the native event loop refused settings outside their range")
-        if res.termination not in _TERMINATION:
-            raise MemoryError("the native event loop could not allocate its result buffers")
+        termination = termination_of(res.termination, "the native event loop")
         nx, nm, d = sysm.n_state, sysm.n_modes, settings.tableau.dense.shape[1]
         N, K = res.n_steps, res.n_jumps
 
@@ -273,7 +271,7 @@ class NativeModel:
             t0=arr(res.t0, (N,)), h=arr(res.h, (N,)), y0=arr(res.y0, (N, nx)), G=arr(res.G, (N, nx, d)),
             j=arr(res.j, (N,), np.int64), phase=arr(res.phase, (N,), np.int64),
             mode=arr(res.mode, (N, nm), np.int8), jumps=jumps, t_start=float(t_start), t_end=float(res.t_end),
-            x_start=np.array(x_start, dtype=float), x_end=np.array(res.x_end[:nx]), termination=_TERMINATION[res.termination],
+            x_start=np.array(x_start, dtype=float), x_end=np.array(res.x_end[:nx]), termination=termination,
             stats=stats, settings=settings, state_names=sysm.state_names, guard_names=sysm.guard_names,
             samples_t=arr(res.st, (M,)), samples_j=arr(res.sj, (M,), np.int64), samples_x=arr(res.sx, (M, nx)),
             p=sysm.p_value.copy(), p_names=sysm.p_names)

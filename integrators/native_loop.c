@@ -22,6 +22,7 @@
 #include <stdlib.h>
 #include <string.h>
 
+#include "loop_codes.h"
 #include "step_control.h"
 #include "event_core.h"
 #include "buffers.h"
@@ -59,8 +60,7 @@ typedef struct {
   /* end */
   double t_end;
   double x_end[NX > 0 ? NX : 1];
-  int termination; /* 0 t_final, 1 storm, 2 underflow, 3 step budget, 4 out of memory, 5 memory budget,
-                      6 stopped by the callback (a signal) */
+  int termination; /* a LOOP_* code of loop_codes.h */
   Stats stats;
   /* grid samples (sample_dt > 0) */
   long long n_samples, cap_samples;
@@ -72,44 +72,54 @@ typedef struct {
  * POLL_EVERY loop passes; a non-zero return stops the run (termination 6).
  * This is how SIGINT/SIGTERM reach a loop that never returns to Python: the
  * signal handler runs inside the callback, which reports it by its return
- * value (an exception cannot cross a ctypes callback). */
+ * value (an exception cannot cross a ctypes callback). LOOP_INTERRUPTED. */
 typedef int (*progress_cb)(double, int);
 #define POLL_EVERY 4096
 
 /* ---- work memory for generated functions ------------------------------ */
+/* Per run, not per process: ctypes releases the GIL, so two threads may run
+ * two simulations of one library at once.  Sized by the generated functions'
+ * own *_work reports (sz_arg may exceed the inputs: nested calls use it). */
 typedef struct {
-  long long sz_arg, sz_res, sz_iw, sz_w;
+  const double **arg;
+  double **res;
+  long long *iw;
+  double *w;
+  long long n_arg, n_res, n_iw, n_w;
+  int failed; /* a generated call returned non-zero (sticky: the loop ends with LOOP_FUNCTION_FAILED) */
 } Work;
 
-static const double *g_arg[64];
-static double *g_res[64];
-static long long *g_iw = NULL;
-static double *g_w = NULL;
-static long long g_iw_size = 0, g_w_size = 0;
-
-/* 0 on success, -1 when the work arrays cannot be allocated (then nothing changed). */
-static int ensure_work(ca_work wf) {
-  long long a, r, iw, w;
-  wf(&a, &r, &iw, &w);
-  if (iw > g_iw_size) {
-    void *q = realloc(g_iw, sizeof(long long) * (size_t)(iw + 1));
-    if (!q) return -1;
-    g_iw = q; g_iw_size = iw;
-  }
-  if (w > g_w_size) {
-    void *q = realloc(g_w, sizeof(double) * (size_t)(w + 1));
-    if (!q) return -1;
-    g_w = q; g_w_size = w;
-  }
+/* Grow one array of ``*n`` elements of ``size`` bytes to ``want``: 0, or -1 out of memory. */
+static int grow_work(void **a, long long *n, long long want, size_t size) {
+  if (want <= *n) return 0;
+  if (want < 0 || (size_t)want > (SIZE_MAX - 1) / size - 1) return -1;
+  void *q = realloc(*a, size * (size_t)(want + 1));
+  if (!q) return -1;
+  *a = q; *n = want;
   return 0;
 }
 
-/* arg and res are NULL-terminated lists of dense buffers. */
-static int call(ca_fun f, const double **arg, double **res) {
+/* 0 on success, -1 when the work function fails or the arrays cannot be allocated. */
+static int ensure_work(Work *W, ca_work wf) {
+  long long a = 0, r = 0, iw = 0, w = 0;
+  if (wf(&a, &r, &iw, &w)) return -1;
+  if (grow_work((void **)&W->arg, &W->n_arg, a, sizeof(double *))) return -1;
+  if (grow_work((void **)&W->res, &W->n_res, r, sizeof(double *))) return -1;
+  if (grow_work((void **)&W->iw, &W->n_iw, iw, sizeof(long long))) return -1;
+  if (grow_work((void **)&W->w, &W->n_w, w, sizeof(double))) return -1;
+  return 0;
+}
+
+static void free_work(Work *W) { free(W->arg); free(W->res); free(W->iw); free(W->w); }
+
+/* arg and res are NULL-terminated lists of dense buffers (at most sz_arg / sz_res of them). */
+static void call(Work *W, ca_fun f, const double **arg, double **res) {
   int i;
-  for (i = 0; arg[i] != NULL; i++) g_arg[i] = arg[i];
-  for (i = 0; res[i] != NULL; i++) g_res[i] = res[i];
-  return f(g_arg, g_res, g_iw, g_w, 0);
+  for (i = 0; arg[i] != NULL; i++) if (i < W->n_arg) W->arg[i] = arg[i];
+  if (i > W->n_arg) { W->failed = 1; return; }
+  for (i = 0; res[i] != NULL; i++) if (i < W->n_res) W->res[i] = res[i];
+  if (i > W->n_res) { W->failed = 1; return; }
+  if (f(W->arg, W->res, W->iw, W->w, 0)) W->failed = 1;
 }
 
 /* ---- the run ------------------------------------------------------------ */
@@ -129,6 +139,7 @@ typedef struct {
   long long next_sample; /* index k of the next grid time k * sample_dt */
   double mem_used; /* bytes of all result tables, against s->max_memory */
   double mem_steps, mem_jumps, mem_fired, mem_samples; /* each table's share */
+  Work work;
 } Run;
 
 /* y0 + sum_k G[:, k] theta^(k+1).  G is column-major (NX x ND), as CasADi
@@ -149,14 +160,14 @@ static void dense(const double *restrict y0, const double *restrict G, double th
 static void indicators(Run *run, double t, const double *x, const double *m, double *out) {
   const double *arg[5] = {&t, x, m, run->p, NULL};
   double *res[2] = {out, NULL};
-  call(IND[run->phase], arg, res);
+  call(&run->work, IND[run->phase], arg, res);
   run->r->stats.function_calls++;
 }
 
 static void guards(Run *run, double t, const double *x, double *out) {
   const double *arg[4] = {&t, x, run->p, NULL};
   double *res[2] = {out, NULL};
-  call(GUARD, arg, res);
+  call(&run->work, GUARD, arg, res);
   run->r->stats.function_calls++;
 }
 
@@ -167,7 +178,7 @@ static void mode_eval(void *ctx, const double *m, double *sw, double *rate) {
   const double *arg[5] = {&run->t, run->x, m, run->p, NULL};
   double *res[2] = {rate, NULL};
   indicators(run, run->t, run->x, m, ind);
-  call(RATE[run->phase], arg, res);
+  call(&run->work, RATE[run->phase], arg, res);
   run->r->stats.function_calls++;
   memcpy(sw, ind + NG, sizeof(double) * NM);
 }
@@ -262,7 +273,7 @@ static int apply_jump(Run *run, const int *fired, int nf, double bracket) {
   for (q = 0; q < nf; q++) {
     const double *arg[4] = {&run->t, run->x, run->p, NULL};
     double *res[2] = {J, NULL};
-    call(JUMPS, arg, res);
+    call(&run->work, JUMPS, arg, res);
     r->stats.function_calls++;
     memcpy(run->x, J + (long long)fired[q] * NX, sizeof(double) * NX);
   }
@@ -306,7 +317,7 @@ static void rhs_cb(void *ctx, double t, const double *y, double *out) {
   Run *run = ctx;
   const double *arg[5] = {&t, y, run->mode, run->p, NULL};
   double *res[2] = {out, NULL};
-  call(RHS[run->phase], arg, res);
+  call(&run->work, RHS[run->phase], arg, res);
 }
 
 static double initial_step(Run *run) {
@@ -326,7 +337,7 @@ typedef struct { Run *run; double t, h; const double *y0, *G, *y1; double *S; } 
 static void dense_call(StepDense *D, ca_fun f, double th, double *out) {
   const double *arg[8] = {&D->t, &D->h, &th, D->y0, D->G, D->run->mode, D->run->p, NULL};
   double *res[2] = {out, NULL};
-  call(f, arg, res);
+  call(&D->run->work, f, arg, res);
   D->run->r->stats.function_calls++;
 }
 
@@ -389,8 +400,9 @@ static int fire_at_end(Run *run) {
   }
   for (k = 0; k < NG; k++)
     if (ec_fires(g[k], run->have_last ? gw[k] : 1.0)) fired[nf++] = k;
-  if (nf) apply_jump(run, fired, nf, 0.0);
-  return 0;
+  /* a storm in this last jump still reached t_final (as hybrid._finish); out of memory did not */
+  int ok = nf ? apply_jump(run, fired, nf, 0.0) : 1;
+  return ok < 0 ? ok : 0;
 }
 
 static int stop_inside(Run *run, double h, const double *G, double theta, double width) {
@@ -437,9 +449,9 @@ int etdac_simulate(const double *x0, const double *p, const double *phase_starts
   run.tev = tev; run.n_tev = n_tev;
   run.phase_starts = phase_starts; run.n_phases = n_phases;
   run.phase = ec_phase_at(phase_starts, n_phases, run.t);
-  /* Python range-checks the settings; C checks again what sizes memory. */
-  if (s->storm_events < 1 || s->storm_events > 100000000 || n_tev < 1 || n_phases < 1) {
-    r->termination = -1; return -1;
+  /* Python range-checks the settings; C checks again what sizes memory (the same range). */
+  if (s->storm_events < 1 || s->storm_events > STORM_EVENTS_MAX || n_tev < 1 || n_phases < 1) {
+    r->termination = LOOP_REFUSED; return -1;
   }
   run.storm.cap = s->storm_events + 2;
   run.storm.t = malloc(sizeof(double) * (size_t)run.storm.cap);
@@ -448,27 +460,33 @@ int etdac_simulate(const double *x0, const double *p, const double *phase_starts
   run.exponent = -1.0 / (ERROR_ORDER + 1);
   int work_failed = run.storm.t == NULL;
   for (k = 0; k < NPH; k++)
-    work_failed |= ensure_work(STEP_WORK[k]) | ensure_work(IND_WORK[k]) | ensure_work(RATE_WORK[k])
-                   | ensure_work(RHS_WORK[k]) | ensure_work(DIND_WORK[k]);
-  for (k = 0; k < NPH * (NG + NM); k++) work_failed |= ensure_work(IND1_WORK[k]);
-  work_failed |= ensure_work(GUARD_WORK) | ensure_work(JUMPS_WORK);
-  if (work_failed) { free(run.storm.t); r->termination = 4; return -1; }
+    work_failed |= ensure_work(&run.work, STEP_WORK[k]) | ensure_work(&run.work, IND_WORK[k])
+                   | ensure_work(&run.work, RATE_WORK[k]) | ensure_work(&run.work, RHS_WORK[k])
+                   | ensure_work(&run.work, DIND_WORK[k]);
+  for (k = 0; k < NPH * (NG + NM); k++) work_failed |= ensure_work(&run.work, IND1_WORK[k]);
+  work_failed |= ensure_work(&run.work, GUARD_WORK) | ensure_work(&run.work, JUMPS_WORK);
+  if (work_failed) { free(run.storm.t); free_work(&run.work); r->termination = LOOP_NO_MEMORY; return -1; }
 
   determine_modes(&run);
   double h = initial_step(&run);
   int term = -1;
   long long passes = 0;
   while (term < 0) {
-    if (progress && ++passes % POLL_EVERY == 0 && progress(run.t, 0)) { term = 6; break; }
+    if (run.work.failed) break;
+    if (progress && ++passes % POLL_EVERY == 0 && progress(run.t, 0)) { term = LOOP_INTERRUPTED; break; }
     while (run.tev_idx < run.n_tev && run.t >= next_tev(&run)) reach_time_event(&run, next_tev(&run));
-    if (run.t >= tev[n_tev - 1]) { fire_at_end(&run); term = 0; break; }
+    if (run.t >= tev[n_tev - 1]) {
+      int rc = fire_at_end(&run);
+      term = rc == -2 ? LOOP_MEMORY_BUDGET : rc ? LOOP_NO_MEMORY : LOOP_T_FINAL;
+      break;
+    }
     guards(&run, run.t, run.x, g);
     int fired[NG + 1], nf = 0;
     for (k = 0; k < NG; k++) if (g[k] <= 0.0) fired[nf++] = k;
     if (nf) {
       int ok = apply_jump(&run, fired, nf, 0.0);
-      if (ok < 0) { term = ok == -2 ? 5 : 4; break; }
-      if (!ok) { term = 1; break; }
+      if (ok < 0) { term = ok == -2 ? LOOP_MEMORY_BUDGET : LOOP_NO_MEMORY; break; }
+      if (!ok) { term = LOOP_STORM; break; }
       determine_modes(&run);
       continue;
     }
@@ -477,13 +495,13 @@ int etdac_simulate(const double *x0, const double *p, const double *phase_starts
     double tiny = sc_roundoff(run.t);
     if (h <= tiny) {
       if (te - run.t <= tiny) { run.t = te; continue; }
-      term = 2; break;
+      term = LOOP_UNDERFLOW; break;
     }
-    if (++attempts > s->max_steps) { term = 3; break; }
+    if (++attempts > s->max_steps) { term = LOOP_MAX_STEPS; break; }
     {
       const double *arg[6] = {&run.t, run.x, run.mode, &h, run.p, NULL};
       double *res[4] = {y1, err, G, NULL};
-      call(STEP[run.phase], arg, res);
+      call(&run.work, STEP[run.phase], arg, res);
     }
     r->stats.function_calls++;
     r->stats.flow_evaluations += N_ALL_STAGES;
@@ -503,24 +521,26 @@ int etdac_simulate(const double *x0, const double *p, const double *phase_starts
     memcpy(run.last_x0, run.x, sizeof(double) * NX);
     if (!stop) {
       int rc = record(&run, h, G);
-      if (rc) { term = rc == -2 ? 5 : 4; break; }
+      if (rc) { term = rc == -2 ? LOOP_MEMORY_BUDGET : LOOP_NO_MEMORY; break; }
       run.t = run.t + h >= te ? te : run.t + h;
       memcpy(run.x, y1, sizeof(double) * NX);
       run.have_last = 1; run.last_h = h; memcpy(run.last_G, G, sizeof(double) * NX * ND);
     } else {
       int ok = stop_inside(&run, h, G, theta, width);
-      if (ok < 0) { term = ok == -2 ? 5 : 4; break; }
-      if (!ok) { term = 1; break; }
+      if (ok < 0) { term = ok == -2 ? LOOP_MEMORY_BUDGET : LOOP_NO_MEMORY; break; }
+      if (!ok) { term = LOOP_STORM; break; }
     }
     if (progress && s->progress_every > 0 && r->stats.steps % s->progress_every == 0 && progress(run.t, 1)) {
-      term = 6; break;
+      term = LOOP_INTERRUPTED; break;
     }
     h *= factor;
   }
+  if (run.work.failed) term = LOOP_FUNCTION_FAILED; /* whatever the loop made of the garbage */
   r->termination = term;
   r->t_end = run.t;
   memcpy(r->x_end, run.x, sizeof(double) * NX);
   free(run.storm.t);
+  free_work(&run.work);
   return 0;
 }
 

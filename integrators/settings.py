@@ -30,6 +30,10 @@ from typing import TYPE_CHECKING, ClassVar
 
 from .tableau import DP5, TABLEAUS, ButcherTableau
 
+#: Largest ``EventSettings.storm_events``: it sizes a ring buffer of ``storm_events + 2`` doubles
+#: in C, which checks the same bound (``STORM_EVENTS_MAX`` of ``loop_codes.h``).
+STORM_EVENTS_MAX = 10**6
+
 if TYPE_CHECKING:  # settings are imported by the CLI's parser: no CasADi here
     from ..model.system import HybridSystem
 
@@ -178,7 +182,7 @@ class EventRules:
     _REAL: ClassVar[dict] = {"root_tol": (0.0, 1e-12), "simultaneity": (0.0, 1.0), "switch_tol": (0.0, 1.0),
                              "storm_window": (0.0, 1e6)}
     #: ``storm_events`` sizes a ring buffer in C.
-    _INT: ClassVar[dict] = {"n_samples": (1, 64), "storm_events": (1, 10**6)}
+    _INT: ClassVar[dict] = {"n_samples": (1, 64), "storm_events": (1, STORM_EVENTS_MAX)}
     _OPTIONAL: ClassVar[tuple] = ("storm_events",)
 
     def __post_init__(self) -> None:

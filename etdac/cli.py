@@ -171,6 +171,10 @@ def main(argv: list[str] | None = None) -> int:
         print("etdac: terminated (SIGTERM); nothing half-written was left", file=sys.stderr)
         return ExitCode.TERMINATED
     except Exception as err:  # noqa: BLE001 - the CLI's last line of defence
+        codes = sys.modules.get("etdac.integrators.codes")  # loaded by then if a loop raised it
+        if codes is not None and isinstance(err, codes.Interrupted):  # a signal handler returned
+            print(f"etdac: error: {err}", file=sys.stderr)
+            return EXIT_INTERNAL
         if os.environ.get("ETDAC_DEBUG"):
             raise
         print(f"etdac: internal error: {type(err).__name__}: {err} (set ETDAC_DEBUG=1 for a traceback)",

@@ -477,13 +477,14 @@ def _read_bounded(path: Path, where: str) -> bytes:
     """The bytes of a regular file of at most MAX_SCENARIO_BYTES.
 
     A FIFO would block forever and /dev/zero never ends: anything but a
-    regular file is refused before it is opened for reading.
+    regular file is refused before it is opened for reading (and opened
+    non-blocking, so a FIFO swapped in after the check does not hang).
     """
     if path.is_dir():
         raise IsADirectoryError(where)
     if path.exists() and not path.is_file():
         raise ScenarioError(where, "is not a regular file (a FIFO, device or socket)", "give the path of a .toml file")
-    with open(path, "rb") as fh:
+    with open(os.open(path, os.O_RDONLY | os.O_NONBLOCK | os.O_CLOEXEC), "rb") as fh:
         if not stat.S_ISREG(os.fstat(fh.fileno()).st_mode):  # replaced since the check
             raise ScenarioError(where, "is not a regular file", "give the path of a .toml file")
         data = fh.read(MAX_SCENARIO_BYTES + 1)
@@ -516,15 +517,21 @@ def load_scenario(path: str | PathLike[str]) -> Scenario:
     return scenario_from_dict(read_scenario_file(path), source=str(path))
 
 
-def read_scenario_file(path: str | PathLike[str]) -> dict[str, Any]:
-    """The mapping of a TOML scenario file, not yet validated (see :func:`load_scenario`)."""
+def read_scenario_file(path: str | PathLike[str], kind: str = "scenario") -> dict[str, Any]:
+    """The mapping of a TOML scenario file, not yet validated (see :func:`load_scenario`).
+
+    Also the reader of the other TOML inputs (``kind``: "sweep"), so that
+    every file a user names gets the same guards: a regular file, at most
+    MAX_SCENARIO_BYTES, UTF-8, valid TOML; errors are :class:`ScenarioError`
+    naming the path.
+    """
     where = str(path)
     try:
         text = _read_bounded(Path(path), where).decode("utf-8")
     except FileNotFoundError:
         raise ScenarioError(where, "file not found", "check the path") from None
     except IsADirectoryError:
-        raise ScenarioError(where, "is a directory, not a scenario file", "give the path of a .toml file") from None
+        raise ScenarioError(where, f"is a directory, not a {kind} file", "give the path of a .toml file") from None
     except OSError as err:
         raise ScenarioError(where, f"cannot be read: {err.strerror or err}", "check the file's permissions") from None
     except UnicodeDecodeError as err:

@@ -45,7 +45,8 @@ import numpy as np
 from ..integrators.settings import Backend, EventRules, Record, Recording, SolverSettings, StepControl
 from ..integrators.tableau import TABLEAUS
 from ..model.errors import InputError
-from ..model.scenario import Scenario, scenario_from_dict
+from ..model.errors import ScenarioError
+from ..model.scenario import Scenario, read_scenario_file, scenario_from_dict
 from .codeid import code_digest
 
 __all__ = ["SweepError", "Axis", "RunSpec", "Sweep", "load_sweep", "sweep_from_dict", "run_key"]
@@ -261,13 +262,12 @@ def _base_dict(base: object, where: Path | None) -> dict:
     if not isinstance(base, str):
         raise SweepError("base", f"expected 'paper' or a path, got {_describe(base)}", "write base = \"paper\"")
     path = Path(base) if where is None or Path(base).is_absolute() else where.parent / base
-    try:
-        return tomllib.loads(path.read_bytes().decode("utf-8"))
-    except FileNotFoundError:
-        raise SweepError("base", f"scenario file {str(path)!r} not found", "give a path relative to the sweep file") from None
-    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as err:
-        raise SweepError("base", f"scenario file {str(path)!r} cannot be read: {' '.join(str(err).split())}",
-                         "give a valid scenario TOML") from None
+    try:  # the scenario loader's reader: a regular file of bounded size (not /dev/zero, not a FIFO)
+        return read_scenario_file(path)
+    except ScenarioError as err:
+        if not path.exists():
+            raise SweepError("base", f"scenario file {str(path)!r} not found", "give a path relative to the sweep file") from None
+        raise SweepError("base", f"scenario file {str(path)!r}: {err.problem}", err.fix or "give a valid scenario TOML") from None
 
 
 def _apply(base: dict, name: str, value) -> None:
@@ -376,11 +376,12 @@ def sweep_from_dict(data: object, *, source: str = "<dict>", path: Path | None =
     if not (isinstance(notes, list) and all(isinstance(s, str) and len(s) <= 2000 for s in notes)):
         raise SweepError("notes", "expected a list of strings", "write notes = [\"...\"]")
 
-    grid = list(itertools.product(*[a.values for a in axes if not a.sampled]))
-    design_pts = unit_design(method, len(sampled), samples, dseed) if sampled else np.zeros((1, 0))
-    total = len(grid) * design_pts.shape[0] * len(seeds)
+    # the count first, from the axis lengths: 8 axes of 20 values are 2.6e10 tuples, never to be built
+    total = math.prod(len(a.values) for a in axes if not a.sampled) * (samples if sampled else 1) * len(seeds)
     if total > MAX_RUNS:
         raise SweepError("axes", f"{total} runs exceed the limit of {MAX_RUNS}", "split the sweep")
+    grid = list(itertools.product(*[a.values for a in axes if not a.sampled]))
+    design_pts = unit_design(method, len(sampled), samples, dseed) if sampled else np.zeros((1, 0))
     mapped = [tuple(a.from_unit(design_pts[:, k]).tolist()) for k, a in enumerate(sampled)]
     names = [a.name for a in axes if not a.sampled] + [a.name for a in sampled]
     runs, point = [], 0
@@ -419,18 +420,10 @@ def _resolve(base, values, seed, t_final, solver, verify, sample_dt, ew, point, 
 def load_sweep(path: str | Path) -> Sweep:
     """Read, validate and resolve a sweep TOML file (errors name the file and the field)."""
     where = Path(path)
-    try:
-        data = tomllib.loads(where.read_bytes().decode("utf-8"))
-    except FileNotFoundError:
-        raise SweepError(str(where), "file not found", "check the path") from None
-    except IsADirectoryError:
-        raise SweepError(str(where), "is a directory, not a sweep file", "give a .toml file") from None
-    except OSError as err:
-        raise SweepError(str(where), f"cannot be read: {err.strerror or err}", "check permissions") from None
-    except UnicodeDecodeError as err:
-        raise SweepError(str(where), f"is not UTF-8 text (byte {err.start})", "save it as UTF-8") from None
-    except tomllib.TOMLDecodeError as err:
-        raise SweepError(str(where), f"is not valid TOML: {' '.join(str(err).split())}", "fix the syntax") from None
+    try:  # the scenario loader's reader: a regular file of bounded size (not /dev/zero, not a FIFO)
+        data = read_scenario_file(where, kind="sweep")
+    except ScenarioError as err:
+        raise SweepError(err.field, err.problem, err.fix) from None
     try:
         return sweep_from_dict(data, source=str(where), path=where)
     except SweepError as err:

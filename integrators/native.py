@@ -9,89 +9,25 @@ hash of the source, so a second run of the same model loads in milliseconds.
 
 from __future__ import annotations
 
-import contextlib
 import ctypes
-import fcntl
-import hashlib
-import hmac
 import os
-import re
-import shutil
 import signal
-import stat
-import subprocess
 import tempfile
 import threading
 import time
-import warnings
 from importlib import resources
 from pathlib import Path
 
 import casadi as ca
 import numpy as np
 
+# the compile cache lives in .cache; these names are re-exported (the verification kernel builds through them)
+from .cache import (_authentic, _file_digest, build_library, cache_dir, cached_library,  # noqa: F401
+                    compiler, expand_includes, load_library, obtain_library, private_cache_dir)
 from .codes import termination_of
 from .compiled import CompiledSystem
 from .solution import EventLog, HybridSolution, JumpRecord, SolverStats
 from .tableau import ErrorNorm
-
-
-def compiler() -> str | None:
-    """The C compiler to use (``$CC`` or gcc/cc on PATH), or None."""
-    for cand in (os.environ.get("CC"), "gcc", "cc"):
-        if cand and shutil.which(cand):
-            return shutil.which(cand)
-    return None
-
-
-def cache_dir() -> Path:
-    """``$ETDAC_CACHE``, else ``$XDG_CACHE_HOME/etdac``, else ``~/.cache/etdac``.
-
-    This is where libraries are looked for; :func:`private_cache_dir` decides
-    whether it may be used.
-    """
-    if os.environ.get("ETDAC_CACHE"):
-        return Path(os.environ["ETDAC_CACHE"])
-    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
-    return Path(base) / "etdac"
-
-
-def _is_private(path: Path) -> bool:
-    """A real folder (not a symlink) owned by this user that nobody else can write to."""
-    try:
-        st = os.lstat(path)
-    except OSError:
-        return False
-    return stat.S_ISDIR(st.st_mode) and st.st_uid == os.getuid() and not st.st_mode & 0o022
-
-
-_FALLBACK: list[Path] = []
-
-
-def private_cache_dir() -> Path:
-    """The cache folder if it is this user's own, else a fresh private folder for this process.
-
-    A shared library in the cache is code this process will run, so the folder
-    must be one only this user can write to: owned by the user, not group- or
-    world-writable, not a symlink.  It is created with mode 0700.  Otherwise
-    (someone else's folder, a permissive mode, read-only HOME) the libraries
-    are built in a new ``mkdtemp`` folder (0700, unpredictable name) instead of
-    a shared one, and a warning names the reason.
-    """
-    path = cache_dir()
-    try:
-        path.mkdir(mode=0o700, parents=True, exist_ok=True)
-        reason = None if _is_private(path) else "is not a folder owned by you and writable only by you"
-    except OSError as err:
-        reason = f"cannot be created ({err.strerror})"
-    if reason is None:
-        return path
-    if not _FALLBACK:
-        _FALLBACK.append(Path(tempfile.mkdtemp(prefix="etdac-cache-")))
-        warnings.warn(f"compile cache {str(path)!r} {reason}; building in the private folder "
-                      f"{str(_FALLBACK[0])!r} for this process (set ETDAC_CACHE to a folder of your own)",
-                      RuntimeWarning, stacklevel=3)
-    return _FALLBACK[0]
 
 
 class _Settings(ctypes.Structure):
@@ -408,148 +344,4 @@ def _loop_cflags(source_size: int) -> list[str]:
     return _cflags(source_size)
 
 
-def expand_includes(source: str) -> str:
-    """Insert the package's own headers (``#include "x.h"`` lines) into ``source``, recursively.
 
-    Each header is inserted once, where it is first included (the headers
-    have no include guards: the build hash covers the expanded text).
-    """
-    pkg = resources.files("etdac.integrators")
-    seen: set = set()
-
-    def insert(m: re.Match) -> str:
-        name = m.group(1)
-        if name in seen:
-            return ""
-        seen.add(name)
-        return expand(pkg.joinpath(name).read_text())
-
-    def expand(text: str) -> str:
-        return re.sub(r'^#include "([a-z_]+\.h)"$', insert, text, flags=re.MULTILINE)
-    return expand(source)
-
-
-def _file_digest(fd: int) -> str:
-    h = hashlib.sha256()
-    while chunk := os.read(fd, 1 << 20):
-        h.update(chunk)
-    return h.hexdigest()
-
-
-def _authentic(so: Path) -> bool:
-    """True when ``so`` is this user's file, matching the digest recorded beside it when it was built.
-
-    Catches a planted library (no or wrong digest file), a truncated or
-    corrupted one (which would crash with SIGBUS or fail to load forever) and a
-    file owned by someone else.  The cache folder itself is private
-    (:func:`private_cache_dir`), so the digest file has the same protection.
-    """
-    try:
-        recorded = so.with_suffix(".sha256").read_text(encoding="ascii").strip()
-        fd = os.open(so, os.O_RDONLY | os.O_NOFOLLOW)
-    except (OSError, UnicodeDecodeError):
-        return False
-    try:
-        st = os.fstat(fd)
-        if not stat.S_ISREG(st.st_mode) or st.st_uid != os.getuid() or st.st_mode & 0o022:
-            return False
-        return hmac.compare_digest(_file_digest(fd), recorded)
-    finally:
-        os.close(fd)
-
-
-def load_library(so: Path) -> ctypes.CDLL:
-    """``ctypes.CDLL`` of a library returned by :func:`build_library` (its digest checked again)."""
-    if not _authentic(so):
-        raise RuntimeError(f"{so} changed after it was built; refusing to load it")
-    return ctypes.CDLL(str(so))
-
-
-def _library_path(prefix: str, key: str) -> Path:
-    return private_cache_dir() / f"{prefix}_{hashlib.sha256(key.encode()).hexdigest()[:20]}.so"
-
-
-def cached_library(prefix: str, key: str) -> Path | None:
-    """The authentic library :func:`build_library` built under ``key``, or None."""
-    so = _library_path(prefix, key)
-    return so if _authentic(so) else None
-
-
-@contextlib.contextmanager
-def _build_lock(so: Path):
-    """Hold an exclusive ``flock`` on ``<library>.lock`` beside ``so`` (in the private cache folder).
-
-    Two processes that need the same missing library (two sweep workers
-    starting on the same model) would otherwise both run the code generator
-    and gcc; with the lock the second one waits and then finds the first
-    one's authentic build.  The lock file is never removed: unlinking it
-    while another process waits on the old inode would let a third process
-    lock a new file and build beside the first.  ``flock`` locks are released
-    by the kernel when the holder dies, so a killed builder blocks nobody.
-    """
-    fd = os.open(so.with_suffix(".lock"), os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW | os.O_CLOEXEC, 0o600)
-    try:
-        fcntl.flock(fd, fcntl.LOCK_EX)
-        yield
-    finally:
-        os.close(fd)  # releases the lock
-
-
-def obtain_library(prefix: str, key: str, make) -> Path:
-    """The library cached under ``key``, built once per machine: ``make() -> (source, cflags)``.
-
-    ``make`` runs only when no authentic build exists, and only while this
-    process holds the build lock of ``key`` (:func:`_build_lock`); a process
-    that waited for the lock first looks again and finds the library the
-    holder built, so concurrent processes call the compiler once in all.
-    """
-    so = _library_path(prefix, key)
-    if _authentic(so):
-        return so
-    with _build_lock(so):
-        if _authentic(so):  # another process built it while this one waited
-            return so
-        source, cflags = make()
-        _compile(expand_includes(source), cflags, so)
-    return so
-
-
-def build_library(source: str, prefix: str, cflags: list[str], key: str | None = None) -> Path:
-    """Compile ``source`` into a shared library in the cache, once per content and flags.
-
-    The name carries a hash of ``key`` (default: the expanded source and the flags), so a
-    second run of the same model loads in milliseconds and a changed model or
-    kernel never picks up a stale build.  A cached library is used only when
-    it is authentic (:func:`_authentic`: the SHA-256 of the file recorded
-    beside it at build time); anything else in its place is rebuilt, under the
-    build lock (:func:`obtain_library`).
-    """
-    source = expand_includes(source)
-    # ``key``: the caller names what determines the source and the flags (NativeModel)
-    return obtain_library(prefix, key if key is not None else source + " ".join(cflags), lambda: (source, cflags))
-
-
-def _compile(source: str, cflags: list[str], so: Path) -> None:
-    """gcc ``source`` into ``so`` with its digest beside it (called with the build lock held)."""
-    out_dir = so.parent
-    cc = compiler()
-    if cc is None:
-        raise RuntimeError("no C compiler found (set CC or install gcc)")
-    with tempfile.TemporaryDirectory(dir=out_dir) as tmp:
-        Path(tmp, "source.c").write_text(source)
-        # relative names and cwd=tmp: the library's bytes do not depend on the folder
-        cmd = [cc, *cflags, "-fPIC", "-shared", "./source.c", "-o", "./library.so", "-lm"]
-        proc = subprocess.run(cmd, capture_output=True, text=True, cwd=tmp)
-        if proc.returncode != 0:
-            raise RuntimeError(f"C compilation failed: {proc.stderr.strip()[:2000]}")
-        tmp_so = Path(tmp, "library.so")
-        os.chmod(tmp_so, 0o700)
-        fd = os.open(tmp_so, os.O_RDONLY)
-        try:
-            Path(tmp, "library.sha256").write_text(_file_digest(fd) + "\n", encoding="ascii")
-        finally:
-            os.close(fd)
-        # digest first, library second (both atomic renames): a reader sees a
-        # matching pair or a mismatch, which only costs a rebuild
-        os.replace(Path(tmp, "library.sha256"), so.with_suffix(".sha256"))
-        os.replace(tmp_so, so)

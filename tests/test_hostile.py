@@ -16,7 +16,7 @@ from pathlib import Path
 
 import pytest
 
-from etdac.integrators import native
+from etdac.integrators import cache, native
 from etdac.integrators.settings import SolverSettings
 
 T_RUN = 0.05
@@ -170,7 +170,7 @@ PAYLOAD = textwrap.dedent("""
 
 def _cache(monkeypatch, folder: Path) -> Path:
     monkeypatch.setenv("ETDAC_CACHE", str(folder))
-    monkeypatch.setattr(native, "_FALLBACK", [])
+    monkeypatch.setattr(cache, "_FALLBACK", [])
     return folder
 
 

@@ -50,8 +50,29 @@ def _bytes(name: str):
     return parse
 
 
+#: The option of each solver setting ``simulate`` takes from the command line.
+_SETTING_OPTIONS = {"rtol": "--rtol", "atol": "--atol", "max_steps": "--max-steps", "max_memory": "--max-memory",
+                    "sample_dt": "--sample-dt"}
+
+
+def _option_settings(make):
+    """``make()``, with a setting out of its range reported as bad input naming the option.
+
+    The settings check their own ranges (``solver setting rtol must be a number
+    in (0, 1], got 10.0``); from the command line that is the user's input, not
+    an internal error.
+    """
+    try:
+        return make()
+    except ValueError as err:
+        m = re.match(r"solver setting (\w+) (.*)", str(err))
+        if m is None or m.group(1) not in _SETTING_OPTIONS:
+            raise
+        raise InputError(_SETTING_OPTIONS[m.group(1)], m.group(2), "see etdac simulate --help") from None
+
+
 def cmd_simulate(args: argparse.Namespace) -> int:
-    from .integrators.settings import Backend, Budgets, SolverSettings, StepControl
+    from .integrators.settings import Backend, Budgets, Record, SolverSettings, StepControl
     from .integrators.tableau import TABLEAUS
     from .progress import Stages, interactive
     from .run import SolutionPolicy, TrajectoryContent, check_sample_grid, prepare_out_dir
@@ -60,9 +81,10 @@ def cmd_simulate(args: argparse.Namespace) -> int:
                          "use --record dense, or drop --solution always")
     sc = load_target_scenario(args.scenario, args.t_final, getattr(args, "set", None))
     out = prepare_out_dir(args.out)
-    settings = SolverSettings(tableau=TABLEAUS[args.method], backend=Backend(args.backend),
-                              steps=StepControl(rtol=args.rtol, atol=args.atol),
-                              budgets=Budgets(max_steps=args.max_steps, max_memory=args.max_memory))
+    settings = _option_settings(lambda: SolverSettings(
+        tableau=TABLEAUS[args.method], backend=Backend(args.backend), steps=StepControl(rtol=args.rtol, atol=args.atol),
+        budgets=Budgets(max_steps=args.max_steps, max_memory=args.max_memory)))
+    _option_settings(lambda: settings.with_recording(Record.EVENTS, args.sample_dt))  # the grid's range, before work
     check_sample_grid(sc, args.sample_dt, settings.budgets.max_memory)  # before integrating: the grid must fit
     dense = None if args.record is None else args.record == "dense"
     stages = Stages(interactive(args.quiet))

@@ -329,6 +329,11 @@ class _Converter:
             raise self.fail(f"complex literal {self.snippet(node)} is not allowed; r_i(t) is real")
         if not isinstance(value, (int, float)):
             raise self.fail(f"literal {self.snippet(node)} is not allowed")
+        if isinstance(value, int) and abs(value) > MAX_LITERAL:  # before float(): 10**400 overflows it
+            raise self.fail(
+                f"numeric literal {self.snippet(node)} exceeds {MAX_LITERAL:g} in magnitude",
+                "rescale the formula",
+            )
         if not math.isfinite(value):
             raise self.fail(
                 f"numeric literal {self.snippet(node)} is not finite",

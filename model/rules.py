@@ -5,8 +5,10 @@ c_hat_ij(0) >= 1``, ...) is one entry of :data:`RULES`, with the equation it
 comes from and how to fix a value that breaks it.  The dataclasses of
 :mod:`.scenario` apply them when they are built (the one place a value is
 checked); the parser only translates the field named in an error into the
-file's own spelling.  Assumption 2 (bounded references and derivatives) is a
-sampled check, :func:`check_references`, run once when a file is read.
+file's own spelling.  Assumption 2 (bounded references and derivatives) is
+:func:`check_references`, run once when a file is read: sampled against the
+bounds eps1/eps2, and proven by interval arithmetic (:mod:`.intervals`) so
+that a pole between two samples is found too.
 """
 
 from __future__ import annotations
@@ -20,6 +22,7 @@ import numpy as np
 
 from .errors import ScenarioError
 from .expressions import Expression
+from .intervals import first_unbounded
 from .schema import describe, edge_label, number
 
 __all__ = ["RULES", "SYMMETRY", "apply_rule", "check_values", "check_initial_gains", "check_references"]
@@ -149,3 +152,12 @@ def check_references(references: Sequence[Expression], t_final: float, bounds) -
     grid, values, rates = _sample_references(references, t_final)
     _check_sampled(values, grid, lambda i: f"r_{i}", bounds.eps1, "eps1")
     _check_sampled(rates, grid, lambda i: f"dr_{i}/dt", bounds.eps2, "eps2")
+    found = first_unbounded(references, t_final)
+    if found is not None:
+        i, lo, hi = found
+        raise ScenarioError(
+            f"references.r[{i + 1}]",
+            f"r_{i + 1} = {references[i].source} or its derivative is unbounded near t = {0.5 * (lo + hi):.10g} s "
+            f"(interval arithmetic finds no finite bound on a cell of {hi - lo:.2g} s there); Assumption 2 needs "
+            "r_i and dr_i/dt bounded on [0, t_final]",
+            "remove the singularity from [0, t_final]")

@@ -61,6 +61,8 @@ def describe(value: object) -> str:
 MAX_MAGNITUDE = 1e100
 #: Shortest horizon [s]: 1e4 times the event bracket width root_tol = 1e-13 s.
 MIN_HORIZON = 1e-9
+#: Shortest phase before the last, relative to max(1 s, t_final): far above the step round-off (~1e-15 relative).
+MIN_PHASE = 1e-9
 
 
 def is_number(value: object) -> bool:
@@ -170,6 +172,12 @@ def check_start(start: float, field: str, previous: float | None, t_final: float
     if previous is not None and start <= previous:
         problem = f"from = {start:g} does not come after the previous phase's from = {previous:g}"
         raise ScenarioError(field, problem, "list phases in strictly increasing from")
+    shortest = MIN_PHASE * max(1.0, t_final)
+    if previous is not None and start - previous < shortest:
+        # a phase within round-off of its start ended the run in a step size underflow after 0 steps
+        problem = (f"from = {start:g} leaves the previous phase {start - previous:.3g} s, shorter than the "
+                   f"{shortest:.3g} s a phase must last ({MIN_PHASE:g} of max(1 s, t_final))")
+        raise ScenarioError(field, problem, "merge the two phases or move this one later")
     if start >= t_final:
         problem = f"from = {start:g} is not before t_final = {t_final:g}"
         raise ScenarioError(field, problem, "drop the phase or raise t_final")

@@ -90,3 +90,106 @@ def test_the_early_count_is_the_number_of_runs_built(tmp_path):
                     'gamma = {range = [0.5, 2.0]}\n[design]\nsamples = 3\n')
     sweep = load_sweep(path)
     assert len(sweep.runs) == 2 * 3 * 2
+
+
+# --------------------------------------------------------------------------
+# item 9: bad input that was reported as an internal error, and validation gaps
+# --------------------------------------------------------------------------
+def _paper_toml() -> str:
+    from importlib import resources
+    return resources.files("etdac").joinpath("data", "paper.toml").read_text(encoding="utf-8")
+
+
+def _without_bounds(text: str) -> str:
+    i = text.index("\n[bounds]")
+    return text[:i] + text[text.index("\n[", i + 3):]
+
+
+def _simulate_file(tmp_path, capsys, text: str, *extra) -> str:
+    from etdac.cli import main
+    (tmp_path / "s.toml").write_text(text)
+    assert main(["simulate", str(tmp_path / "s.toml"), "--out", str(tmp_path / "o"), "--quiet", *extra]) == 2
+    assert not (tmp_path / "o").exists()
+    return _one_line(capsys.readouterr().err)
+
+
+@pytest.mark.parametrize("formula", ["1*sin(0.1*t) + 0*" + "9" * 400, "9" * 400 + "*0 + sin(t)", "-" + "9" * 13])
+def test_a_huge_integer_literal_is_bad_input(tmp_path, capsys, formula):
+    # before: internal error: OverflowError: int too large to convert to float
+    line = _simulate_file(tmp_path, capsys, _paper_toml().replace('"1*sin(0.1*t)"', f'"{formula}"'))
+    assert "references.r[1]" in line and "exceeds 1e+12" in line
+
+
+@pytest.mark.parametrize("argv, option", [(["--rtol", "10"], "--rtol"), (["--max-steps", "9999999999999"], "--max-steps"),
+                                          (["--record", "events", "--sample-dt", "1e13"], "--sample-dt"),
+                                          (["--sample-dt", "1e13"], "--sample-dt")])
+def test_settings_out_of_range_on_the_command_line_are_bad_input(tmp_path, capsys, argv, option):
+    # before: internal error: ValueError: solver setting rtol must be a number in (0, 1], got 10.0
+    from etdac.cli import main
+    assert main(["simulate", "--t-final", "0.01", "--out", str(tmp_path / "o"), "--quiet", *argv]) == 2
+    line = _one_line(capsys.readouterr().err)
+    assert line.startswith(f"etdac: error: {option}: must be")
+    assert not (tmp_path / "o").exists()
+
+
+def test_a_phase_within_round_off_of_the_previous_one_is_refused(tmp_path, capsys):
+    # before: accepted; the run stopped at t = 1e-15 s with "step size underflow" after 0 steps
+    line = _simulate_file(tmp_path, capsys, _paper_toml().replace("from = 6.0", "from = 1e-15"))
+    assert "topology[2].from" in line and "shorter than" in line
+
+
+def test_a_short_phase_above_the_minimum_runs_to_t_final(tmp_path):
+    """The stated minimum is enough: a phase of a few times it is integrated through (the guard of the rule)."""
+    from etdac.model.scenario import scenario_from_dict
+    from etdac.model.schema import MIN_PHASE
+    from etdac.run import run_scenario
+    import tomllib
+    data = tomllib.loads(_paper_toml().replace("from = 6.0", "from = 0.01"))
+    data["t_final"] = 0.02
+    data["topology"].insert(1, dict(data["topology"][1], **{"from": 0.01 - 4 * MIN_PHASE}))
+    data["topology"][1]["edges"] = data["topology"][0]["edges"]
+    sol = run_scenario(scenario_from_dict(data)).solution
+    assert sol.termination.success and sol.t_end == 0.02
+
+
+# singular points between the 0.01 s samples of the grid check (each passed it before)
+@pytest.mark.parametrize("formula, near", [("1/(t-1.2345678)", 1.2345678), ("tan(t/4)", 2 * 3.141592653589793),
+                                           ("sqrt(abs(t-3.0001234))", 3.0001234),
+                                           ("where(t < 6, 1/(t-3.0001234), 1)", 3.0001234),
+                                           ("log(abs(t-2.7182818))", 2.7182818)])
+def test_a_singularity_between_the_samples_is_found(tmp_path, capsys, formula, near):
+    # before: the grid missed the pole (or the singular derivative) and the run ended in step size underflow
+    line = _simulate_file(tmp_path, capsys, _without_bounds(_paper_toml()).replace('"1*sin(0.1*t)"', f'"{formula}"'))
+    assert "references.r[1]" in line and "unbounded near t = " in line
+    t = float(line.split("unbounded near t = ")[1].split(" s")[0])
+    assert t == pytest.approx(near, abs=1e-9)
+
+
+@pytest.mark.parametrize("formula", ["1/(2+sin(t))", "where(t < 6, 1/(t-7), 1)", "where(t > 1e-6, sin(t)/t, 1)",
+                                     "atan2(sin(t), cos(t)+2)", "1/(sin(t)**2+cos(t)**2)", "sqrt(t+1)", "abs(t-3)",
+                                     "min(t, 3)*tanh(t-2)"])
+def test_bounded_references_are_proven_bounded(formula):
+    """No false alarm on bounded formulas, including ones whose plain interval extension over a wide cell is not."""
+    from etdac.model.expressions import parse_expression
+    from etdac.model.intervals import first_unbounded
+    assert first_unbounded([parse_expression(formula)], 20.0) is None
+
+
+def test_the_interval_enclosure_contains_the_sampled_values():
+    """Enclosure property (what makes the check a proof): every sample of r and dr/dt lies in its cell's interval."""
+    import numpy as np
+
+    from etdac.model import intervals
+    from etdac.model.expressions import parse_expression
+    for formula in ("3*sin(0.7*t) + cos(t)**2", "exp(-t)*sinh(t/3)", "1/(2+sin(t))", "atan2(sin(t), cos(t)+2)",
+                    "max(sin(t), t/10) - abs(t-4)**3", "where(t < 6, t**2, 36*cos(t-6))"):
+        e = parse_expression(formula)
+        edges = np.linspace(0.0, 10.0, 65)
+        jet = intervals._eval(e.tree, intervals._Jet((edges[None, :-1], edges[None, 1:]), (np.ones(1), np.ones(1))),
+                              iter(np.array(e.constants, dtype=float).reshape(-1, 1, 1)))
+        t = np.linspace(edges[:-1], edges[1:], 50)  # 50 points in every cell
+        h = 1e-6
+        r, dr = e(t), (e(t + h) - e(t - h)) / (2 * h)
+        for (lo, hi), vals, tol in ((jet.v, r, 1e-12), (jet.d, dr, 1e-5)):
+            lo, hi = np.broadcast_to(lo, (1, 64))[0], np.broadcast_to(hi, (1, 64))[0]
+            assert np.all(vals >= lo - tol) and np.all(vals <= hi + tol), formula

@@ -8,6 +8,7 @@ adds 3 for a required check that fails).
 from __future__ import annotations
 
 import argparse
+import errno
 import os
 import re
 import signal
@@ -176,6 +177,19 @@ def _on_sigterm(signum, frame) -> None:
     raise Terminated
 
 
+#: OS errors that are the machine's state, not etdac's: a full disk, a read-only or forbidden folder.
+_STORAGE_ERRNOS = frozenset({errno.ENOSPC, errno.EDQUOT, errno.EROFS, errno.EACCES, errno.EPERM, errno.EFBIG})
+
+
+def _storage_error(err: OSError, args: argparse.Namespace) -> str:
+    """One line naming the file (or, when the OS did not name it, the output folder) and the cause."""
+    where = err.filename or getattr(args, "out", None) or getattr(args, "dir", None) or "the output"
+    fix = {errno.ENOSPC: "free space on that file system or write elsewhere with --out",
+           errno.EDQUOT: "free space within your quota or write elsewhere with --out",
+           errno.EROFS: "write to a writable folder (--out)"}.get(err.errno, "check the permissions, or use --out")
+    return f"etdac: error: {str(where)!r}: {err.strerror} (fix: {fix})"
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
@@ -192,16 +206,24 @@ def main(argv: list[str] | None = None) -> int:
     except Terminated:
         print("etdac: terminated (SIGTERM); nothing half-written was left", file=sys.stderr)
         return ExitCode.TERMINATED
+    except OSError as err:
+        if err.errno not in _STORAGE_ERRNOS or os.environ.get("ETDAC_DEBUG"):
+            return _internal(err)
+        print(_storage_error(err, args), file=sys.stderr)
+        return EXIT_INPUT
     except Exception as err:  # noqa: BLE001 - the CLI's last line of defence
         codes = sys.modules.get("etdac.integrators.codes")  # loaded by then if a loop raised it
         if codes is not None and isinstance(err, codes.Interrupted):  # a signal handler returned
             print(f"etdac: error: {err}", file=sys.stderr)
             return EXIT_INTERNAL
-        if os.environ.get("ETDAC_DEBUG"):
-            raise
-        print(f"etdac: internal error: {type(err).__name__}: {err} (set ETDAC_DEBUG=1 for a traceback)",
-              file=sys.stderr)
-        return EXIT_INTERNAL
+        return _internal(err)
+
+
+def _internal(err: Exception) -> int:
+    if os.environ.get("ETDAC_DEBUG"):
+        raise err
+    print(f"etdac: internal error: {type(err).__name__}: {err} (set ETDAC_DEBUG=1 for a traceback)", file=sys.stderr)
+    return EXIT_INTERNAL
 
 
 if __name__ == "__main__":

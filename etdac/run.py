@@ -28,7 +28,8 @@ from .integrators.hybrid import Backend, SolverSettings, simulate
 from .integrators.solution import EventLog, HybridSolution
 from .model.closed_loop import ClosedLoop, build_closed_loop
 from .model.errors import InputError
-from .model.runfolder import RUN_FILES, add_derived, atomic_write, begin_run, finish_run  # noqa: F401 (re-exported)
+from .model.runfolder import RUN_FILES, add_derived, begin_run, finish_run  # noqa: F401 (re-exported)
+from .model.runfolder import atomic_write as _atomic_write
 from .model.outputs_numpy import numpy_outputs
 from .model.pvector import ParameterLayout, structure_key
 from .model.scenario import Scenario
@@ -400,6 +401,20 @@ def keeps_solution(sol: HybridSolution, policy: SolutionPolicy) -> bool:
         return False
     from .integrators.solution import solution_nbytes
     return policy is SolutionPolicy.ALWAYS or solution_nbytes(sol) <= SOLUTION_AUTO_BYTES
+
+
+def atomic_write(path: Path, data) -> None:
+    """:func:`..model.runfolder.atomic_write`, naming ``path`` in an OS error that names no file.
+
+    A full disk surfaces from ``write()`` as ``[Errno 28] No space left on
+    device`` with no file name; the CLI reports the name it carries.
+    """
+    try:
+        _atomic_write(path, data)
+    except OSError as err:
+        if err.filename is None:
+            raise OSError(err.errno, err.strerror, str(path)) from None
+        raise
 
 
 def write_outputs(run: Run, out: Path, wall_time: float, sample_dt: float = 1e-3,

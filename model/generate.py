@@ -49,7 +49,7 @@ if TYPE_CHECKING:  # SciPy is imported where the random geometric graph needs it
     from scipy.spatial import cKDTree
 
 __all__ = ["GraphKind", "GeneratorSpec", "RandomGeometricGraph", "generate_scenario", "ring_lattice_edges",
-           "random_geometric_edges", "rgg_radius", "MAX_AGENTS", "PAPER_PARAMETERS"]
+           "random_geometric_edges", "rgg_radius", "MAX_AGENTS", "MAX_EDGES", "PAPER_PARAMETERS"]
 
 Edge = tuple[int, int]
 
@@ -57,6 +57,11 @@ Edge = tuple[int, int]
 #: on a 2001-point grid (Assumption 2), 16 kB per agent, and the global closed
 #: loop is one CasADi expression graph: beyond this neither is sensible.
 MAX_AGENTS = 100_000
+
+#: Largest number of edges (``n_agents * degree / 2``) generated, checked before any is built:
+#: the state has four entries per edge (c and c_hat, both directions) and 20 000 agents of
+#: degree 19 998 (2e8 edges) took 3 GB before failing.
+MAX_EDGES = 500_000
 
 #: Section IV of the paper, the same for every agent and edge.
 PAPER_PARAMETERS: dict[str, float] = {
@@ -153,6 +158,11 @@ class GeneratorSpec:
         if self.graph is GraphKind.RING_LATTICE and (degree % 2 or degree < 2):
             raise InputError("degree", f"a ring lattice needs an even degree >= 2, got {degree}",
                              "use an even degree such as 6, or the random-geometric graph")
+        edges = self.n_agents * degree // 2
+        if edges > MAX_EDGES:
+            raise InputError("degree", f"{self.n_agents} agents of degree {degree} are about {edges} edges, more than "
+                             f"the {MAX_EDGES} generated at most",
+                             f"use a degree of at most {2 * MAX_EDGES // self.n_agents} for {self.n_agents} agents")
 
 
 # --------------------------------------------------------------------------

@@ -193,3 +193,150 @@ def test_the_interval_enclosure_contains_the_sampled_values():
         for (lo, hi), vals, tol in ((jet.v, r, 1e-12), (jet.d, dr, 1e-5)):
             lo, hi = np.broadcast_to(lo, (1, 64))[0], np.broadcast_to(hi, (1, 64))[0]
             assert np.all(vals >= lo - tol) and np.all(vals <= hi + tol), formula
+
+
+# --------------------------------------------------------------------------
+# item 9: the machine's state (full disk, read-only folder) is one line naming the file, exit 2
+# --------------------------------------------------------------------------
+def _mount(args: list[str]) -> bool:
+    import subprocess
+    return subprocess.run(["mount", *args], capture_output=True).returncode == 0
+
+
+def _umount(path: Path) -> None:
+    import subprocess
+    subprocess.run(["umount", str(path)], check=True)
+
+
+def test_a_full_disk_names_the_file_and_exits_2(tmp_path, capsys):
+    # before: internal error: OSError: [Errno 28] No space left on device (no file named)
+    from etdac.cli import main
+    disk = tmp_path / "disk"
+    disk.mkdir()
+    if not _mount(["-t", "tmpfs", "-o", "size=64k", "tmpfs", str(disk)]):
+        pytest.skip("cannot mount a tmpfs here (needs CAP_SYS_ADMIN)")
+    try:
+        assert main(["simulate", "--t-final", "0.2", "--out", str(disk / "run"), "--quiet"]) == 2
+        line = _one_line(capsys.readouterr().err)
+        assert "No space left on device" in line and str(disk / "run") in line and ".npz" in line
+        assert not [p for p in (disk / "run").rglob("*") if p.name.endswith(".tmp")]
+    finally:
+        _umount(disk)
+
+
+def test_a_write_error_without_a_file_name_gets_the_name(tmp_path, capsys, monkeypatch):
+    """The same without a mount: write() reports ENOSPC with no file name, as the kernel does."""
+    import errno
+
+    from etdac import run
+    from etdac.cli import main
+
+    def full(path, data):
+        raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+    monkeypatch.setattr(run, "_atomic_write", full)
+    assert main(["simulate", "--t-final", "0.05", "--out", str(tmp_path / "run"), "--quiet"]) == 2
+    line = _one_line(capsys.readouterr().err)
+    assert f"'{tmp_path / 'run' / 'trajectory.npz'}': No space left on device" in line
+
+
+def test_report_into_a_read_only_folder_is_bad_input(tmp_path, capsys):
+    # before: internal error: OSError: [Errno 30] Read-only file system
+    from etdac.cli import main
+    folder = tmp_path / "run"
+    assert main(["simulate", "--t-final", "0.05", "--out", str(folder), "--quiet"]) == 0
+    capsys.readouterr()
+    if not (_mount(["--bind", str(folder), str(folder)])):
+        pytest.skip("cannot bind-mount here (needs CAP_SYS_ADMIN)")
+    try:
+        if not _mount(["-o", "remount,bind,ro", str(folder)]):
+            pytest.skip("cannot remount read-only here")
+        assert main(["report", str(folder), "--tex-only"]) == 2
+        line = _one_line(capsys.readouterr().err)
+        assert "Read-only file system" in line and str(folder) in line
+    finally:
+        _umount(folder)
+
+
+# --------------------------------------------------------------------------
+# item 9: tampered files written by etdac
+# --------------------------------------------------------------------------
+def test_a_verification_location_with_a_one_number_edge_is_not_a_crash(tmp_path, capsys):
+    # before: internal error: IndexError: tuple index out of range (report read where.edge[1])
+    import json
+
+    from etdac.cli import main
+    from etdac.model.runfolder import add_derived
+    folder = tmp_path / "run"
+    assert main(["simulate", "--t-final", "0.05", "--out", str(folder), "--quiet", "--verify"]) in (0, 3)
+    capsys.readouterr()
+    v = json.loads((folder / "verification.json").read_text())
+    for check in v["checks"]:
+        if isinstance(check.get("where"), dict):
+            check["where"]["edge"] = [5]
+    (folder / "verification.json").write_text(json.dumps(v))
+    add_derived(folder, [folder / "verification.json"])  # vouched for, as an attacker can
+    assert main(["report", str(folder), "--tex-only", "--out", str(tmp_path / "r.pdf")]) == 0
+    # the report says the verification is unusable instead of trusting or crashing on it
+    assert "not a valid verification report" in (tmp_path / "r.tex").read_text()
+    assert "location edge must be a pair" in (tmp_path / "r.tex").read_text()
+
+
+def _sweep_folder(tmp_path) -> Path:
+    import math
+
+    from etdac.sweep.spec import sweep_from_dict
+    from etdac.sweep.store import ResultStore
+    sw = sweep_from_dict({"name": "tiny", "base": "paper", "t_final": 0.05, "seeds": 1,
+                          "axes": {"fbar": [10.0, 20.0]}, "run": {"sample_dt": 0.005}})
+    store = ResultStore(tmp_path / "sweep")
+    store.prepare(sw, "")
+    for r in sw.runs:
+        store.add({"key": r.key, "point": r.point, "seed": r.seed, "status": "ok", "termination": "T_FINAL",
+                   "message": "", "total_i": [1, 2], "min_i": [0.1, math.nan], "broadcasts_per_agent_s": 3.0}, every=1)
+    return tmp_path / "sweep"
+
+
+@pytest.mark.parametrize("edit, field", [
+    (lambda m: m["runs"][0].update(key=5), "runs[1]"),
+    (lambda m: m["axes"][0].update(sampled=True, lo="a", hi=1.0), "axes[1]"),
+    (lambda m: m.update(seeds="abc"), "seeds"),
+    (lambda m: m.update(notes=[1, 2]), "notes"),
+    (lambda m: m["axes"].append("fbar"), "axes[2]"),
+])
+def test_a_tampered_sweep_json_is_bad_input(tmp_path, capsys, edit, field):
+    # before: internal error: ArrowTypeError (a key that is no string) or ValueError (lo = "a")
+    import json
+
+    from etdac.cli import main
+    folder = _sweep_folder(tmp_path)
+    meta = json.loads((folder / "sweep.json").read_text())
+    edit(meta)
+    (folder / "sweep.json").write_text(json.dumps(meta))
+    assert main(["sweep", "report", str(folder)]) == 2
+    line = _one_line(capsys.readouterr().err)
+    assert f"sweep.json: {field}" in line
+
+
+def test_a_sweep_json_that_is_a_device_is_refused(tmp_path, capsys, deadline):
+    from etdac.cli import main
+    folder = _sweep_folder(tmp_path)
+    (folder / "sweep.json").unlink()
+    (folder / "sweep.json").symlink_to("/dev/zero")
+    with deadline(20):
+        assert main(["sweep", "report", str(folder)]) == 2
+    assert "regular file" in _one_line(capsys.readouterr().err)
+
+
+def test_generate_bounds_the_edges_before_building_them(tmp_path, capsys, deadline):
+    # before: MemoryError after 3 GB (2e8 edges of a 20 000-agent graph of degree 19 998)
+    from etdac.cli import main
+    from etdac.model.generate import MAX_EDGES
+    before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    for graph in ("ring-lattice", "random-geometric"):
+        with deadline(20):
+            assert main(["scenario", "generate", "--agents", "20000", "--degree", "19998", "--graph", graph,
+                         "--out", str(tmp_path / "g.toml")]) == 2
+        line = _one_line(capsys.readouterr().err)
+        assert "--degree" in line and f"the {MAX_EDGES} generated at most" in line
+    assert resource.getrusage(resource.RUSAGE_SELF).ru_maxrss - before < 100_000  # kB
+    assert not (tmp_path / "g.toml").exists()

@@ -115,17 +115,20 @@ class Location:
         if t is not None and not isinstance(t, (int, float)):
             raise ValueError("location t must be a number")
         ints = {}
-        for name in ("j", "agent", "phase"):
+        for name, lowest in (("j", 0), ("agent", 1), ("phase", 1)):  # agents and phases from 1, as written
             v = d.get(name)
-            if v is not None and not (isinstance(v, int) and not isinstance(v, bool)):
-                raise ValueError(f"location {name} must be an integer")
+            if v is not None and not (isinstance(v, int) and not isinstance(v, bool) and v >= lowest):
+                raise ValueError(f"location {name} must be an integer >= {lowest}")
             ints[name] = v
         seqs = {}
         for name in ("edge", "component"):
             v = d.get(name)
-            if v is not None and not (isinstance(v, list) and all(isinstance(a, int) for a in v)):
-                raise ValueError(f"location {name} must be a list of integers")
+            if v is not None and not (isinstance(v, list) and v and all(isinstance(a, int) and not isinstance(a, bool)
+                                                                       and a >= 1 for a in v)):
+                raise ValueError(f"location {name} must be a non-empty list of agent numbers (from 1)")
             seqs[name] = tuple(v) if v is not None else None
+        if seqs["edge"] is not None and len(seqs["edge"]) != 2:  # a directed pair (i, j): edge=[5] read past it
+            raise ValueError(f"location edge must be a pair of agents [i, j], got {len(seqs['edge'])} numbers")
         step = d.get("step") or ""
         if not isinstance(step, str):
             raise ValueError("location step must be a string")

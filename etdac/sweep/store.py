@@ -20,6 +20,7 @@ import io
 import json
 import math
 import os
+import stat
 import time
 from pathlib import Path
 
@@ -207,18 +208,63 @@ def _atomic_hidden(path: Path, data: bytes) -> None:
     os.replace(tmp, path)
 
 
+#: Largest sweep.json read (200 000 runs of a few per-agent values are ~100 MB).
+MAX_META_BYTES = 512 << 20
+
+
 def read_meta(folder: Path) -> dict:
-    """``sweep.json`` of a sweep folder (checked: a JSON object with a name and runs)."""
+    """``sweep.json`` of a sweep folder, every field the report reads checked (the folder may come from elsewhere)."""
     p = Path(folder) / "sweep.json"
     try:
-        meta = json.loads(p.read_text(encoding="utf-8"))
+        fd = os.open(p, os.O_RDONLY | os.O_NONBLOCK | os.O_CLOEXEC)
     except FileNotFoundError:
         raise InputError(str(folder), "is not a sweep folder (no sweep.json)", "give the --out folder of etdac sweep") from None
-    except (OSError, UnicodeDecodeError, ValueError) as err:
+    except OSError as err:
+        raise InputError(str(p), f"cannot be read: {err.strerror}", "rerun the sweep") from None
+    try:
+        with os.fdopen(fd, "rb") as fh:
+            st = os.fstat(fh.fileno())
+            if not stat.S_ISREG(st.st_mode) or st.st_size > MAX_META_BYTES:
+                raise InputError(str(p), f"is not a regular file of at most {MAX_META_BYTES >> 20} MiB", "rerun the sweep")
+            meta = json.loads(fh.read(MAX_META_BYTES + 1).decode("utf-8"))
+    except (OSError, UnicodeDecodeError, ValueError, RecursionError) as err:
+        if isinstance(err, InputError):
+            raise
         raise InputError(str(p), f"cannot be read: {' '.join(str(err).split())[:200]}", "rerun the sweep") from None
-    if not (isinstance(meta, dict) and isinstance(meta.get("name"), str) and isinstance(meta.get("runs"), list)):
-        raise InputError(str(p), "is not a sweep description", "rerun the sweep")
+    problem = _meta_problem(meta)
+    if problem:
+        raise InputError(f"{p}: {problem[0]}", problem[1], "rerun the sweep (the file was changed)")
     return meta
+
+
+def _meta_problem(meta) -> tuple[str, str] | None:
+    """(field, problem) of the first field of ``sweep.json`` that is not what :meth:`SweepStore.prepare` writes."""
+    def is_num(v):
+        return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+
+    def is_int(v):
+        return isinstance(v, int) and not isinstance(v, bool)
+    if not (isinstance(meta, dict) and isinstance(meta.get("name"), str) and isinstance(meta.get("runs"), list)):
+        return "", "is not a sweep description (an object with a name and runs)"
+    for field, ok, what in (("source", lambda v: isinstance(v, str), "a string"),
+                            ("verify", lambda v: isinstance(v, bool), "true or false"),
+                            ("seeds", lambda v: isinstance(v, list) and all(map(is_int, v)), "a list of integers"),
+                            ("notes", lambda v: isinstance(v, list) and all(isinstance(n, str) for n in v),
+                             "a list of strings"),
+                            ("axes", lambda v: isinstance(v, list), "a list")):
+        if field in meta and not ok(meta[field]):
+            return field, f"must be {what}"
+    for k, r in enumerate(meta["runs"], 1):
+        if not (isinstance(r, dict) and isinstance(r.get("key"), str) and is_int(r.get("point"))
+                and is_int(r.get("seed"))):
+            return f"runs[{k}]", "must be an object with a string key and integer point and seed"
+    for k, a in enumerate(meta.get("axes", []), 1):
+        if not (isinstance(a, dict) and isinstance(a.get("name"), str) and isinstance(a.get("sampled"), bool)
+                and a.get("scale") in ("linear", "log")):
+            return f"axes[{k}]", "must be an object with a name, sampled = true/false and scale linear or log"
+        if a["sampled"] and not (is_num(a.get("lo")) and is_num(a.get("hi"))):
+            return f"axes[{k}]", "a sampled axis needs numbers lo and hi"
+    return None
 
 
 def read_table(folder: Path):
@@ -238,7 +284,11 @@ def read_table(folder: Path):
         tables.append(t)
     if not tables:
         return None
-    table = pa.concat_tables(tables, promote_options="permissive")
+    try:
+        table = pa.concat_tables(tables, promote_options="permissive")
+    except pa.ArrowException as err:  # parts whose columns cannot be unified: not all written by etdac
+        raise InputError(str(Path(folder) / PARTS), f"holds parts that do not fit together ({' '.join(str(err).split())[:120]})",
+                         "delete the parts folder and rerun the sweep") from None
     rows = table.to_pylist()
     best: dict = {}
     for k, r in enumerate(rows):

@@ -164,3 +164,17 @@ def test_fallback_folders_do_not_pile_up(fresh):
     assert Path(third).parent.parent == fresh / "tmp" and Path(third).parent.name != f"etdac-cache-{os.getuid()}"
     assert not Path(third).parent.exists()
     assert sorted(p.name for p in (fresh / "tmp").iterdir()) == [f"etdac-cache-{os.getuid()}"]
+
+
+def test_every_compiled_library_is_loaded_through_the_checked_loader():
+    """The verification kernel used a bare ctypes.CDLL(path): no digest, a second lookup of the name."""
+    import re
+    root = Path(cache.__file__).resolve().parents[1]
+    offenders = []
+    for path in root.glob("*/*.py"):
+        if path.parent.name in (".venv", "tests", "benchmarks") or path.name == "cache.py":
+            continue
+        for m in re.finditer(r"ctypes\.CDLL\(([^)]*)\)", path.read_text(encoding="utf-8")):
+            if m.group(1).strip() != "None":  # libc itself, not a built library
+                offenders.append(f"{path.relative_to(root)}: {m.group(0)}")
+    assert not offenders

@@ -161,7 +161,7 @@ class CheckKernel:
         self.fns = [phase_functions(cl, k) for k in range(len(cl.components))]
         self.lib = None
         if compiled:
-            from ..integrators.native import _cflags, build_library
+            from ..integrators.native import _cflags, build_library, load_library
             with tempfile.TemporaryDirectory() as tmp:
                 cg = ca.CodeGenerator("ck.c", {"with_header": False, "casadi_real": "double",
                                                "casadi_int": "long long"})
@@ -171,7 +171,8 @@ class CheckKernel:
                 cg.generate(tmp + os.sep)
                 source = (Path(tmp, "ck.c").read_text() + _REDUCE
                           + "\n".join(_driver(f, self.nx) for pair in self.fns for f in pair))
-            self.lib = ctypes.CDLL(str(build_library(source, "etdac_checks", _cflags(len(source)))))
+            # from the checked descriptor, as every cached library (a bare CDLL(path) loaded whatever was there)
+            self.lib = load_library(build_library(source, "etdac_checks", _cflags(len(source))))
             self.c_fns = {}
             for pair in self.fns:
                 for f in pair:

@@ -171,8 +171,9 @@ def test_every_compiled_library_is_loaded_through_the_checked_loader():
     import re
     root = Path(cache.__file__).resolve().parents[1]
     offenders = []
-    for path in root.glob("*/*.py"):
-        if path.parent.name in (".venv", "tests", "benchmarks") or path.name == "cache.py":
+    for path in root.rglob("*.py"):
+        rel = path.relative_to(root).parts
+        if rel[0] in (".venv", "tests", "benchmarks", "build") or rel[0].startswith(".") or path.name == "cache.py":
             continue
         for m in re.finditer(r"ctypes\.CDLL\(([^)]*)\)", path.read_text(encoding="utf-8")):
             if m.group(1).strip() != "None":  # libc itself, not a built library

@@ -103,8 +103,9 @@ class Poll:
 
     def __enter__(self) -> "Poll":
         if threading.current_thread() is threading.main_thread():  # only there can handlers be set
+            # None: a handler set outside Python, which could not be restored
             self._old = {sig: signal.signal(sig, self._record) for sig in self.SIGNALS
-                         if signal.getsignal(sig) is not signal.SIG_IGN}
+                         if signal.getsignal(sig) not in (signal.SIG_IGN, None)}
         return self
 
     def __exit__(self, *exc) -> None:

@@ -8,6 +8,7 @@ adds 3 for a required check that fails).
 from __future__ import annotations
 
 import argparse
+import errno
 import os
 import re
 import signal
@@ -50,8 +51,29 @@ def _bytes(name: str):
     return parse
 
 
+#: The option of each solver setting ``simulate`` takes from the command line.
+_SETTING_OPTIONS = {"rtol": "--rtol", "atol": "--atol", "max_steps": "--max-steps", "max_memory": "--max-memory",
+                    "sample_dt": "--sample-dt"}
+
+
+def _option_settings(make):
+    """``make()``, with a setting out of its range reported as bad input naming the option.
+
+    The settings check their own ranges (``solver setting rtol must be a number
+    in (0, 1], got 10.0``); from the command line that is the user's input, not
+    an internal error.
+    """
+    try:
+        return make()
+    except ValueError as err:
+        m = re.match(r"solver setting (\w+) (.*)", str(err))
+        if m is None or m.group(1) not in _SETTING_OPTIONS:
+            raise
+        raise InputError(_SETTING_OPTIONS[m.group(1)], m.group(2), "see etdac simulate --help") from None
+
+
 def cmd_simulate(args: argparse.Namespace) -> int:
-    from .integrators.settings import Backend, Budgets, SolverSettings, StepControl
+    from .integrators.settings import Backend, Budgets, Record, SolverSettings, StepControl
     from .integrators.tableau import TABLEAUS
     from .progress import Stages, interactive
     from .run import SolutionPolicy, TrajectoryContent, check_sample_grid, prepare_out_dir
@@ -60,9 +82,10 @@ def cmd_simulate(args: argparse.Namespace) -> int:
                          "use --record dense, or drop --solution always")
     sc = load_target_scenario(args.scenario, args.t_final, getattr(args, "set", None))
     out = prepare_out_dir(args.out)
-    settings = SolverSettings(tableau=TABLEAUS[args.method], backend=Backend(args.backend),
-                              steps=StepControl(rtol=args.rtol, atol=args.atol),
-                              budgets=Budgets(max_steps=args.max_steps, max_memory=args.max_memory))
+    settings = _option_settings(lambda: SolverSettings(
+        tableau=TABLEAUS[args.method], backend=Backend(args.backend), steps=StepControl(rtol=args.rtol, atol=args.atol),
+        budgets=Budgets(max_steps=args.max_steps, max_memory=args.max_memory)))
+    _option_settings(lambda: settings.with_recording(Record.EVENTS, args.sample_dt))  # the grid's range, before work
     check_sample_grid(sc, args.sample_dt, settings.budgets.max_memory)  # before integrating: the grid must fit
     dense = None if args.record is None else args.record == "dense"
     stages = Stages(interactive(args.quiet))
@@ -154,10 +177,23 @@ def _on_sigterm(signum, frame) -> None:
     raise Terminated
 
 
+#: OS errors that are the machine's state, not etdac's: a full disk, a read-only or forbidden folder.
+_STORAGE_ERRNOS = frozenset({errno.ENOSPC, errno.EDQUOT, errno.EROFS, errno.EACCES, errno.EPERM, errno.EFBIG})
+
+
+def _storage_error(err: OSError, args: argparse.Namespace) -> str:
+    """One line naming the file (or, when the OS did not name it, the output folder) and the cause."""
+    where = err.filename or getattr(args, "out", None) or getattr(args, "dir", None) or "the output"
+    fix = {errno.ENOSPC: "free space on that file system or write elsewhere with --out",
+           errno.EDQUOT: "free space within your quota or write elsewhere with --out",
+           errno.EROFS: "write to a writable folder (--out)"}.get(err.errno, "check the permissions, or use --out")
+    return f"etdac: error: {str(where)!r}: {err.strerror} (fix: {fix})"
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
-    if threading.current_thread() is threading.main_thread():
+    if threading.current_thread() is threading.main_thread() and signal.getsignal(signal.SIGTERM) is not signal.SIG_IGN:
         signal.signal(signal.SIGTERM, _on_sigterm)  # default action would kill without cleaning up
     try:
         return int(args.func(args))
@@ -170,12 +206,24 @@ def main(argv: list[str] | None = None) -> int:
     except Terminated:
         print("etdac: terminated (SIGTERM); nothing half-written was left", file=sys.stderr)
         return ExitCode.TERMINATED
+    except OSError as err:
+        if err.errno not in _STORAGE_ERRNOS or os.environ.get("ETDAC_DEBUG"):
+            return _internal(err)
+        print(_storage_error(err, args), file=sys.stderr)
+        return EXIT_INPUT
     except Exception as err:  # noqa: BLE001 - the CLI's last line of defence
-        if os.environ.get("ETDAC_DEBUG"):
-            raise
-        print(f"etdac: internal error: {type(err).__name__}: {err} (set ETDAC_DEBUG=1 for a traceback)",
-              file=sys.stderr)
-        return EXIT_INTERNAL
+        codes = sys.modules.get("etdac.integrators.codes")  # loaded by then if a loop raised it
+        if codes is not None and isinstance(err, codes.Interrupted):  # a signal handler returned
+            print(f"etdac: error: {err}", file=sys.stderr)
+            return EXIT_INTERNAL
+        return _internal(err)
+
+
+def _internal(err: Exception) -> int:
+    if os.environ.get("ETDAC_DEBUG"):
+        raise err
+    print(f"etdac: internal error: {type(err).__name__}: {err} (set ETDAC_DEBUG=1 for a traceback)", file=sys.stderr)
+    return EXIT_INTERNAL
 
 
 if __name__ == "__main__":

@@ -44,9 +44,6 @@ class Run:
     solution: HybridSolution
     settings: SolverSettings
     choice: BackendChoice | None = None
-    #: length [s] of the segments the run was simulated in (streaming verification), None for one piece:
-    #: replaying the run reproduces its events only with the same segments (:mod:`.integrators.segments`)
-    segment: float | None = None
 
 
 def choose(scenario: Scenario, settings: SolverSettings | None = None, dense: bool | None = None
@@ -283,7 +280,6 @@ def summary(run: Run, wall_time: float) -> dict:
         # code is keyed by the structure alone, so p is what a rerun needs)
         "parameters": parameter_record(sc),
         "solver": run.settings.as_dict(),
-        "segment_s": run.segment,
         "stats": {k: (float(v) if isinstance(v, (np.floating, float)) else v)
                   for k, v in sol.stats.as_dict().items()},
         "versions": versions(),

@@ -1,12 +1,13 @@
 """Simulate and verify in one pass (streaming), and write a verification's files.
 
 ``etdac simulate --verify`` and ``etdac verify SCENARIO.toml`` use
-:func:`simulate_verified`: the compiled loop runs in segments
-(:mod:`etdac.integrators.segments`), each segment is verified
-(:class:`~etdac.verification.StreamVerifier`) and dropped, and only the event
-log (arrays, 40 bytes per broadcast) and the grid samples are kept, so that
-the run folder can still be written.  Memory does not grow with the horizon
-beyond the event log.
+:func:`simulate_verified`: the compiled loop hands its dense output out in
+segments while it runs (:mod:`etdac.integrators.segments`; the cuts are in the
+output, not in the steps, so the run is the one ``simulate`` makes, bit for
+bit), each segment is verified (:class:`~etdac.verification.StreamVerifier`)
+and dropped, and only the event log (arrays, 40 bytes per broadcast) and the
+grid samples are kept, so that the run folder can still be written.  Memory
+does not grow with the horizon beyond the event log.
 """
 
 from __future__ import annotations
@@ -121,7 +122,7 @@ def simulate_verified(scenario, settings, verify_settings=None, *, segment: floa
 
     report = verify_stream(cl, settings, verify_settings, segment=segment, on_piece=on_piece, progress=progress)
     keep.stats.wall_time = time.perf_counter() - w0
-    return Run(scenario, cl, keep.solution(cl.system, settings, cl.system.x0), settings, segment=segment), report
+    return Run(scenario, cl, keep.solution(cl.system, settings, cl.system.x0), settings), report
 
 
 def simulate_and_verify(sc, settings, out: Path, stages, args, dense: bool | None):

@@ -12,15 +12,18 @@ A run folder yields its solution in one of two ways, and ``verify`` says which
    event log is ``events.csv`` bit for bit;
 2. otherwise **the one replay path** (:func:`etdac.integrators.replay.replay_pieces`):
    the recorded run simulated again from ``summary.json`` (scenario, settings,
-   ``p``, segment length), every broadcast compared with ``events.csv`` bit for
-   bit as it comes.  A run simulated in one piece is replayed in one piece with
-   its dense output and verified in chunks; a run simulated in segments
-   (``simulate --record events --verify``, ``etdac paper``'s long run) is
-   replayed segment by segment through the streaming verifier, each segment
-   dropped after use (memory does not grow with the horizon), so its report
-   equals the one ``simulate --verify`` wrote; a run of the asynchronous
-   integrator is replayed by it and gets the checks that need only the event
-   log and the grid samples.
+   ``p``), every broadcast compared with ``events.csv`` bit for bit as it
+   comes.  The compiled loop's replay is handed out in 1 s segments to the
+   streaming verifier, each dropped after use (memory does not grow with the
+   horizon); segments cut the output, not the steps, so the report equals the
+   one ``simulate --verify`` wrote, and the dense run's to round-off.  A run of
+   the Python loop is replayed in one piece and verified in chunks; a run of
+   the asynchronous integrator is replayed by it and gets the checks that need
+   only the event log and the grid samples.
+
+Older folders whose ``summary.json`` records a ``segment_s`` were simulated
+with segment boundaries as time events (another step sequence, which no
+current loop makes); they are refused in one line.
 
 Everything read here is untrusted: a malformed or inconsistent file is an
 ``InputError`` (one line, exit code 2), never a silent re-run.
@@ -46,7 +49,6 @@ class Source(enum.Enum):
 
     SAVED = "saved"
     REPLAY = "replay"
-    REPLAY_SEGMENTS = "replay-segments"
     REPLAY_ASYNC = "replay-async"
     SIMULATED = "simulated"
 
@@ -55,10 +57,8 @@ class Source(enum.Enum):
         return {
             Source.SAVED: "the saved dense solution (solution.npz; manifest hash, settings, p, initial state and "
                           "events.csv checked)",
-            Source.REPLAY: "replayed from summary.json in one piece (no saved solution); events.csv reproduced bit "
-                           "for bit",
-            Source.REPLAY_SEGMENTS: "replayed from summary.json segment by segment through the streaming verifier "
-                                    "(no saved solution); events.csv reproduced bit for bit",
+            Source.REPLAY: "replayed from summary.json (no saved solution), the compiled loop's segment by "
+                           "segment as it runs; events.csv reproduced bit for bit",
             Source.REPLAY_ASYNC: "replayed by the asynchronous integrator (event log and grid samples only); "
                                  "events.csv reproduced bit for bit",
             Source.SIMULATED: "simulated now from the scenario file",
@@ -80,8 +80,6 @@ class RecordedRun:
         From ``summary["solver"]`` (every value range-checked).
     p : ndarray
         ``summary["parameters"]["values"]``.
-    segment : float or None
-        ``summary["segment_s"]``: the segment length of a run simulated in segments.
     agents, times : ndarray
         The broadcasts of ``events.csv`` after the initial ones (0-based agents).
     """
@@ -91,7 +89,6 @@ class RecordedRun:
     scenario: object
     settings: object
     p: np.ndarray
-    segment: float | None
     agents: np.ndarray
     times: np.ndarray
 
@@ -122,14 +119,12 @@ def read_run(folder: Path) -> RecordedRun:
     if not (isinstance(values, list) and all(isinstance(v, (int, float)) and not isinstance(v, bool)
                                              and math.isfinite(v) for v in values)):
         raise InputError(f"{where}: parameters.values", "is not a list of finite numbers", "re-run etdac simulate")
-    segment = data.get("segment_s")
-    if segment is not None and not (isinstance(segment, (int, float)) and not isinstance(segment, bool)
-                                    and math.isfinite(segment) and 0 < segment <= 1e6):
-        raise InputError(f"{where}: segment_s", f"must be null or a segment length in (0, 1e6] s, got {segment!r}",
-                         "re-run etdac simulate")
+    if data.get("segment_s") is not None:
+        raise InputError(f"{where}: segment_s", f"is {data['segment_s']!r}: the run was simulated by an earlier etdac whose "
+                         "segment boundaries changed the steps, so it cannot be replayed bit for bit",
+                         "simulate it again")
     agents, times = _read_events(folder / "events.csv", scenario.n_agents, float(scenario.phases[0].start))
-    return RecordedRun(folder, data, scenario, settings, np.array(values, dtype=float),
-                       None if segment is None else float(segment), agents, times)
+    return RecordedRun(folder, data, scenario, settings, np.array(values, dtype=float), agents, times)
 
 
 def _read_events(path: Path, n_agents: int, t0: float) -> tuple[np.ndarray, np.ndarray]:
@@ -232,22 +227,22 @@ def verify_folder(folder: Path, settings=None, progress=None):
         (sol,) = replay_pieces(rec.scenario, s, p=rec.p, expected=expected, progress=progress, expected_at=at)
         return with_source(verify(sol, ScenarioLoop(rec.scenario), settings=settings), Source.REPLAY_ASYNC)
     cl = build_closed_loop(rec.scenario)
-    if rec.segment is None:
-        need = _dense_bytes_estimate(rec)
-        if s.recording.record is Record.EVENTS and need > s.budgets.result_bytes:
-            raise InputError(str(folder), f"was simulated in one piece with --record events; replaying it needs its "
-                             f"dense output at once (~{need / 1e9:.3g} GB), above the memory budget of "
-                             f"{s.budgets.result_bytes / 1e9:.3g} GB", "simulate it with --record events --verify "
-                             "(verified in segments while it runs), or verify SCENARIO.toml --t-final T (one streaming "
-                             "pass)")
-        (sol,) = replay_pieces(rec.scenario, s, closed_loop=cl, p=rec.p, expected=expected, progress=progress,
-                               expected_at=at)
-        return with_source(verify(sol, cl, settings=settings), Source.REPLAY)
-    v = StreamVerifier(cl, settings)
-    for piece in replay_pieces(rec.scenario, s, closed_loop=cl, p=rec.p, expected=expected, segment=rec.segment,
-                               progress=progress, expected_at=at):
-        v.feed(piece)
-    return with_source(v.report(), Source.REPLAY_SEGMENTS)
+    if s.backend is Backend.NATIVE:   # streamed: memory does not grow with the horizon
+        from .integrators.segments import SEGMENT_S
+        v = StreamVerifier(cl, settings)
+        for piece in replay_pieces(rec.scenario, s, closed_loop=cl, p=rec.p, expected=expected, segment=SEGMENT_S,
+                                   progress=progress, expected_at=at):
+            v.feed(piece)
+        return with_source(v.report(), Source.REPLAY)
+    need = _dense_bytes_estimate(rec)
+    if s.recording.record is Record.EVENTS and need > s.budgets.result_bytes:
+        raise InputError(str(folder), f"was simulated by the {s.backend.value} loop with --record events; replaying "
+                         f"it needs its dense output at once (~{need / 1e9:.3g} GB), above the memory budget of "
+                         f"{s.budgets.result_bytes / 1e9:.3g} GB", "simulate it with the compiled loop (--backend "
+                         "native), or verify SCENARIO.toml --t-final T (one streaming pass)")
+    (sol,) = replay_pieces(rec.scenario, s, closed_loop=cl, p=rec.p, expected=expected, progress=progress,
+                           expected_at=at)
+    return with_source(verify(sol, cl, settings=settings), Source.REPLAY)
 
 
 def with_source(report, source: Source):

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import contextlib
 import ctypes
+import dataclasses
 import fcntl
 import hashlib
 import hmac
@@ -101,7 +102,8 @@ class _Settings(ctypes.Structure):
                                                  "max_step", "first_step")] + [
         ("max_steps", ctypes.c_longlong), ("storm_window", ctypes.c_double),
         ("storm_events", ctypes.c_longlong), ("store_dense", ctypes.c_int),
-        ("progress_every", ctypes.c_longlong), ("sample_dt", ctypes.c_double), ("max_memory", ctypes.c_double)]
+        ("progress_every", ctypes.c_longlong), ("sample_dt", ctypes.c_double), ("max_memory", ctypes.c_double),
+        ("chunk_dt", ctypes.c_double)]
 
 
 class _Stats(ctypes.Structure):
@@ -132,6 +134,10 @@ def _result_type(nx: int) -> type:
 _PROGRESS = ctypes.CFUNCTYPE(ctypes.c_int, ctypes.c_double, ctypes.c_int)
 
 
+class RunStopped(Exception):
+    """The chunks' consumer stopped the run (:func:`.segments.simulate_segments` closed early)."""
+
+
 class Poll:
     """The callback of the C loops: reports progress and lets SIGINT/SIGTERM stop the loop.
 
@@ -146,16 +152,21 @@ class Poll:
 
     SIGNALS = (signal.SIGINT, signal.SIGTERM)
 
-    def __init__(self, progress=None) -> None:
+    def __init__(self, progress=None, on_chunk=None, stop: threading.Event | None = None) -> None:
         self.progress, self.error, self.pending = progress, None, []
+        self.on_chunk, self.stop = on_chunk, stop
         self.c_callback = _PROGRESS(self)
         self._old: dict = {}
 
     def __call__(self, t: float, kind: int) -> int:
+        if self.stop is not None and self.stop.is_set() and self.error is None:
+            self.error = RunStopped()   # the consumer of the chunks has gone (simulate_segments)
         if self.pending or self.error is not None:
             return 1
         try:
-            if kind and self.progress is not None:
+            if kind == 2:
+                self.on_chunk(t)
+            elif kind and self.progress is not None:
                 self.progress(t)
         except Exception as err:  # noqa: BLE001 - re-raised once C has returned
             self.error = err
@@ -206,46 +217,66 @@ class NativeModel:
         self.lib.etdac_simulate.restype = ctypes.c_int
         self.lib.etdac_free.restype = None
 
-    def run(self, system, settings, time_events: np.ndarray, progress=None, start=None) -> HybridSolution:
+    def run(self, system, settings, time_events: np.ndarray, progress=None, start=None, *,
+            chunk_dt: float = 0.0, on_chunk=None, stop: threading.Event | None = None) -> HybridSolution:
         """Simulate ``system`` (of this model's structure) with ``settings``; see :func:`.hybrid.simulate`.
 
         The values -- ``x0``, ``p_value``, phase starts, time events -- are
         arguments of the compiled loop, so one library runs every system of
-        the structure.  ``start = (t, x)`` resumes at time ``t`` from state
-        ``x`` instead of the system's initial condition (one segment of
-        :mod:`.segments`); the loop then begins as after a time event at
-        ``t``: modes re-determined, guards already at or below zero fired.
-        ``time_events`` must end at the segment's end.
+        the structure.  ``start = (t, x)`` starts at time ``t`` from state
+        ``x`` instead of the system's initial condition; the loop then begins
+        as after a time event at ``t``: modes re-determined, guards already at
+        or below zero fired.
+
+        ``chunk_dt > 0`` streams the output: every ``chunk_dt`` seconds of
+        simulated time the loop hands what it recorded since the last chunk to
+        ``on_chunk(piece)`` (a :class:`HybridSolution` of those steps, jumps and
+        samples, hybrid index continued) and empties its tables; the rest is
+        returned.  The cut is made between loop passes, never in a step, so
+        the steps and events are those of the run without chunks, bit for bit.
+        ``stop``, when set (by another thread), ends the run with :class:`RunStopped`.
         """
         if system.structure != self.cs.system.structure or (not system.structure and system is not self.cs.system):
             raise ValueError("the system's structure differs from the compiled model's")
+        if not (chunk_dt >= 0 and np.isfinite(chunk_dt)) or (chunk_dt > 0) != (on_chunk is not None):
+            raise ValueError(f"chunk_dt must be a finite number of seconds >= 0 given with on_chunk, got {chunk_dt!r}")
         sysm = system
         st, ev, rec = settings.steps, settings.events, settings.recording
         s = _Settings(st.rtol, st.atol, ev.root_tol, ev.simultaneity, ev.switch_tol, settings.step_limit(sysm),
                       st.first_step or 0.0, settings.budgets.max_steps, ev.storm_window,
                       ev.storm_limit(sysm.n_guards), int(rec.dense), rec.progress_every, rec.sample_dt or 0.0,
-                      float(settings.budgets.result_bytes))
+                      float(settings.budgets.result_bytes), float(chunk_dt))
         res = self.Result()
         t_start, x0 = (sysm.t0, sysm.x0) if start is None else start
         x0 = np.ascontiguousarray(x0, dtype=float)
         pv = np.ascontiguousarray(np.append(sysm.p_value, 0.0), dtype=float)  # never a NULL pointer
-        # the loop starts at phase_starts[0] in the phase of its time: a resumed segment
-        # gives the phases already begun the segment's start time (indices unchanged)
+        # the loop starts at phase_starts[0] in the phase of its time: a run started later
+        # gives the phases already begun its start time (indices unchanged)
         starts = np.ascontiguousarray([max(p.start, t_start) for p in sysm.phases], dtype=float)
         tev = np.ascontiguousarray(time_events, dtype=float)
         dptr = lambda a: a.ctypes.data_as(ctypes.POINTER(ctypes.c_double))  # noqa: E731
-        w0 = time.perf_counter()
+        # what the chunks handed out so far cover: the next piece starts where the last one ended
+        at = {"t": float(t_start), "x": x0, "j": 0, "stats": SolverStats(), "wall": time.perf_counter()}
+
+        def piece() -> HybridSolution:
+            now = time.perf_counter()
+            sol = self._solution(sysm, res, settings, now - at["wall"], at["t"], at["x"], at["j"])
+            total = sol.stats
+            sol = dataclasses.replace(sol, stats=_since(total, at["stats"]))
+            at.update(t=sol.t_end, x=sol.x_end, j=at["j"] + len(sol.jumps), stats=total, wall=now)
+            return sol
+
         try:
-            with Poll(progress) as poll:
+            with Poll(progress, (lambda t: on_chunk(piece())) if on_chunk else None, stop) as poll:
                 self.lib.etdac_simulate(dptr(x0), dptr(pv), dptr(starts), ctypes.c_longlong(starts.size), dptr(tev),
                                         ctypes.c_longlong(tev.size), ctypes.byref(s), ctypes.byref(res),
                                         poll.c_callback)
-            wall = time.perf_counter() - w0
-            return self._solution(sysm, res, settings, wall, t_start, x0)
+            return piece()
         finally:
             self.lib.etdac_free(ctypes.byref(res))
 
-    def _solution(self, sysm, res, settings, wall: float, t_start: float, x_start: np.ndarray) -> HybridSolution:
+    def _solution(self, sysm, res, settings, wall: float, t_start: float, x_start: np.ndarray,
+                  j0: int = 0) -> HybridSolution:
         if res.termination == -1:
             raise ValueError("the native event loop refused settings outside their range")
         if res.termination not in _TERMINATION:
@@ -259,7 +290,7 @@ class NativeModel:
         jt, jbr = arr(res.jt, (K,)), arr(res.jbracket, (K,))
         if settings.recording.dense:
             xb, xa = arr(res.jx_before, (K, nx)), arr(res.jx_after, (K, nx))
-            jumps = tuple(JumpRecord(float(jt[k]), k + 1,
+            jumps = tuple(JumpRecord(float(jt[k]), j0 + k + 1,
                                      tuple(int(g) for g in fired[jstart[k]:jstart[k] + jcount[k]]),
                                      xb[k], xa[k], float(jbr[k])) for k in range(K))
         else:
@@ -277,6 +308,15 @@ class NativeModel:
             stats=stats, settings=settings, state_names=sysm.state_names, guard_names=sysm.guard_names,
             samples_t=arr(res.st, (M,)), samples_j=arr(res.sj, (M,), np.int64), samples_x=arr(res.sx, (M, nx)),
             p=sysm.p_value.copy(), p_names=sysm.p_names)
+
+
+def _since(total: SolverStats, before: SolverStats) -> SolverStats:
+    """The counters of one chunk: ``total`` less ``before`` (the largest root bracket is the run's so far)."""
+    out = SolverStats(**total.as_dict())
+    for k, v in before.as_dict().items():
+        if k not in ("max_root_bracket", "wall_time"):
+            setattr(out, k, getattr(out, k) - v)
+    return out
 
 
 def copy_array(ptr, shape: tuple, dtype=float) -> np.ndarray:

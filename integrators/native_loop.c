@@ -38,6 +38,7 @@ typedef struct {
   long long progress_every;
   double sample_dt; /* > 0: also sample the state on the grid k * sample_dt */
   double max_memory; /* bytes the result buffers may take (the memory budget) */
+  double chunk_dt; /* > 0: hand the recorded output out every chunk_dt s of simulated time (flush_chunk) */
 } Settings;
 
 typedef struct {
@@ -68,8 +69,9 @@ typedef struct {
   long long *sj;
 } Result;
 
-/* Called with (t, 1) every progress_every steps and with (t, 0) every
- * POLL_EVERY loop passes; a non-zero return stops the run (termination 6).
+/* Called with (t, 1) every progress_every steps, with (t, 0) every
+ * POLL_EVERY loop passes and, with chunk_dt > 0, with (t, 2) when a chunk of
+ * the output is ready (flush_chunk); a non-zero return stops the run (termination 6).
  * This is how SIGINT/SIGTERM reach a loop that never returns to Python: the
  * signal handler runs inside the callback, which reports it by its return
  * value (an exception cannot cross a ctypes callback). */
@@ -129,6 +131,7 @@ typedef struct {
   long long next_sample; /* index k of the next grid time k * sample_dt */
   double mem_used; /* bytes of all result tables, against s->max_memory */
   double mem_steps, mem_jumps, mem_fired, mem_samples; /* each table's share */
+  long long chunk_k; /* chunks handed out so far (flush_chunk) */
 } Run;
 
 /* y0 + sum_k G[:, k] theta^(k+1).  G is column-major (NX x ND), as CasADi
@@ -421,6 +424,28 @@ static int stop_inside(Run *run, double h, const double *G, double theta, double
   return 1;
 }
 
+/* Streaming output (s->chunk_dt > 0): once the loop has passed the next chunk time
+ * t0 + (k + 1) chunk_dt, give the caller what was recorded since the last chunk
+ * -- steps, jumps, grid samples, with t_end and x_end of the state now -- by
+ * progress(t, 2), then empty the tables (their memory is kept for the next
+ * chunk).  Called only between loop passes, so it never touches a step: a
+ * chunk boundary is a cut in the output, not a time event, and the steps and
+ * events are those of the run without chunks, bit for bit.  Returns the
+ * callback's value (non-zero: stop). */
+static int flush_chunk(Run *run, progress_cb progress) {
+  Result *r = run->r;
+  double t0 = run->phase_starts[0], dt = run->s->chunk_dt;
+  if (!(dt > 0) || !progress || run->t < t0 + (double)(run->chunk_k + 1) * dt
+      || run->t >= run->tev[run->n_tev - 1])
+    return 0; /* the rest after the last chunk is the result the loop returns */
+  while (run->t >= t0 + (double)(run->chunk_k + 1) * dt) run->chunk_k++;
+  r->t_end = run->t;
+  memcpy(r->x_end, run->x, sizeof(double) * NX);
+  int stop = progress(run->t, 2);
+  r->n_steps = r->n_jumps = r->n_fired = r->n_samples = 0;
+  return stop;
+}
+
 int etdac_simulate(const double *x0, const double *p, const double *phase_starts, long long n_phases,
                    const double *tev, long long n_tev, const Settings *s, Result *r,
                    progress_cb progress) {
@@ -460,6 +485,7 @@ int etdac_simulate(const double *x0, const double *p, const double *phase_starts
   long long passes = 0;
   while (term < 0) {
     if (progress && ++passes % POLL_EVERY == 0 && progress(run.t, 0)) { term = 6; break; }
+    if (s->chunk_dt > 0 && flush_chunk(&run, progress)) { term = 6; break; }
     while (run.tev_idx < run.n_tev && run.t >= next_tev(&run)) reach_time_event(&run, next_tev(&run));
     if (run.t >= tev[n_tev - 1]) { fire_at_end(&run); term = 0; break; }
     guards(&run, run.t, run.x, g);

@@ -5,10 +5,10 @@ dense run above the size bound, a run that kept only its event log) is
 verified by regenerating its dense output.  That is not an incidental
 re-run: every input of the simulation is recorded with the run -- the
 resolved scenario (random draws done), the resolved solver settings (the
-backend that actually ran, never ``auto``), the parameter vector ``p``, the
-segment length when it was simulated in segments (streaming verification,
-:mod:`.segments`) -- and the simulators are deterministic functions of them
-(no threads, no random numbers, fixed evaluation order in the generated C),
+backend that actually ran, never ``auto``), the parameter vector ``p`` -- and
+the simulators are deterministic functions of them (no random numbers, fixed
+evaluation order in the generated C; the compiled loop's segments, when it
+hands its output out in segments, cut the output and never the steps),
 so the replay reproduces the recorded event log exactly, and this module
 checks that it does, broadcast by broadcast, as the pieces come.
 
@@ -116,10 +116,10 @@ def replay_pieces(scenario, settings: SolverSettings, *, closed_loop=None, p=Non
         The recorded firings after t = 0 (0-based agents); the replay's must be
         identical, checked as each piece arrives.
     segment : float or None
-        The recorded segment length [s] (``summary.json`` ``segment_s``): a run
-        simulated in segments is replayed in the same segments (a segment
-        boundary changes the steps, :mod:`.segments`), one dense piece per
-        segment; None replays in one piece.
+        Hand the replay out in dense pieces of ``segment`` seconds
+        (:func:`.segments.simulate_segments`, compiled loop only: memory does
+        not grow with the horizon, and the steps are those of one piece); None
+        replays in one piece.
     record : Record
         What a one-piece replay keeps (default: the dense output verification
         needs; segments are always dense, the asynchronous kernel never is).
@@ -140,12 +140,13 @@ def replay_pieces(scenario, settings: SolverSettings, *, closed_loop=None, p=Non
         ``p`` or the event log differs from the recorded one.
     ValueError
         The recorded backend is ``auto`` (not resolved, so not reproducible),
-        or segments were recorded for a loop that does not run in segments.
+        or segments were asked of a loop that does not run in segments.
     """
     if settings.backend is Backend.AUTO:
         raise ValueError("replay needs the backend that ran (the recorded settings name it), not auto")
     if segment is not None and settings.backend is not Backend.NATIVE:
-        raise ValueError(f"only the compiled loop runs in segments; the recorded backend is {settings.backend.value}")
+        raise ValueError(f"only the compiled loop hands its output out in segments; the recorded backend is "
+                         f"{settings.backend.value}")
     if p is not None:
         # the closed loop's system.p_value, from the scenario alone: the async kernel needs no closed loop
         p_value = ParameterLayout.of(scenario).values(scenario)

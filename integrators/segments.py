@@ -1,46 +1,41 @@
-"""A run as a sequence of time segments, and a stored run as a sequence of chunks.
+"""A running simulation handed out in segments, and a stored run as a sequence of chunks.
 
 Streaming verification consumes a solution piece by piece so that memory does
 not grow with the horizon.  :func:`simulate_segments` runs the compiled loop
-on consecutive segments ``[t_k, t_k + L]``, each resumed from the previous
-one's final time and state; :func:`chunks` cuts a stored
-:class:`HybridSolution` into pieces of at most ``steps`` steps.  Both yield
-ordinary :class:`HybridSolution` objects (hybrid index ``j`` continued across
-pieces), so every consumer handles a piece as it would a whole run.
+once over the whole horizon and takes its output from it every ``length``
+seconds of simulated time (``NativeModel.run(chunk_dt=...)``): the loop cuts
+its tables between two passes, never inside a step, so segmentation is an
+output concern only -- the steps and events are those of the same run without
+segments, bit for bit, whatever the segment length.  :func:`chunks` cuts a
+stored :class:`HybridSolution` into pieces of at most ``steps`` steps.  Both
+yield ordinary :class:`HybridSolution` objects (hybrid index ``j`` continued
+across pieces), so every consumer handles a piece as it would a whole run.
 
-A segment boundary behaves as a time event of the loop: the last step of a
-segment is shortened to end on the boundary, guards at or within
-``simultaneity`` of zero there fire (the ``t_final`` rule), and the next
-segment re-determines the modes and starts with the previous segment's
-largest of its last two step sizes.  A segmented run is therefore a valid
-solution of the same accuracy, but not bit for bit the unsegmented one (event
-times of this closed loop are chaotic after ~0.4 s); compare runs with the same
-segment length.
+The loop runs in a thread of its own (the C code holds no Python lock, so it
+uses a second core) while the consumer works on the previous segments: at most
+:data:`AHEAD` segments wait, so memory stays bounded by a few segments.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import queue
+import threading
 from collections.abc import Iterator
 
 import numpy as np
 
-from .solution import EventLog, HybridSolution, JumpRecord
+from .solution import EventLog, HybridSolution
 
 #: Default segment length in seconds: ~7 000 steps of the paper scenario late in a long run.
 SEGMENT_S = 1.0
 
-
-def _shift(sol: HybridSolution, j0: int) -> HybridSolution:
-    """``sol`` with its hybrid index continued from ``j0`` jumps."""
-    if j0 == 0:
-        return sol
-    jumps = tuple(JumpRecord(r.t, r.j + j0, r.guards, r.x_before, r.x_after, r.bracket) for r in sol.jumps)
-    return dataclasses.replace(sol, j=sol.j + j0, jumps=jumps, samples_j=sol.samples_j + j0)
+#: Segments the loop may run ahead of their consumer before it waits.
+AHEAD = 2
 
 
 def simulate_segments(system, settings, length: float = SEGMENT_S, *, progress=None) -> Iterator[HybridSolution]:
-    """Simulate ``system`` in consecutive segments of ``length`` seconds with the compiled loop.
+    """Simulate ``system`` with the compiled loop, handing its dense output out in segments of ``length`` seconds.
 
     Parameters
     ----------
@@ -48,41 +43,62 @@ def simulate_segments(system, settings, length: float = SEGMENT_S, *, progress=N
     settings : SolverSettings
         ``record`` is forced to dense (the consumer drops each piece after use).
     length : float
-        Segment length in seconds (> 0).
+        Segment length in seconds (> 0); it changes where the output is cut, never the run.
     progress : callable, optional
+        Called (from the loop's thread) as for :func:`~.hybrid.simulate`.
 
     Yields
     ------
     HybridSolution
-        One per segment, in time order; the last one ends at ``t_final`` or
-        with the run's early termination.
+        One per segment, in time order, each from the end of the step that
+        passed the previous segment time to the end of the step that passes
+        the next one; the last one ends at ``t_final`` or with the run's early
+        termination.  Closing the generator early stops the loop.
     """
     from .compiled import compile_system
     from .hybrid import time_events
-    from .native import native_model
+    from .native import RunStopped, native_model
     from .settings import Record
 
     if not (length > 0 and np.isfinite(length)):
         raise ValueError(f"segment length must be a finite number of seconds > 0, got {length!r}")
-    model = native_model(compile_system(system, settings.tableau, settings.events.n_samples))
-    tev_all = np.array(time_events(system))
-    t, x, j0, first = float(system.t0), system.x0, 0, settings.steps.first_step
     settings = settings.with_recording(Record.DENSE)
-    while True:
-        t_b = min(t + length, float(system.t_final))
-        if system.t_final - t_b < 1e-3 * length:
-            t_b = float(system.t_final)
-        tev = np.append(tev_all[(tev_all > t) & (tev_all < t_b)], t_b)
-        steps = dataclasses.replace(settings.steps, first_step=first)
-        seg = model.run(system, dataclasses.replace(settings, steps=steps), tev, progress, start=(t, x))
-        seg = _shift(seg, j0)
-        yield seg
-        if not seg.termination.success or t_b >= system.t_final:
-            return
-        j0 += len(seg.jumps)
-        t, x = t_b, seg.x_end
-        if seg.n_steps:
-            first = float(seg.h[-2:].max())
+    model = native_model(compile_system(system, settings.tableau, settings.events.n_samples))
+    tev = np.array(time_events(system))   # the whole run's, as hybrid.simulate passes them
+    pieces: queue.Queue = queue.Queue(AHEAD)
+    stop = threading.Event()
+
+    def put(item) -> None:
+        while not stop.is_set():
+            try:
+                pieces.put(item, timeout=0.05)
+                return
+            except queue.Full:
+                continue
+
+    def loop() -> None:
+        try:
+            put((True, model.run(system, settings, tev, progress, chunk_dt=float(length),
+                                 on_chunk=lambda piece: put((True, piece)), stop=stop)))
+            put((False, None))
+        except RunStopped:
+            pass
+        except BaseException as err:  # noqa: BLE001 - handed to the consumer's thread and raised there
+            put((False, err))
+
+    worker = threading.Thread(target=loop, name="etdac-loop", daemon=True)
+    worker.start()
+    try:
+        while True:
+            more, item = pieces.get()
+            if not more:
+                if item is not None:
+                    raise item
+                return
+            yield item
+    finally:
+        stop.set()
+        worker.join()
 
 
 def chunks(sol: HybridSolution, steps: int = 20000) -> Iterator[HybridSolution]:

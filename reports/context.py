@@ -304,8 +304,7 @@ def verification_section(inputs: RunInputs) -> dict:
                        r"were not run); \texttt{etdac paper SCENARIO} checks every claim")
             else:
                 fix = (r"run \texttt{etdac verify DIR}: it replays the run bit for bit with its dense output "
-                       r"(segment by segment when it was simulated in segments) and checks every claim; then "
-                       r"rebuild the report")
+                       r"(segment by segment, as it runs) and checks every claim; then rebuild the report")
         else:
             why = escape(inputs.verification_problem or "verification.json is missing")
             fix = r"run \texttt{etdac verify DIR} on the run folder and rebuild the report to check the paper's claims"

@@ -58,9 +58,17 @@ def test_stream_equals_stored_dense_solution():
     streamed, stored, sol, pieces = _stream_and_stored(1.2, 0.25, 0.4)
     assert len(pieces) == 5 and sol.n_steps > 2000
     _same(streamed, stored)
-    # a segment boundary is a time event: the hybrid index runs on, steps end exactly on it
-    assert [p.t_end for p in pieces] == pytest.approx([0.25, 0.5, 0.75, 1.0, 1.2], abs=0)
+    # a segment ends with the step that passes its boundary (a cut in the output, not a time event);
+    # the hybrid index runs on, and the pieces are the one-piece run bit for bit
+    for k, (q, p) in enumerate(zip(pieces, pieces[1:]), start=1):
+        assert q.t0[-1] < 0.25 * k <= q.t_end == p.t_start == p.t0[0] and np.array_equal(q.x_end, p.x_start)
+    assert pieces[-1].t_end == 1.2
     assert all(p.j[0] == (q.jumps[-1].j if q.jumps else q.j[-1]) for q, p in zip(pieces, pieces[1:]) if p.n_steps)
+    from etdac.integrators.hybrid import simulate
+    whole = simulate(build_closed_loop(paper_scenario().with_t_final(1.2)).system)
+    for name in ("t0", "h", "y0", "G", "j", "phase", "mode"):
+        assert np.array_equal(getattr(sol, name), getattr(whole, name)), name
+    assert [(r.t, r.j, r.guards) for r in sol.jumps] == [(r.t, r.j, r.guards) for r in whole.jumps]
 
 
 @pytest.mark.slow

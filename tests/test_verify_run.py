@@ -161,7 +161,7 @@ def test_a_solution_the_manifest_does_not_list_is_not_used(saved, tmp_path, caps
     loose = _copy(folder, tmp_path / "loose")
     finish_run(loose)   # the run files only: solution.npz was put there by someone else
     assert main(["verify", str(loose), "--require", "thm1.invariants"]) == 0
-    assert "solution: replayed from summary.json in one piece" in capsys.readouterr().out
+    assert "solution: replayed from summary.json (no saved" in capsys.readouterr().out
 
 
 def test_a_huge_header_shape_is_refused_before_it_is_allocated(saved, tmp_path):
@@ -200,61 +200,71 @@ def _cli(args):
 
 
 def test_verify_of_an_events_only_folder_streams_the_replay_and_equals_simulate_verify(tmp_path):
-    """simulate --record events --verify (segments of 1 s) and verify DIR of its folder: the same report."""
+    """simulate --record events --verify (1 s segments) and simulate --record events: the same events.csv bit for
+    bit (a segment cuts the output, not the steps), and verify DIR of either folder gives the report --verify wrote."""
     folder = tmp_path / "ev"
     T_EV = "2.3"   # three segments
     proc = _cli(["simulate", "--out", str(folder), "--t-final", T_EV, "--record", "events", "--verify", "--quiet"])
     assert proc.returncode in (0, 3), proc.stderr
     written = json.loads((folder / "verification.json").read_text())
-    assert json.loads((folder / "summary.json").read_text())["segment_s"] == 1.0
+    assert "segment_s" not in json.loads((folder / "summary.json").read_text())
     assert not (folder / SOLUTION_NPZ).exists()
-    proc = _cli(["verify", str(folder), "--out", str(tmp_path / "again")])
-    assert proc.returncode in (0, 3), proc.stderr
-    assert "segment by segment through the streaming verifier" in proc.stdout
-    again = json.loads((tmp_path / "again" / "verification.json").read_text())
-    assert again["run"].pop("source") == "replay-segments"
-    written["run"].pop("source", None)
-    assert again["checks"] == written["checks"] and again["windows"] == written["windows"]
-    assert again["table2"] == written["table2"] and again["run"] == written["run"]
-    assert all(c["status"] == "pass" for c in again["checks"] if c["id"].startswith(("proof.", "thm2.min")))
-
-    # simulated in one piece (no --verify): replayed in one piece, the same checks with the same statuses
     whole = tmp_path / "whole"
     proc = _cli(["simulate", "--out", str(whole), "--t-final", T_EV, "--record", "events", "--quiet"])
     assert proc.returncode == 0, proc.stderr
-    proc = _cli(["verify", str(whole)])
-    assert proc.returncode in (0, 3), proc.stderr
-    assert "solution: replayed from summary.json in one piece" in proc.stdout
-    one = json.loads((whole / "verification.json").read_text())
-    assert [(c["id"], c["status"]) for c in one["checks"]] == [(c["id"], c["status"]) for c in written["checks"]]
+    assert (whole / "events.csv").read_bytes() == (folder / "events.csv").read_bytes()
+    written["run"].pop("source", None)
+    for run in (folder, whole):
+        proc = _cli(["verify", str(run), "--out", str(tmp_path / "again")])
+        assert proc.returncode in (0, 3), proc.stderr
+        assert "segment by segment as it runs" in proc.stdout
+        again = json.loads((tmp_path / "again" / "verification.json").read_text())
+        assert again["run"].pop("source") == "replay"
+        assert again["checks"] == written["checks"] and again["windows"] == written["windows"]
+        assert again["table2"] == written["table2"] and again["run"] == written["run"]
+        assert all(c["status"] == "pass" for c in again["checks"] if c["id"].startswith(("proof.", "thm2.min")))
 
 
-def test_segments_replay_in_their_own_segments(tmp_path):
-    """A run simulated in 0.1 s segments replays only in 0.1 s segments (a boundary changes the steps)."""
-    from etdac.integrators.replay import ReplayMismatch
+def test_any_segment_length_replays_the_run_and_old_segmented_folders_are_refused(tmp_path, capsys):
+    """A run verified in 0.1 s segments replays bit for bit in 0.07 s segments and in one piece; a folder of the
+    former segmented loop (summary.json segment_s) is refused in one line."""
+    from etdac.cli import main
     from etdac.streaming import simulate_verified
     sc = paper_scenario().with_t_final(0.35)
     run, report = simulate_verified(sc, SolverSettings(recording=Recording(Record.EVENTS, sample_dt=0.01)), segment=0.1)
     write_outputs(run, tmp_path / "seg", 1.0, sample_dt=0.01)
     replayed, source = verify_folder(tmp_path / "seg")
-    assert source is Source.REPLAY_SEGMENTS and _checks(replayed) == _checks(report)
+    assert source is Source.REPLAY and [c.status for c in replayed.checks] == [c.status for c in report.checks]
     rec = read_run(tmp_path / "seg")
-    with pytest.raises(ReplayMismatch, match="does not reproduce"):
-        list(replay_pieces(rec.scenario, rec.settings, p=rec.p, expected=(rec.agents, rec.times), segment=0.07))
+    pieces = list(replay_pieces(rec.scenario, rec.settings, p=rec.p, expected=(rec.agents, rec.times), segment=0.07))
+    assert len(pieces) == 5 and sum(len(p.jumps) for p in pieces) == rec.agents.size > 50
+    (whole,) = replay_pieces(rec.scenario, rec.settings, p=rec.p, expected=(rec.agents, rec.times))
+    assert np.array_equal(np.concatenate([p.t0 for p in pieces]), whole.t0)
+    old = tmp_path / "seg"
+    summary = json.loads((old / "summary.json").read_text())
+    (old / "summary.json").write_text(json.dumps({**summary, "segment_s": 1.0}))
+    finish_run(old, ("summary.json", "events.csv", "trajectory.npz"))
+    assert main(["verify", str(old)]) == 2
+    line = _one_line(capsys.readouterr().err)
+    assert "segment_s" in line and "simulate it again" in line
 
 
 def test_a_one_piece_event_log_too_large_to_replay_is_refused(tmp_path, monkeypatch):
+    """The Python loop replays in one piece: its dense output must fit the budget.  The compiled loop streams."""
     import etdac.verify_run as vr
     from etdac.model.errors import InputError
-    run = run_scenario(paper_scenario().with_t_final(0.05),
-                       SolverSettings(recording=Recording(Record.EVENTS, sample_dt=0.01)))
-    write_outputs(run, tmp_path / "ev", 1.0, sample_dt=0.01)
-    need = vr._dense_bytes_estimate(read_run(tmp_path / "ev"))
+    for backend in (Backend.PYTHON, Backend.NATIVE):
+        run = run_scenario(paper_scenario().with_t_final(0.05),
+                           SolverSettings(backend=backend, recording=Recording(Record.EVENTS, sample_dt=0.01)))
+        write_outputs(run, tmp_path / backend.value, 1.0, sample_dt=0.01)
+    need = vr._dense_bytes_estimate(read_run(tmp_path / "python"))
     (again,) = replay_pieces(run.scenario, run.settings)       # the estimate is the dense output's size
     assert again.y0.nbytes + again.G.nbytes <= need <= 2 * (again.y0.nbytes + again.G.nbytes) + 2 ** 20
     monkeypatch.setattr(vr, "_dense_bytes_estimate", lambda rec: 2.0 * rec.settings.budgets.result_bytes)
     with pytest.raises(InputError, match="memory budget"):
-        verify_folder(tmp_path / "ev")
+        verify_folder(tmp_path / "python")
+    report, source = verify_folder(tmp_path / "native")
+    assert source is Source.REPLAY and report.run.complete
 
 
 def test_an_async_run_folder_is_verified_from_its_scenario_without_the_closed_loop(tmp_path, monkeypatch):

@@ -81,7 +81,7 @@ class RunCoverage:
         Steps and jumps verified, and the pieces (chunks or segments) they came in.
     source : str or None
         Where ``etdac verify`` took the solution from (``etdac.verify_run.Source``
-        value: ``saved``, ``replay``, ``replay-segments``, ``replay-async``,
+        value: ``saved``, ``replay``, ``replay-async``,
         ``simulated``); None when the report was made in memory.
     """
 

@@ -269,7 +269,7 @@ def verify_stream(closed_loop, solver_settings=None, settings: VerifySettings | 
     solver_settings : SolverSettings, optional
     settings : VerifySettings, optional
     segment : float
-        Segment length in seconds (see :mod:`etdac.integrators.segments` for what a boundary does).
+        Segment length in seconds: where the output is cut (:mod:`etdac.integrators.segments`), never the steps.
     on_piece : callable, optional
         Called with every segment (a HybridSolution) before it is dropped, e.g. to write its events.
     progress : callable, optional

@@ -1,0 +1,107 @@
+"""Streaming verification observes the run ``simulate`` makes: segments cut the output, never the steps.
+
+``simulate --record events --verify`` hands the compiled loop's dense output
+out in 1 s segments while it runs; ``simulate --record events`` and
+``simulate`` run the same loop in one piece.  The three must take the same
+steps and locate the same events bit for bit, and the streaming verifier's
+report must equal the one ``verify`` makes of the stored dense run: the same
+statuses, the same worst points, the same worst margins (the integrated bound
+(27) sums its integral in another order, so to round-off).
+"""
+
+from __future__ import annotations
+
+import threading
+
+import numpy as np
+import pytest
+
+from etdac.integrators.hybrid import resolve_backend
+from etdac.integrators.replay import same_events
+from etdac.integrators.segments import simulate_segments
+from etdac.integrators.settings import Backend, Record, Recording, SolverSettings
+from etdac.model.closed_loop import build_closed_loop
+from etdac.model.scenario import paper_scenario
+from etdac.run import run_scenario
+from etdac.streaming import simulate_verified
+from etdac.verification import Status, verify
+
+pytestmark = pytest.mark.skipif(resolve_backend(Backend.AUTO) is not Backend.NATIVE, reason="needs a C compiler")
+
+EVENTS = SolverSettings(recording=Recording(Record.EVENTS, sample_dt=0.01))
+
+
+def _compare(T: float) -> dict:
+    sc = paper_scenario().with_t_final(T)
+    events = run_scenario(sc, EVENTS).solution                      # simulate --record events
+    streamed_run, streamed = simulate_verified(sc, EVENTS)          # simulate --record events --verify
+    dense = run_scenario(sc, SolverSettings())                      # simulate (dense)
+    stored = verify(dense.solution, dense.closed_loop)              # verify DIR of the dense run
+    s = streamed_run.solution
+    assert s.termination.success and s.t_end == events.t_end == dense.solution.t_end == T
+    # the same run: events, grid samples and end state bit for bit
+    assert same_events(s.jumps, events.jumps) and same_events(s.jumps, dense.solution.jumps)
+    assert np.array_equal(s.samples_t, events.samples_t) and np.array_equal(s.samples_x, events.samples_x)
+    assert np.array_equal(s.x_end, dense.solution.x_end)
+    assert s.stats.steps == dense.solution.stats.steps == events.stats.steps
+    assert s.stats.rejected_steps == dense.solution.stats.rejected_steps
+    # the same verdicts, worst points and margins
+    assert streamed.ids == stored.ids
+    margins = {}
+    for a, b in zip(streamed.checks, stored.checks):
+        assert a.status is b.status, a.id
+        assert a.points == b.points, a.id
+        if a.margin is None:
+            assert b.margin is None, a.id
+            continue
+        assert a.margin == pytest.approx(b.margin, rel=1e-9, abs=1e-300), a.id
+        if a.id != "thm1.integrated_bound":   # pointwise: the same node evaluations, so the same numbers
+            assert a.margin == b.margin and a.where == b.where, a.id
+        margins[a.id] = (a.margin, b.margin)
+    assert streamed.table2 == stored.table2
+    for name in ("xt_max", "e_max", "min_interval", "low", "gap_max", "events"):
+        np.testing.assert_allclose(getattr(streamed.windows, name), getattr(stored.windows, name), rtol=1e-12)
+    assert streamed.run.steps == stored.run.steps and streamed.run.jumps == stored.run.jumps
+    assert streamed.run.pieces == int(np.ceil(T))   # 1 s segments
+    return {"streamed": streamed, "stored": stored, "margins": margins}
+
+
+def test_streaming_and_dense_verification_agree_on_5_s():
+    out = _compare(5.0)
+    rep = out["streamed"]
+    # on 5 s the flow inequality holds with margin and V jumps up at events (the paper's finding)
+    assert rep.get("thm1.flow_inequality").status is Status.PASS
+    assert rep.get("thm1.jump_nonincrease").status is Status.FAIL
+    assert len(out["margins"]) >= 10
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("T", [20.0, 60.0])
+def test_streaming_and_dense_verification_agree_on_the_long_paper_runs(T):
+    out = _compare(T)
+    assert out["streamed"].get("thm1.flow_inequality").status is Status.PASS
+
+
+def test_segments_are_the_one_piece_run_for_any_length_and_closing_stops_the_loop():
+    cl = build_closed_loop(paper_scenario().with_t_final(1.5))
+    from etdac.integrators.hybrid import simulate
+    whole = simulate(cl.system)
+    for length in (0.37, 1e-3):
+        pieces = list(simulate_segments(cl.system, SolverSettings(), length))
+        assert len(pieces) > 1.5 / length * 0.5
+        assert np.array_equal(np.concatenate([p.t0 for p in pieces]), whole.t0)
+        assert np.array_equal(np.concatenate([p.G for p in pieces]), whole.G)
+        assert same_events(tuple(r for p in pieces for r in p.jumps), whole.jumps)
+        assert [r.j for p in pieces for r in p.jumps] == [r.j for r in whole.jumps]
+        assert sum(p.stats.steps for p in pieces) == whole.stats.steps
+    before = threading.active_count()
+    gen = simulate_segments(cl.system, SolverSettings(), 0.1)
+    first = next(gen)
+    gen.close()                          # the consumer stops early: the loop's thread ends, nothing is left
+    assert first.t_end >= 0.1 and threading.active_count() == before
+
+    def boom(t):
+        raise RuntimeError("progress failed")
+    with pytest.raises(RuntimeError, match="progress failed"):   # an error in the loop's thread reaches the consumer
+        list(simulate_segments(cl.system, SolverSettings(recording=Recording(progress_every=10)), 0.5, progress=boom))
+    assert threading.active_count() == before

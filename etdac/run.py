@@ -226,14 +226,16 @@ def trajectory(run: Run, sample_dt: float = 1e-3,
     return arrays
 
 
-def npz_bytes(arrays: dict[str, np.ndarray], level: int = 1) -> bytes:
-    """``arrays`` as ``.npz`` bytes (what ``numpy.load`` reads), deflated at zlib ``level``.
+def npz_bytes(arrays: dict[str, np.ndarray]) -> bytes:
+    """``arrays`` as uncompressed ``.npz`` bytes (what ``np.savez`` writes and ``numpy.load`` reads).
 
-    Level 1 gives nearly the size of ``savez_compressed``'s level 6 on these
-    float arrays in about half the time (measured on the paper run).
+    Not deflated: on the 20 s paper run's event-log trajectory (13.5 MB of
+    float arrays) zlib at level 1 saved 5.8 MB (43 %) but took 0.29 s to write
+    on an idle core and 0.2 s more to read, against ~0.01 s to write the 5.8 MB
+    it saved (benchmarks/RESULTS.md, "Streaming that observes the run").
     """
     buf = io.BytesIO()
-    with zipfile.ZipFile(buf, "w", compression=zipfile.ZIP_DEFLATED, compresslevel=level) as zf:
+    with zipfile.ZipFile(buf, "w", compression=zipfile.ZIP_STORED) as zf:
         for name, value in arrays.items():
             with zf.open(f"{name}.npy", "w", force_zip64=True) as fh:
                 np.lib.format.write_array(fh, np.ascontiguousarray(value), allow_pickle=False)

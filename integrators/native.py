@@ -221,20 +221,13 @@ class NativeModel:
             chunk_dt: float = 0.0, on_chunk=None, stop: threading.Event | None = None) -> HybridSolution:
         """Simulate ``system`` (of this model's structure) with ``settings``; see :func:`.hybrid.simulate`.
 
-        The values -- ``x0``, ``p_value``, phase starts, time events -- are
-        arguments of the compiled loop, so one library runs every system of
-        the structure.  ``start = (t, x)`` starts at time ``t`` from state
-        ``x`` instead of the system's initial condition; the loop then begins
-        as after a time event at ``t``: modes re-determined, guards already at
-        or below zero fired.
-
-        ``chunk_dt > 0`` streams the output: every ``chunk_dt`` seconds of
-        simulated time the loop hands what it recorded since the last chunk to
-        ``on_chunk(piece)`` (a :class:`HybridSolution` of those steps, jumps and
-        samples, hybrid index continued) and empties its tables; the rest is
-        returned.  The cut is made between loop passes, never in a step, so
-        the steps and events are those of the run without chunks, bit for bit.
-        ``stop``, when set (by another thread), ends the run with :class:`RunStopped`.
+        The values (``x0``, ``p_value``, phase starts, time events) are arguments of the compiled loop, so
+        one library runs every system of the structure.  ``start = (t, x)`` starts at ``t`` from ``x`` (as
+        after a time event: modes re-determined, guards at or below zero fired).  ``chunk_dt > 0`` streams:
+        every ``chunk_dt`` s of simulated time the loop hands what it recorded since the last chunk to
+        ``on_chunk(piece)`` (hybrid index continued) and empties its tables; the rest is returned.  The cut
+        is between loop passes, never in a step: the steps and events are the one-piece run's, bit for bit.
+        ``stop``, set by another thread, ends the run with :class:`RunStopped`.
         """
         if system.structure != self.cs.system.structure or (not system.structure and system is not self.cs.system):
             raise ValueError("the system's structure differs from the compiled model's")

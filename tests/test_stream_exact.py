@@ -105,3 +105,25 @@ def test_segments_are_the_one_piece_run_for_any_length_and_closing_stops_the_loo
     with pytest.raises(RuntimeError, match="progress failed"):   # an error in the loop's thread reaches the consumer
         list(simulate_segments(cl.system, SolverSettings(recording=Recording(progress_every=10)), 0.5, progress=boom))
     assert threading.active_count() == before
+
+
+@pytest.mark.parametrize("rtol", [1e-9, 0.0])   # the default, and none: identities then fail at round-off
+def test_the_kernel_in_two_threads_folds_as_one_pass(monkeypatch, rtol):
+    """The verification kernel splits large evaluations into two threads and merges their accumulator rows:
+    every check's status, worst point, margin and violation count equals the one-thread fold's, including the
+    violating links (with rtol = 0 the identities and invariants fail at round-off, many points each)."""
+    from etdac.integrators.hybrid import simulate
+    from etdac.verification import kernel
+    from etdac.verification.result import Tolerance
+    cl = build_closed_loop(paper_scenario().with_t_final(0.6))
+    sol = simulate(cl.system)
+    monkeypatch.setattr(kernel, "_CORES", 2)
+    reports = []
+    for split in (10 ** 12, 257):
+        monkeypatch.setattr(kernel, "SPLIT_POINTS", split)
+        reports.append(verify(sol, cl, tolerance=Tolerance(rtol=rtol), chunk_steps=600))
+    one, two = ([c.to_dict() for c in r.checks] for r in reports)
+    assert one == two
+    if rtol == 0.0:
+        failed = [c for c in reports[0].checks if c.status is Status.FAIL and c.points > 0]
+        assert len(failed) >= 3

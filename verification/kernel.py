@@ -21,16 +21,23 @@ from __future__ import annotations
 import ctypes
 import os
 import tempfile
+import threading
 from dataclasses import dataclass
 from pathlib import Path
 
 import casadi as ca
 import numpy as np
 
-from .links import ACC_WIDTH, LinkAccumulator
+from .links import ACC_WIDTH, LinkAccumulator, empty_rows, merge_rows
 from .result import Link, Tolerance, summarise
 
 _D = ctypes.POINTER(ctypes.c_double)
+
+#: Points above which one evaluation runs in two threads (a 1 s segment of the paper run late in a
+#: long run: ~35 000 points; below ~10 000 the thread costs more than it saves).
+SPLIT_POINTS = 10_000
+
+_CORES = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
 
 #: Per-point values a phase's flow function exports, with their widths (n agents, m components).
 FLOW_EXPORTS = ("xtilde", "e", "V", "xt2")
@@ -133,7 +140,7 @@ int etdac_{f.name}(long long n, const double *t, const double *X, const double *
   double *res[{max(fn.sz_res(), 1)}];
   long long iw[{max(fn.sz_iw(), 1)}];
   double w[{max(fn.sz_w(), 1)}];
-  static double row[{E + 3 * L}];
+  double row[{E + 3 * L}];  /* per call: two threads may run the kernel */
   long long i;
   for (i = 0; i < n; i++) {{
     arg[0] = t + i; arg[1] = X + i * {nx}; arg[2] = p; arg[3] = th1; arg[4] = th2; arg[5] = kc;
@@ -206,13 +213,33 @@ class CheckKernel:
         exports = np.empty((n, max(f.n_exp, 1)))
         acc.points += n
         if n and self.lib is not None:
-            a = lambda v: v.ctypes.data_as(_D)  # noqa: E731
-            if self.c_fns[f.name](n, a(t), a(X), a(jj), a(br), a(pv), a(th1), a(th2), a(kc), tol.rtol, tol.atol,
-                                  a(exports), a(acc.rows)) != 0:
-                raise RuntimeError("the generated verification kernel failed")
+            self._compiled(f, n, t, X, jj, br, pv, th1, th2, kc, tol, exports, acc.rows)
         elif n:
             exports = self._vm(f, t, X, jj, br, pv[:self.np], th1, th2, kc, tol, acc)
         return {name: exports[:, off:off + size] for name, off, size in f.exports}
+
+    def _compiled(self, f: _Fn, n: int, t, X, jj, br, pv, th1, th2, kc, tol, exports, rows) -> None:
+        """The generated C over the points; above :data:`SPLIT_POINTS` on a machine with two cores or more, the
+        second half in a thread of its own (ctypes calls run without the interpreter lock) into fresh rows,
+        merged after the first half's (:func:`~.links.merge_rows`: the same rows as one pass, bit for bit)."""
+        cf, a = self.c_fns[f.name], (lambda v, k=0: ctypes.cast(v.ctypes.data + k * v.strides[0], _D))
+        m = n // 2 if n >= SPLIT_POINTS and _CORES > 1 else n
+        status = [0, 0]
+
+        def part(slot: int, lo: int, hi: int, out) -> None:
+            status[slot] = cf(hi - lo, a(t, lo), a(X, lo), a(jj, lo), a(br, lo), a(pv), a(th1), a(th2), a(kc),
+                              tol.rtol, tol.atol, a(exports, lo), a(out))
+        second = None
+        if m < n:
+            later = empty_rows(rows.shape[0])
+            second = threading.Thread(target=part, args=(1, m, n, later), name="etdac-kernel")
+            second.start()
+        part(0, 0, m, rows)
+        if second is not None:
+            second.join()
+            merge_rows(rows, later)
+        if status != [0, 0]:
+            raise RuntimeError("the generated verification kernel failed")
 
     @staticmethod
     def _vm(f: _Fn, t, X, jj, br, p, th1, th2, kc, tol, acc) -> np.ndarray:

@@ -71,6 +71,23 @@ def empty_rows(n: int) -> np.ndarray:
     return acc
 
 
+def merge_rows(rows: np.ndarray, later: np.ndarray) -> None:
+    """Fold ``later`` (rows of the points after those of ``rows``) into ``rows``, in place.
+
+    The result is the one folding every point in order gives (the generated
+    ``etdac_fold``): the worst violation is the smallest key, else the smallest
+    slack, the earlier point on ties; counts add.
+    """
+    bad_a, bad_b = rows[:, HAS_BAD] != 0, later[:, HAS_BAD] != 0
+    take_bad = bad_b & (~bad_a | (later[:, KEY] < rows[:, KEY]))
+    take_ok = ~bad_b & ~bad_a & (later[:, SLACK] < rows[:, SLACK])
+    rows[np.ix_(take_bad, [SLACK, ALLOWED, T, J, HAS_BAD, KEY])] = later[np.ix_(take_bad, [SLACK, ALLOWED, T, J,
+                                                                                          HAS_BAD, KEY])]
+    rows[np.ix_(take_ok, [SLACK, ALLOWED, T, J])] = later[np.ix_(take_ok, [SLACK, ALLOWED, T, J])]
+    rows[:, BAD] += later[:, BAD]
+    rows[:, POINTS] += later[:, POINTS]
+
+
 class LinkAccumulator:
     """Running reduction of every link of one kernel slot (a phase's flow points, or the jump states).
 

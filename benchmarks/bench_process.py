@@ -1,8 +1,13 @@
-"""Whole-process time of the commands a user waits for, side by side with the targets of issue 13.
+"""Whole-process time of the commands a user waits for, side by side with their targets (issues 13, 20).
 
     python benchmarks/bench_process.py                 # every target, best and median of 3 runs
     python benchmarks/bench_process.py --repeat 5 --only help events dense
     python benchmarks/bench_process.py --only dense dense-nosol verify-saved verify-replay   # the saved solution
+    python benchmarks/bench_process.py --only events paper-full --ref /work/main   # against the previous tree
+
+``--ref DIR`` runs every command also with the tree in DIR (its ``.venv``), the
+two alternating run by run so that both see the same load, and prints the
+ratio of their medians (previous / this: above 1 is faster now).
 
 Each command runs as its own process (``python -m etdac.cli ...``) after one
 warm-up run (so the compiled-model cache is warm, as a user's second run
@@ -44,7 +49,8 @@ class Case:
 
 CASES = (
     Case("help", ("--help",), 0.4),
-    Case("events", ("simulate", "--out", "{tmp}/events", "--record", "events", "--quiet"), 1.5),
+    # issue 20 item 6: <= 0.8 s on 2 idle cores (issue 13: 1.5 s)
+    Case("events", ("simulate", "--out", "{tmp}/events", "--record", "events", "--quiet"), 0.8),
     Case("dense", ("simulate", "--out", "{tmp}/dense", "--quiet"), 3.0, 300.0),
     # the same without writing the dense solution (solution.npz, 114 MB): what saving it costs
     Case("dense-nosol", ("simulate", "--out", "{tmp}/dense-nosol", "--solution", "never", "--quiet"), 3.0, 300.0),
@@ -57,6 +63,8 @@ CASES = (
                       "--out", "{tmp}/a10k", "--quiet"), 15.0),
     # issue 11: the 20 s run, without the long-horizon stage (measured on its own by bench_long.py)
     Case("paper", ("paper", "--out", "{tmp}/paper", "--long-horizon", "0", "--quiet"), None, None, 15.0),
+    # issue 20 item 6: the whole default job, the 20 s run and the 300 s streaming-verified one, <= 30 s wall
+    Case("paper-full", ("paper", "--out", "{tmp}/paper-full", "--quiet"), 30.0),
 )
 
 
@@ -65,10 +73,10 @@ def load() -> str:
     return f"{one:.1f}/{five:.1f}"
 
 
-def run_once(argv: list[str]) -> dict:
+def run_once(argv: list[str], python: str = sys.executable) -> dict:
     """Wall, CPU (self + waited-for children) and peak RSS of one process."""
     w0 = time.perf_counter()
-    proc = subprocess.Popen([sys.executable, "-m", "etdac.cli", *argv],
+    proc = subprocess.Popen([python, "-m", "etdac.cli", *argv],
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     _, status, ru = os.wait4(proc.pid, 0)
     wall = time.perf_counter() - w0
@@ -135,7 +143,14 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--repeat", type=int, default=3, help="timed runs per command after one warm-up (default 3)")
     ap.add_argument("--only", nargs="+", choices=[c.name for c in CASES], help="a subset of the commands")
+    ap.add_argument("--ref", metavar="DIR", help="also run every command with the tree in DIR (DIR/.venv/bin/python), "
+                                                 "alternating with this one, e.g. /work/main")
     args = ap.parse_args()
+    ref = None
+    if args.ref:
+        ref = str(Path(args.ref, ".venv", "bin", "python"))
+        if not os.access(ref, os.X_OK):
+            ap.error(f"--ref: {ref} is not an executable interpreter (the tree needs its own .venv)")
     cases = [c for c in CASES if not args.only or c.name in args.only]
     print(f"{os.cpu_count()} cores; python {sys.version.split()[0]}; ETDAC_CACHE={os.environ.get('ETDAC_CACHE', '~/.cache/etdac')}")
     print(f"{'command':<13} {'target':>14} {'wall best':>10} {'wall med':>9} {'CPU med':>8} {'peak RSS':>9}  "
@@ -145,8 +160,14 @@ def main() -> int:
         for c in cases:
             argv = [a.replace("{tmp}", tmp) for a in c.argv]
             run_once(argv)  # warm-up: compiled-model cache and page cache
+            if ref:
+                run_once(argv, ref)
             before = load()
-            runs = [run_once(argv) for _ in range(args.repeat)]
+            runs, ref_runs = [], []
+            for _ in range(args.repeat):   # alternating, so that both trees see the same load
+                if ref:
+                    ref_runs.append(run_once(argv, ref))
+                runs.append(run_once(argv))
             walls, cpus = [r["wall"] for r in runs], [r["cpu"] for r in runs]
             rss = max(r["rss_mb"] for r in runs)
             target = []
@@ -164,6 +185,11 @@ def main() -> int:
             print(f"{c.name:<13} {', '.join(target):>14} {min(walls):9.2f}s {statistics.median(walls):8.2f}s "
                   f"{statistics.median(cpus):7.2f}s {rss:7.0f}MB  {before + ' -> ' + load():>12}  "
                   f"{met_wall} | {met_cpu}")
+            if ref_runs:
+                rw, rc = statistics.median(r["wall"] for r in ref_runs), statistics.median(r["cpu"] for r in ref_runs)
+                print(f"{'  previous':<13} {'':>14} {min(r['wall'] for r in ref_runs):9.2f}s {rw:8.2f}s {rc:7.2f}s "
+                      f"{max(r['rss_mb'] for r in ref_runs):7.0f}MB  previous / this: wall "
+                      f"{rw / statistics.median(walls):.2f}x, CPU {rc / statistics.median(cpus):.2f}x")
             sys.stdout.flush()
         if "paper" in {c.name for c in cases}:
             st = paper_stages(tmp)

@@ -242,18 +242,30 @@ def npz_bytes(arrays: dict[str, np.ndarray]) -> bytes:
     return buf.getvalue()
 
 
-def versions() -> dict:
-    from importlib.metadata import PackageNotFoundError, version
+def installed_version(name: str) -> str | None:
+    """The version of distribution ``name`` from its ``<name>-<version>.dist-info`` folder on ``sys.path``.
 
-    import casadi
-
-    def installed(name: str) -> str | None:  # from the metadata: importing scipy costs 0.1-0.4 s
+    What ``importlib.metadata.version`` reads, without importing it (with the
+    ``email`` package it pulls in: 50-60 ms of ``simulate``'s start-up on a
+    loaded machine) or importing the package itself (scipy: 0.1-0.4 s).
+    """
+    import sys
+    prefix = name.lower().replace("-", "_") + "-"
+    for base in sys.path:
         try:
-            return version(name)
-        except PackageNotFoundError:
-            return None
+            entries = os.listdir(base or ".")
+        except OSError:
+            continue
+        for entry in entries:
+            if entry.endswith(".dist-info") and entry.lower().startswith(prefix):
+                return entry[len(prefix):-len(".dist-info")]
+    return None
+
+
+def versions() -> dict:
+    import casadi
     return {"etdac": __version__, "casadi": casadi.__version__, "numpy": np.__version__,
-            "scipy": installed("scipy"), "python": platform.python_version()}
+            "scipy": installed_version("scipy"), "python": platform.python_version()}
 
 
 def parameter_record(sc: Scenario) -> dict:

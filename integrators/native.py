@@ -103,7 +103,7 @@ class _Settings(ctypes.Structure):
         ("max_steps", ctypes.c_longlong), ("storm_window", ctypes.c_double),
         ("storm_events", ctypes.c_longlong), ("store_dense", ctypes.c_int),
         ("progress_every", ctypes.c_longlong), ("sample_dt", ctypes.c_double), ("max_memory", ctypes.c_double),
-        ("chunk_dt", ctypes.c_double)]
+        ("chunk_dt", ctypes.c_double), ("halt", ctypes.POINTER(ctypes.c_int))]
 
 
 class _Stats(ctypes.Structure):
@@ -152,14 +152,14 @@ class Poll:
 
     SIGNALS = (signal.SIGINT, signal.SIGTERM)
 
-    def __init__(self, progress=None, on_chunk=None, stop: threading.Event | None = None) -> None:
+    def __init__(self, progress=None, on_chunk=None, stop: ctypes.c_int | None = None) -> None:
         self.progress, self.error, self.pending = progress, None, []
         self.on_chunk, self.stop = on_chunk, stop
         self.c_callback = _PROGRESS(self)
         self._old: dict = {}
 
     def __call__(self, t: float, kind: int) -> int:
-        if self.stop is not None and self.stop.is_set() and self.error is None:
+        if self.stop is not None and self.stop.value and self.error is None:
             self.error = RunStopped()   # the consumer of the chunks has gone (simulate_segments)
         if self.pending or self.error is not None:
             return 1
@@ -218,7 +218,7 @@ class NativeModel:
         self.lib.etdac_free.restype = None
 
     def run(self, system, settings, time_events: np.ndarray, progress=None, start=None, *,
-            chunk_dt: float = 0.0, on_chunk=None, stop: threading.Event | None = None) -> HybridSolution:
+            chunk_dt: float = 0.0, on_chunk=None, stop: ctypes.c_int | None = None) -> HybridSolution:
         """Simulate ``system`` (of this model's structure) with ``settings``; see :func:`.hybrid.simulate`.
 
         The values (``x0``, ``p_value``, phase starts, time events) are arguments of the compiled loop, so
@@ -227,7 +227,8 @@ class NativeModel:
         every ``chunk_dt`` s of simulated time the loop hands what it recorded since the last chunk to
         ``on_chunk(piece)`` (hybrid index continued) and empties its tables; the rest is returned.  The cut
         is between loop passes, never in a step: the steps and events are the one-piece run's, bit for bit.
-        ``stop``, set by another thread, ends the run with :class:`RunStopped`.
+        ``stop`` (a ``ctypes.c_int``), set non-zero by another thread, ends the run with :class:`RunStopped`;
+        the loop then polls it instead of calling back, so it never waits for the interpreter lock to poll.
         """
         if system.structure != self.cs.system.structure or (not system.structure and system is not self.cs.system):
             raise ValueError("the system's structure differs from the compiled model's")
@@ -238,7 +239,8 @@ class NativeModel:
         s = _Settings(st.rtol, st.atol, ev.root_tol, ev.simultaneity, ev.switch_tol, settings.step_limit(sysm),
                       st.first_step or 0.0, settings.budgets.max_steps, ev.storm_window,
                       ev.storm_limit(sysm.n_guards), int(rec.dense), rec.progress_every, rec.sample_dt or 0.0,
-                      float(settings.budgets.result_bytes), float(chunk_dt))
+                      float(settings.budgets.result_bytes), float(chunk_dt),
+                      None if stop is None else ctypes.pointer(stop))
         res = self.Result()
         t_start, x0 = (sysm.t0, sysm.x0) if start is None else start
         x0 = np.ascontiguousarray(x0, dtype=float)
@@ -264,6 +266,8 @@ class NativeModel:
                 self.lib.etdac_simulate(dptr(x0), dptr(pv), dptr(starts), ctypes.c_longlong(starts.size), dptr(tev),
                                         ctypes.c_longlong(tev.size), ctypes.byref(s), ctypes.byref(res),
                                         poll.c_callback)
+            if stop is not None and stop.value:
+                raise RunStopped()
             return piece()
         finally:
             self.lib.etdac_free(ctypes.byref(res))

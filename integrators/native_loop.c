@@ -39,6 +39,8 @@ typedef struct {
   double sample_dt; /* > 0: also sample the state on the grid k * sample_dt */
   double max_memory; /* bytes the result buffers may take (the memory budget) */
   double chunk_dt; /* > 0: hand the recorded output out every chunk_dt s of simulated time (flush_chunk) */
+  const volatile int *halt; /* non-NULL: read instead of calling progress(t, 0) every POLL_EVERY passes, so a
+                               loop in its own thread polls without taking the interpreter lock; != 0 stops it */
 } Settings;
 
 typedef struct {
@@ -484,7 +486,9 @@ int etdac_simulate(const double *x0, const double *p, const double *phase_starts
   int term = -1;
   long long passes = 0;
   while (term < 0) {
-    if (progress && ++passes % POLL_EVERY == 0 && progress(run.t, 0)) { term = 6; break; }
+    if (progress && ++passes % POLL_EVERY == 0 && (s->halt ? *s->halt != 0 : progress(run.t, 0))) {
+      term = 6; break;
+    }
     if (s->chunk_dt > 0 && flush_chunk(&run, progress)) { term = 6; break; }
     while (run.tev_idx < run.n_tev && run.t >= next_tev(&run)) reach_time_event(&run, next_tev(&run));
     if (run.t >= tev[n_tev - 1]) { fire_at_end(&run); term = 0; break; }

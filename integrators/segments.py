@@ -18,6 +18,7 @@ uses a second core) while the consumer works on the previous segments: at most
 
 from __future__ import annotations
 
+import ctypes
 import dataclasses
 import queue
 import threading
@@ -66,10 +67,10 @@ def simulate_segments(system, settings, length: float = SEGMENT_S, *, progress=N
     model = native_model(compile_system(system, settings.tableau, settings.events.n_samples))
     tev = np.array(time_events(system))   # the whole run's, as hybrid.simulate passes them
     pieces: queue.Queue = queue.Queue(AHEAD)
-    stop = threading.Event()
+    stop = ctypes.c_int(0)   # read by the C loop itself (no interpreter lock) and by the callbacks
 
     def put(item) -> None:
-        while not stop.is_set():
+        while not stop.value:
             try:
                 pieces.put(item, timeout=0.05)
                 return
@@ -97,7 +98,7 @@ def simulate_segments(system, settings, length: float = SEGMENT_S, *, progress=N
                 return
             yield item
     finally:
-        stop.set()
+        stop.value = 1
         worker.join()
 
 

@@ -127,3 +127,31 @@ def test_the_kernel_in_two_threads_folds_as_one_pass(monkeypatch, rtol):
     if rtol == 0.0:
         failed = [c for c in reports[0].checks if c.status is Status.FAIL and c.points > 0]
         assert len(failed) >= 3
+
+
+@pytest.mark.slow   # ~40 s on a loaded machine: the closed loop and the check kernel are built first
+@pytest.mark.parametrize("sig, rc", [("SIGINT", 130), ("SIGTERM", 143)])
+def test_a_signal_stops_simulate_verify_with_the_loop_in_its_thread(tmp_path, sig, rc):
+    """The signal reaches the verifying main thread; the loop's thread, polling its stop flag without the
+    interpreter lock, ends within POLL_EVERY passes, and the process exits with the signal's code."""
+    import signal
+    import subprocess
+    import sys
+    import time
+    from pathlib import Path
+    out = tmp_path / "run"
+    proc = subprocess.Popen([sys.executable, "-m", "etdac.cli", "simulate", "--t-final", "1000", "--record", "events",
+                             "--verify", "--out", str(out), "--quiet"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True)
+    maps = Path(f"/proc/{proc.pid}/maps")
+    t0 = time.monotonic()
+    while proc.poll() is None and "etdac_checks" not in maps.read_text() and time.monotonic() - t0 < 120:
+        time.sleep(0.05)   # until the check kernel is loaded: segments are being verified
+    time.sleep(0.5)
+    sent = time.monotonic()
+    proc.send_signal(getattr(signal, sig))
+    _, err = proc.communicate(timeout=60)
+    waited = time.monotonic() - sent
+    assert proc.returncode == rc, err
+    assert waited < 15.0, waited   # the run needs many minutes; a lost signal or a hung thread fails
+    assert not out.exists() or not list(out.rglob("*.tmp"))

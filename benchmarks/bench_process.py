@@ -76,7 +76,8 @@ def load() -> str:
 def run_once(argv: list[str], python: str = sys.executable) -> dict:
     """Wall, CPU (self + waited-for children) and peak RSS of one process."""
     w0 = time.perf_counter()
-    proc = subprocess.Popen([python, "-m", "etdac.cli", *argv],
+    # -P: not the working directory first on sys.path, or both trees would import the etdac found there
+    proc = subprocess.Popen([python, "-P", "-m", "etdac.cli", *argv],
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     _, status, ru = os.wait4(proc.pid, 0)
     wall = time.perf_counter() - w0

@@ -75,8 +75,7 @@ def test_streaming_and_dense_verification_agree_on_5_s():
     assert len(out["margins"]) >= 10
 
 
-@pytest.mark.slow
-@pytest.mark.parametrize("T", [20.0, 60.0])
+@pytest.mark.parametrize("T", [20.0, pytest.param(60.0, marks=pytest.mark.slow)])   # 11 s / 44 s at load 14
 def test_streaming_and_dense_verification_agree_on_the_long_paper_runs(T):
     out = _compare(T)
     assert out["streamed"].get("thm1.flow_inequality").status is Status.PASS
@@ -129,7 +128,6 @@ def test_the_kernel_in_two_threads_folds_as_one_pass(monkeypatch, rtol):
         assert len(failed) >= 3
 
 
-@pytest.mark.slow   # ~40 s on a loaded machine: the closed loop and the check kernel are built first
 @pytest.mark.parametrize("sig, rc", [("SIGINT", 130), ("SIGTERM", 143)])
 def test_a_signal_stops_simulate_verify_with_the_loop_in_its_thread(tmp_path, sig, rc):
     """The signal reaches the verifying main thread; the loop's thread, polling its stop flag without the

@@ -45,9 +45,6 @@ class Run:
     solution: HybridSolution
     settings: SolverSettings
     choice: BackendChoice | None = None
-    #: length [s] of the segments the run was simulated in (streaming verification), None for one piece:
-    #: replaying the run reproduces its events only with the same segments (:mod:`.integrators.segments`)
-    segment: float | None = None
 
 
 def choose(scenario: Scenario, settings: SolverSettings | None = None, dense: bool | None = None
@@ -230,32 +227,46 @@ def trajectory(run: Run, sample_dt: float = 1e-3,
     return arrays
 
 
-def npz_bytes(arrays: dict[str, np.ndarray], level: int = 1) -> bytes:
-    """``arrays`` as ``.npz`` bytes (what ``numpy.load`` reads), deflated at zlib ``level``.
+def npz_bytes(arrays: dict[str, np.ndarray]) -> bytes:
+    """``arrays`` as uncompressed ``.npz`` bytes (what ``np.savez`` writes and ``numpy.load`` reads).
 
-    Level 1 gives nearly the size of ``savez_compressed``'s level 6 on these
-    float arrays in about half the time (measured on the paper run).
+    Not deflated: on the 20 s paper run's event-log trajectory (13.5 MB of
+    float arrays) zlib at level 1 saved 5.8 MB (43 %) but took 0.29 s to write
+    on an idle core and 0.2 s more to read, against ~0.01 s to write the 5.8 MB
+    it saved (benchmarks/RESULTS.md, "Streaming that observes the run").
     """
     buf = io.BytesIO()
-    with zipfile.ZipFile(buf, "w", compression=zipfile.ZIP_DEFLATED, compresslevel=level) as zf:
+    with zipfile.ZipFile(buf, "w", compression=zipfile.ZIP_STORED) as zf:
         for name, value in arrays.items():
             with zf.open(f"{name}.npy", "w", force_zip64=True) as fh:
                 np.lib.format.write_array(fh, np.ascontiguousarray(value), allow_pickle=False)
     return buf.getvalue()
 
 
-def versions() -> dict:
-    from importlib.metadata import PackageNotFoundError, version
+def installed_version(name: str) -> str | None:
+    """The version of distribution ``name`` from its ``<name>-<version>.dist-info`` folder on ``sys.path``.
 
-    import casadi
-
-    def installed(name: str) -> str | None:  # from the metadata: importing scipy costs 0.1-0.4 s
+    What ``importlib.metadata.version`` reads, without importing it (with the
+    ``email`` package it pulls in: 50-60 ms of ``simulate``'s start-up on a
+    loaded machine) or importing the package itself (scipy: 0.1-0.4 s).
+    """
+    import sys
+    prefix = name.lower().replace("-", "_") + "-"
+    for base in sys.path:
         try:
-            return version(name)
-        except PackageNotFoundError:
-            return None
+            entries = os.listdir(base or ".")
+        except OSError:
+            continue
+        for entry in entries:
+            if entry.endswith(".dist-info") and entry.lower().startswith(prefix):
+                return entry[len(prefix):-len(".dist-info")]
+    return None
+
+
+def versions() -> dict:
+    import casadi
     return {"etdac": __version__, "casadi": casadi.__version__, "numpy": np.__version__,
-            "scipy": installed("scipy"), "python": platform.python_version()}
+            "scipy": installed_version("scipy"), "python": platform.python_version()}
 
 
 def parameter_record(sc: Scenario) -> dict:
@@ -284,7 +295,6 @@ def summary(run: Run, wall_time: float) -> dict:
         # code is keyed by the structure alone, so p is what a rerun needs)
         "parameters": parameter_record(sc),
         "solver": run.settings.as_dict(),
-        "segment_s": run.segment,
         "stats": {k: (float(v) if isinstance(v, (np.floating, float)) else v)
                   for k, v in sol.stats.as_dict().items()},
         "versions": versions(),

@@ -53,8 +53,7 @@ def _bytes(name: str):
 def cmd_simulate(args: argparse.Namespace) -> int:
     from .integrators.settings import Backend, Budgets, SolverSettings, StepControl
     from .integrators.tableau import TABLEAUS
-    from .progress import Stages, interactive
-    from .run import SolutionPolicy, TrajectoryContent, check_sample_grid, prepare_out_dir
+    from .run import check_sample_grid, prepare_out_dir
     if args.solution == "always" and args.record == "events":
         raise InputError("--solution", "always saves the dense output, which --record events does not keep",
                          "use --record dense, or drop --solution always")
@@ -64,6 +63,14 @@ def cmd_simulate(args: argparse.Namespace) -> int:
                               steps=StepControl(rtol=args.rtol, atol=args.atol),
                               budgets=Budgets(max_steps=args.max_steps, max_memory=args.max_memory))
     check_sample_grid(sc, args.sample_dt, settings.budgets.max_memory)  # before integrating: the grid must fit
+    from .outfolder import claim_out_dir
+    with claim_out_dir(out, args.force):   # the last check before simulating: one writer, --force to replace
+        return _simulate_into(args, sc, settings, out)
+
+
+def _simulate_into(args: argparse.Namespace, sc, settings, out) -> int:
+    from .progress import Stages, interactive
+    from .run import SolutionPolicy, TrajectoryContent
     dense = None if args.record is None else args.record == "dense"
     stages = Stages(interactive(args.quiet))
     if args.verify:
@@ -135,6 +142,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--window-s", type=_positive("--window-s"), default=10.0,
                    help="window of the windowed evidence and limit verdicts [s] (default 10; with --verify)")
     s.add_argument("--quiet", action="store_true", help="no progress display and no backend line")
+    s.add_argument("--force", action="store_true",
+                   help="replace the complete run already in --out (its verification and report are deleted)")
     add_set_option(s)
     s.set_defaults(func=cmd_simulate)
     from . import cli_plot, cli_report, cli_scenario, cli_sweep, cli_verify

@@ -52,16 +52,22 @@ def add_parser(subparsers) -> None:
                    help="also simulate the scenario over T seconds, verified in streaming mode, for the "
                         "report's 'Long horizon' section (default 300; 0 skips it)")
     p.add_argument("--quiet", action="store_true", help="no progress display and no backend line")
+    p.add_argument("--force", action="store_true",
+                   help="replace the complete run already in --out (its verification and report are replaced)")
     add_set_option(p)
     _add_report_options(p)
     p.set_defaults(func=run_paper)
 
 
 def _report(run_dir: Path, out: Path | None, args: argparse.Namespace) -> int:
+    import contextlib
+    from .model.safefs import folder_lock
     from .reports import Outcome, ReportBuildError, ReportRequest, build_report
     request = ReportRequest(run_dir, out, tex_only=args.tex_only, window=_window(args))
-    try:
-        result = build_report(request)
+    into_run = run_dir.is_dir() and request.out.parent.resolve() == run_dir.resolve()
+    try:   # a report into the run folder writes it (and its manifest): one writer per folder
+        with folder_lock(run_dir, "DIR") if into_run else contextlib.nullcontext():
+            result = build_report(request)
     except ReportBuildError as err:
         print(f"etdac: internal error: report: {err}", file=sys.stderr)
         return EXIT_INTERNAL
@@ -98,16 +104,20 @@ def _verify(run, out: Path) -> int | None:
 
 
 def _long_horizon(sc, out: Path, args: argparse.Namespace) -> None:
-    """The streaming-verified long run of ``etdac paper`` into ``out/long_horizon`` (skipped for T = 0)."""
+    """The streaming-verified long run of ``etdac paper`` into ``out/long_horizon`` (skipped for T = 0).
+
+    Its files are recorded as derived in ``out``'s manifest too, so the report
+    shows only the long run of this paper run, and a new run in ``out`` removes
+    it (an older long run left in the folder is never reported: it is not
+    recorded in the new manifest).
+    """
     import time
     from .integrators.settings import Record, Recording, SolverSettings
+    from .model.runfolder import MANIFEST, RUN_FILES
+    from .model.safefs import real_subdir
     from .reports.long_horizon import LONG_DIR
     from .run import add_derived, write_outputs
     from .streaming import simulate_verified, write_verification
-    target = out / LONG_DIR
-    if target.is_dir():
-        for name in ("verification.json", "windows.npz"):
-            (target / name).unlink(missing_ok=True)   # an old long run must not be reported
     T = args.long_horizon
     if not T:
         return
@@ -118,18 +128,29 @@ def _long_horizon(sc, out: Path, args: argparse.Namespace) -> None:
         print(f"etdac: long-horizon run failed ({type(err).__name__}: {err}); the report omits it", file=sys.stderr)
         return
     wall = time.perf_counter() - w0
+    target = real_subdir(out, LONG_DIR)   # a real folder: never written through a planted link
     write_outputs(run, target, wall, sample_dt=0.1)
-    add_derived(target, write_verification(target, report))   # the report shows it only when recorded
+    written = write_verification(target, report)
+    add_derived(target, written)   # the report shows it only when recorded, here and in out's manifest
+    add_derived(out, [*written, *(target / n for n in RUN_FILES), target / MANIFEST])
     c = report.get("thm1.convergence")
     print(f"long horizon: {T:g} s simulated and verified in streaming mode in {wall:.1f} s; thm1.convergence "
           f"{c.status.value}; wrote {target}/")
 
 
+def _check_paper_out(out: Path) -> None:
+    """What ``paper`` will write into ``out``, checked before anything is simulated (InputError otherwise)."""
+    from .model.safefs import real_subdir
+    from .reports import DocumentTarget
+    from .reports.long_horizon import LONG_DIR
+    real_subdir(out, LONG_DIR, create=False)   # a planted long_horizon -> ../victim is refused
+    target = DocumentTarget(out / "report.pdf")
+    target.check_replaceable()   # a report the builder did not write fails now, not after the simulation
+
+
 def run_paper(args: argparse.Namespace) -> int:
     """``etdac paper [SCENARIO] --out DIR``: simulate -> verify -> report; returns the exit code."""
-    from .cli_common import load_target_scenario, simulate_and_write
-    from .integrators.hybrid import SolverSettings
-    from .progress import Stages, interactive
+    from .cli_common import load_target_scenario
     from .run import prepare_out_dir
     _window(args)
     if not (args.long_horizon == 0 or (args.long_horizon > 0 and args.long_horizon < 1e6)):
@@ -138,6 +159,17 @@ def run_paper(args: argparse.Namespace) -> int:
     out = prepare_out_dir(args.out)
     if (out / "report.pdf").is_dir():
         raise InputError("--out", f"{str(out / 'report.pdf')!r} is a folder", "remove it or choose another --out")
+    from .outfolder import claim_out_dir
+    with claim_out_dir(out, args.force):   # one writer; --force to replace a complete run; before simulating
+        if out.is_dir():
+            _check_paper_out(out)
+        return _paper_into(sc, out, args)
+
+
+def _paper_into(sc, out: Path, args: argparse.Namespace) -> int:
+    from .cli_common import simulate_and_write
+    from .integrators.hybrid import SolverSettings
+    from .progress import Stages, interactive
     stages = Stages(interactive(args.quiet))
     run, _ = simulate_and_write(  # write_outputs removes what etdac derived from a previous run in out
         sc, SolverSettings(), out, stages, args.quiet, True, 1e-3)

@@ -13,6 +13,7 @@ Exit codes: 0 every required check passed, 3 a required check did not pass,
 from __future__ import annotations
 
 import argparse
+import contextlib
 import math
 import os
 import sys
@@ -22,6 +23,7 @@ from pathlib import Path
 
 from .model.errors import InputError
 from .model.runfolder import add_derived, atomic_write  # light: no NumPy/CasADi at parser build
+from .model.safefs import folder_lock
 from .exitcodes import EXIT_INPUT, EXIT_INTERNAL, EXIT_OK, EXIT_REQUIRED
 
 
@@ -70,8 +72,12 @@ def run(args: argparse.Namespace) -> int:
     """Run ``etdac verify``; returns the exit code."""
     try:
         job = _job(args)
-        report, source = _verify(job)
-        _write(job, report)
+        into_run = job.run_folder is not None and job.out.resolve() == job.run_folder.resolve()
+        # verifying a run folder into itself writes it (verification.json, the manifest): one writer per
+        # folder, for the whole verification, so the run cannot be replaced under it
+        with folder_lock(job.out, "TARGET") if into_run else contextlib.nullcontext():
+            report, source = _verify(job)
+            _write(job, report)
     except InputError as err:
         print(str(err), file=sys.stderr)
         return EXIT_INPUT
@@ -157,8 +163,10 @@ def _verify(job: _Job):
 
 def _write(job: _Job, report) -> None:
     from .streaming import write_verification
-    written = write_verification(job.out, report, job.junit, job.required)
-    if job.run_folder is not None and job.out.resolve() == job.run_folder.resolve():
-        add_derived(job.run_folder, written)  # this run's verification
+    job.out.mkdir(parents=True, exist_ok=True)
+    with folder_lock(job.out):   # re-entrant: held already when verifying a run folder into itself
+        written = write_verification(job.out, report, job.junit, job.required)
+        if job.run_folder is not None and job.out.resolve() == job.run_folder.resolve():
+            add_derived(job.run_folder, written)  # this run's verification
 
 

@@ -135,11 +135,11 @@ class RunResult:
 
 
 def _read_arrays(path: Path) -> dict[str, np.ndarray]:
-    try:
-        with np.load(path, allow_pickle=False) as data:
-            return {k: np.asarray(data[k]) for k in data.files}
-    except (OSError, ValueError) as err:
-        raise InputError(str(path), f"cannot be read: {err}", "re-run etdac simulate --out DIR") from None
+    from .model.npzread import read_npz
+    try:   # sizes checked before anything is allocated (see etdac.model.npzread)
+        return read_npz(path.parent, path.name)
+    except FileNotFoundError:
+        raise InputError(str(path), "not found", "re-run etdac simulate --out DIR") from None
 
 
 def load_run(folder: str | Path) -> RunResult:

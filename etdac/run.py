@@ -31,6 +31,7 @@ from .model.errors import InputError
 from .model.runfolder import RUN_FILES, add_derived, atomic_write, begin_run, finish_run  # noqa: F401 (re-exported)
 from .model.outputs_numpy import numpy_outputs
 from .model.pvector import ParameterLayout, structure_key
+from .model.safefs import folder_lock
 from .model.scenario import Scenario
 
 
@@ -419,15 +420,16 @@ def write_outputs(run: Run, out: Path, wall_time: float, sample_dt: float = 1e-3
     summary_bytes = (json.dumps(summ, indent=2, allow_nan=False, default=_json_default) + "\n").encode()
     npz = npz_bytes(trajectory(run, sample_dt, content))
     out.mkdir(parents=True, exist_ok=True)
-    begin_run(out)  # from here until finish_run the folder is refused as incomplete
-    atomic_write(out / "trajectory.npz", npz)
-    atomic_write(out / "events.csv", _events_csv(*broadcasts(run.solution, sc.n_agents)))
-    atomic_write(out / "summary.json", summary_bytes)
-    names, digests = RUN_FILES, {}
-    if keeps_solution(run.solution, solution):
-        digests = run.solution.save(out)
-        names = (*RUN_FILES, *digests)
-    finish_run(out, names, digests)
+    with folder_lock(out):  # one writer per folder (the CLI already holds it from before the simulation)
+        begin_run(out)  # from here until finish_run the folder is refused as incomplete
+        atomic_write(out / "trajectory.npz", npz)
+        atomic_write(out / "events.csv", _events_csv(*broadcasts(run.solution, sc.n_agents)))
+        atomic_write(out / "summary.json", summary_bytes)
+        names, digests = RUN_FILES, {}
+        if keeps_solution(run.solution, solution):
+            digests = run.solution.save(out)
+            names = (*RUN_FILES, *digests)
+        finish_run(out, names, digests)
     return summ
 
 

@@ -28,7 +28,6 @@ Everything read here is untrusted: a malformed or inconsistent file is an
 
 from __future__ import annotations
 
-import csv
 import dataclasses
 import enum
 import json
@@ -102,9 +101,10 @@ def read_run(folder: Path) -> RecordedRun:
     from .model.runfolder import check_run
     from .model.scenario import scenario_from_dict
     check_run(folder)  # one complete run, every file the manifest lists unchanged since simulate wrote it
+    from .model.safefs import read_limited
     where = folder / "summary.json"
     try:
-        data = json.loads(where.read_text(encoding="utf-8"))
+        data = json.loads(read_limited(folder, "summary.json", _MAX_SUMMARY_BYTES).decode("utf-8"))
     except FileNotFoundError:
         raise InputError(str(where), "not found; the folder is not a simulate output",
                          "run `etdac simulate --out DIR` first") from None
@@ -132,22 +132,42 @@ def read_run(folder: Path) -> RecordedRun:
                        None if segment is None else float(segment), agents, times)
 
 
+#: Largest summary.json read (a 10^4-agent run's is a few MB); a larger one is not etdac's.
+_MAX_SUMMARY_BYTES = 32 << 20
+#: Longest line of events.csv: an agent number, a comma and a float's repr are < 40 characters.
+_MAX_LINE = 256
+
+
 def _read_events(path: Path, n_agents: int, t0: float) -> tuple[np.ndarray, np.ndarray]:
-    """``events.csv`` as arrays: the initial broadcast of every agent at ``t0``, then the firings (checked)."""
+    """``events.csv`` as arrays: the initial broadcast of every agent at ``t0``, then the firings (checked).
+
+    Streamed line by line into two typed arrays (16 bytes per broadcast): a dict per row cost
+    883 MB for an 18 MB file (issue 19).
+    """
+    from array import array
+
+    from .model.safefs import open_regular
+    fd = open_regular(path.parent, path.name)
+    if fd is None:
+        raise InputError(str(path), "not found", "the run folder must contain events.csv")
+    agents, times = array("q"), array("d")
     try:
-        with path.open(newline="", encoding="utf-8") as fh:
-            rows = list(csv.DictReader(fh))
-    except FileNotFoundError:
-        raise InputError(str(path), "not found", "the run folder must contain events.csv") from None
-    except (OSError, UnicodeDecodeError, csv.Error) as err:
+        with open(fd, encoding="utf-8", newline="") as fh:
+            lines = iter(lambda: fh.readline(_MAX_LINE + 1), "")
+            if next(lines, "").rstrip("\r\n") != "agent,time":
+                raise InputError(f"{path}: line 1", "is not the header `agent,time`", "re-run simulate")
+            for k, line in enumerate(lines, start=2):
+                a, comma, t = line.rstrip("\r\n").partition(",")
+                try:
+                    if len(line) > _MAX_LINE or not comma:
+                        raise ValueError
+                    agents.append(int(a) - 1)
+                    times.append(float(t))
+                except (ValueError, OverflowError):
+                    raise InputError(f"{path}: line {k}", "needs integer `agent` and number `time` columns") from None
+    except (OSError, UnicodeDecodeError) as err:
         raise InputError(str(path), f"cannot be read as CSV: {type(err).__name__}: {err}", "re-run simulate") from None
-    agents = np.empty(len(rows), dtype=np.int64)
-    times = np.empty(len(rows))
-    for k, row in enumerate(rows):
-        try:
-            agents[k], times[k] = int(row["agent"]) - 1, float(row["time"])
-        except (KeyError, TypeError, ValueError, OverflowError):
-            raise InputError(f"{path}: line {k + 2}", "needs integer `agent` and number `time` columns") from None
+    agents, times = np.frombuffer(agents, dtype=np.int64), np.frombuffer(times, dtype=float)
     first = np.arange(n_agents)
     if agents.size < n_agents or not (np.array_equal(agents[:n_agents], first) and np.all(times[:n_agents] == t0)):
         raise InputError(str(path), f"does not start with the initial broadcast of each of the {n_agents} agents "

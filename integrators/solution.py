@@ -415,9 +415,10 @@ def save_solution(sol: "HybridSolution", directory) -> dict:
 
 def _meta(path: Path) -> dict:
     try:
-        raw = path.read_bytes()
-        if len(raw) > 64 << 20:
-            raise _bad(path, "is larger than 64 MB")
+        with open(path, "rb") as fh:   # the size first: a huge (or endless) file is not read
+            if os.fstat(fh.fileno()).st_size > 64 << 20:
+                raise _bad(path, "is larger than 64 MB")
+            raw = fh.read(64 << 20)
         meta = json.loads(raw.decode("utf-8"))
     except FileNotFoundError:
         raise _bad(path, "is missing") from None
@@ -481,14 +482,15 @@ def _read_members(path: Path, fh, specs: dict) -> dict:
 
     The sidecar's counts fix every array's dtype and shape; a member whose
     header claims another one (a huge shape would exhaust memory), that is
-    deflated (it could expand without bound) or whose size does not match its
-    header is refused before anything is allocated.  Reading at the offsets
+    deflated (it could expand without bound), whose size does not match its
+    header or that claims more bytes than the file holds is refused before anything is allocated.  Reading at the offsets
     (``np.fromfile``, one copy) instead of through ``zipfile`` (a CRC per
     chunk and a second copy) halves the load time; the digest already vouches
     for every byte.
     """
     import struct
     fmt = np.lib.format
+    length = os.fstat(fh.fileno()).st_size   # what the file really holds: no size may claim more
     with zipfile.ZipFile(fh) as zf:
         infos = {i.filename: i for i in zf.infolist()}
     names = {k[:-4] for k in infos if k.endswith(".npy")}
@@ -505,6 +507,8 @@ def _read_members(path: Path, fh, specs: dict) -> dict:
             raise _bad(path, f"array {k} has no local zip header")
         name_len, extra_len = struct.unpack("<HH", local[26:30])
         start = info.header_offset + 30 + name_len + extra_len
+        if info.compress_size != info.file_size or start + info.file_size > length:
+            raise _bad(path, f"array {k} claims {info.file_size} bytes, more than the file holds ({length} bytes)")
         fh.seek(start)
         version = fmt.read_magic(fh)
         read = fmt.read_array_header_1_0 if version == (1, 0) else fmt.read_array_header_2_0

@@ -16,13 +16,18 @@ table when they are written.  So
 * a derived file not in the current manifest comes from an older run and is
   not presented as this run's; simulate into an old folder removes the derived
   files etdac wrote there (and only those: a hash match proves etdac wrote
-  them and nobody changed them since).
+  them and nobody changed them since);
+* every name in the manifest is a plain relative path, and every file is
+  hashed, read or deleted as a regular file inside the folder, never through
+  a link (:mod:`.safefs`), so a planted ``up -> ../..`` or ``p -> /proc/self``
+  cannot make etdac read or delete anything outside it.
 
 This module sits below every layer that reads or writes run folders.
 """
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 import os
@@ -32,9 +37,10 @@ from collections.abc import Iterable
 from pathlib import Path
 
 from .errors import InputError
+from .safefs import canonical, read_limited, remove_if_matches, remove_stale_temps, sha256_in
 
 __all__ = ["MANIFEST", "RUN_FILES", "atomic_write", "file_sha256", "begin_run", "finish_run", "check_run",
-           "has_run_file", "add_derived", "is_derived"]
+           "has_run_file", "add_derived", "is_derived", "holds_run"]
 
 MANIFEST = "manifest.json"
 RUN_FILES = ("summary.json", "events.csv", "trajectory.npz")
@@ -72,19 +78,20 @@ def atomic_write(path: Path, data: bytes | str | Iterable[bytes]) -> None:
 
 
 def file_sha256(path: Path) -> str:
-    """Hex SHA-256 of a regular file's contents."""
+    """Hex SHA-256 of a regular file's contents (a file etdac itself just wrote)."""
     with open(path, "rb") as fh:
         return hashlib.file_digest(fh, "sha256").hexdigest()
 
 
 def _read(folder: Path, any_version: bool = False) -> dict | None:
-    """The manifest as a dict, or None when absent or not a manifest (of this format, unless ``any_version``)."""
-    path = folder / MANIFEST
+    """The manifest as a dict, or None when absent or not a manifest (of this format, unless ``any_version``).
+
+    Read as a regular file of the folder, not through a link, and at most 1 MiB.
+    """
     try:
-        if not path.is_file() or path.stat().st_size > _MAX_MANIFEST_BYTES:
-            return None
-        data = json.loads(path.read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError, ValueError):
+        raw = read_limited(folder, MANIFEST, _MAX_MANIFEST_BYTES)
+        data = json.loads(raw.decode("utf-8"))
+    except (OSError, InputError, UnicodeDecodeError, ValueError):
         return None
     fmt = data.get("format") if isinstance(data, dict) else None
     ok = (isinstance(fmt, str) and (fmt == _FORMAT or (any_version and fmt.startswith(_FORMAT_PREFIX)))
@@ -93,18 +100,14 @@ def _read(folder: Path, any_version: bool = False) -> dict | None:
     return data if ok else None
 
 
-def _inside(folder: Path, name: object) -> Path | None:
-    """``folder / name`` for a relative name that stays inside ``folder``, else None."""
-    if not isinstance(name, str) or not name or os.path.isabs(name) or ".." in Path(name).parts:
-        return None
-    return folder / name
+def _matches(folder: Path, name: object, digest: object) -> bool:
+    """Whether ``folder/name`` is a regular file inside the folder (no link followed) with SHA-256 ``digest``."""
+    return canonical(name) is not None and sha256_in(folder, name) == digest
 
 
-def _matches(path: Path | None, digest: object) -> bool:
-    try:
-        return path is not None and path.is_file() and not path.is_symlink() and file_sha256(path) == digest
-    except OSError:
-        return False
+def holds_run(folder: Path) -> bool:
+    """Whether ``folder`` holds a run's manifest (of any etdac version): replacing it loses results."""
+    return _read(folder, any_version=True) is not None
 
 
 def begin_run(folder: Path) -> None:
@@ -113,22 +116,21 @@ def begin_run(folder: Path) -> None:
     The old manifest goes first, so an interrupted write leaves a folder that
     :func:`check_run` refuses.  Derived files are removed only when their hash
     still matches (etdac wrote them, nobody changed them); folders they leave
-    empty are removed too.  Nothing else is touched.
+    empty are removed too.  Nothing is reached through a link
+    (:func:`~.safefs.remove_if_matches`), and nothing else is touched except
+    the temporary files a killed etdac left (:func:`~.safefs.remove_stale_temps`;
+    the caller holds the folder's lock, so no etdac is writing them).
     """
     old = _read(folder, any_version=True)  # an older etdac's derived files go too
-    (folder / MANIFEST).unlink(missing_ok=True)
+    remove_stale_temps(folder)
+    with contextlib.suppress(FileNotFoundError):
+        os.unlink(folder / MANIFEST)   # unlink never follows a link: a planted one goes, its target stays
     if old is None:
         return
     # the old run's optional files (a saved solution) go too: the new run may not write them
     optional = {k: v for k, v in old["files"].items() if k not in RUN_FILES}
     for name, digest in {**optional, **old.get("derived", {})}.items():
-        path = _inside(folder, name)
-        if _matches(path, digest):
-            path.unlink()
-            parent = path.parent
-            while parent != folder and not any(parent.iterdir()):
-                parent.rmdir()
-                parent = parent.parent
+        remove_if_matches(folder, name, digest)
 
 
 def finish_run(folder: Path, names: Iterable[str] = RUN_FILES, digests: dict | None = None) -> str:
@@ -166,11 +168,18 @@ def check_run(folder: Path) -> str:
     if m["format"] != _FORMAT:
         raise InputError(str(folder), f"was written by another etdac version (run folder format {m['format']}; "
                          f"this version reads {_FORMAT})", "simulate again with this version")
+    for table in ("files", "derived"):
+        bad = next((k for k in m.get(table, {}) if canonical(k) is None), None)
+        if bad is not None:
+            raise InputError(str(folder / MANIFEST), f"lists {bad[:80]!r}, which is not a plain name inside the "
+                             "folder (etdac writes none such)", "run etdac simulate --out DIR again")
     for name in (*RUN_FILES, *sorted(set(m["files"]) - set(RUN_FILES))):
-        path = _inside(folder, name)
-        if name not in m["files"] or not _matches(path, m["files"][name]):
-            state = "is missing" if path is None or not path.exists() else "differs from the run that wrote it"
-            raise InputError(str(folder / name), f"{state}: the folder mixes files of different runs or was "
+        if name not in m["files"] or not _matches(folder, name, m["files"][name]):
+            path = folder / name
+            state = ("is missing" if not os.path.lexists(path) else
+                     "is not a regular file inside the folder (a link or a special file)"
+                     if sha256_in(folder, name) is None else "differs from the run that wrote it")
+            raise InputError(str(path), f"{state}: the folder mixes files of different runs or was "
                              "changed after simulate", "run etdac simulate --out DIR again")
     return m["run_id"]
 
@@ -188,12 +197,17 @@ def add_derived(folder: Path, paths: Iterable[Path]) -> None:
         return
     root = folder.resolve()
     for p in paths:
-        rel = Path(p).resolve().relative_to(root).as_posix()
-        m["derived"][rel] = file_sha256(Path(p))
+        try:   # the name inside the folder; a file reached through a link is not recorded (nor ever deleted)
+            rel = (Path(p).parent.resolve().relative_to(root) / Path(p).name).as_posix()
+        except ValueError:
+            continue
+        digest = sha256_in(folder, rel) if canonical(rel) is not None else None
+        if digest is not None:
+            m["derived"][rel] = digest
     _write(folder, m)
 
 
 def is_derived(folder: Path, name: str) -> bool:
     """True when ``folder/name`` is recorded as derived from the folder's current run and unchanged."""
     m = _read(folder)
-    return m is not None and name in m["derived"] and _matches(_inside(folder, name), m["derived"][name])
+    return m is not None and name in m["derived"] and _matches(folder, name, m["derived"][name])

@@ -221,6 +221,9 @@ def build_report(request: ReportRequest, environ: Mapping[str, str] | None = Non
     result = build_document(request.target, compose, tex_only=request.tex_only, environ=environ)
     out = request.out
     if out.parent.resolve() == request.run_dir.resolve():  # removed when the folder gets a new run
-        add_derived(request.run_dir, [result.tex, *result.figures, request.target.owner_record]
+        # every file of the figure folder (the long-horizon figures too): a new run removes them all, else
+        # a leftover figure made the folder "not written by this report builder" for the next report
+        figdir = request.target.figure_dir
+        add_derived(request.run_dir, [result.tex, *sorted(figdir.iterdir())]
                     + ([out] if result.pdf is not None else []))
     return result

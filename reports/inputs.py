@@ -11,8 +11,6 @@ from __future__ import annotations
 
 import json
 import math
-import zipfile
-import zlib
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -22,7 +20,9 @@ import numpy as np
 from ..integrators.settings import SolverSettings
 from ..model.errors import InputError
 from ..verification.report import VerificationReport
+from ..model.npzread import read_npz
 from ..model.runfolder import check_run, is_derived
+from ..model.safefs import read_limited
 from ..model.scenario import Scenario, scenario_from_dict
 
 __all__ = ["TimeWindow", "RunInputs", "load_run", "TRAJECTORY_KEYS"]
@@ -118,24 +118,28 @@ class RunInputs:
         return self.scenario.name == "paper"
 
 
+#: Largest summary.json read (a 10^4-agent run's is a few MB); a larger one is not etdac's.
+MAX_SUMMARY_BYTES = 32 << 20
+#: Largest verification.json read (its windows for a 10^4 s run are a few MB).
+MAX_VERIFICATION_BYTES = 256 << 20
+
+
 def _read_json(path: Path) -> Any:
-    try:
-        return json.loads(path.read_text(encoding="utf-8"))
+    try:   # a regular file of the folder, not through a link, of bounded size
+        return json.loads(read_limited(path.parent, path.name, MAX_SUMMARY_BYTES).decode("utf-8"))
     except FileNotFoundError:
         raise InputError(str(path), "not found", "run etdac simulate --out DIR first") from None
+    except InputError:
+        raise
     except (OSError, UnicodeDecodeError, ValueError) as err:
         raise InputError(str(path), f"cannot be read as JSON: {err}", "re-run etdac simulate --out DIR") from None
 
 
 def _read_trajectory(path: Path) -> dict:
-    try:
-        with open(path, "rb") as fh, np.load(fh, allow_pickle=False) as data:  # fh: closed on a bad zip too
-            return {k: np.asarray(data[k]) for k in data.files if k in TRAJECTORY_KEYS}
+    try:   # every member's size checked against the file and the budget before it is read (no npz bomb)
+        return read_npz(path.parent, path.name, TRAJECTORY_KEYS)
     except FileNotFoundError:
         raise InputError(str(path), "not found", "run etdac simulate --out DIR first") from None
-    except (OSError, ValueError, EOFError, zipfile.BadZipFile, zlib.error) as err:  # truncated or not a .npz
-        raise InputError(str(path), f"cannot be read: {type(err).__name__}: {err}",
-                         "re-run etdac simulate --out DIR") from None
 
 
 def _check_trajectory(d: dict, sc: Scenario, where: str) -> None:
@@ -194,7 +198,10 @@ def _read_verification(path: Path) -> tuple[VerificationReport | None, str]:
     if not path.exists():
         return None, ""
     try:
-        return VerificationReport.from_json(path.read_text(encoding="utf-8")), ""
+        text = read_limited(path.parent, path.name, MAX_VERIFICATION_BYTES).decode("utf-8")
+        return VerificationReport.from_json(text), ""
+    except InputError as err:
+        return None, f"verification.json is not used ({err.problem})"
     except (OSError, UnicodeDecodeError) as err:
         return None, f"verification.json could not be read ({type(err).__name__})"
     except ValueError as err:

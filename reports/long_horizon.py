@@ -16,6 +16,7 @@ from matplotlib.figure import Figure
 from matplotlib.ticker import FuncFormatter, LogLocator, NullFormatter
 
 from ..model.runfolder import is_derived
+from ..model.safefs import read_limited
 from ..verification import Status, VerificationReport
 from .figures import WIDTH, Plot, Series, save_pdf
 from .latex import Tex, escape, escape_code
@@ -30,21 +31,26 @@ TEMPLATE = "long_horizon.tex.j2"
 #: The limit checks the section tabulates.
 LIMIT_CHECKS = ("thm1.convergence", "thm1.gain_convergence", "thm2.uniform_over_time")
 
+#: Largest ``verification.json`` read (its windows for a 10^4 s run are a few MB): a larger one is not etdac's.
+MAX_REPORT_BYTES = 256 << 20
+
 
 def load_long_report(run_dir: Path) -> VerificationReport | None:
     """The verification report with windows to show: ``<run>/long_horizon`` first, else the run's own.
 
     Only a ``verification.json`` its folder's manifest records as derived from that folder's
-    current run is shown (as :func:`~.inputs.load_run` does for the run's own): a leftover of an
-    older long run, or a file put there by hand, is not presented as this run's.
+    current run is shown (as :func:`~.inputs.load_run` does for the run's own), and the long run's
+    only when the run folder's manifest records it too (``etdac paper`` does): a leftover of an
+    older long run, a long run of another paper run, a file put there by hand or one reached
+    through a link is not presented as this run's.
     """
-    for folder in (run_dir / LONG_DIR, run_dir):
-        where = folder / "verification.json"
-        if not is_derived(folder, "verification.json"):
+    for name in (f"{LONG_DIR}/verification.json", "verification.json"):
+        if not is_derived(run_dir, name) or (name != "verification.json"
+                                             and not is_derived(run_dir / LONG_DIR, "verification.json")):
             continue
         try:
-            rep = VerificationReport.from_json(where.read_text(encoding="utf-8"))
-        except (OSError, UnicodeDecodeError, ValueError):
+            rep = VerificationReport.from_json(read_limited(run_dir, name, MAX_REPORT_BYTES).decode("utf-8"))
+        except (OSError, UnicodeDecodeError, ValueError):   # InputError (too large) is a ValueError
             continue
         if rep.windows is not None and rep.windows.size >= 4:
             return rep

@@ -150,9 +150,13 @@ def load_run(folder: str | Path) -> RunResult:
     InputError
         Not a complete run folder, or a file in it malformed.
     """
+    from .model.safefs import folder_lock
     from .reports.inputs import load_run as read_folder
-    inputs = read_folder(folder)
     path = Path(folder)
+    if not path.is_dir():
+        return read_folder(path)   # raises the reader's "is not a run folder"
+    with folder_lock(path, "DIR", shared=True):   # every file of one run: no writer in between
+        inputs = read_folder(folder)
+        trajectory = Trajectory(_read_arrays(path / "trajectory.npz"))
     summary = RunSummary.from_dict(inputs.summary, str(path / "summary.json"))
-    return RunResult(path, inputs.scenario, summary, Trajectory(_read_arrays(path / "trajectory.npz")),
-                     inputs.verification)
+    return RunResult(path, inputs.scenario, summary, trajectory, inputs.verification)

@@ -238,11 +238,15 @@ def verify_folder(folder: Path, settings=None, progress=None):
     from .model.closed_loop import build_closed_loop
     from .model.runfolder import has_run_file
     from .verification import ScenarioLoop, StreamVerifier, verify
-    rec = read_run(folder)
+    from .model.safefs import folder_lock
+    sol = None
+    with folder_lock(folder, "TARGET", shared=True):   # the files are read as one run: no writer meanwhile
+        rec = read_run(folder)
+        if has_run_file(folder, SOLUTION_NPZ) and has_run_file(folder, SOLUTION_JSON):
+            sol = HybridSolution.load(folder)
     expected = (rec.agents, rec.times)
     at = (str(folder / "events.csv"), rec.scenario.n_agents + 2)   # header, then the initial broadcasts
-    if has_run_file(folder, SOLUTION_NPZ) and has_run_file(folder, SOLUTION_JSON):
-        sol = HybridSolution.load(folder)
+    if sol is not None:
         if sol.has_dense:
             cl = build_closed_loop(rec.scenario)
             check_belongs(sol, rec, cl)

@@ -218,19 +218,31 @@ def _holder(fd: int) -> str:
     with contextlib.suppress(OSError, ValueError):
         pid = int(os.pread(fd, 32, 0).decode("ascii").strip() or "0")
         if pid > 0:
+            try:
+                os.kill(pid, 0)
+            except PermissionError:
+                pass
+            except OSError:
+                return ""   # the pid of a writer that has died: a reader holds the lock now
             return f" (process {pid} holds its lock {LOCK_NAME})"
-    return f" (its lock {LOCK_NAME} is held)"
+    return ""
 
 
 @contextlib.contextmanager
-def folder_lock(folder: Path, option: str = "--out") -> Iterator[None]:
-    """Hold the folder's writer lock for the block: one writer per folder.
+def folder_lock(folder: Path, option: str = "--out", shared: bool = False) -> Iterator[None]:
+    """Hold the folder's lock for the block: one writer per folder, and no reader while it writes.
+
+    A writer (the default) holds it exclusively; a reader (``shared``) shares
+    it with other readers, so a folder is never read while it is being
+    replaced.  A reader of a folder where the lock file cannot be created (a
+    read-only folder) goes on without it.  The same thread may nest either.
 
     Raises
     ------
     InputError
-        Another process (or thread) is writing into ``folder``, or the lock
-        file cannot be created there (a read-only folder), or it is a link.
+        Another process (or thread) holds the lock in a mode that excludes
+        this one, or (for a writer) the lock file cannot be created there, or
+        it is a link.
     """
     try:
         dfd = os.open(folder, os.O_RDONLY | os.O_DIRECTORY | os.O_CLOEXEC)
@@ -250,46 +262,62 @@ def folder_lock(folder: Path, option: str = "--out") -> Iterator[None]:
         return
     fd = None
     try:
-        fd = _acquire(folder, dfd, option)
+        fd = _acquire(folder, dfd, option, shared)
         held[key] = 1
         yield
     finally:
         held.pop(key, None)
         if fd is not None:
-            with contextlib.suppress(OSError):  # the folder is left as it was; a writer waiting on this
-                now = os.stat(LOCK_NAME, dir_fd=dfd, follow_symlinks=False)   # inode re-checks and retries
+            with contextlib.suppress(OSError):   # the folder is left as it was: the last holder removes the file
+                if shared:
+                    fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)   # another reader still holds it: keep it
+                now = os.stat(LOCK_NAME, dir_fd=dfd, follow_symlinks=False)
                 mine = os.fstat(fd)
                 if (now.st_dev, now.st_ino) == (mine.st_dev, mine.st_ino):
-                    os.unlink(LOCK_NAME, dir_fd=dfd)
+                    os.unlink(LOCK_NAME, dir_fd=dfd)   # one waiting on this inode re-checks it and retries
             os.close(fd)  # releases the flock
         os.close(dfd)
 
 
-def _acquire(folder: Path, dfd: int, option: str) -> int:
-    while True:
-        try:
-            fd = os.open(LOCK_NAME, os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW | os.O_NONBLOCK | os.O_CLOEXEC, 0o666,
-                         dir_fd=dfd)
-        except OSError as err:
+def _open_lock(folder: Path, dfd: int, option: str, shared: bool) -> int | None:
+    flags = os.O_NOFOLLOW | os.O_NONBLOCK | os.O_CLOEXEC
+    try:
+        fd = os.open(LOCK_NAME, flags | os.O_RDWR | os.O_CREAT, 0o666, dir_fd=dfd)
+    except OSError as err:
+        if shared and err.errno in (errno.EACCES, errno.EPERM, errno.EROFS):
+            try:   # a folder this user cannot write: lock it if the file exists, else read it unlocked
+                fd = os.open(LOCK_NAME, flags | os.O_RDONLY, dir_fd=dfd)
+            except OSError:
+                return None
+        else:
             what = "is a symbolic link" if err.errno == errno.ELOOP else f"cannot be created ({err.strerror})"
             raise InputError(option, f"the lock file {str(folder / LOCK_NAME)!r} {what}",
                              "give a folder etdac can write") from None
-        if not stat.S_ISREG(os.fstat(fd).st_mode):
-            os.close(fd)
-            raise InputError(option, f"{str(folder / LOCK_NAME)!r} is not a regular file", "remove it")
+    if not stat.S_ISREG(os.fstat(fd).st_mode):
+        os.close(fd)
+        raise InputError(option, f"{str(folder / LOCK_NAME)!r} is not a regular file", "remove it")
+    return fd
+
+
+def _acquire(folder: Path, dfd: int, option: str, shared: bool) -> int | None:
+    while True:
+        fd = _open_lock(folder, dfd, option, shared)
+        if fd is None:
+            return None
         try:
-            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            fcntl.flock(fd, (fcntl.LOCK_SH if shared else fcntl.LOCK_EX) | fcntl.LOCK_NB)
         except BlockingIOError:
             who = _holder(fd)
             os.close(fd)
-            raise InputError(option, f"{str(folder)!r} is being written by another etdac{who}; one writer per "
-                             "folder", "wait for it to finish or choose another --out") from None
+            raise InputError(option, f"{str(folder)!r} is being written or read by another etdac{who}; one "
+                             "writer per folder", "wait for it to finish or choose another folder") from None
         try:  # the lock file may have been replaced between open and flock: lock the one in the folder
             now = os.stat(LOCK_NAME, dir_fd=dfd, follow_symlinks=False)
             mine = os.fstat(fd)
             if (now.st_dev, now.st_ino) == (mine.st_dev, mine.st_ino):
-                os.ftruncate(fd, 0)
-                os.pwrite(fd, f"{os.getpid()}\n".encode("ascii"), 0)
+                if not shared:
+                    os.ftruncate(fd, 0)
+                    os.pwrite(fd, f"{os.getpid()}\n".encode("ascii"), 0)
                 return fd
         except FileNotFoundError:
             pass

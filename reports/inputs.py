@@ -22,7 +22,7 @@ from ..model.errors import InputError
 from ..verification.report import VerificationReport
 from ..model.npzread import read_npz
 from ..model.runfolder import check_run, is_derived
-from ..model.safefs import read_limited
+from ..model.safefs import folder_lock, read_limited
 from ..model.scenario import Scenario, scenario_from_dict
 
 __all__ = ["TimeWindow", "RunInputs", "load_run", "TRAJECTORY_KEYS"]
@@ -230,23 +230,25 @@ def load_run(folder: str | Path) -> RunInputs:
     if not path.is_dir():
         raise InputError(str(path), "is not a run folder (not found or not a directory)",
                          "give the --out folder of etdac simulate")
-    check_run(path)  # one complete run: no interrupted write, no files of different runs
-    summary = _read_json(path / "summary.json")
-    if not isinstance(summary, dict) or not isinstance(summary.get("scenario"), dict):
-        raise InputError(str(path / "summary.json"), "has no scenario table", "re-run etdac simulate --out DIR")
-    scenario = scenario_from_dict(summary["scenario"], source=str(path / "summary.json") + ": scenario")
-    _check_summary(summary, scenario.n_agents, str(path / "summary.json"))
-    try:
-        solver = SolverSettings.from_dict(summary.get("solver"))
-    except ValueError as err:
-        raise InputError(str(path / "summary.json") + ": solver", str(err), "re-run etdac simulate --out DIR") from None
-    trajectory = _read_trajectory(path / "trajectory.npz")
-    missing = [k for k in TRAJECTORY_KEYS if k not in trajectory]
-    if missing:
-        raise InputError(str(path / "trajectory.npz"), f"lacks the arrays {', '.join(missing)}",
-                         "re-run etdac simulate --out DIR")
-    _check_trajectory(trajectory, scenario, str(path / "trajectory.npz"))
-    verification, problem = _read_verification(path / "verification.json")
-    if verification is not None and not is_derived(path, "verification.json"):
-        verification, problem = None, "verification.json belongs to another run (verify this run again)"
-    return RunInputs(path, summary, trajectory, scenario, solver, verification, problem)
+    with folder_lock(path, "DIR", shared=True):   # read as one run: never while a writer replaces it
+        check_run(path)  # one complete run: no interrupted write, no files of different runs
+        summary = _read_json(path / "summary.json")
+        if not isinstance(summary, dict) or not isinstance(summary.get("scenario"), dict):
+            raise InputError(str(path / "summary.json"), "has no scenario table", "re-run etdac simulate --out DIR")
+        scenario = scenario_from_dict(summary["scenario"], source=str(path / "summary.json") + ": scenario")
+        _check_summary(summary, scenario.n_agents, str(path / "summary.json"))
+        try:
+            solver = SolverSettings.from_dict(summary.get("solver"))
+        except ValueError as err:
+            raise InputError(str(path / "summary.json") + ": solver", str(err),
+                             "re-run etdac simulate --out DIR") from None
+        trajectory = _read_trajectory(path / "trajectory.npz")
+        missing = [k for k in TRAJECTORY_KEYS if k not in trajectory]
+        if missing:
+            raise InputError(str(path / "trajectory.npz"), f"lacks the arrays {', '.join(missing)}",
+                             "re-run etdac simulate --out DIR")
+        _check_trajectory(trajectory, scenario, str(path / "trajectory.npz"))
+        verification, problem = _read_verification(path / "verification.json")
+        if verification is not None and not is_derived(path, "verification.json"):
+            verification, problem = None, "verification.json belongs to another run (verify this run again)"
+        return RunInputs(path, summary, trajectory, scenario, solver, verification, problem)

@@ -75,7 +75,8 @@ def test_a_second_writer_is_refused_while_the_first_writes(tmp_path, capsys):
             time.sleep(0.05)
         assert paused.exists(), err.read_text() or "writer A never wrote trajectory.npz"
         for argv in (["simulate", "--out", str(out), "--t-final", "0.04", "--quiet", "--force"],
-                     ["verify", str(out)], ["report", str(out), "--tex-only"]):
+                     ["verify", str(out)], ["report", str(out), "--tex-only"],
+                     ["report", str(out), "--tex-only", "--out", str(tmp_path / "elsewhere.pdf")]):   # a reader
             assert main(argv) == 2
             line = _one_line(capsys.readouterr().err)
             assert "another etdac" in line and f"process {a.pid}" in line, line
@@ -123,3 +124,43 @@ def test_a_planted_lock_link_is_not_followed(tmp_path, capsys):
     assert main(["simulate", "--out", str(out), "--t-final", "0.05", "--quiet"]) == 2
     assert "symbolic link" in _one_line(capsys.readouterr().err)
     assert not victim.exists()
+
+
+def test_readers_share_the_lock_and_exclude_a_writer(tmp_path):
+    # a report reading the folder while simulate replaces it would draw one run beside the other's table
+    held, release = threading.Event(), threading.Event()
+
+    def reader():
+        with folder_lock(tmp_path, shared=True):
+            held.set()
+            release.wait(30)
+    t = threading.Thread(target=reader)
+    t.start()
+    try:
+        assert held.wait(30)
+        with folder_lock(tmp_path, shared=True):   # a second reader goes on
+            pass
+        assert (tmp_path / LOCK_NAME).exists()   # still held by the first reader
+        with pytest.raises(InputError, match="another etdac"):
+            with folder_lock(tmp_path):
+                pass
+    finally:
+        release.set()
+        t.join(30)
+    assert not (tmp_path / LOCK_NAME).exists()   # the last holder removes it
+
+
+def test_a_read_only_folder_is_read_without_a_lock(tmp_path):
+    folder = tmp_path / "ro"
+    folder.mkdir()
+    folder.chmod(0o555)
+    try:
+        if os.access(folder, os.W_OK):
+            pytest.skip("running as a user who can write any folder (root)")
+        with folder_lock(folder, shared=True):
+            pass
+        with pytest.raises(InputError, match="cannot be created"):
+            with folder_lock(folder):
+                pass
+    finally:
+        folder.chmod(0o755)

@@ -107,7 +107,8 @@ def _check_member(fh, info: zipfile.ZipInfo, length: int, where: str) -> None:
     name_len, extra_len = struct.unpack("<HH", local[26:30])
     start = info.header_offset + 30 + name_len + extra_len
     if start + info.compress_size > length:
-        raise _bad(where, f"member {info.filename} claims {info.compress_size} bytes beyond the file's {length}")
+        raise _bad(where, f"member {info.filename} claims {info.compress_size} bytes from offset {start}, past the "
+                   f"end of the file ({length} bytes)")
     if info.compress_type == zipfile.ZIP_STORED:
         ok = info.file_size == info.compress_size
     elif info.compress_type == zipfile.ZIP_DEFLATED:

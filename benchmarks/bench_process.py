@@ -44,19 +44,20 @@ class Case:
 
 CASES = (
     Case("help", ("--help",), 0.4),
-    Case("events", ("simulate", "--out", "{tmp}/events", "--record", "events", "--quiet"), 1.5),
-    Case("dense", ("simulate", "--out", "{tmp}/dense", "--quiet"), 3.0, 300.0),
+    # --force: each case writes its folder again on every repeat (a complete run is not replaced without it)
+    Case("events", ("simulate", "--out", "{tmp}/events", "--record", "events", "--quiet", "--force"), 1.5),
+    Case("dense", ("simulate", "--out", "{tmp}/dense", "--quiet", "--force"), 3.0, 300.0),
     # the same without writing the dense solution (solution.npz, 114 MB): what saving it costs
-    Case("dense-nosol", ("simulate", "--out", "{tmp}/dense-nosol", "--solution", "never", "--quiet"), 3.0, 300.0),
+    Case("dense-nosol", ("simulate", "--out", "{tmp}/dense-nosol", "--solution", "never", "--quiet", "--force"), 3.0, 300.0),
     # verify DIR from the saved solution, and by the replay path (no solution.npz)
     Case("verify-saved", ("verify", "{tmp}/dense", "--out", "{tmp}/v-saved"), None),
     Case("verify-replay", ("verify", "{tmp}/dense-nosol", "--out", "{tmp}/v-replay"), None),
     Case("async1k", ("simulate", "{tmp}/ring1k.toml", "--t-final", "0.2", "--backend", "async",
-                     "--out", "{tmp}/a1k", "--quiet"), 6.0),
+                     "--out", "{tmp}/a1k", "--quiet", "--force"), 6.0),
     Case("async10k", ("simulate", "{tmp}/ring10k.toml", "--t-final", "0.05", "--backend", "async",
-                      "--out", "{tmp}/a10k", "--quiet"), 15.0),
+                      "--out", "{tmp}/a10k", "--quiet", "--force"), 15.0),
     # issue 11: the 20 s run, without the long-horizon stage (measured on its own by bench_long.py)
-    Case("paper", ("paper", "--out", "{tmp}/paper", "--long-horizon", "0", "--quiet"), None, None, 15.0),
+    Case("paper", ("paper", "--out", "{tmp}/paper", "--long-horizon", "0", "--quiet", "--force"), None, None, 15.0),
 )
 
 
@@ -112,7 +113,8 @@ print(json.dumps({"cpu": cpu, "wall": wall, "total_cpu": _cpu() - c0, "total_wal
 
 def paper_stages(tmp: str) -> dict:
     """CPU and wall seconds per stage of ``etdac paper``, the imports included in the total."""
-    out = subprocess.run([sys.executable, "-c", _STAGE_PROBE, "paper", "--out", f"{tmp}/paper-stages", "--long-horizon", "0", "--quiet"],
+    out = subprocess.run([sys.executable, "-c", _STAGE_PROBE, "paper", "--out", f"{tmp}/paper-stages", "--long-horizon", "0", "--quiet",
+                          "--force"],
                          capture_output=True, text=True, check=False)
     if out.returncode not in (0, 3):
         raise RuntimeError(f"paper exited {out.returncode}: {out.stderr.strip()[-400:]}")
@@ -123,7 +125,7 @@ def prepare(tmp: str, names: set[str]) -> None:
     for name, folder, extra in (("verify-saved", "dense", ()), ("verify-replay", "dense-nosol", ("--solution", "never"))):
         if name in names:  # the folders the verify cases read
             subprocess.run([sys.executable, "-m", "etdac.cli", "simulate", "--out", f"{tmp}/{folder}", *extra,
-                            "--quiet"], check=True, stdout=subprocess.DEVNULL)
+                            "--quiet", "--force"], check=True, stdout=subprocess.DEVNULL)
     for n, name in ((1000, "async1k"), (10000, "async10k")):
         if name in names:
             subprocess.run([sys.executable, "-m", "etdac.cli", "scenario", "generate", "--agents", str(n),

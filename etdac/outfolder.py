@@ -18,11 +18,12 @@ from __future__ import annotations
 
 import contextlib
 import os
+import stat
 from collections.abc import Iterator
 from pathlib import Path
 
 from .model.errors import InputError
-from .model.runfolder import holds_run
+from .model.runfolder import MANIFEST, RUN_FILES, holds_run
 from .model.safefs import folder_lock
 
 __all__ = ["claim_out_dir"]
@@ -50,6 +51,7 @@ def claim_out_dir(out: Path, force: bool, option: str = "--out") -> Iterator[Pat
     done = False
     try:
         with folder_lock(out, option):
+            _check_names(out, option)
             if holds_run(out) and not force:
                 raise InputError(option, f"{str(out)!r} holds a complete run (manifest.json); writing a new one "
                                  "replaces it and deletes what was derived from it (verification.json, the "
@@ -63,3 +65,20 @@ def claim_out_dir(out: Path, force: bool, option: str = "--out") -> Iterator[Pat
                     os.rmdir(folder)
                 except OSError:
                     break
+
+
+#: The files a run writes at fixed names (atomically, by a rename onto the name).
+_WRITTEN = (*RUN_FILES, MANIFEST, "solution.npz", "solution.json", "verification.json", "windows.npz")
+
+
+def _check_names(out: Path, option: str) -> None:
+    """Refuse a folder at a name the run's files are renamed onto: the rename would fail only after the
+    simulation (a file, a link or a FIFO there is replaced by the rename itself, never written through)."""
+    for name in _WRITTEN:
+        try:
+            st = os.lstat(out / name)
+        except FileNotFoundError:
+            continue
+        if stat.S_ISDIR(st.st_mode):
+            raise InputError(option, f"{str(out / name)!r} is a folder; the run writes a file there",
+                             "remove it or choose another --out")

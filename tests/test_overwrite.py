@@ -149,3 +149,13 @@ def test_temporary_files_of_a_killed_write_are_removed_by_the_next_run(tmp_path,
     assert {n: (out / n).read_text() for n in others} == others
     assert (out / ".summary.json.zzzzzzzz.tmp").is_symlink() and victim.read_text() == "mine"
     assert not (out / ".etdac.lock").exists()   # the killed writer's lock file was taken over and removed
+
+
+def test_a_folder_at_a_file_name_is_refused_before_simulating(tmp_path, capsys, deadline):
+    # the rename onto summary.json/ would fail only after the simulation, as an internal error
+    from etdac.cli import main
+    out = tmp_path / "run"
+    (out / "summary.json").mkdir(parents=True)
+    with deadline(30):
+        assert main(["simulate", "--out", str(out), "--t-final", "1000", "--quiet"]) == 2
+    assert "summary.json" in _one_line(capsys.readouterr().err)

@@ -483,10 +483,10 @@ def _read_members(path: Path, fh, specs: dict) -> dict:
     The sidecar's counts fix every array's dtype and shape; a member whose
     header claims another one (a huge shape would exhaust memory), that is
     deflated (it could expand without bound), whose size does not match its
-    header or that claims more bytes than the file holds is refused before anything is allocated.  Reading at the offsets
-    (``np.fromfile``, one copy) instead of through ``zipfile`` (a CRC per
-    chunk and a second copy) halves the load time; the digest already vouches
-    for every byte.
+    header or that claims more bytes than the file holds is refused before
+    anything is allocated.  Reading at the offsets (``np.fromfile``, one
+    copy) instead of through ``zipfile`` (a CRC per chunk and a second copy)
+    halves the load time; the digest already vouches for every byte.
     """
     import struct
     fmt = np.lib.format

@@ -135,11 +135,11 @@ class RunResult:
 
 
 def _read_arrays(path: Path) -> dict[str, np.ndarray]:
-    try:
-        with np.load(path, allow_pickle=False) as data:
-            return {k: np.asarray(data[k]) for k in data.files}
-    except (OSError, ValueError) as err:
-        raise InputError(str(path), f"cannot be read: {err}", "re-run etdac simulate --out DIR") from None
+    from .model.npzread import read_npz
+    try:   # sizes checked before anything is allocated (see etdac.model.npzread)
+        return read_npz(path.parent, path.name)
+    except FileNotFoundError:
+        raise InputError(str(path), "not found", "re-run etdac simulate --out DIR") from None
 
 
 def load_run(folder: str | Path) -> RunResult:
@@ -150,9 +150,13 @@ def load_run(folder: str | Path) -> RunResult:
     InputError
         Not a complete run folder, or a file in it malformed.
     """
+    from .model.safefs import folder_lock
     from .reports.inputs import load_run as read_folder
-    inputs = read_folder(folder)
     path = Path(folder)
+    if not path.is_dir():
+        return read_folder(path)   # raises the reader's "is not a run folder"
+    with folder_lock(path, "DIR", shared=True):   # every file of one run: no writer in between
+        inputs = read_folder(folder)
+        trajectory = Trajectory(_read_arrays(path / "trajectory.npz"))
     summary = RunSummary.from_dict(inputs.summary, str(path / "summary.json"))
-    return RunResult(path, inputs.scenario, summary, Trajectory(_read_arrays(path / "trajectory.npz")),
-                     inputs.verification)
+    return RunResult(path, inputs.scenario, summary, trajectory, inputs.verification)

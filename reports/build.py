@@ -22,6 +22,7 @@ from .document import (TEX_PACKAGES, BuildResult, DocumentTarget, Outcome, Repor
                        build_document, tex_available, tex_available_in)
 from .inputs import RunInputs, TimeWindow, load_run
 from .latex import Tex, escape, math_num, render
+from .verdicts import EvidenceRun, verdict_lines
 
 __all__ = ["TEX_PACKAGES", "Outcome", "ReportRequest", "BuildResult", "ReportBuildError", "DocumentTarget",
            "build_document", "tex_available", "tex_available_in",
@@ -176,13 +177,15 @@ def write_figures(inputs: RunInputs, folder: Path, window: TimeWindow) -> list[F
 
 
 def long_horizon_context(inputs: RunInputs, folder: Path, extra_sections=()) -> dict:
-    """The "Long horizon" section (its values, figures and template) and the first page's list of claims."""
+    """The "Long horizon" section (its values, figures and template) and the first page's verdicts."""
     from . import long_horizon as LH
     rep = LH.load_long_report(inputs.folder)
     files, m = LH.write_figures(rep, folder) if rep is not None else ((), None)
     own = inputs.verification
     others = [rep] if rep is not None and (own is None or rep.run != own.run) else []
-    return {"long_horizon": LH.section(rep, files, m), "claims": LH.claims_summary(own, *others),
+    runs = [EvidenceRun(r, LH.horizon_label(r)) for r in (own, *others) if r is not None]
+    anchors = ["tab:table2", *(["tab:checks"] if own is not None else []), *(["tab:limits"] if rep else [])]
+    return {"long_horizon": LH.section(rep, files, m), "verdicts": verdict_lines(runs, anchors),
             "extra_sections": [*extra_sections, *([LH.TEMPLATE] if rep is not None else [])]}
 
 

@@ -15,6 +15,8 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
+
 from ..integrators.settings import Backend, SolverSettings
 from ..verification.report import VerificationReport
 from ..verification.result import CheckResult, Location, Status
@@ -22,10 +24,12 @@ from .figures import agent_ranges
 from .equations import align_rows, closed_loop_equations, reference_equations, uniform
 from .inputs import RunInputs
 from .latex import Tex, escape, fixed, math_num, num
+from .paper_diff import paper_differences, title_changes
 from .prose import prose_tex, symbol_tex
+from .tables import CAP_ROWS, CappedTable, cap_rows
 
 __all__ = ["PAPER_TABLE2", "FigureRef", "report_date", "git_commit", "build_context",
-           "table2_rows", "verification_section", "describe_where"]
+           "table2_rows", "table2_section", "paper_comparison", "verification_section", "describe_where"]
 
 # The paper's Table 2 (Section IV): low_i and min_i in 1e-4 s (shown in ms), total_i events.
 PAPER_TABLE2 = {
@@ -110,20 +114,41 @@ def _scalar_rows(inputs: RunInputs) -> list[tuple[Tex, Tex, str]]:
     return rows
 
 
-def _agent_rows(inputs: RunInputs) -> list[list[Tex]]:
+def _min_intervals(inputs: RunInputs) -> list[float | None]:
+    """min_i per agent [s] from ``summary.json`` (None where an agent did not broadcast twice)."""
+    agents = inputs.summary.get("agents", [])
+    out: list[float | None] = [None] * inputs.scenario.n_agents
+    for k, a in enumerate(agents):
+        i = int(a.get("agent", k + 1)) - 1
+        if 0 <= i < len(out) and isinstance(a.get("min_interval"), (int, float)):
+            out[i] = float(a["min_interval"])
+    return out
+
+
+def _agent_table(inputs: RunInputs) -> CappedTable:
     sc, p = inputs.scenario, inputs.scenario.parameters
-    return [[num(i + 1), num(p.fbar[i]), num(p.delta[i]), num(p.alpha[i]), num(p.beta[i]), fixed(sc.z0[i], 4)]
+    rows = [[num(i + 1), num(p.fbar[i]), num(p.delta[i]), num(p.alpha[i]), num(p.beta[i]), fixed(sc.z0[i], 4)]
             for i in range(sc.n_agents)]
+    mins = _min_intervals(inputs)
+    return cap_rows(rows, [p.fbar, p.delta, p.alpha, p.beta, sc.z0], [None if m is None else -m for m in mins],
+                    "agents", "agents with the shortest min_i (as in Table 2)")
 
 
-def _edge_rows(inputs: RunInputs) -> list[list[Tex]]:
+def _edge_table(inputs: RunInputs) -> CappedTable:
+    """Per-edge parameters; a large network lists the edges whose gain grew most (max_t c_ij, last column)."""
     sc, p = inputs.scenario, inputs.scenario.parameters
+    c, pairs = np.asarray(inputs.trajectory["c"]), np.asarray(inputs.trajectory["pairs"]).reshape(-1, 2)
+    col = {(int(i) - 1, int(j) - 1): k for k, (i, j) in enumerate(pairs)}
+    cmax = [float(np.max(c[:, col[e]])) if e in col and c.shape[0] else None for e in sc.edges]
+    capped = len(sc.edges) > CAP_ROWS
     rows = []
     for k, (i, j) in enumerate(sc.edges):
         phases = [str(m + 1) for m, ph in enumerate(sc.phases) if (i, j) in ph.edges]
         rows.append([Tex(f"{i + 1}--{j + 1}"), num(p.sigma[k]), num(p.nu[k]), fixed(sc.c0[k], 4),
-                     fixed(sc.c_hat0[k], 4), escape(", ".join(phases))])
-    return rows
+                     fixed(sc.c_hat0[k], 4), escape(", ".join(phases))]
+                    + ([fixed(cmax[k], 2)] if capped else []))
+    return cap_rows(rows, [p.sigma, p.nu, sc.c0, sc.c_hat0, [None] * len(rows), cmax], cmax, "edges",
+                    "edges whose gain c_ij grew largest over the run (max_t c_ij, last column)")
 
 
 def _phase_rows(inputs: RunInputs) -> list[dict]:
@@ -145,19 +170,39 @@ def _phase_rows(inputs: RunInputs) -> list[dict]:
 # --------------------------------------------------------------------------
 # Table 2 (every interval in ms: the unit of the CLI tables too)
 # --------------------------------------------------------------------------
-def table2_rows(inputs: RunInputs) -> list[dict]:
-    """Per agent: low_i, min_i (ms) and total_i of this run, and the paper's when it applies.
+def paper_comparison(inputs: RunInputs) -> tuple[bool, Tex]:
+    """Whether the paper's Table 2 is shown next to this run's, and if not, why (``""`` when it is).
+
+    Only a run of the paper's Section IV scenario with the paper's parameters, references and topology is
+    compared: ``etdac paper --set parameters.fbar=20`` is another experiment (:mod:`.paper_diff`).
+    """
+    if not inputs.is_paper:
+        return False, escape(f"The scenario {inputs.scenario.name!r} is not the paper's Section IV scenario, "
+                             "so there are no paper values to compare with.")
+    blocking = [d for d in paper_differences(inputs.scenario) if d.blocks_comparison]
+    if blocking:
+        listed = "; ".join(f"{d.key} = {d.value} (paper: {d.paper})" for d in blocking[:4])
+        more = f" and {len(blocking) - 4} more" if len(blocking) > 4 else ""
+        return False, escape(f"The paper's values are not shown: this scenario differs from the paper's Section IV "
+                             f"in {listed}{more}, so the paper's Table 2 is the result of another experiment.")
+    return True, Tex("")
+
+
+def table2_rows(inputs: RunInputs, compare: bool | None = None) -> list[dict]:
+    """Per agent: low_i, min_i (ms) and total_i of this run, and the paper's when compared.
 
     Notes
     -----
     ``min_i`` and ``total_i`` come from ``summary.json`` (events after
     t = 0); ``low_i = fbar_i / (eta_bar_i + delta_i)`` (the paper's eq. (33))
-    from the verification report when the run was verified.
+    from the verification report when the run was verified.  ``compare``
+    defaults to :func:`paper_comparison`.
     """
     agents = inputs.summary.get("agents", [])
     v = inputs.verification
     lows = {r.agent: r.low for r in v.table2} if v is not None else {}
-    paper = inputs.is_paper and len(agents) == len(PAPER_TABLE2["low"])
+    compare = paper_comparison(inputs)[0] if compare is None else compare
+    paper = compare and len(agents) == len(PAPER_TABLE2["low"])
     rows = []
     for k, a in enumerate(agents):
         agent = int(a.get("agent", k + 1))
@@ -173,13 +218,35 @@ def table2_rows(inputs: RunInputs) -> list[dict]:
     return rows
 
 
-def totals_ratio(inputs: RunInputs) -> tuple[float, float] | None:
-    """Smallest and largest total_i (this run) / total_i (paper), for the paper scenario's 20 s run."""
+def totals_ratio(inputs: RunInputs, compare: bool = True) -> tuple[float, float] | None:
+    """Smallest and largest total_i (this run) / total_i (paper), for a compared 20 s run."""
     agents = inputs.summary.get("agents", [])
-    if not (inputs.is_paper and len(agents) == 8 and inputs.t_end == 20.0):
+    if not (compare and inputs.is_paper and len(agents) == 8 and inputs.t_end == 20.0):
         return None
     r = [int(a.get("events", 0)) / p for a, p in zip(agents, PAPER_TABLE2["total"])]
     return min(r), max(r)
+
+
+def table2_section(inputs: RunInputs) -> dict:
+    """The Table 2 section's values: the rows, whether the paper's are beside them, and the sentences around.
+
+    ``notes`` is a list of Tex paragraphs printed after the table's introduction; a later stage can
+    append one (e.g. which network a comparison used) without touching the template.
+    """
+    compare, why_not = paper_comparison(inputs)
+    compare = compare and len(inputs.summary.get("agents", [])) == len(PAPER_TABLE2["low"])
+    v = inputs.verification
+    lows = {r.agent - 1: r.low for r in v.table2} if v is not None else {}
+    mins = _min_intervals(inputs)
+    # worst first: the smallest margin min_i - low_i of the bound (33), else the shortest min_i
+    bad = [None if m is None else -(m - lows[i]) if i in lows else -m for i, m in enumerate(mins)]
+    agents = inputs.summary.get("agents", [])
+    table = cap_rows(table2_rows(inputs, compare), [[lows.get(i) and lows[i] * 1e3 for i in range(len(mins))],
+                                                    [m and m * 1e3 for m in mins],
+                                                    [int(a.get("events", 0)) for a in agents]], bad, "agents",
+                     "agents with the smallest margin min_i - low_i" if lows else "agents with the shortest min_i")
+    return {"rows": table.rows, "table": table, "compare": compare, "why_not": why_not,
+            "totals_ratio": totals_ratio(inputs, compare), "notes": []}
 
 
 # --------------------------------------------------------------------------
@@ -385,17 +452,16 @@ def build_context(inputs: RunInputs, figures: Sequence[FigureRef], figure_dir: s
     s, sc = inputs.summary, inputs.scenario
     versions = s.get("versions") if isinstance(s.get("versions"), Mapping) else {}
     return {
-        "name": sc.name, "date": report_date(s, environ), "commit": git_commit(),
+        "name": sc.name, "changes": title_changes(paper_differences(sc)) if inputs.is_paper else "", "date": report_date(s, environ), "commit": git_commit(),
         "versions": [(escape(k), escape(v)) for k, v in versions.items()],
         "scenario_hash": escape(s.get("scenario_hash") or sc.content_hash()),
         "is_paper": inputs.is_paper, "notes": list(sc.notes),
         "equations_tex": align_rows(closed_loop_equations(sc)), "references": reference_equations(sc),
         "references_tex": align_rows(reference_equations(sc)),
-        "scalars": _scalar_rows(inputs), "agent_rows": _agent_rows(inputs), "edge_rows": _edge_rows(inputs),
+        "scalars": _scalar_rows(inputs), "agents": _agent_table(inputs), "edges": _edge_table(inputs),
         "phases": _phase_rows(inputs), "n_agents": sc.n_agents,
         "figure_dir": Tex(figure_dir.rstrip("/") + "/"), "topology_figure": figures[0], "figures": list(figures[1:]),
-        "table2": table2_rows(inputs), "paper_table2": inputs.is_paper and len(s.get("agents", [])) == 8,
-        "totals_ratio": totals_ratio(inputs), "long_table": sc.n_agents > 30,
+        "table2": table2_section(inputs), "long_table": sc.n_agents > 30,
         "notes_tex": [prose_tex(n) for n in sc.notes], "extra_sections": [], "samples_note": _samples_note(inputs.solver),
         "verified": verification_section(inputs), "solver": solver_section(s, inputs.solver),
     }

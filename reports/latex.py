@@ -88,7 +88,10 @@ def escape(text: object) -> Tex:
     >>> escape("a_b%c")
     'a\\\\_b\\\\%c'
     """
-    return Tex("".join(_char(ch) for ch in str(text)))
+    text = str(text)
+    # "--" and "---" are ligatures (en and em dash) in TeX's fonts: "--max-memory" must print two hyphens
+    return Tex("".join(_char(ch) + ("{}" if ch == "-" and text[k + 1:k + 2] == "-" else "")
+                       for k, ch in enumerate(text)))
 
 
 def escape_code(text: object) -> Tex:

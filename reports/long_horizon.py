@@ -185,6 +185,11 @@ def section(rep: VerificationReport | None, files: tuple = (), m: dict | None = 
             "source": escape("Gauss-Lobatto nodes of every step" if ws.source == "nodes" else "grid samples")}
 
 
+def horizon_label(rep: VerificationReport) -> str:
+    """The horizon a report covers, as the first page names the run ("20", "300": seconds)."""
+    return _fmt(rep.run.t_end, 4)
+
+
 def claims_summary(*reports: VerificationReport) -> dict:
     """Which claims the runs support, which they contradict, which stay open (the report's first page).
 

@@ -1,0 +1,92 @@
+"""How a run's scenario differs from the paper's Section IV scenario (the title and Table 2's comparison).
+
+``etdac paper --set parameters.fbar=20`` runs a scenario still named
+``paper``; its report must not compare its Table 2 with the paper's fbar = 10
+numbers, and its title must say what was changed.  The difference is taken
+from the scenarios themselves (the file form of each, key by key), not from
+the command line, so ``etdac report`` of any folder gets it right.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from ..model.scenario import Scenario, paper_scenario
+
+__all__ = ["Difference", "paper_differences", "title_changes", "COMPARABLE_KEYS"]
+
+#: Sections of the file form whose change makes the paper's Table 2 another experiment's numbers.
+#: ``seed`` and ``initial`` are not among them: the paper's own random draws are unknown, ours are our own
+#: either way; ``t_final`` is not either (the report says the totals compare only for a full 20 s run).
+COMPARABLE_KEYS = ("agents", "parameters", "references", "topology", "bounds")
+
+
+@dataclass(frozen=True)
+class Difference:
+    """One key of the file form whose value differs from the paper's.
+
+    Parameters
+    ----------
+    key : str
+        Dotted key (``parameters.fbar``, ``t_final``, ``topology``).
+    value, paper : str
+        The two values, short (a uniform per-agent list as its one value, else "per agent").
+    """
+
+    key: str
+    value: str
+    paper: str
+
+    @property
+    def blocks_comparison(self) -> bool:
+        """True when the paper's Table 2 is not this experiment's (see :data:`COMPARABLE_KEYS`)."""
+        return self.key.split(".")[0] in COMPARABLE_KEYS
+
+    @property
+    def short_key(self) -> str:
+        return self.key.split(".", 1)[1] if self.key.startswith("parameters.") else self.key
+
+
+def _short(v: object) -> str:
+    if isinstance(v, dict):
+        v = list(v.values())
+    if isinstance(v, list):
+        if v and all(not isinstance(x, (list, dict)) for x in v) and len(set(map(repr, v))) == 1:
+            return _short(v[0])
+        return f"{len(v)} values"
+    if isinstance(v, float):
+        return f"{v:g}"
+    return str(v)
+
+
+def _walk(mine: object, paper: object, key: str, out: list) -> None:
+    if isinstance(mine, dict) and isinstance(paper, dict) and key in ("", "parameters", "initial"):
+        for k in list(dict.fromkeys([*paper, *mine])):
+            _walk(mine.get(k), paper.get(k), f"{key}.{k}" if key else k, out)
+        return
+    if mine != paper:
+        out.append(Difference(key, _short(mine), _short(paper)))
+
+
+def paper_differences(scenario: Scenario) -> tuple[Difference, ...]:
+    """Every key of ``scenario``'s file form that differs from the paper scenario's (name and notes aside).
+
+    With another ``seed`` the drawn initial values differ as a consequence and are not listed again.
+    """
+    mine, paper = scenario.to_dict(), paper_scenario().to_dict()
+    for d in (mine, paper):
+        d.pop("name", None)
+        d.pop("notes", None)
+    out: list[Difference] = []
+    _walk(mine, paper, "", out)
+    if any(d.key == "seed" for d in out):
+        out = [d for d in out if not d.key.startswith("initial.")]
+    return tuple(out)
+
+
+def title_changes(diffs: tuple[Difference, ...], limit: int = 3) -> str:
+    """``"fbar = 20, t_final = 60"`` (at most ``limit`` named, then "and N more changes")."""
+    named = [f"{d.short_key} = {d.value}" if d.value and "values" not in d.value else f"{d.short_key} changed"
+             for d in diffs[:limit]]
+    more = len(diffs) - limit
+    return ", ".join(named) + (f" and {more} more change{'s' if more > 1 else ''}" if more > 0 else "")

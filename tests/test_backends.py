@@ -17,7 +17,7 @@ needs_cc = pytest.mark.skipif(compiler() is None, reason="no C compiler: only th
 # The two loops run the same algorithm on the same CasADi expressions; they
 # differ only in floating-point evaluation order (SX virtual machine against
 # generated C), i.e. by ~1e-16 relative per operation.  The closed loop
-# amplifies event-time differences by ~100x per 0.1 s early on (README), so a
+# amplifies event-time differences by ~100x per 0.1 s early on (docs/simulator.md), so a
 # 0.2 s horizon keeps them far below 1e-9 s.
 T = 0.2
 

@@ -248,7 +248,7 @@ def test_async_backend_gives_the_same_broadcasts_and_verify_replays_it(paper_run
             return [(int(a), float(t)) for a, t in list(csv.reader(fh))[1:]]
     ref, got = rows(paper_run[0]), rows(out_async)
     # same broadcasts in the same order; times as close as two integrators at
-    # rtol 1e-12 get over this horizon (README: event-time sensitivity)
+    # rtol 1e-12 get over this horizon (docs/simulator.md: event-time sensitivity)
     assert [a for a, _ in got] == [a for a, _ in ref]
     assert max(abs(t1 - t2) for (_, t1), (_, t2) in zip(got, ref)) < 1e-9
     # verify replays it with the asynchronous integrator (events.csv reproduced bit for bit): the checks that

@@ -10,7 +10,7 @@ from etdac.integrators.baselines import cvode_event_restart  # noqa: E402
 
 
 def test_cvode_gives_our_events(paper_short):
-    """0.05 s: before the closed loop's amplification of event-time differences matters (README)."""
+    """0.05 s: before the closed loop's amplification of event-time differences matters (docs/simulator.md)."""
     sc = paper_short.scenario.with_t_final(0.05)
     cv = cvode_event_restart(sc, rtol=1e-12, atol=1e-12)
     ours = [(r.t, r.guards) for r in paper_short.solution.jumps if r.t <= 0.05]

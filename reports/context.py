@@ -347,9 +347,12 @@ def _verdict(rows: list[dict], v: VerificationReport) -> Tex:
             + f"{n[Status.INCONCLUSIVE]} {'is' if n[Status.INCONCLUSIVE] == 1 else 'are'} inconclusive.")
     parts = [escape(text)]
     for status, label in ((Status.FAIL, "Failing"), (Status.INCONCLUSIVE, "Inconclusive")):
-        items = [r for r, c in zip(rows, v.checks) if c.status is status]
-        if items:
-            listed = "; ".join(f"{r['id']}: {r['reason']}" for r in items)
+        by_reason: dict[str, list[str]] = {}   # checks that share a reason ("not run: ...") are named once
+        for r, c in zip(rows, v.checks):
+            if c.status is status:
+                by_reason.setdefault(r["reason"], []).append(r["id"])
+        if by_reason:
+            listed = "; ".join(f"{', '.join(ids)}: {reason}" for reason, ids in by_reason.items())
             parts.append(Tex(f"\\emph{{{label}:}} {listed}."))
     return Tex(" ".join(parts))
 
@@ -393,6 +396,14 @@ _UNITS = {"root_tol": "s", "simultaneity": "s", "storm_window": "s", "max_step":
 _LABELS = {"wall_time": "event loop wall time"}
 
 
+def bytes_text(n: float) -> str:
+    """A size for people: ``4294967296`` -> ``4 GiB``, ``268435456`` -> ``256 MiB`` (three significant digits)."""
+    for unit, size in (("GiB", 2 ** 30), ("MiB", 2 ** 20), ("KiB", 2 ** 10)):
+        if abs(n) >= size:
+            return f"{n / size:.3g} {unit}"
+    return f"{n:g} B"
+
+
 def _kv_rows(table: object) -> list[tuple[Tex, Tex]]:
     if not isinstance(table, Mapping):
         return []
@@ -401,7 +412,9 @@ def _kv_rows(table: object) -> list[tuple[Tex, Tex]]:
         label = _LABELS.get(str(k), str(k).replace("_", " "))
         unit = _UNITS.get(str(k))
         value = num(v) if not isinstance(v, (list, dict)) else escape(v)
-        if unit and isinstance(v, (int, float)) and not isinstance(v, bool):
+        if unit == "B" and isinstance(v, (int, float)) and not isinstance(v, bool):
+            value = Tex(f"{num(bytes_text(v))}")
+        elif unit and isinstance(v, (int, float)) and not isinstance(v, bool):
             value = Tex(f"{value}~{unit}")
         rows.append((escape(label), value))
     return rows
@@ -423,12 +436,14 @@ def settings_rows(solver: SolverSettings) -> list[tuple[Tex, Tex]]:
     return _kv_rows(dict(solver.table_rows()))
 
 
-def solver_section(summary: Mapping, solver: SolverSettings) -> dict:
+def solver_section(summary: Mapping, solver: SolverSettings, t_final: float | None = None) -> dict:
     """Settings, statistics, termination and wall times of the run (each with its definition)."""
     stats = summary.get("stats") if isinstance(summary.get("stats"), Mapping) else {}
     return {"settings": settings_rows(solver), "stats": _kv_rows(stats),
             "termination": escape(summary.get("termination_message", summary.get("termination", "unknown"))),
-            "t_end": num(summary.get("t_end")), "wall_time": fixed(summary.get("wall_time"), 2),
+            "t_end": num(summary.get("t_end")), "t_final": num(t_final),
+            # reached t_final: the summary says so, or the run ends where the scenario does
+            "complete": summary.get("termination") in (None, "REACHED_T_FINAL"), "wall_time": fixed(summary.get("wall_time"), 2),
             "loop_time": fixed(stats.get("wall_time"), 2)}
 
 
@@ -463,5 +478,5 @@ def build_context(inputs: RunInputs, figures: Sequence[FigureRef], figure_dir: s
         "figure_dir": Tex(figure_dir.rstrip("/") + "/"), "topology_figure": figures[0], "figures": list(figures[1:]),
         "table2": table2_section(inputs), "long_table": sc.n_agents > 30,
         "notes_tex": [prose_tex(n) for n in sc.notes], "extra_sections": [], "samples_note": _samples_note(inputs.solver),
-        "verified": verification_section(inputs), "solver": solver_section(s, inputs.solver),
+        "verified": verification_section(inputs), "solver": solver_section(s, inputs.solver, sc.t_final),
     }

@@ -21,6 +21,8 @@ import numpy as np
 from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 
+from .inset import transient_end, transient_inset
+
 __all__ = [
     "Series", "Plot", "STYLE", "thin_indices", "component_averages", "agent_ranges", "default_agents",
     "references_figure", "estimates_figure", "errors_figure", "gains_figure", "triggering_figure",
@@ -244,18 +246,13 @@ def references_figure(t: np.ndarray, r: np.ndarray, rbar: np.ndarray) -> Plot:
     r, rbar : numpy.ndarray
         ``trajectory["r"]``, ``trajectory["rbar"]``, shape (N, n).
     """
-    fig, (ax,) = _new_figure(2.7)
+    fig, (ax,) = _new_figure(3.0)
     idx = thin_indices(t, np.hstack([r, rbar]))
     series = _agent_lines(ax, t, r, "r", idx) + _average_lines(ax, t, rbar, idx)
     _time_axis(ax, t)
     ax.set_ylabel(r"$r_i(t)$, $\bar r(t)$ [-]")
     _legend(ax)
     return Plot(fig, tuple(series))
-
-
-def transient_end(t: np.ndarray) -> float:
-    """End of the initial transient the figures zoom past: 2.5 % of the horizon (0.5 s of 20 s)."""
-    return float(t[0] + 0.025 * (t[-1] - t[0]))
 
 
 def _zoom_past_transient(ax, t: np.ndarray, Y: np.ndarray, idx: np.ndarray, pad: float = 0.15) -> bool:
@@ -272,32 +269,21 @@ def _zoom_past_transient(ax, t: np.ndarray, Y: np.ndarray, idx: np.ndarray, pad:
     return True
 
 
-def _transient_inset(ax, t: np.ndarray, Y: np.ndarray, colors: Sequence) -> None:
-    """The first ``transient_end`` seconds at full scale, in a corner inset."""
-    early = np.flatnonzero(t <= transient_end(t))
-    ins = ax.inset_axes([0.62, 0.56, 0.36, 0.4])
-    for i in range(Y.shape[1]):
-        ins.plot(t[early], Y[early, i], color=colors[i], linewidth=0.6)
-    ins.set_xlim(float(t[0]), transient_end(t))
-    ins.tick_params(labelsize=6, length=2)
-    ins.set_title(f"first {transient_end(t) - t[0]:g} s", fontsize=6.5, pad=2)
-    ins.grid(True, linewidth=0.3)
-
-
 def estimates_figure(t: np.ndarray, x: np.ndarray, rbar: np.ndarray) -> Plot:
     """Fig. 4: the estimates :math:`x_i(t)` (eq. (1)) against the component averages.
 
     The y axis shows the range after the initial transient (where x_i track
     r-bar); the transient itself is in an inset at full scale.
     """
-    fig, (ax,) = _new_figure(2.7)
+    fig, (ax,) = _new_figure(3.0)
     idx = thin_indices(t, np.hstack([x, rbar]))
     series = _agent_lines(ax, t, x, "x", idx) + _average_lines(ax, t, rbar, idx)
     _time_axis(ax, t)
     ax.set_ylabel(r"$x_i(t)$, $\bar r(t)$ [-]")
     zoomed = _zoom_past_transient(ax, t, np.hstack([x, rbar]), idx)
     if zoomed:
-        _transient_inset(ax, t[idx], x[idx], [_color(i, x.shape[1]) for i in range(x.shape[1])])
+        transient_inset(ax, t[idx], x[idx], [_color(i, x.shape[1]) for i in range(x.shape[1])],
+                         late=np.hstack([x, rbar])[idx])
     _legend(ax)
     return Plot(fig, tuple(series), facts=(("zoomed", float(zoomed)),))
 
@@ -316,7 +302,7 @@ def errors_figure(t: np.ndarray, xtilde: np.ndarray) -> Plot:
     n = xtilde.shape[1]
     zoomed = _zoom_past_transient(ax, t, xtilde, idx)
     if zoomed:
-        _transient_inset(ax, t[idx], xtilde[idx], [_color(i, n) for i in range(n)])
+        transient_inset(ax, t[idx], xtilde[idx], [_color(i, n) for i in range(n)])
     mag = np.abs(xtilde)
     floor = max(float(np.max(mag)) * 1e-12, 1e-300)
     for i in range(n):
@@ -406,7 +392,7 @@ def triggering_figure(t: np.ndarray, f: np.ndarray, event_agent: np.ndarray, eve
     """
     lo, hi = float(window[0]), float(window[1])
     agents = tuple(agents) if agents is not None else default_agents(f.shape[1])
-    fig, axes = _new_figure(0.3 + 1.05 * len(agents), rows=len(agents))
+    fig, axes = _new_figure(0.4 + 1.25 * len(agents), rows=len(agents))
     sel = np.flatnonzero((t >= lo) & (t <= hi))
     series, events = [], []
     for ax, a in zip(axes, agents):
@@ -418,12 +404,12 @@ def triggering_figure(t: np.ndarray, f: np.ndarray, event_agent: np.ndarray, eve
         # thin ticks in a strip under f = 0: they stay apart at ~100 events/s, where markers merge
         top = float(fbar[a - 1]) if fbar is not None else float(np.max(f[sel, a - 1], initial=1.0))
         ax.vlines(te, -0.2 * top, -0.04 * top, color="black", linewidth=0.4, zorder=3)
-        if fbar is not None:
-            ax.axhline(fbar[a - 1], color="grey", linewidth=0.6, linestyle=":")
+        if fbar is not None:  # on top of the trace, which touches it at every reset
+            ax.axhline(fbar[a - 1], color="black", linewidth=0.9, linestyle=(0, (1, 1.5)), zorder=4)
         ax.set_ylabel(f"$f_{{{a}}}(t)$ [-]")
-        ax.text(0.995, 0.93, f"agent {a}: {te.size} events", transform=ax.transAxes, ha="right", va="top",
-                fontsize=7.5, bbox={"facecolor": "white", "edgecolor": "none", "alpha": 0.8, "pad": 1})
-        ax.set_ylim(-0.22 * top, 1.12 * top)
+        # above the panel, right-aligned: inside it the label covered the traces
+        ax.set_title(f"agent {a}: {te.size} events in the window", loc="right", fontsize=7.5, pad=1.5)
+        ax.set_ylim(-0.22 * top, 1.08 * top)
         ax.axhline(0.0, color="0.3", linewidth=0.5)
     axes[-1].set_xlabel("time $t$ [s]")
     axes[-1].set_xlim(lo, hi)

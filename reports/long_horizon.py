@@ -92,7 +92,7 @@ def envelopes_figure(rep: VerificationReport) -> Plot:
     """Four panels against window midpoints: max |x~| and |e|; max (c - c_hat) and max c_hat; rate; minimum interval vs low."""
     ws = rep.windows
     t = ws.mid
-    fig = Figure(figsize=(WIDTH, 6.2))
+    fig = Figure(figsize=(WIDTH, 5.0))  # with its heading and caption on one page
     ax = fig.subplots(2, 2, sharex=True).ravel()
     series = []
 
@@ -113,9 +113,9 @@ def envelopes_figure(rep: VerificationReport) -> Plot:
     line(2, ws.rate.mean(1), "mean over agents", ("rate_mean",))
     line(2, ws.rate.max(1), "max over agents", ("rate_max",))
     ax[2].set_ylabel("broadcasts per agent per s [1/s]")
-    line(3, np.nanmin(ws.min_interval, 1) * 1e4, r"min$_i$ of the shortest interval", ("min_interval",))
-    line(3, np.nanmin(ws.low, 1) * 1e4, r"min$_i$ low$_i^W$ (33) in the window", ("low",), linestyle="--")
-    ax[3].set_ylabel(r"interval [$10^{-4}$ s]")
+    line(3, np.nanmin(ws.min_interval, 1) * 1e3, r"min$_i$ of the shortest interval", ("min_interval",))
+    line(3, np.nanmin(ws.low, 1) * 1e3, r"min$_i$ low$_i^W$ (33) in the window", ("low",), linestyle="--")
+    ax[3].set_ylabel("interval [ms]")  # ms: the unit of every interval in etdac
     for a in ax[:2]:
         a.set_yscale("log", nonpositive="mask")   # the first windows hold the start-up transient
     for a in ax:

@@ -3,7 +3,7 @@
 ``etdac paper --set parameters.fbar=20`` runs a scenario still named
 ``paper``; its report must not compare its Table 2 with the paper's fbar = 10
 numbers, and its title must say what was changed.  The difference is taken
-from the scenarios themselves (the file form of each, key by key), not from
+from the scenarios themselves (value by value, named by their file keys), not from
 the command line, so ``etdac report`` of any folder gets it right.
 """
 
@@ -50,6 +50,8 @@ class Difference:
 def _short(v: object) -> str:
     if isinstance(v, dict):
         v = list(v.values())
+    if isinstance(v, tuple):
+        v = list(v)
     if isinstance(v, list):
         if v and all(not isinstance(x, (list, dict)) for x in v) and len(set(map(repr, v))) == 1:
             return _short(v[0])
@@ -59,26 +61,30 @@ def _short(v: object) -> str:
     return str(v)
 
 
-def _walk(mine: object, paper: object, key: str, out: list) -> None:
-    if isinstance(mine, dict) and isinstance(paper, dict) and key in ("", "parameters", "initial"):
-        for k in list(dict.fromkeys([*paper, *mine])):
-            _walk(mine.get(k), paper.get(k), f"{key}.{k}" if key else k, out)
-        return
-    if mine != paper:
-        out.append(Difference(key, _short(mine), _short(paper)))
+def _fields(sc: Scenario, horizon: float) -> dict:
+    """The scenario's values by file key, typed; the topology up to ``horizon`` (a shorter run drops the later
+    phases, as ``with_t_final`` does: the same experiment, cut short)."""
+    p = sc.parameters
+    out = {"agents": sc.n_agents, "t_final": sc.t_final, "seed": sc.seed,
+           **{f"parameters.{k}": getattr(p, k) for k in ("gamma", "mu1", "mu2", "fbar", "delta", "alpha", "beta")},
+           # per edge, keyed by the edge: another edge list is a topology difference, not a sigma one
+           **{f"parameters.{k}": dict(zip(sc.edges, getattr(p, k))) for k in ("sigma", "nu")},
+           "references": tuple(r.source for r in sc.references),
+           "topology": tuple((ph.start, ph.edges) for ph in sc.phases if ph.start < horizon),
+           "bounds": (sc.bounds.eps1, sc.bounds.eps2),
+           "initial.z": sc.z0, "initial.c": dict(zip(sc.edges, sc.c0)), "initial.c_hat": dict(zip(sc.edges, sc.c_hat0))}
+    return out
 
 
 def paper_differences(scenario: Scenario) -> tuple[Difference, ...]:
-    """Every key of ``scenario``'s file form that differs from the paper scenario's (name and notes aside).
+    """Every value of ``scenario`` that differs from the paper scenario's (name and notes aside), by file key.
 
     With another ``seed`` the drawn initial values differ as a consequence and are not listed again.
     """
-    mine, paper = scenario.to_dict(), paper_scenario().to_dict()
-    for d in (mine, paper):
-        d.pop("name", None)
-        d.pop("notes", None)
-    out: list[Difference] = []
-    _walk(mine, paper, "", out)
+    base = paper_scenario()
+    horizon = min(scenario.t_final, base.t_final)
+    mine, paper = _fields(scenario, horizon), _fields(base, horizon)
+    out = [Difference(k, _short(mine[k]), _short(paper[k])) for k in mine if mine[k] != paper[k]]
     if any(d.key == "seed" for d in out):
         out = [d for d in out if not d.key.startswith("initial.")]
     return tuple(out)
@@ -86,7 +92,8 @@ def paper_differences(scenario: Scenario) -> tuple[Difference, ...]:
 
 def title_changes(diffs: tuple[Difference, ...], limit: int = 3) -> str:
     """``"fbar = 20, t_final = 60"`` (at most ``limit`` named, then "and N more changes")."""
-    named = [f"{d.short_key} = {d.value}" if d.value and "values" not in d.value else f"{d.short_key} changed"
-             for d in diffs[:limit]]
+    unit = {"t_final": " s"}
+    named = [f"{d.short_key} = {d.value}{unit.get(d.key, '')}" if d.value and "values" not in d.value
+             else f"{d.short_key} changed" for d in diffs[:limit]]
     more = len(diffs) - limit
     return ", ".join(named) + (f" and {more} more change{'s' if more > 1 else ''}" if more > 0 else "")

@@ -36,12 +36,12 @@ _SCI_RE = re.compile(r"(?<![\w.])(\d+(?:\.\d+)?)e([-+]?\d+)(?![\w.])")
 _SUB_RE = re.compile(r"_([A-Za-z0-9]{2,})")
 
 # A token is mathematics when it has one of these marks or is one of the names.
-_STRONG = re.compile(r"[_^|~]|<=|>=|->|\w\(|d\w+/dt|^[+-]?\d+(\.\d+)?e[-+]?\d+$")
+_STRONG = re.compile(r"[_^|~]|<=|>=|->|\w\(|d\w+/dt|^[(\[]?[+-]?\d+(\.\d+)?e[-+]?\d+[)\]]?$")
 _WEAK = re.compile(r"^([+\-*/=<>()\[\],]+|[(\[{]*[+-]?[A-Za-z0-9.+\-/]{1,5}[)\]}]*[,;]?)$")
 _WORD = re.compile(r"[A-Za-z]{3,}")
 _CODE = re.compile(r"[a-z]\.[a-z]")
 #: one-letter words that are prose or units next to a formula, not symbols
-_TEXT_WORDS = {"s", "A", "as", "is", "if", "of", "on", "in", "at", "to", "by", "or", "and", "the", "for"}
+_TEXT_WORDS = {"s", "ms", "CI", "A", "as", "is", "if", "of", "on", "in", "at", "to", "by", "or", "and", "the", "for"}
 _TRAIL = ",;:."
 
 

@@ -97,7 +97,10 @@ def test_gain_convergence_needs_c_hat_increments_to_vanish(shape, want):
 def test_equal_reasons_are_named_once_and_different_ones_each():
     from etdac.verification.asymptotic import join_reasons
     same = [(str(i), "too short: 0 window(s)") for i in range(1, 9)]
-    assert join_reasons(same, "agent") == "agents 1, 2, 3, 4, 5, 6, 7, 8: too short: 0 window(s)"
+    assert join_reasons(same, "agent") == "agents 1-8: too short: 0 window(s)"
+    gaps = [(str(i), "r") for i in (9, 1, 2, 3, 5, 7, 8, 10)]   # runs of 3+ as ranges, the rest listed
+    assert join_reasons(gaps, "agent") == "agents 1-3, 5, 7-10: r"
+    assert join_reasons([(str(i), "r") for i in (4, 5)], "agent") == "agents 4, 5: r"
     mixed = [("{1,2}", "grows"), ("{3}", "flat"), ("{4,5}", "grows")]
     # every label appears exactly once, each with its own reason, in first-seen order of the reasons
     assert join_reasons(mixed, "component") == "components {1,2}, {4,5}: grows; component {3}: flat"

@@ -39,8 +39,26 @@ def join_reasons(items, noun: str) -> str:
         labels = groups.setdefault(reason, [])
         if label not in labels:   # a component judged on two signals with one reason is named once
             labels.append(label)
-    return "; ".join(f"{noun if len(labels) == 1 else noun + 's'} {', '.join(labels)}: {reason}"
+    return "; ".join(f"{noun if len(labels) == 1 else noun + 's'} {_label_list(labels)}: {reason}"
                      for reason, labels in groups.items())
+
+
+def int_ranges(values, sep: str = ", ") -> str:
+    """``1, 2, 3, 4, 7`` as ``1-4, 7``: runs of three or more consecutive integers as ranges (200 agents in a
+    reason read as "1-200", not as 200 numbers)."""
+    vals = sorted(set(int(v) for v in values))
+    out, k = [], 0
+    while k < len(vals):
+        j = k
+        while j + 1 < len(vals) and vals[j + 1] == vals[j] + 1:
+            j += 1
+        out += [f"{vals[k]}-{vals[j]}"] if j - k >= 2 else [str(v) for v in vals[k:j + 1]]
+        k = j + 1
+    return sep.join(out)
+
+
+def _label_list(labels) -> str:
+    return int_ranges(labels) if labels and all(str(x).isdigit() for x in labels) else ", ".join(labels)
 
 
 def _result(cid, claim, equation, verdicts, band, ws, sel, extra, rule_text) -> CheckResult:
@@ -52,7 +70,7 @@ def _result(cid, claim, equation, verdicts, band, ws, sel, extra, rule_text) -> 
         if v.final is not None:
             margin = band - v.final
             where = Location(t=v.t_to, component=tuple(a + 1 for a in comp), step="max over the final windows")
-        reason = join_reasons([("{" + ",".join(str(a + 1) for a in c) + "}", x.reason) for x, c in verdicts
+        reason = join_reasons([("{" + int_ranges((a + 1 for a in c), ",") + "}", x.reason) for x, c in verdicts
                                if x.reason and x.status is status], "component")
     return CheckResult(cid, claim, equation, status, margin, where, int(sel.size), {"rule": rule_text},
                        {"components": per, "band": band, "windows_judged": [int(k) for k in sel],
@@ -140,20 +158,21 @@ def uniform_over_time(ws: WindowSeries, cl, rule: TrendRule, sel: np.ndarray) ->
     for i in range(cl.layout.n_agents):
         y = ws.min_interval[sel, i]
         v = judge(t, y, TrendRule(np.finfo(float).tiny, rule.min_horizon, rule.confidence, rule.min_windows),
-                  f"the per-window minimum interval of agent {i + 1}")
+                  f"the per-window minimum interval of agent {i + 1}", unit=" ms", scale=1e3)
         ok = np.isfinite(y)
         ratio = (y / ws.low[sel, i])[ok]
         if v.trend is Trend.UNKNOWN:
             st, why = Status.INCONCLUSIVE, v.reason
         elif v.trend is Trend.DECREASING and v.t_to - v.t_from >= rule.min_horizon:
-            st, why = Status.FAIL, (f"shrinks: from {v.first * 1e4:.3g}e-4 s to {np.nanmin(y[-rule.final_windows:]) * 1e4:.3g}"
-                                    f"e-4 s between {v.t_from:.4g} s and {v.t_to:.4g} s, Theil-Sen slope "
-                                    f"{v.slope:.3g} s per s, {100 * rule.confidence:.0f} % CI [{v.ci[0]:.3g}, "
-                                    f"{v.ci[1]:.3g}]; the window's own low_i^W falls with it (ratio min/low "
+            st, why = Status.FAIL, (f"shrinks: from {v.first * 1e3:.3g} ms to {np.nanmin(y[-rule.final_windows:]) * 1e3:.3g}"
+                                    f" ms between {v.t_from:.4g} s and {v.t_to:.4g} s, Theil-Sen slope "
+                                    f"{v.slope * 1e3:.3g} ms per s, {100 * rule.confidence:.0f} % CI [{v.ci[0] * 1e3:.3g}, "
+                                    f"{v.ci[1] * 1e3:.3g}]; the window's own low_i^W falls with it (ratio min/low "
                                     f"{ratio.min():.3g}-{ratio.max():.3g})")
         elif v.trend is Trend.DECREASING:
+            # the band of the judge (the smallest float) means nothing here: keep only its numbers
             st, why = Status.INCONCLUSIVE, f"decreasing over {v.t_to - v.t_from:.3g} s, shorter than " \
-                                          f"{rule.min_horizon:g} s: {v.reason}"
+                                          f"{rule.min_horizon:g} s: {v.reason.split(': ', 1)[-1]}"
         else:
             st, why = Status.PASS, ""
         entry = {"agent": i + 1, "status": st.value, "trend": v.trend.value, "slope_s_per_s": v.slope,

@@ -96,8 +96,12 @@ def fit(t: np.ndarray, y: np.ndarray, confidence: float = 0.95) -> tuple:
     return (Trend.INCREASING if lo > 0 else Trend.DECREASING if hi < 0 else Trend.FLAT), float(res.slope), (lo, hi)
 
 
-def judge(t: np.ndarray, y: np.ndarray, rule: TrendRule, what: str) -> Verdict:
-    """Apply the rule to the sequence ``y`` at window midpoints ``t``; ``what`` names it in the reason."""
+def judge(t: np.ndarray, y: np.ndarray, rule: TrendRule, what: str, unit: str = "", scale: float = 1.0) -> Verdict:
+    """Apply the rule to the sequence ``y`` at window midpoints ``t``; ``what`` names it in the reason.
+
+    ``unit`` and ``scale`` only shape the reason's numbers (``y * scale`` in ``unit``, e.g. intervals in
+    ``" ms"`` with scale 1e3); the verdict's fields stay in the units of ``y``.
+    """
     t, y = np.asarray(t, dtype=float), np.asarray(y, dtype=float)
     ok = np.isfinite(y)
     t, y = t[ok], y[ok]
@@ -109,9 +113,10 @@ def judge(t: np.ndarray, y: np.ndarray, rule: TrendRule, what: str) -> Verdict:
     trend, slope, (lo, hi) = fit(t, y, rule.confidence)
     first, final = float(y[0]), float(y[-rule.final_windows:].max())
     horizon = float(t[-1] - t[0])
-    nums = (f"{what} {'grows' if final > first else 'goes'} from {first:.3g} to {final:.3g} between "
-            f"{t[0]:.4g} s and {t[-1]:.4g} s (window midpoints), Theil-Sen slope {slope:.3g} per s, "
-            f"{100 * rule.confidence:.0f} % CI [{lo:.3g}, {hi:.3g}]")
+    k = scale
+    nums = (f"{what} {'grows' if final > first else 'goes'} from {first * k:.3g}{unit} to {final * k:.3g}{unit} "
+            f"between {t[0]:.4g} s and {t[-1]:.4g} s (window midpoints), Theil-Sen slope {slope * k:.3g}{unit} per s, "
+            f"{100 * rule.confidence:.0f} % CI [{lo * k:.3g}, {hi * k:.3g}]{unit} per s")
     mk = lambda status, reason: Verdict(status, trend, slope, (lo, hi), first, final, float(t[0]),  # noqa: E731
                                         float(t[-1]), n, reason)
     if final <= rule.band:

@@ -21,8 +21,10 @@ from ..reports.document import BuildResult
 from .analysis import RESPONSES, SHORT, VERDICTS, Columns, columns, pareto_mask, point_stats, tradeoff, verdict_counts
 from .store import read_meta, read_table
 
-_LABEL = {"total_i": r"mean$_i$ total$_i$ [events]", "min_i": r"mean$_i$ min$_i$ [s]",
-          "low_i": r"mean$_i$ low$_i$ [s]", **RESPONSES}
+_LABEL = {"total_i": r"mean$_i$ total$_i$ [events]", "min_i": r"mean$_i$ min$_i$ [ms]",
+          "low_i": r"mean$_i$ low$_i$ [ms]", **RESPONSES, "min_interval": "min interval [ms]"}
+#: Intervals are drawn in ms, the unit of every interval etdac prints (the table keeps seconds).
+_SCALE = {"min_i": 1e3, "low_i": 1e3, "min_interval": 1e3}
 
 
 def _fig(rows: int, cols: int, height: float):
@@ -51,7 +53,7 @@ def pareto_figure(c: Columns, axes_names: list[str]):
     for r, name in enumerate(names):
         for k, (resp, sense) in enumerate((("err_final_max", 1), ("min_interval", -1))):
             a = ax[r, k]
-            y = c.resp[resp]
+            y = c.resp[resp] * _SCALE.get(resp, 1.0)
             colour = c.params[name] if name else np.zeros(c.size)
             sc = a.scatter(b, y, c=colour, s=10, cmap="viridis", norm=_norm(colour) if name else None)
             front = pareto_mask(np.column_stack([b, sense * y]))
@@ -59,7 +61,7 @@ def pareto_figure(c: Columns, axes_names: list[str]):
             a.step(b[front][order], y[front][order], where="post", color="k", lw=0.8,
                    label="Pareto front (runs)")
             a.set_xlabel(RESPONSES["broadcasts_per_agent_s"])
-            a.set_ylabel(RESPONSES[resp])
+            a.set_ylabel(_LABEL[resp])
             a.set_yscale("log")
             if name and k == 1:
                 cb = fig.colorbar(sc, ax=a, label=name)
@@ -77,8 +79,8 @@ def _grouped(ax, stats, x_axis: str, group_axis: str | None, key: str) -> None:
         sel = sorted((s for s in stats if group_axis is None or s.values.get(group_axis) == gv),
                      key=lambda s: s.values[x_axis])
         x = np.array([s.values[x_axis] for s in sel])
-        m = np.array([s.stats[key][0] for s in sel])
-        h = np.array([s.stats[key][1] for s in sel])
+        m = np.array([s.stats[key][0] for s in sel]) * _SCALE.get(key, 1.0)
+        h = np.array([s.stats[key][1] for s in sel]) * _SCALE.get(key, 1.0)
         if not np.any(np.isfinite(m)):
             continue
         label = f"{group_axis} = {gv:g}" if group_axis else None
@@ -172,14 +174,25 @@ def _context(meta: dict, table, c: Columns, stats, effects, fig_dir: str, figure
     return {"name": escape(meta["name"]), "source": escape(meta.get("source", "")), "runs": len(rows),
             "planned": len(meta["runs"]), "status": status, "verify": bool(meta.get("verify")),
             "seeds": len(meta.get("seeds", [])), "t_final": num(rows[0].get("t_end") if rows else None),
-            "axes": [{"name": escape(a["name"]), "how": escape("sampled " + a["scale"] + f" in [{a['lo']:g}, {a['hi']:g}]"
-                      if a["sampled"] else "grid")} for a in axes],
+            "axes": [{"name": escape(a["name"]), "how": escape(axis_design(a, meta.get("runs", [])))} for a in axes],
             "solver": settings_rows(_solver(meta)),
             "points": point_rows, "effects": eff_rows, "errors": errors, "figure_dir": fig_dir,
             "figures": figures, "notes": [escape(n) for n in meta.get("notes", [])],
             "has_low": bool(np.any(np.isfinite(c.per_agent["low_i"]))) if c.per_agent["low_i"].size else False,
             "has_trend": has_trend(c), "verdicts": verdict_rows,
             "window_s": num(next((r.get("window_s") for r in rows if r.get("window_s") is not None), None))}
+
+
+def axis_design(axis: dict, runs: list) -> str:
+    """How an axis was swept, with its values: ``grid: 2.5, 5, 10 (3 values)`` or ``sampled log in [1, 4]``."""
+    if axis.get("sampled"):
+        return f"sampled {axis['scale']} in [{axis['lo']:g}, {axis['hi']:g}]"
+
+    def text(v):
+        return "(" + ", ".join(f"{x:g}" for x in v) + ")" if isinstance(v, list) else f"{v:g}"
+    seen = list(dict.fromkeys(text(r[f"p_{axis['name']}"]) for r in runs if f"p_{axis['name']}" in r))
+    shown = ", ".join(seen[:8]) + (f", ... ({len(seen)} values)" if len(seen) > 8 else "")
+    return f"grid: {shown}" if seen else "grid"
 
 
 def has_trend(c: Columns) -> bool:

@@ -22,10 +22,10 @@ def transient_end(t: np.ndarray) -> float:
 
 #: Places of the transient inset, in axes coordinates ``[x0, y0, width, height]``: the upper corners
 #: (headroom is added above the traces) and the lower ones (room below them).
-_INSET_SPOTS = ((0.59, 0.58, 0.37, 0.32), (0.12, 0.58, 0.37, 0.32), (0.59, 0.09, 0.37, 0.32),
-                (0.12, 0.09, 0.37, 0.32))
+_INSET_SPOTS = ((0.59, 0.62, 0.37, 0.28), (0.12, 0.62, 0.37, 0.28), (0.59, 0.08, 0.37, 0.28),
+                (0.12, 0.08, 0.37, 0.28))
 #: Room for the inset's tick labels and title (axes coordinates): left, bottom, right, top.
-_INSET_PAD = (0.09, 0.09, 0.03, 0.085)
+_INSET_PAD = (0.09, 0.08, 0.03, 0.075)
 
 
 def _make_room(ax, t: np.ndarray, Y: np.ndarray) -> tuple:

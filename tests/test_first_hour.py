@@ -310,6 +310,15 @@ def test_figures_zoom_past_the_transient_only_when_it_hides_the_rest():
     resid = 0.1 * np.sin(np.outer(t, [1.0, 2.0]))
     spike = resid + 7.0 * np.exp(-20.0 * t)[:, None] * np.array([1.0, -1.0])  # the t = 0 transient of Fig. 5
     plot = F.errors_figure(t, spike)
-    lo, hi = plot.figure.axes[0].get_ylim()
-    assert dict(plot.facts)["zoomed"] == 1.0 and hi < 0.2 and lo > -0.2  # the 0.1 residual fills the axis
+    ax = plot.figure.axes[0]
+    lo, hi = ax.get_ylim()
+    # zoomed: the transient (7) is cut off and the 0.1 residual fills most of the axis, the rest being the
+    # corner kept free for the inset, under which no trace runs (its labels once covered the traces)
+    assert dict(plot.facts)["zoomed"] == 1.0 and hi - lo < 0.5 and 0.2 / (hi - lo) > 0.4
+    from matplotlib.patches import Rectangle
+    patch = next(p for p in ax.patches if isinstance(p, Rectangle) and p.zorder == 6)   # the inset's backing
+    x0, y0, w, h = patch.get_x(), patch.get_y(), patch.get_width(), patch.get_height()
+    u, v = (t - 0.0) / 20.0, (resid - lo) / (hi - lo)
+    under = (u[:, None] >= x0) & (u[:, None] <= x0 + w) & (v >= y0) & (v <= y0 + h) & (t[:, None] >= 0.5)
+    assert not under.any()
     assert dict(F.errors_figure(t, resid).facts)["zoomed"] == 0.0  # nothing hidden: no zoom, no inset

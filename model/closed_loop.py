@@ -80,6 +80,7 @@ class ClosedLoop:
     components: tuple
     p_layout: ParameterLayout
     _sym: "_Symbolic"
+    _outputs: tuple     # per phase: the named outputs as SX, OUTPUT_NAMES order (per active graph)
 
     @property
     def p_value(self) -> np.ndarray:
@@ -106,7 +107,8 @@ class ClosedLoop:
         in ``C``.  ``Vdot = jtimes(V, x, F) + dV/dt`` with ``F`` the true flow
         map, never a finite difference.
         """
-        return self.derived(("lyapunov", phase), lambda: _lyapunov(self._sym, self.layout, self.components[phase], phase))
+        return self.derived(("lyapunov", phase),
+                            lambda: _lyapunov(self._sym, self.layout, self.components[phase], phase, self._outputs[phase]))
 
     def derived(self, key, build):
         """``build()``, kept with this structure's expressions under ``key``: built once per structure.
@@ -115,13 +117,17 @@ class ClosedLoop:
         ``p`` as an input, so every scenario of the structure shares them).
         """
         cache = self._sym.derived
+        if self.layout.weighted:
+            # with a superset the active edges are values, but what is derived here is per component
+            # (V, the proof's sums, the check kernel): it is kept per active graph of the structure
+            key = (key, self.layout.phase_edges)
         if key not in cache:
             cache[key] = build()
         return cache[key]
 
     def outputs_expr(self, phase: int) -> dict:
         """The named outputs of ``phase`` as SX expressions of ``(t, x, p)``."""
-        return dict(zip(OUTPUT_NAMES, self._sym.outputs[phase]))
+        return dict(zip(OUTPUT_NAMES, self._outputs[phase]))
 
     def evaluate_outputs(self, phase: int, t: np.ndarray, X: np.ndarray) -> dict:
         """Named outputs at many points ``(t[k], X[k])`` of one phase, at :attr:`p_value`, in one call."""
@@ -133,22 +139,20 @@ class ClosedLoop:
         return {k: np.asarray(res[i]).T for i, k in enumerate(OUTPUT_NAMES)}
 
 
-def _lyapunov(sym: "_Symbolic", lay: StateLayout, comps: tuple, phase: int) -> ca.Function:
+def _lyapunov(sym: "_Symbolic", lay: StateLayout, comps: tuple, phase: int, outputs: tuple) -> ca.Function:
     """The Function of :meth:`ClosedLoop.lyapunov`, in the structure's symbols ``(t, x, p)``."""
     th1, th2 = ca.SX.sym("theta1", len(comps)), ca.SX.sym("theta2", len(comps))
     xs = sym.xs
-    xt = sym.outputs[phase][OUTPUT_NAMES.index("xtilde")]
+    xt = outputs[OUTPUT_NAMES.index("xtilde")]
     c, ch, f = xs[lay.c], xs[lay.c_hat], xs[lay.f]
     ratio = sym.params.sigma / sym.params.nu if lay.n_edges else ca.SX(0, 1)
     V1, V2, V3 = [], [], []
     for k, comp in enumerate(comps):
-        members = set(comp)
         V1.append(0.5 * ca.sumsqr(ca.vertcat(*[xt[i] for i in comp])))
         V2.append(th1[k] * ca.sum1(ca.vertcat(*[f[i] for i in comp])))
         v3 = ca.SX(0)
-        for q, (i, j) in enumerate(lay.pairs):
-            if i in members and j in members:
-                v3 += 0.25 * ((c[q] - th2[k]) ** 2 + ratio[q] * (ch[q] - th2[k]) ** 2)
+        for q in lay.component_pairs(phase, comp):
+            v3 += 0.25 * ((c[q] - th2[k]) ** 2 + ratio[q] * (ch[q] - th2[k]) ** 2)
         V3.append(v3)
     V1, V2, V3 = ca.vertcat(*V1), ca.vertcat(*V2), ca.vertcat(*V3)
     V = V1 + V2 + V3
@@ -169,6 +173,8 @@ class _Params:
         self.nu = ca.vertcat(*[p[pl.slice("nu").start + k // 2] for k in range(2 * lay.n_edges)])
         self.refs = [[p[j] for j in range(pl.reference(i).start, pl.reference(i).stop)]
                      for i in range(lay.n_agents)]
+        # a_ij per phase and undirected edge, when the graph is data (a superset); else built in
+        self.a = [p[pl.weights(k)] for k in range(pl.weight_phases)]
 
 
 def _references(sc: Scenario, t: ca.SX, P: _Params) -> ca.SX:
@@ -177,6 +183,7 @@ def _references(sc: Scenario, t: ca.SX, P: _Params) -> ca.SX:
 
 def _terms(sc: Scenario, lay: StateLayout, t: ca.SX, xs: ca.SX, me: ca.SX, adjacency: np.ndarray,
            P: _Params) -> _Terms:
+    """The terms with ``a_ij`` built in: only the phase's edges appear (no superset)."""
     n = sc.n_agents
     z, c, ch, xh = xs[lay.z], xs[lay.c], xs[lay.c_hat], xs[lay.x_hat]
     mu = P.mu1 * ca.exp(-P.mu2 * t)
@@ -205,6 +212,43 @@ def _terms(sc: Scenario, lay: StateLayout, t: ca.SX, xs: ca.SX, me: ca.SX, adjac
     else:
         cdot = chatdot = ca.SX(0, 1)
     return _Terms(x, e, q, u, ca.vertcat(*eta), ca.vertcat(*eta_l), cdot, chatdot)
+
+
+def _weighted_terms(sc: Scenario, lay: StateLayout, t: ca.SX, xs: ca.SX, me: ca.SX, a: ca.SX, P: _Params) -> _Terms:
+    """The terms with ``a_ij`` (one symbol per superset edge) as inputs, eqs. (3), (6), (8).
+
+    Written per undirected edge ``(i, j)``: ``d = x_hat_i - x_hat_j``, its ratio
+    ``d / (|d| + mu)`` and ``q = a d^2 / (|d| + mu)`` are shared by both
+    directions (``q_ij = q_ji``; the ratio changes sign), so a superset edge
+    costs one division, not two.  An inactive edge (``a = 0``) gives ``q = 0``
+    and no input or triggering term; its gains still follow the
+    sigma-modification of eqs. (8), (9), which feeds nothing else.
+    """
+    n = sc.n_agents
+    z, c, ch, xh = xs[lay.z], xs[lay.c], xs[lay.c_hat], xs[lay.x_hat]
+    mu = P.mu1 * ca.exp(-P.mu2 * t)
+    x = z + _references(sc, t, P)
+    e = xh - x
+    q = []
+    u, direct, gain = [ca.SX(0)] * n, [ca.SX(0)] * n, [ca.SX(0)] * n
+    for k, (i, j) in enumerate(lay.edges):
+        d = xh[i] - xh[j]
+        ratio = d / (ca.fabs(d) + mu)
+        qe = a[k] * (d * ratio)
+        q += [qe, qe]
+        ac_i, ac_j = a[k] * c[2 * k], a[k] * c[2 * k + 1]   # pair 2k is (i, j), 2k + 1 is (j, i)
+        u[i], u[j] = u[i] - ac_i * ratio, u[j] + ac_j * ratio
+        direct[i], direct[j] = direct[i] + qe, direct[j] + qe
+        gain[i], gain[j] = gain[i] + ac_i, gain[j] + ac_j
+    q = ca.vertcat(*q) if q else ca.SX(0, 1)
+    eta = ca.vertcat(*[P.alpha[i] * direct[i] - P.beta[i] * gain[i] * ca.fabs(e[i]) for i in range(n)])
+    eta_l = ca.vertcat(*[P.alpha[i] * direct[i] - P.beta[i] * gain[i] * me[i] * e[i] for i in range(n)])
+    if lay.n_edges:
+        gap = c - ch   # once: the sigma-modification and the compensation share it
+        cdot, chatdot = q - P.sigma * gap, P.nu * gap
+    else:
+        cdot = chatdot = ca.SX(0, 1)
+    return _Terms(x, e, q, ca.vertcat(*u), eta, eta_l, cdot, chatdot)
 
 
 def _flow(sc: Scenario, tm: _Terms, xs: ca.SX, lay: StateLayout, locked_min: ca.SX | None, P: _Params) -> ca.SX:
@@ -238,11 +282,16 @@ class _Symbolic:
     locked: tuple       # per phase: mode-locked flow
     switches: tuple     # per phase: (e, eta locked)
     flows: tuple        # per phase: the true flow
-    outputs: tuple      # per phase: the named outputs, OUTPUT_NAMES order
+    terms: tuple        # per phase: the _Terms the outputs are made of
+    r: ca.SX
+    rdot: ca.SX
+    mu: ca.SX
     guards: ca.SX
     jumps: tuple
     flow_fns: tuple     # per phase: Function (t, x, p) -> dx/dt of the true flow
-    output_fns: tuple   # per phase: Function (t, state, p) -> OUTPUT_NAMES
+    #: per phases' components: (outputs, Functions (t, state, p) -> OUTPUT_NAMES) of each phase;
+    #: one entry per structure without a superset, one per set of components with one
+    outputs: dict = field(default_factory=dict)
     #: Functions derived from these expressions by later layers (V, its derivatives,
     #: dr/dt, the verification kernel), built on first use and kept per structure.
     derived: dict = field(default_factory=dict)
@@ -266,14 +315,16 @@ def _symbolic(sc: Scenario, pl: ParameterLayout) -> _Symbolic:
     r = _references(sc, t, P)
     rdot = ca.jacobian(r, t)
     mu = P.mu1 * ca.exp(-P.mu2 * t)
-    locked, switches, flows, outputs = [], [], [], []
+    locked, switches, flows, terms = [], [], [], []
     for k in range(len(sc.phases)):
-        tm = _terms(sc, lay, t, xs, m[:n], lay.adjacency[k], P)
+        if lay.weighted:
+            tm = _weighted_terms(sc, lay, t, xs, m[:n], P.a[k], P)
+        else:
+            tm = _terms(sc, lay, t, xs, m[:n], lay.adjacency[k], P)
         locked.append(_flow(sc, tm, xs, lay, (1 - meta) / 2 * tm.eta_locked, P))
         switches.append(ca.vertcat(tm.e, tm.eta_locked))
         flows.append(_flow(sc, tm, xs, lay, None, P))
-        rbar = _rbar(n, r, lay.components(k))
-        outputs.append((tm.x, tm.x - rbar, rbar, r, rdot, tm.e, tm.u, tm.eta, tm.q, mu))
+        terms.append(tm)
     x_now = xs[lay.z] + r
     jumps = []
     for i in range(n):
@@ -283,10 +334,8 @@ def _symbolic(sc: Scenario, pl: ParameterLayout) -> _Symbolic:
         jumps.append(xp)
     flow_fns = tuple(ca.Function(f"flow_{k}", [t, xs, p], [flows[k]], ["t", "x", "p"], ["dxdt"])
                      for k in range(len(flows)))
-    output_fns = tuple(ca.Function(f"outputs_{k}", [t, xs, p], list(outputs[k]), ["t", "state", "p"],
-                                   list(OUTPUT_NAMES)) for k in range(len(outputs)))
-    sym = _Symbolic(t, xs, m, p, P, tuple(locked), tuple(switches), tuple(flows), tuple(outputs),
-                    xs[lay.f], tuple(jumps), flow_fns, output_fns)
+    sym = _Symbolic(t, xs, m, p, P, tuple(locked), tuple(switches), tuple(flows), tuple(terms), r, rdot, mu,
+                    xs[lay.f], tuple(jumps), flow_fns)
     _STRUCTURES[key] = sym
     while len(_STRUCTURES) > _STRUCTURES_MAX:
         _STRUCTURES.popitem(last=False)
@@ -323,7 +372,26 @@ def build_closed_loop(scenario: Scenario) -> ClosedLoop:
         switch_names=tuple([f"e[{i + 1}]" for i in range(n)] + [f"eta[{i + 1}]" for i in range(n)]),
         p=p, p_value=pv, p_names=pl.names(sc.edges), structure=structure_key(sc))
     comps = tuple(lay.components(k) for k in range(len(sc.phases)))
-    return ClosedLoop(sc, lay, system, t, xs, p, sym.flow_fns, sym.output_fns, comps, pl, sym)
+    outputs, output_fns = _outputs(sym, comps)
+    return ClosedLoop(sc, lay, system, t, xs, p, sym.flow_fns, output_fns, comps, pl, sym, outputs)
+
+
+def _outputs(sym: _Symbolic, comps: tuple) -> tuple:
+    """The named outputs of each phase and their Functions, for the phases' components ``comps``.
+
+    ``rbar`` (hence ``xtilde``) averages over each component, which a superset
+    leaves to the active edges: kept per set of components.
+    """
+    if comps not in sym.outputs:
+        n, (t, xs, p) = sym.guards.numel(), (sym.t, sym.xs, sym.p)
+        outs = []
+        for k, tm in enumerate(sym.terms):
+            rbar = _rbar(n, sym.r, comps[k])
+            outs.append((tm.x, tm.x - rbar, rbar, sym.r, sym.rdot, tm.e, tm.u, tm.eta, tm.q, sym.mu))
+        fns = tuple(ca.Function(f"outputs_{k}", [t, xs, p], list(o), ["t", "state", "p"], list(OUTPUT_NAMES))
+                    for k, o in enumerate(outs))
+        sym.outputs[comps] = (tuple(outs), fns)
+    return sym.outputs[comps]
 
 
 def _r0(sc: Scenario) -> np.ndarray:

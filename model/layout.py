@@ -47,6 +47,10 @@ class StateLayout:
     phase_edges : tuple of tuple of (int, int), optional
         The edges of each phase (a subset of ``edges``); default: every edge
         in the single phase.
+    weighted : bool, optional
+        True when ``edges`` is a declared superset whose weights ``a_ij`` are
+        inputs of the compiled model (:mod:`.pvector`); :attr:`adjacency`
+        still holds the values of this layout's phases (the active edges).
 
     Notes
     -----
@@ -58,6 +62,7 @@ class StateLayout:
     edges: tuple
     phase_starts: tuple = (0.0,)
     phase_edges: tuple | None = None
+    weighted: bool = False
 
     def __post_init__(self) -> None:
         if self.n_agents < 1:
@@ -111,6 +116,19 @@ class StateLayout:
     def components(self, k: int) -> tuple:
         """Connected components of phase ``k`` (0-based agents, sorted, by smallest agent)."""
         return self._components[k]
+
+    def component_pairs(self, k: int, component) -> tuple:
+        """Directed pairs (indices into :attr:`pairs`) of phase ``k`` inside ``component``.
+
+        Those whose gains enter ``V_3`` (eq. 13c) and the proof's sums on the
+        component: every stored pair with both ends in it, or, when the edges
+        are a superset (``weighted``), only the pairs active in phase ``k``,
+        so that a superset run is judged on its own graph.
+        """
+        members = set(component)
+        a = self.adjacency[k]
+        return tuple(q for q, (i, j) in enumerate(self.pairs)
+                     if i in members and j in members and (not self.weighted or a[q]))
 
     @functools.cached_property
     def _components(self) -> tuple:

@@ -25,7 +25,8 @@ from .rules import RULES, SYMMETRY, apply_rule
 from .schema import (Edge, check_start, describe, edge_field, edge_label, final_time, integer, is_list, list_of,
                      name_of, number, table, union)
 
-TOP_KEYS = ("name", "agents", "t_final", "seed", "parameters", "references", "initial", "topology", "bounds", "notes")
+TOP_KEYS = ("name", "agents", "t_final", "seed", "parameters", "references", "initial", "topology", "bounds", "notes",
+            "graph")
 TOP_REQUIRED = TOP_KEYS[:8]
 SCALAR_PARAMS = ("gamma", "mu1", "mu2")
 AGENT_PARAMS = ("fbar", "delta", "alpha", "beta")
@@ -80,6 +81,39 @@ def _phases(value: object, n: int, t_final: float) -> tuple[tuple[float, tuple[E
         check_start(start, f"{field}.from", phases[-1][0] if phases else None, t_final)
         phases.append((start, _phase_edges(found["edges"], f"{field}.edges", n)))
     return tuple(phases)
+
+
+#: ``[graph] superset = "all-pairs"`` declares every pair of agents; above this many agents
+#: (n (n - 1) / 2 = 19 900 gain pairs) an explicit list is required.
+ALL_PAIRS_MAX = 200
+
+
+def _superset(value: object, n: int, phases) -> tuple[Edge, ...] | None:
+    """The declared superset of edges (``[graph] superset``), sorted; None when no ``[graph]`` table.
+
+    Every phase's edges must be in it: the superset is what the compiled model
+    can represent, the phases say which of its edges are active.
+    """
+    if value is None:
+        return None
+    found = table(value, "graph", ("superset",), ("superset",))
+    spec = found["superset"]
+    if spec == "all-pairs":
+        if n > ALL_PAIRS_MAX:
+            raise ScenarioError("graph.superset", f"all-pairs on {n} agents is {n * (n - 1) // 2} edges",
+                                f"list the superset's edges explicitly (all-pairs is for at most {ALL_PAIRS_MAX} agents)")
+        superset = tuple((i, j) for i in range(n) for j in range(i + 1, n))
+    elif isinstance(spec, str):
+        raise ScenarioError("graph.superset", f"unknown value {spec!r}", 'write "all-pairs" or a list of [i, j] pairs')
+    else:
+        superset = _phase_edges(spec, "graph.superset", n)
+    known = set(superset)
+    for k, (_, edges) in enumerate(phases, 1):
+        for edge in edges:
+            if edge not in known:
+                raise ScenarioError(f"topology[{k}].edges", f"edge {edge_label(edge)} is not in graph.superset",
+                                    "add it to the superset or remove it from the phase")
+    return superset
 
 
 def _agent_values(value: object, field: str, n: int, names: dict) -> tuple[float, ...]:
@@ -286,7 +320,9 @@ def parse(data: object) -> Parsed:
     t_final = final_time(top["t_final"], "t_final")
     seed = integer(top["seed"], "seed", 0)
     phases = _phases(top["topology"], n, t_final)
-    edges = union([e for _, e in phases])
+    superset = _superset(top.get("graph"), n, phases)
+    # with a superset, every per-edge value (and draw) is over the superset: the compiled model's edges
+    edges = union([e for _, e in phases]) if superset is None else superset
     # references first: their count bounds n by the file's size before scalars are expanded to n entries
     references = _references(top["references"], n)
     parameters = _parameters(top["parameters"], n, edges, names)
@@ -295,4 +331,4 @@ def parse(data: object) -> Parsed:
     z0, c0, c_hat0 = _initial(top["initial"], n, edges, seed, names)
     return Parsed(dict(name=name, n_agents=n, t_final=t_final, seed=seed, parameters=parameters,
                        references=references, z0=z0, edges=edges, c0=c0, c_hat0=c_hat0, phases=phases,
-                       bounds=bounds, notes=notes), names)
+                       bounds=bounds, notes=notes, superset=superset), names)

@@ -13,6 +13,9 @@ Layout of ``p`` (``n`` agents, ``m`` undirected edges of ``Scenario.edges``)::
     fbar[n], delta[n], alpha[n], beta[n] eqs. (5), (6)
     sigma[m], nu[m]                      eqs. (8), (9)
     the literals of r_1(t), ..., r_n(t)  in the order Expression.constants lists them
+    a[n_phases * m]                      eqs. (3), (6), (8): a_ij of each phase, phase by phase,
+                                         only when the scenario declares a superset (then the
+                                         m edges are the superset's; docs/graph-as-data.md)
 """
 
 from __future__ import annotations
@@ -40,15 +43,21 @@ class ParameterLayout:
     n_agents, n_edges : int
     ref_constants : tuple of int
         Number of literals of each agent's reference formula.
+    weight_phases : int
+        Phases whose edge weights ``a_ij`` are entries of ``p`` (all of them
+        with a superset, else 0: the weights are then built into the expressions).
     """
 
     n_agents: int
     n_edges: int
     ref_constants: tuple
+    weight_phases: int = 0
 
     @classmethod
     def of(cls, scenario) -> "ParameterLayout":
-        return cls(scenario.n_agents, len(scenario.edges), tuple(len(r.constants) for r in scenario.references))
+        weights = len(scenario.phases) if scenario.superset is not None else 0
+        return cls(scenario.n_agents, len(scenario.edges), tuple(len(r.constants) for r in scenario.references),
+                   weights)
 
     @functools.cached_property
     def _slices(self) -> dict:
@@ -59,6 +68,7 @@ class ParameterLayout:
             out[key], at = slice(at, at + size), at + size
         for i, size in enumerate(self.ref_constants):
             out[i], at = slice(at, at + size), at + size
+        out["a"], at = slice(at, at + self.weight_phases * self.n_edges), at + self.weight_phases * self.n_edges
         out["size"] = at
         return out
 
@@ -67,8 +77,15 @@ class ParameterLayout:
         return self._slices["size"]
 
     def slice(self, key: str) -> slice:
-        """Entries of ``key`` (``"gamma"``, ..., ``"nu"``)."""
+        """Entries of ``key`` (``"gamma"``, ..., ``"nu"``, ``"a"``)."""
         return self._slices[key]
+
+    def weights(self, k: int) -> slice:
+        """Entries holding ``a_ij`` of phase ``k`` (0-based), one per edge (needs ``weight_phases > k``)."""
+        if not 0 <= k < self.weight_phases:
+            raise IndexError(f"phase {k} has no weights in p ({self.weight_phases} weighted phases)")
+        start = self._slices["a"].start + k * self.n_edges
+        return slice(start, start + self.n_edges)
 
     def reference(self, i: int) -> slice:
         """Entries holding the literals of agent ``i``'s reference (0-based)."""
@@ -83,6 +100,8 @@ class ParameterLayout:
             out += [f"{key}[{edge_label(e)}]" for e in edges]
         for i, size in enumerate(self.ref_constants):
             out += [f"r[{i + 1}].c[{k + 1}]" for k in range(size)]
+        for k in range(self.weight_phases):
+            out += [f"a[{k + 1}][{edge_label(e)}]" for e in edges]
         return tuple(out)
 
     def values(self, scenario) -> np.ndarray:
@@ -92,6 +111,9 @@ class ParameterLayout:
         par = scenario.parameters
         parts = [[par.gamma, par.mu1, par.mu2]] + [getattr(par, k) for k in _AGENT + _EDGE]
         parts += [r.constants for r in scenario.references]
+        if self.weight_phases:
+            # a_ij per phase and undirected edge: the even (i, j) columns of the per-pair adjacency
+            parts.append(scenario.layout.adjacency[:, 0::2].reshape(-1))
         return np.array([v for part in parts for v in part], dtype=float)
 
     def symbols(self):
@@ -107,8 +129,14 @@ def structure_key(scenario) -> str:
     shape (:attr:`Expression.shape`).  Two scenarios with equal keys have the
     same CasADi expressions in ``(t, x, m, p)``, hence the same generated C.
     Values -- gains, literals, initial states, phase start times, ``t_final``,
-    the seed -- are not in it.
+    the seed -- are not in it.  With a declared superset the phases' edges are
+    values too (``a_ij`` in ``p``): the key holds the superset and the number
+    of phases instead, so every graph inside the superset shares one build.
     """
+    if scenario.superset is not None:
+        data = {"agents": scenario.n_agents, "superset": [list(e) for e in scenario.superset],
+                "n_phases": len(scenario.phases), "references": [r.shape for r in scenario.references]}
+        return hashlib.sha256(json.dumps(data, sort_keys=True, separators=(",", ":")).encode()).hexdigest()
     data = {"agents": scenario.n_agents, "edges": [list(e) for e in scenario.edges],
             "phases": [[list(e) for e in ph.edges] for ph in scenario.phases],
             "references": [r.shape for r in scenario.references]}

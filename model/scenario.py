@@ -24,6 +24,7 @@ Conventions
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import hashlib
 import json
@@ -44,8 +45,8 @@ from .expressions import Expression
 from .layout import StateLayout
 from .parse import AGENT_PARAMS, BOUND_KEYS, EDGE_PARAMS, SCALAR_PARAMS, parse
 from .rules import apply_rule, check_initial_gains, check_references, check_values
-from .schema import (Edge, check_edges_tuple, check_start, describe, edge_label, final_time, integer, is_number,
-                     name_of, number, union)
+from .schema import (Edge, active_edges, check_edges_tuple, check_start, check_superset, describe, edge_label,
+                     final_time, integer, is_number, name_of, number, union)
 
 __all__ = [
     "TopologyPhase",
@@ -82,7 +83,6 @@ class TopologyPhase:
         if not is_number(self.start) or not math.isfinite(self.start) or self.start < 0:
             raise ScenarioError("topology.from", f"phase start {self.start!r} is not a finite number >= 0")
         check_edges_tuple(self.edges, "topology.edges")
-
 
 
 @dataclass(frozen=True)
@@ -126,7 +126,6 @@ class Parameters:
             check_values(key, getattr(self, key), f"parameters.{key}", n_edges)
 
 
-
 @dataclass(frozen=True)
 class Bounds:
     """Optional constants :math:`\\epsilon_1, \\epsilon_2` of Assumption 2.
@@ -147,7 +146,6 @@ class Bounds:
             value = getattr(self, key)
             if value is not None:
                 apply_rule(key, number(value, f"bounds.{key}"), f"bounds.{key}")
-
 
 
 @dataclass(frozen=True)
@@ -180,6 +178,11 @@ class Scenario:
         Optional :math:`\\epsilon_1, \\epsilon_2` of Assumption 2.
     notes : tuple of str
         Free text that reports repeat (e.g. what we had to assume).
+    superset : tuple of (int, int) or None
+        The declared superset of edges (``[graph] superset``), equal to
+        ``edges``: the weights :math:`a_{ij}` of each phase are then inputs
+        of the compiled model, so any graph inside it runs on one library
+        (docs/graph-as-data.md).  None: the phases' edges are built in.
 
     Notes
     -----
@@ -201,6 +204,7 @@ class Scenario:
     phases: tuple[TopologyPhase, ...]
     bounds: Bounds = Bounds()
     notes: tuple[str, ...] = ()
+    superset: tuple[Edge, ...] | None = None
 
     def __post_init__(self) -> None:
         _check_header(self)
@@ -216,7 +220,7 @@ class Scenario:
         and reports all read them here.
         """
         return StateLayout(self.n_agents, self.edges, tuple(p.start for p in self.phases),
-                           tuple(p.edges for p in self.phases))
+                           tuple(p.edges for p in self.phases), weighted=self.superset is not None)
 
     # -- topology -----------------------------------------------------------
     def phase_at(self, t: float) -> int:
@@ -311,6 +315,8 @@ class Scenario:
         if bounds:
             data["bounds"] = bounds
         data["topology"] = [{"from": ph.start, "edges": [[i + 1, j + 1] for i, j in ph.edges]} for ph in self.phases]
+        if self.superset is not None:
+            data["graph"] = {"superset": [[i + 1, j + 1] for i, j in self.superset]}
         return data
 
     def to_toml(self) -> str:
@@ -351,7 +357,44 @@ class Scenario:
         """
         t_final = final_time(t_final, "t_final")
         phases = tuple(p for p in self.phases if p.start < t_final)
-        edges = union([p.edges for p in phases])
+        # a superset is kept whole: it is the compiled model's structure, whatever the phases use
+        return self._restricted(t_final, phases, self.superset)
+
+    def with_edges(self, phase_edges) -> Scenario:
+        """The same scenario with other active edges in each phase, inside the declared superset.
+
+        Parameters
+        ----------
+        phase_edges : sequence of iterables of (int, int)
+            One edge list per phase (0-based agents, either order in a pair).
+
+        Returns
+        -------
+        Scenario
+            Phase starts, gains, initial values (as drawn), references and ``t_final`` kept;
+            same :func:`~.pvector.structure_key`, so this scenario's closed loop and library.
+
+        Raises
+        ------
+        ScenarioError
+            No superset, a wrong number of phases, or an edge outside it (``topology[k].edges``).
+        """
+        active = active_edges(phase_edges, self.superset, len(self.phases))
+        phases = tuple(TopologyPhase(ph.start, edges) for ph, edges in zip(self.phases, active))
+        return dataclasses.replace(self, phases=phases)
+
+    def without_superset(self) -> Scenario:
+        """The same run with its active edges built in (no superset): the per-graph structure.
+
+        ``edges`` becomes the union of the phases' edges, per-edge values are
+        restricted to it.  The reference the graph-as-data model is checked
+        against (same events to integration tolerance).
+        """
+        return self._restricted(self.t_final, self.phases, None)
+
+    def _restricted(self, t_final: float, phases: tuple, superset) -> Scenario:
+        """This scenario on ``phases`` with ``edges`` = ``superset`` or, without one, the phases' union."""
+        edges = superset if superset is not None else union([p.edges for p in phases])
         position = {e: k for k, e in enumerate(self.edges)}  # not edges.index: quadratic for 10^4 agents
         keep = [position[e] for e in edges]
         p = self.parameters
@@ -362,8 +405,8 @@ class Scenario:
         return Scenario(
             self.name, self.n_agents, t_final, self.seed, parameters, self.references, self.z0, edges,
             tuple(self.c0[k] for k in keep), tuple(self.c_hat0[k] for k in keep), phases, self.bounds, self.notes,
+            superset,
         )
-
 
 
 # --------------------------------------------------------------------------
@@ -392,8 +435,10 @@ def _check_phases(s: Scenario) -> None:
         if any(j >= s.n_agents for _, j in phase.edges):
             raise ScenarioError(f"topology[{k}].edges", f"names an agent beyond the {s.n_agents} agents")
     check_edges_tuple(s.edges, "edges")
-    if s.edges != union([p.edges for p in s.phases]):
+    if s.superset is None and s.edges != union([p.edges for p in s.phases]):
         raise ScenarioError("edges", "must be the sorted union of the edges of all phases")
+    if s.superset is not None:
+        check_superset(s.superset, s.edges, [p.edges for p in s.phases], s.n_agents)
 
 
 def _check_sizes(s: Scenario) -> None:
@@ -415,7 +460,6 @@ def _check_floats(values: object, field: str, size: int) -> None:
         raise ScenarioError(field, f"expected a tuple of {size} numbers, got {describe(values)}")
     for k, value in enumerate(values, 1):
         number(value, f"{field}[{k}]")
-
 
 
 def _build(parsed) -> Scenario:

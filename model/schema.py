@@ -179,3 +179,34 @@ def union(edge_lists: Sequence[Sequence[Edge]]) -> tuple[Edge, ...]:
     """The sorted union of several edge lists (the scenario's ``edges`` from its phases')."""
     return tuple(sorted({edge for edges in edge_lists for edge in edges}))
 
+
+
+def active_edges(phase_edges: Sequence, superset: Sequence[Edge] | None, n_phases: int) -> tuple:
+    """One sorted edge tuple per phase, each edge inside ``superset`` (``Scenario.with_edges``)."""
+    if superset is None:
+        raise ScenarioError("graph.superset", "is not declared, so the edges are part of the model's structure",
+                            'add [graph] superset = "all-pairs" to the base scenario')
+    phase_edges = list(phase_edges)
+    if len(phase_edges) != n_phases:
+        raise ScenarioError("topology", f"{len(phase_edges)} edge lists for {n_phases} phases",
+                            "give one edge list per phase")
+    known, out = set(superset), []
+    for k, edges in enumerate(phase_edges, 1):
+        found = {(min(int(i), int(j)), max(int(i), int(j))) for i, j in edges}
+        outside = sorted(e for e in found if e not in known)
+        if outside:
+            raise ScenarioError(f"topology[{k}].edges", f"edge {edge_label(outside[0])} is not in graph.superset",
+                                "choose edges of the superset")
+        out.append(tuple(sorted(found)))
+    return tuple(out)
+
+
+def check_superset(superset: object, edges: tuple, phase_edges: Sequence, n: int) -> None:
+    """A Scenario's declared superset: sorted pairs of its agents, equal to ``edges``, holding every phase's edges."""
+    check_edges_tuple(superset, "graph.superset")
+    if superset != edges or any(j >= n for _, j in superset):
+        raise ScenarioError("graph.superset", "must equal edges and name agents of the scenario")
+    known = set(superset)
+    for k, phase in enumerate(phase_edges, 1):
+        if any(e not in known for e in phase):
+            raise ScenarioError(f"topology[{k}].edges", "has an edge outside graph.superset")

@@ -117,8 +117,7 @@ def component_terms(cl, phase: int, k: int, out: dict, der: dict, th1: ca.SX, th
     sc, lay = cl.scenario, cl.layout
     par = Params(cl)
     comp = list(cl.components[phase][k])
-    members = set(comp)
-    P = [p for p, (i, j) in enumerate(lay.pairs) if i in members and j in members]
+    P = lay.component_pairs(phase, comp)
     a = lay.adjacency[phase]
     sigma, beta, alpha = par.sigma, par.beta, par.alpha
     xh, xc, xch = cl.xs[lay.x_hat], cl.xs[lay.c], cl.xs[lay.c_hat]

@@ -121,6 +121,8 @@ def _edge_rows(inputs: RunInputs) -> list[list[Tex]]:
     rows = []
     for k, (i, j) in enumerate(sc.edges):
         phases = [str(m + 1) for m, ph in enumerate(sc.phases) if (i, j) in ph.edges]
+        if not phases:  # a superset edge no phase uses (a_ij = 0 throughout): its gains feed nothing
+            continue
         rows.append([Tex(f"{i + 1}--{j + 1}"), num(p.sigma[k]), num(p.nu[k]), fixed(sc.c0[k], 4),
                      fixed(sc.c_hat0[k], 4), escape(", ".join(phases))])
     return rows

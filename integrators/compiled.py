@@ -92,8 +92,11 @@ class CompiledSystem:
             ys = y1 if th == 1.0 else y + ca.mtimes(G, ca.DM(th ** np.arange(1, G.shape[1] + 1)))
             samples.append(ca.substitute(ind_expr, ca.vertcat(t, y), ca.vertcat(t + th * h, ys)))
         S = ca.horzcat(*samples) if samples else ca.SX(0, 0)
-        return ca.Function(f"step_{k}", [t, y, m, h, p], [y1, ca.horzcat(*errs), G, S],
-                           ["t", "y", "m", "h", "p"], ["y1", "err", "G", "S"])
+        # common subexpressions once: rows of err and G repeat when two states share a flow
+        # (the two directions of a gain in a superset model); merging equal operations on equal
+        # operands leaves every value as it was
+        outs = ca.cse([y1, ca.horzcat(*errs), G, S])
+        return ca.Function(f"step_{k}", [t, y, m, h, p], outs, ["t", "y", "m", "h", "p"], ["y1", "err", "G", "S"])
 
     @functools.lru_cache(maxsize=None)
     def dense_indicators(self, k: int) -> tuple[ca.Function, tuple[ca.Function, ...]]:

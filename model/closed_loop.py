@@ -223,31 +223,39 @@ def _weighted_terms(sc: Scenario, lay: StateLayout, t: ca.SX, xs: ca.SX, me: ca.
     costs one division, not two.  An inactive edge (``a = 0``) gives ``q = 0``
     and no input or triggering term; its gains still follow the
     sigma-modification of eqs. (8), (9), which feeds nothing else.
+
+    Both directed copies of an edge's gains are stored (the layout is the
+    per-graph build's), but their flows are computed once, from the ``(i, j)``
+    copy: ``c_ij(0) = c_ji(0)`` (one value per edge) and the flows are equal,
+    so the copies are equal -- bit for bit in the per-graph build too, where
+    ``q_ij`` and ``q_ji`` are the same operations on ``d`` and ``-d``.  The
+    step then needs no stage values of the ``(j, i)`` copies (the superset's
+    per-step cost, benchmarks/bench_superset.py).  The cost: symmetry of the
+    gains (``thm1.invariants``) holds here by construction, not as a result.
     """
     n = sc.n_agents
     z, c, ch, xh = xs[lay.z], xs[lay.c], xs[lay.c_hat], xs[lay.x_hat]
     mu = P.mu1 * ca.exp(-P.mu2 * t)
     x = z + _references(sc, t, P)
     e = xh - x
-    q = []
+    q, cdot, chatdot = [], [], []
     u, direct, gain = [ca.SX(0)] * n, [ca.SX(0)] * n, [ca.SX(0)] * n
     for k, (i, j) in enumerate(lay.edges):
         d = xh[i] - xh[j]
         ratio = d / (ca.fabs(d) + mu)
         qe = a[k] * (d * ratio)
-        q += [qe, qe]
-        ac_i, ac_j = a[k] * c[2 * k], a[k] * c[2 * k + 1]   # pair 2k is (i, j), 2k + 1 is (j, i)
-        u[i], u[j] = u[i] - ac_i * ratio, u[j] + ac_j * ratio
+        ac = a[k] * c[2 * k]   # pair 2k is (i, j); c_ji = c_ij, see above
+        u[i], u[j] = u[i] - ac * ratio, u[j] + ac * ratio
         direct[i], direct[j] = direct[i] + qe, direct[j] + qe
-        gain[i], gain[j] = gain[i] + ac_i, gain[j] + ac_j
+        gain[i], gain[j] = gain[i] + ac, gain[j] + ac
+        gap = c[2 * k] - ch[2 * k]
+        cd, chd = qe - P.sigma[2 * k] * gap, P.nu[2 * k] * gap
+        q, cdot, chatdot = q + [qe, qe], cdot + [cd, cd], chatdot + [chd, chd]
     q = ca.vertcat(*q) if q else ca.SX(0, 1)
     eta = ca.vertcat(*[P.alpha[i] * direct[i] - P.beta[i] * gain[i] * ca.fabs(e[i]) for i in range(n)])
     eta_l = ca.vertcat(*[P.alpha[i] * direct[i] - P.beta[i] * gain[i] * me[i] * e[i] for i in range(n)])
-    if lay.n_edges:
-        gap = c - ch   # once: the sigma-modification and the compensation share it
-        cdot, chatdot = q - P.sigma * gap, P.nu * gap
-    else:
-        cdot = chatdot = ca.SX(0, 1)
+    cdot = ca.vertcat(*cdot) if cdot else ca.SX(0, 1)
+    chatdot = ca.vertcat(*chatdot) if chatdot else ca.SX(0, 1)
     return _Terms(x, e, q, ca.vertcat(*u), eta, eta_l, cdot, chatdot)
 
 

@@ -110,7 +110,10 @@ def test_inactive_pairs_feed_nothing_and_keep_only_their_sigma_modification(base
     cl = build_closed_loop(sc)
     lay, sysm = cl.layout, cl.system
     rng = np.random.default_rng(3)
-    x = rng.uniform(1.0, 3.0, lay.size)
+    # one gain value per edge for both directions, as every trajectory has (c_ij(0) = c_ji(0), equal flows)
+    m_edges = len(sc.edges)
+    x = lay.pack(rng.uniform(-3, 3, 8), rng.uniform(60, 80, m_edges), rng.uniform(1, 50, m_edges),
+                 rng.uniform(0, 10, 8), rng.uniform(-3, 3, 8))
     m = rng.choice([-1.0, 1.0], sysm.n_modes)
     for k in range(len(sc.phases)):
         active = lay.adjacency[k].astype(bool)
@@ -131,17 +134,17 @@ def test_inactive_pairs_feed_nothing_and_keep_only_their_sigma_modification(base
         np.testing.assert_allclose(f[lay.c_hat.start + inactive], nu[inactive] * gap, rtol=4e-16, atol=0)
 
 
-def _mapped(x_exact: np.ndarray, exact, superset, rng) -> np.ndarray:
-    """The superset state with the exact build's values; gains of pairs the exact build lacks random."""
+def _states(exact, superset, rng) -> tuple:
+    """A state of the per-graph build and the same state in the superset model, whose gains of pairs the
+    per-graph build lacks are random (one value per edge for both directions, as on every trajectory)."""
     le, ls = exact.layout, superset.layout
-    x = rng.uniform(1.0, 90.0, ls.size)
-    for part in ("z", "f", "x_hat"):
-        x[getattr(ls, part)] = x_exact[getattr(le, part)]
-    where = {pair: q for q, pair in enumerate(ls.pairs)}
-    for q, pair in enumerate(le.pairs):
-        x[ls.c.start + where[pair]] = x_exact[le.c.start + q]
-        x[ls.c_hat.start + where[pair]] = x_exact[le.c_hat.start + q]
-    return x
+    z, f, xh = rng.uniform(-3, 3, 8), rng.uniform(0, 10, 8), rng.uniform(-3, 3, 8)
+    c, ch = rng.uniform(60, 80, len(le.edges)), rng.uniform(1, 50, len(le.edges))
+    cs, chs = rng.uniform(60, 80, len(ls.edges)), rng.uniform(1, 50, len(ls.edges))
+    where = {e: k for k, e in enumerate(ls.edges)}
+    for k, e in enumerate(le.edges):
+        cs[where[e]], chs[where[e]] = c[k], ch[k]
+    return le.pack(z, c, ch, f, xh), ls.pack(z, cs, chs, f, xh)
 
 
 @pytest.mark.parametrize("name", list(GRAPHS))
@@ -161,12 +164,12 @@ def test_components_lambda2_and_V_follow_the_active_edges(base, name):
             assert (cc.agents, cc.lambda2, cc.theta1, cc.theta2, cc.mu_bar1) == (
                 ref.agents, ref.lambda2, ref.theta1, ref.theta2, ref.mu_bar1)
     rng = np.random.default_rng(5)
-    x_exact = rng.uniform(1.0, 90.0, ce.layout.size)
     for k in range(len(sc.phases)):
         th = [np.array([c.theta1 for c in consts[k]]), np.array([c.theta2 for c in consts[k]])]
-        ve = [np.asarray(v).ravel() for v in ce.lyapunov(k)(0.05, x_exact, ce.p_value, *th)]
-        for _ in range(2):   # V and its derivative do not see the inactive pairs' gains
-            vs = [np.asarray(v).ravel() for v in cs.lyapunov(k)(0.05, _mapped(x_exact, ce, cs, rng), cs.p_value, *th)]
+        for _ in range(3):   # V and its derivative do not see the inactive pairs' gains
+            x_exact, x_sup = _states(ce, cs, rng)
+            ve = [np.asarray(v).ravel() for v in ce.lyapunov(k)(0.05, x_exact, ce.p_value, *th)]
+            vs = [np.asarray(v).ravel() for v in cs.lyapunov(k)(0.05, x_sup, cs.p_value, *th)]
             for a, b in zip(vs, ve):
                 np.testing.assert_allclose(a, b, rtol=1e-13, atol=1e-12)
 

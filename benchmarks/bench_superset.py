@@ -15,7 +15,8 @@ Printed per backend run: steps, the CPU time of the simulating thread per
 step (``time.thread_time``; on a loaded machine the loop's wall time also
 counts the time the thread waited for a core) and the loop's wall time per
 step; then the ratio of the medians, superset / exact, which issue 17 asks to
-stay within 2x.  Unless ``--no-build``, also the cost of a *new* graph: the
+stay within 2x, the ratio within each pair of adjacent runs, and the number of
+operations of the generated step Function (independent of the load).  Unless ``--no-build``, also the cost of a *new* graph: the
 per-graph build in an empty cache (code generation and the C compiler) against
 ``with_edges`` on the superset's already compiled library.  The load average is
 printed at start and end: report it with the numbers.
@@ -31,6 +32,7 @@ import time
 
 import numpy as np
 
+from etdac.integrators.compiled import compile_system
 from etdac.integrators.hybrid import Backend, Record, SolverSettings, simulate
 from etdac.integrators.settings import Recording
 from etdac.model.closed_loop import build_closed_loop
@@ -105,8 +107,14 @@ def main() -> None:
         ratio = med["superset"][key] / med["exact"][key]
         print(f"median {what} per step: exact {med['exact'][key]:.2f} us, superset {med['superset'][key]:.2f} us, "
               f"ratio {ratio:.2f}x ({'within' if ratio <= LIMIT else 'ABOVE'} {LIMIT:g}x)")
+    paired = [s["cpu_us"] / e["cpu_us"] for s, e in zip(rows["superset"], rows["exact"])]
+    print(f"CPU ratio of each run pair (adjacent in time): median {statistics.median(paired):.2f}x, "
+          f"range {min(paired):.2f}-{max(paired):.2f}x")
     spread = np.ptp([r["cpu_us"] for r in rows["superset"]]) / med["superset"]["cpu_us"]
     print(f"spread of the superset's CPU per step over runs: {100 * spread:.0f} %")
+    ops = {name: compile_system(system, settings.tableau).steps[0].n_instructions() for name, system in systems.items()}
+    print(f"operations of one step (phase 1, load-independent): exact {ops['exact']}, superset {ops['superset']}, "
+          f"ratio {ops['superset'] / ops['exact']:.2f}x")
     if not args.no_build:
         cost = new_graph_cost(superset, settings)
         print(f"a new graph to its finished run: per-graph build {cost['per_graph_s']:.1f} s (empty cache: code "

@@ -73,6 +73,14 @@ class ReportRequest:
 # --------------------------------------------------------------------------
 # Figures
 # --------------------------------------------------------------------------
+def _used_gains(sc, d) -> tuple:
+    """``c``, ``c_hat`` and ``pairs`` of the pairs some phase uses (a superset's other pairs feed nothing)."""
+    used = np.flatnonzero(sc.layout.adjacency.any(axis=0))
+    if used.size == len(d["pairs"]):
+        return d["c"], d["c_hat"], d["pairs"]
+    return d["c"][:, used], d["c_hat"][:, used], np.asarray(d["pairs"])[used]
+
+
 def _phases(inputs: RunInputs) -> list[tuple[float, float, list[tuple[int, int]]]]:
     sc = inputs.scenario
     return [(*sc.phase_interval(k), [(i + 1, j + 1) for i, j in ph.edges]) for k, ph in enumerate(sc.phases)]
@@ -151,7 +159,7 @@ def write_figures(inputs: RunInputs, folder: Path, window: TimeWindow) -> list[F
              r"(eq.~(10)); top: linear" + _ZOOM_MARK + ", zoomed past the first "
              f"${math_num(transient, 3)}$~s (inset: full scale)" + _ZOOM_END + "; bottom: $|\\tilde x_i(t)|$ on a logarithmic "
              r"scale, on which the residual and its decay (Theorem~1) can be read.")),
-        ("gains", F.gains_figure(d["t"], d["c"], d["c_hat"], d["pairs"]), None),
+        ("gains", F.gains_figure(d["t"], *_used_gains(sc, d)), None),
         ("triggering", F.triggering_figure(d["t"], d["f"], d["event_agent"], d["event_time"],
                                            (shown.start, shown.end), agents, sc.parameters.fbar),
          _window_caption(shown, window, clipped, agents)),

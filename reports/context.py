@@ -128,6 +128,18 @@ def _edge_rows(inputs: RunInputs) -> list[list[Tex]]:
     return rows
 
 
+def _superset_note(sc) -> Tex | None:
+    """What a declared superset means for this run (docs/graph-as-data.md), or None."""
+    if sc.superset is None:
+        return None
+    unused = len(sc.superset) - len({e for ph in sc.phases for e in ph.edges})
+    return Tex(escape(f"The scenario declares a superset of {len(sc.superset)} edges (") + r"\texttt{[graph] superset}"
+               + escape("): the weights ") + "$a_{ij}$" + escape(" of each phase are inputs of the compiled model, so "
+               "any graph inside it runs on the same library. The gains of the superset's ") + f"{unused}"
+               + escape(" edges that no phase uses are simulated but feed nothing (") + "$a_{ij} = 0$"
+               + escape(" in eqs. (3), (6), (8)); the tables and figures leave them out."))
+
+
 def _phase_rows(inputs: RunInputs) -> list[dict]:
     sc = inputs.scenario
     out = []
@@ -394,7 +406,7 @@ def build_context(inputs: RunInputs, figures: Sequence[FigureRef], figure_dir: s
         "equations_tex": align_rows(closed_loop_equations(sc)), "references": reference_equations(sc),
         "references_tex": align_rows(reference_equations(sc)),
         "scalars": _scalar_rows(inputs), "agent_rows": _agent_rows(inputs), "edge_rows": _edge_rows(inputs),
-        "phases": _phase_rows(inputs), "n_agents": sc.n_agents,
+        "phases": _phase_rows(inputs), "n_agents": sc.n_agents, "superset_note": _superset_note(sc),
         "figure_dir": Tex(figure_dir.rstrip("/") + "/"), "topology_figure": figures[0], "figures": list(figures[1:]),
         "table2": table2_rows(inputs), "paper_table2": inputs.is_paper and len(s.get("agents", [])) == 8,
         "totals_ratio": totals_ratio(inputs), "long_table": sc.n_agents > 30,

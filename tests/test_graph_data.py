@@ -222,3 +222,10 @@ def test_three_graphs_run_on_one_compiled_library(tmp_path):
         counts += [int(line.split()[1]) for line in proc.stdout.split("\n") if line.strip()]
     assert counts == [1, 1, 1], counts
     assert len([p for p in (tmp_path / "cache").iterdir() if p.suffix == ".so"]) == 1
+
+
+def test_report_names_the_superset_and_its_unused_edges(base):
+    from etdac.reports.context import _superset_note
+    assert _superset_note(base.without_superset()) is None
+    note = _superset_note(base.with_edges(phases_of(GRAPHS["paths_and_star"])))
+    assert "superset of 28 edges" in note and "superset's 20 edges that no phase uses" in note

@@ -7,7 +7,8 @@ a_ij = 0 (no input, no triggering term, no direct adaptation; the
 sigma-modification of its own gains only); that a superset run gives the
 events of the per-graph build of the same graph; that components, lambda_2,
 V and the proof's constants follow the active edges; and that three graphs
-run on one compiled library with no compiler call for the second and third.
+run on one compiled library with no compiler call for the second and third, and that every check
+of Theorems 1 and 2 gives the per-graph run's verdict.
 """
 
 from __future__ import annotations
@@ -229,3 +230,25 @@ def test_report_names_the_superset_and_its_unused_edges(base):
     assert _superset_note(base.without_superset()) is None
     note = _superset_note(base.with_edges(phases_of(GRAPHS["paths_and_star"])))
     assert "superset of 28 edges" in note and "superset's 20 edges that no phase uses" in note
+
+
+def test_superset_run_is_judged_like_the_per_graph_run(base, monkeypatch):
+    """Every check of Theorems 1 and 2 gives the same verdict on the superset run as on the per-graph
+    run of the same graph; margins agree as the trajectories do (event times within 1e-8 s of 0.2 s,
+    so 1e-6 relative leaves room for the different sample points of the two step sequences)."""
+    from etdac.integrators.settings import Record, Recording
+    from etdac.verification import verify
+    monkeypatch.setenv("ETDAC_VERIFY_KERNEL", "casadi")   # the VM: no compiler for two kernels
+    sc = base.with_edges(phases_of(GRAPHS["paths_and_star"]))
+    reports = []
+    for s in (sc, sc.without_superset()):
+        cl = build_closed_loop(s)
+        sol = simulate(cl.system, SolverSettings(backend=Backend.PYTHON, recording=Recording(Record.DENSE)))
+        reports.append(verify(sol, cl))
+    sup, exact = reports
+    assert [c.id for c in sup.checks] == [c.id for c in exact.checks]
+    for a, b in zip(sup.checks, exact.checks):
+        assert a.status == b.status, a.id
+        assert (a.margin is None) == (b.margin is None), a.id
+        if a.margin is not None:
+            assert abs(a.margin - b.margin) <= 1e-6 * max(1.0, abs(b.margin)), (a.id, a.margin, b.margin)

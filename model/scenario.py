@@ -361,35 +361,18 @@ class Scenario:
         return self._restricted(t_final, phases, self.superset)
 
     def with_edges(self, phase_edges) -> Scenario:
-        """The same scenario with other active edges in each phase, inside the declared superset.
+        """Other active edges per phase (``phase_edges``: one list of 0-based pairs per phase), in the superset.
 
-        Parameters
-        ----------
-        phase_edges : sequence of iterables of (int, int)
-            One edge list per phase (0-based agents, either order in a pair).
-
-        Returns
-        -------
-        Scenario
-            Phase starts, gains, initial values (as drawn), references and ``t_final`` kept;
-            same :func:`~.pvector.structure_key`, so this scenario's closed loop and library.
-
-        Raises
-        ------
-        ScenarioError
-            No superset, a wrong number of phases, or an edge outside it (``topology[k].edges``).
+        Phase starts, gains, initial values (as drawn), references and ``t_final`` are kept, and so is
+        the :func:`~.pvector.structure_key`: this scenario's closed loop and library.  ScenarioError on no
+        superset, a wrong number of phases, or an edge outside the superset (``topology[k].edges``).
         """
         active = active_edges(phase_edges, self.superset, len(self.phases))
         phases = tuple(TopologyPhase(ph.start, edges) for ph, edges in zip(self.phases, active))
         return dataclasses.replace(self, phases=phases)
 
     def without_superset(self) -> Scenario:
-        """The same run with its active edges built in (no superset): the per-graph structure.
-
-        ``edges`` becomes the union of the phases' edges, per-edge values are
-        restricted to it.  The reference the graph-as-data model is checked
-        against (same events to integration tolerance).
-        """
+        """The same run as a per-graph structure: ``edges`` the phases' union, per-edge values restricted to it."""
         return self._restricted(self.t_final, self.phases, None)
 
     def _restricted(self, t_final: float, phases: tuple, superset) -> Scenario:

@@ -135,20 +135,37 @@ def _agent_table(inputs: RunInputs) -> CappedTable:
 
 
 def _edge_table(inputs: RunInputs) -> CappedTable:
-    """Per-edge parameters; a large network lists the edges whose gain grew most (max_t c_ij, last column)."""
+    """Per-edge parameters; a large network lists the edges whose gain grew most (max_t c_ij, last column).
+
+    A superset edge that no phase uses (a_ij = 0 throughout) is left out: its gains feed nothing.
+    """
     sc, p = inputs.scenario, inputs.scenario.parameters
     c, pairs = np.asarray(inputs.trajectory["c"]), np.asarray(inputs.trajectory["pairs"]).reshape(-1, 2)
     col = {(int(i) - 1, int(j) - 1): k for k, (i, j) in enumerate(pairs)}
-    cmax = [float(np.max(c[:, col[e]])) if e in col and c.shape[0] else None for e in sc.edges]
-    capped = len(sc.edges) > CAP_ROWS
+    used = [(k, e) for k, e in enumerate(sc.edges) if any(e in ph.edges for ph in sc.phases)]
+    cmax = [float(np.max(c[:, col[e]])) if e in col and c.shape[0] else None for _, e in used]
+    capped = len(used) > CAP_ROWS
     rows = []
-    for k, (i, j) in enumerate(sc.edges):
-        phases = [str(m + 1) for m, ph in enumerate(sc.phases) if (i, j) in ph.edges]
+    for m, (k, (i, j)) in enumerate(used):
+        phases = [str(q + 1) for q, ph in enumerate(sc.phases) if (i, j) in ph.edges]
         rows.append([Tex(f"{i + 1}--{j + 1}"), num(p.sigma[k]), num(p.nu[k]), fixed(sc.c0[k], 4),
                      fixed(sc.c_hat0[k], 4), escape(", ".join(phases))]
-                    + ([fixed(cmax[k], 2)] if capped else []))
-    return cap_rows(rows, [p.sigma, p.nu, sc.c0, sc.c_hat0, [None] * len(rows), cmax], cmax, "edges",
-                    "edges whose gain c_ij grew largest over the run (max_t c_ij, last column)")
+                    + ([fixed(cmax[m], 2)] if capped else []))
+    pick = lambda a: [a[k] for k, _ in used]  # noqa: E731 - the columns of the rows kept
+    return cap_rows(rows, [pick(p.sigma), pick(p.nu), pick(sc.c0), pick(sc.c_hat0), [None] * len(rows), cmax], cmax,
+                    "edges", "edges whose gain c_ij grew largest over the run (max_t c_ij, last column)")
+
+
+def _superset_note(sc) -> Tex | None:
+    """What a declared superset means for this run (docs/graph-as-data.md), or None."""
+    if sc.superset is None:
+        return None
+    unused = len(sc.superset) - len({e for ph in sc.phases for e in ph.edges})
+    return Tex(escape(f"The scenario declares a superset of {len(sc.superset)} edges (") + r"\texttt{[graph] superset}"
+               + escape("): the weights ") + "$a_{ij}$" + escape(" of each phase are inputs of the compiled model, so "
+               "any graph inside it runs on the same library. The gains of the superset's ") + f"{unused}"
+               + escape(" edges that no phase uses are simulated but feed nothing (") + "$a_{ij} = 0$"
+               + escape(" in eqs. (3), (6), (8)); the tables and figures leave them out."))
 
 
 def _phase_rows(inputs: RunInputs) -> list[dict]:
@@ -473,7 +490,7 @@ def build_context(inputs: RunInputs, figures: Sequence[FigureRef], figure_dir: s
         "equations_tex": align_rows(closed_loop_equations(sc)), "references": reference_equations(sc),
         "references_tex": align_rows(reference_equations(sc)),
         "scalars": _scalar_rows(inputs), "agents": _agent_table(inputs), "edges": _edge_table(inputs),
-        "phases": _phase_rows(inputs), "n_agents": sc.n_agents,
+        "phases": _phase_rows(inputs), "n_agents": sc.n_agents, "superset_note": _superset_note(sc),
         "figure_dir": Tex(figure_dir.rstrip("/") + "/"), "topology_figure": figures[0], "figures": list(figures[1:]),
         "table2": table2_section(inputs), "long_table": sc.n_agents > 30,
         "notes_tex": [prose_tex(n) for n in sc.notes], "extra_sections": [], "samples_note": _samples_note(inputs.solver),

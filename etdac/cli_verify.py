@@ -6,8 +6,10 @@ TARGET is a ``simulate`` output folder (verified from its saved solution
 ``.toml`` scenario, which is simulated first.  Writes ``verification.json``
 (and optionally JUnit XML) atomically and prints a table.
 
-Exit codes: 0 every required check passed, 3 a required check did not pass,
-2 bad input (one line on stderr, nothing written), 1 internal failure.
+Required checks: thm2.min_interval_bound, thm1.invariants and run.complete
+(the run reached t_final); --require adds to them, --require-only replaces them.
+Exit codes: 0 every required check passed, 3 a required check did not pass
+(a run that ended early fails run.complete, with the reason), 2 bad input (one line on stderr, nothing written), 1 internal failure.
 """
 
 from __future__ import annotations
@@ -35,8 +37,11 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--require-min-interval", metavar="SECONDS", type=float, default=None,
                    help="fail (exit 3) if any agent's observed minimum inter-event interval is below SECONDS")
     p.add_argument("--require", metavar="CHECK_ID", action="append", default=None,
-                   help="fail unless this check passes (repeatable; default: thm2.min_interval_bound, "
-                        "thm1.invariants)")
+                   help="also require this check (repeatable), in addition to the default required checks "
+                        "thm2.min_interval_bound, thm1.invariants, run.complete")
+    p.add_argument("--require-only", metavar="CHECK_ID", nargs="+", action="extend", default=None,
+                   help="require exactly these checks instead of the default ones (with --require: these plus "
+                        "those)")
     p.add_argument("--junit", metavar="FILE", default=None, help="also write JUnit XML, one test case per check; a required check that does not pass "
                         "is a failure (so failures > 0 exactly when verify exits 3), any other check that "
                         "does not pass is skipped with its reason")
@@ -85,6 +90,8 @@ def run(args: argparse.Namespace) -> int:
     failed = report.failed(job.required)
     if failed:
         print(f"required checks not passed: {', '.join(failed)}", file=sys.stderr)
+        for cid in failed:
+            print(f"  {cid}: {report.get(cid).reason}", file=sys.stderr)
         return EXIT_REQUIRED
     print(f"required checks passed: {', '.join(job.required)}")
     return EXIT_OK
@@ -93,10 +100,14 @@ def run(args: argparse.Namespace) -> int:
 def _job(args) -> _Job:
     from .run import default_out_dir, prepare_out_dir
     from .verification import CHECK_IDS, DEFAULT_REQUIRED
-    required = tuple(args.require) if args.require else DEFAULT_REQUIRED
-    for cid in required:
-        if cid not in CHECK_IDS:
-            raise InputError("--require", f"unknown check id {cid!r}", f"use one of {', '.join(CHECK_IDS)}")
+    for name, ids in (("--require-only", args.require_only), ("--require", args.require)):
+        for cid in ids or ():
+            if cid not in CHECK_IDS:
+                raise InputError(name, f"unknown check id {cid!r}", f"use one of {', '.join(CHECK_IDS)}")
+    # --require adds to the defaults (a CI line naming one extra check keeps Theorem 2's bound and the
+    # invariants required); only the explicit --require-only replaces them
+    base = tuple(args.require_only) if args.require_only is not None else DEFAULT_REQUIRED
+    required = tuple(dict.fromkeys(base + tuple(args.require or ())))
     mi = args.require_min_interval
     if mi is not None and not (math.isfinite(mi) and mi >= 0):
         raise InputError("--require-min-interval", f"must be a finite number of seconds >= 0, got {mi!r}")

@@ -9,8 +9,9 @@ from __future__ import annotations
 import sys
 
 
-def print_table2(agents: list[dict], out=sys.stdout) -> None:
+def print_table2(agents: list[dict], out=None) -> None:
     """The paper's Table 2 columns observed in this run: total_i and min_i (in ms, as everywhere)."""
+    out = out or sys.stdout   # looked up per call: a default bound at import time outlives a redirected stdout
     out.write("agent  total_i  min_i [ms]  mean interval [ms]\n")
     for a in agents:
         mn = "-" if a["min_interval"] is None else f"{a['min_interval'] * 1e3:.4f}"

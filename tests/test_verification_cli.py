@@ -148,3 +148,79 @@ def test_simulate_verify_with_event_record(tmp_path, capsys):
     rep = json.loads((out / "verification.json").read_text())
     n_events = len((out / "events.csv").read_text().splitlines()) - 1 - 8       # header, t = 0 broadcasts
     assert rep["run"]["jumps"] <= n_events and sum(r["total"] for r in rep["table2"]) == n_events
+
+
+def _readme_ci_line() -> str:
+    """The README's CI line: the literal ``etdac verify ... --junit`` command (not a synopsis with ``[...]``)."""
+    readme = (Path(__file__).resolve().parents[1] / "README.md").read_text(encoding="utf-8")
+    lines = [ln.strip() for ln in readme.splitlines() if ln.strip().startswith("etdac verify ") and "--junit" in ln
+             and not set("[]|<>") & set(ln)]
+    assert lines, "README.md has no `etdac verify ... --junit` CI line"
+    return lines[0]
+
+
+def test_readme_ci_line_keeps_the_default_required_checks(tmp_path, monkeypatch, capsys):
+    """The README's CI line, run exactly as written on the default paper run (issue 20, item 3).
+
+    ``--require`` adds to the default required checks: Theorem 2's bound, the
+    invariants and run.complete stay required, and the JUnit's failures are
+    exactly the required checks that did not pass, > 0 exactly when verify exits 3.
+    """
+    import shlex
+    from etdac.cli import main as etdac
+    from etdac.verification import DEFAULT_REQUIRED
+    line = _readme_ci_line()
+    argv = shlex.split(line)[1:]
+    folder = argv[1]
+    assert "--require" in argv and {"thm2.min_interval_bound", "thm1.invariants", "run.complete"} <= set(DEFAULT_REQUIRED)
+    monkeypatch.chdir(tmp_path)
+    assert etdac(["simulate", "--out", folder]) == 0           # the run the line verifies: `etdac simulate --out DIR`
+    capsys.readouterr()
+    code = etdac(argv)
+    junit = Path(argv[argv.index("--junit") + 1])
+    root = ET.parse(junit).getroot()
+    props = {c.get("name"): {p.get("name"): p.get("value") for p in c.iter("property")}
+             for c in root.findall("testcase")}
+    added = [argv[k + 1] for k, a in enumerate(argv) if a == "--require"] + ["user.min_interval"]
+    for cid in (*DEFAULT_REQUIRED, *added):
+        assert props[cid]["required"] == "true", cid
+    required = [n for n, p in props.items() if p["required"] == "true"]
+    assert sorted(required) == sorted(set(DEFAULT_REQUIRED) | set(added))
+    failed = [n for n in required if props[n]["status"] != "pass"]
+    assert int(root.get("failures")) == len(failed) == len(root.findall("testcase/failure"))
+    assert code == (3 if failed else 0)
+    printed = capsys.readouterr()
+    if failed:
+        assert all(n in printed.err for n in failed)
+    else:
+        assert "required checks passed: " in printed.out and all(n in printed.out for n in required)
+
+
+def test_require_only_replaces_the_defaults(toml, tmp_path, capsys):
+    path = tmp_path / "j.xml"
+    assert main(["verify", str(toml), "--out", str(tmp_path), "--junit", str(path),
+                 "--require-only", "thm1.flow_inequality"]) == 0
+    req = {c.get("name"): {p.get("name"): p.get("value") for p in c.iter("property")}["required"]
+           for c in ET.parse(path).getroot().findall("testcase")}
+    assert [n for n, v in req.items() if v == "true"] == ["thm1.flow_inequality"]
+    assert main(["verify", str(toml), "--out", str(tmp_path), "--require-only", "thm9.bogus"]) == 2
+    assert "--require-only" in capsys.readouterr().err
+
+
+def test_a_run_that_ended_early_exits_3_naming_the_reason(tmp_path, capsys):
+    """A run stopped by a budget passes every check on [0, t_end]; run.complete (required by default) fails."""
+    from etdac.cli import main as etdac
+    out = tmp_path / "short"
+    assert etdac(["simulate", "--t-final", str(T_FINAL), "--max-steps", "300", "--out", str(out)]) == 1
+    capsys.readouterr()
+    path = tmp_path / "j.xml"
+    assert main(["verify", str(out), "--junit", str(path), "--require-only", "thm1.invariants"]) == 0
+    assert main(["verify", str(out), "--junit", str(path)]) == 3
+    err = capsys.readouterr().err
+    assert "run.complete" in err and "step budget" in err and f"t_final = {T_FINAL:g} s" in err
+    data = json.loads((out / "verification.json").read_text())
+    rc = next(c for c in data["checks"] if c["id"] == "run.complete")
+    assert rc["status"] == "fail" and rc["margin"] == pytest.approx(data["run"]["t_end"] - T_FINAL)
+    assert data["run"]["t_end"] < T_FINAL
+    failures = ET.parse(path).getroot().findall("testcase/failure")
+    assert [f.get("message").split()[0] for f in failures] == ["run.complete"]

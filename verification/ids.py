@@ -31,13 +31,15 @@ class CheckId(str, enum.Enum):
     MIN_INTERVAL_BOUND = "thm2.min_interval_bound"
     UNIFORM_OVER_TIME = "thm2.uniform_over_time"
     USER_MIN_INTERVAL = "user.min_interval"
+    RUN_COMPLETE = "run.complete"
 
 
 #: Every id, in report order.
 CHECK_IDS = tuple(c.value for c in CheckId)
 
-#: Checks a CLI run requires by default.
-DEFAULT_REQUIRED = (CheckId.MIN_INTERVAL_BOUND.value, CheckId.INVARIANTS.value)
+#: Checks a CLI run requires by default (``etdac verify --require`` adds to them, ``--require-only``
+#: replaces them); ``run.complete`` so that a run that stopped early (budget, storm) never passes CI.
+DEFAULT_REQUIRED = (CheckId.MIN_INTERVAL_BOUND.value, CheckId.INVARIANTS.value, CheckId.RUN_COMPLETE.value)
 
 #: The proof steps (17)-(25), in order.
 PROOF_STEP_IDS = tuple(f"proof.eq{k}" for k in range(17, 26))

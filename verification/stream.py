@@ -230,6 +230,7 @@ class StreamVerifier:
         checks.append(uniform_over_time(ws, cl, TrendRule(s.convergence_band, rule_h, s.confidence), sel))
         if s.min_interval is not None:
             checks.append(required_min_interval(None, rows, s.min_interval))
+        checks.append(run_complete(self.run, float(cl.scenario.t_final)))
         notes = [CONNECTIVITY_NOTE]
         if self.run["termination"] is not None and not self.run["complete"]:
             notes.append(f"the run did not reach t_final ({self.run['termination']}); checks cover "
@@ -241,6 +242,22 @@ class StreamVerifier:
             notes.append(NOT_RUN)
         return VerificationReport(tuple(checks), self.consts, rows, cl.scenario.to_dict(), RunCoverage(**self.run),
                                   tuple(notes), _settings_dict(s), ws)
+
+
+def run_complete(run: dict, t_final: float) -> CheckResult:
+    """``run.complete``: the run reached ``t_final`` (a default required check).
+
+    Every other check covers only ``[0, t_end]``; a run stopped by a budget or
+    an event storm may pass them all, so CI must learn that it is short.  The
+    margin is ``t_end - t_final`` [s] (0 for a complete run).
+    """
+    term, t_end = run["termination"], float(run["t_end"])
+    ok = term is not None and run["complete"]
+    reason = "" if ok else ("nothing was verified" if term is None else
+                            f"the run ended at t = {t_end:g} s before t_final = {t_final:g} s: {term}")
+    return CheckResult("run.complete", "the run reached t_final", "-", Status.PASS if ok else Status.FAIL,
+                       t_end - t_final, None, 1, {}, {"t_end": t_end, "t_final": t_final, "termination": term},
+                       reason)
 
 
 def _not_run(cid: str, claim: str, equation: str) -> CheckResult:

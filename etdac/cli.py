@@ -78,7 +78,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
           + (", verification.json, windows.npz" if report is not None else "") + f"; {stages.line()}")
     sol = run.solution
     if not sol.termination.success:
-        print(f"etdac: error: run ended early at t = {sol.t_end!r} s: {sol.termination.value}", file=sys.stderr)
+        print(f"etdac: error: run ended early at t = {sol.t_end!r} s: {sol.termination_message}", file=sys.stderr)
         return EXIT_INTERNAL
     if report is not None:
         from .verification import DEFAULT_REQUIRED

@@ -82,6 +82,6 @@ def simulate_and_write(sc, settings, out, stages, quiet: bool, dense: bool | Non
                              content=content or TrajectoryContent.REPORT, solution=solution)
     sol = run.solution
     print(f"{sc.name}: t in [0, {sol.t_end:g}] s, {len(sol.jumps)} jumps, {sol.stats.steps} steps, "
-          f"simulation {stages.times['simulate']:.1f} s wall; {sol.termination.value}")
+          f"simulation {stages.times['simulate']:.1f} s wall; {sol.termination_message}")
     print_table2(summ["agents"])
     return run, summ

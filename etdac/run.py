@@ -274,7 +274,7 @@ def summary(run: Run, wall_time: float) -> dict:
         "scenario_name": sc.name,
         "agents": agent_summary(sol, sc.n_agents),
         "termination": sol.termination.name,
-        "termination_message": sol.termination.value,
+        "termination_message": sol.termination_message,
         "t_end": sol.t_end,
         "components": [[[i + 1 for i in comp] for comp in sc.layout.components(k)] for k in range(len(sc.phases))],
         "scenario": sc.to_dict(),

@@ -27,13 +27,43 @@ class Termination(enum.Enum):
     REACHED_T_FINAL = "reached t_final"
     EVENT_STORM = "event storm: too many jumps in a short time window (Zeno-like behaviour)"
     STEP_SIZE_UNDERFLOW = "step size underflow: the error control asked for a step below round-off"
-    MAX_STEPS = "step budget exhausted: SolverSettings.budgets.max_steps step attempts (raise it with --max-steps)"
-    MEMORY_BUDGET = ("memory budget exhausted: the result would exceed SolverSettings.budgets.max_memory bytes "
-                     "(raise it with --max-memory, or use --record events)")
+    MAX_STEPS = "step budget exhausted: the allowed step attempts were made (raise it with --max-steps)"
+    MEMORY_BUDGET = ("memory budget exhausted: the recorded result would exceed a quarter of the memory budget "
+                     "(raise it with --max-memory SIZE, e.g. 8G)")
 
     @property
     def success(self) -> bool:
         return self is Termination.REACHED_T_FINAL
+
+
+def size_text(nbytes: float) -> str:
+    """A byte count as people read it: ``"412 MB"``, ``"1.07 GB"`` (decimal units, 3 digits)."""
+    for unit, scale in (("TB", 1e12), ("GB", 1e9), ("MB", 1e6), ("kB", 1e3)):
+        if nbytes >= scale:
+            return f"{nbytes / scale:.3g} {unit}"
+    return f"{nbytes:.0f} B"
+
+
+def termination_message(termination: Termination, settings: SolverSettings, t_end: float) -> str:
+    """Why a run ended, in one line with the sizes and the option that changes them.
+
+    The :class:`Termination` values are fixed texts; a run that hit a budget
+    also says at what time, how large the budget was, and what to change
+    (``--max-memory``, ``--max-steps``, ``--record events``).
+    """
+    if termination is Termination.MEMORY_BUDGET:
+        b = settings.budgets
+        twice = f"{2 * b.max_memory >> 30}G" if 2 * b.max_memory >= 1 << 30 else f"{max(2 * b.max_memory >> 20, 1)}M"
+        alt = ("" if settings.recording.record is Record.EVENTS else
+               f", or keep only the event log (--record events; verified while it runs with --verify)")
+        return (f"memory budget exhausted at t = {t_end:g} s: the recorded result "
+                f"({settings.recording.record.value}) reached its share {size_text(b.result_bytes)} of --max-memory "
+                f"{size_text(b.max_memory)}; raise --max-memory (e.g. --max-memory {twice})"
+                + alt)
+    if termination is Termination.MAX_STEPS:
+        return (f"step budget exhausted at t = {t_end:g} s: {settings.budgets.max_steps} step attempts "
+                f"(raise it with --max-steps)")
+    return termination.value
 
 
 @dataclass(frozen=True, eq=False)
@@ -216,6 +246,11 @@ class HybridSolution:
             is read with ``allow_pickle=False``.
         """
         return load_solution(directory)
+
+    @property
+    def termination_message(self) -> str:
+        """Why the run ended, with sizes and the option to change (:func:`termination_message`)."""
+        return termination_message(self.termination, self.settings, self.t_end)
 
     @property
     def has_dense(self) -> bool:

@@ -123,6 +123,7 @@ class StreamVerifier:
         self.act = active_pairs(cl)
         self.dense = None
         self.grid_points = 0
+        self.end_reason = ""
         self.run = {"t_end": t0, "termination": None, "complete": False, "steps": 0, "jumps": 0, "pieces": 0}
 
     def feed(self, piece) -> None:
@@ -141,6 +142,7 @@ class StreamVerifier:
         r = self.run
         r["t_end"], r["termination"] = float(piece.t_end), piece.termination.value
         r["complete"] = piece.termination.success
+        self.end_reason = piece.termination_message
         r["steps"] += int(piece.n_steps)
         r["jumps"] += len(piece.jumps)
         r["pieces"] += 1
@@ -230,7 +232,7 @@ class StreamVerifier:
         checks.append(uniform_over_time(ws, cl, TrendRule(s.convergence_band, rule_h, s.confidence), sel))
         if s.min_interval is not None:
             checks.append(required_min_interval(None, rows, s.min_interval))
-        checks.append(run_complete(self.run, float(cl.scenario.t_final)))
+        checks.append(run_complete(self.run, float(cl.scenario.t_final), self.end_reason))
         notes = [CONNECTIVITY_NOTE]
         if self.run["termination"] is not None and not self.run["complete"]:
             notes.append(f"the run did not reach t_final ({self.run['termination']}); checks cover "
@@ -244,7 +246,7 @@ class StreamVerifier:
                                   tuple(notes), _settings_dict(s), ws)
 
 
-def run_complete(run: dict, t_final: float) -> CheckResult:
+def run_complete(run: dict, t_final: float, why: str = "") -> CheckResult:
     """``run.complete``: the run reached ``t_final`` (a default required check).
 
     Every other check covers only ``[0, t_end]``; a run stopped by a budget or
@@ -254,7 +256,7 @@ def run_complete(run: dict, t_final: float) -> CheckResult:
     term, t_end = run["termination"], float(run["t_end"])
     ok = term is not None and run["complete"]
     reason = "" if ok else ("nothing was verified" if term is None else
-                            f"the run ended at t = {t_end:g} s before t_final = {t_final:g} s: {term}")
+                            f"the run ended at t = {t_end:g} s before t_final = {t_final:g} s: {why or term}")
     return CheckResult("run.complete", "the run reached t_final", "-", Status.PASS if ok else Status.FAIL,
                        t_end - t_final, None, 1, {}, {"t_end": t_end, "t_final": t_final, "termination": term},
                        reason)

@@ -163,7 +163,7 @@ def execute(spec: RunSpec) -> dict:
     row = {
         "key": spec.key, "point": spec.point, "seed": spec.seed,
         "status": OK if sol.termination.success else ENDED_EARLY,
-        "termination": sol.termination.name, "message": "" if sol.termination.success else sol.termination.value,
+        "termination": sol.termination.name, "message": "" if sol.termination.success else sol.termination_message,
         "t_end": float(sol.t_end), "backend": run.settings.backend.value,
         "jumps": int(len(sol.jumps)), "steps": int(sol.stats.steps),
         "total_i": total, "min_i": mins, "mean_interval_i": means,

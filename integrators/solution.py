@@ -37,8 +37,8 @@ class Termination(enum.Enum):
 
 
 def size_text(nbytes: float) -> str:
-    """A byte count as people read it: ``"412 MB"``, ``"1.07 GB"`` (decimal units, 3 digits)."""
-    for unit, scale in (("TB", 1e12), ("GB", 1e9), ("MB", 1e6), ("kB", 1e3)):
+    """A byte count as people read it, in the binary units ``--max-memory`` takes (``4G`` = 4 GiB): ``"412 MiB"``."""
+    for unit, scale in (("TiB", 2.0 ** 40), ("GiB", 2.0 ** 30), ("MiB", 2.0 ** 20), ("KiB", 2.0 ** 10)):
         if nbytes >= scale:
             return f"{nbytes / scale:.3g} {unit}"
     return f"{nbytes:.0f} B"

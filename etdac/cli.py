@@ -78,7 +78,8 @@ def cmd_simulate(args: argparse.Namespace) -> int:
           + (", verification.json, windows.npz" if report is not None else "") + f"; {stages.line()}")
     sol = run.solution
     if not sol.termination.success:
-        print(f"etdac: error: run ended early at t = {sol.t_end!r} s: {sol.termination_message}", file=sys.stderr)
+        from .integrators.budget import ended
+        print(f"etdac: error: run ended early at t = {sol.t_end!r} s: {ended(sol)}", file=sys.stderr)
         return EXIT_INTERNAL
     if report is not None:
         from .verification import DEFAULT_REQUIRED

@@ -81,7 +81,8 @@ def simulate_and_write(sc, settings, out, stages, quiet: bool, dense: bool | Non
         summ = write_outputs(run, out, stages.times["simulate"], sample_dt=sample_dt,
                              content=content or TrajectoryContent.REPORT, solution=solution)
     sol = run.solution
+    from .integrators.budget import ended
     print(f"{sc.name}: t in [0, {sol.t_end:g}] s, {len(sol.jumps)} jumps, {sol.stats.steps} steps, "
-          f"simulation {stages.times['simulate']:.1f} s wall; {sol.termination_message}")
+          f"simulation {stages.times['simulate']:.1f} s wall; {ended(sol)}")
     print_table2(summ["agents"])
     return run, summ

@@ -142,7 +142,8 @@ def run_paper(args: argparse.Namespace) -> int:
     run, _ = simulate_and_write(  # write_outputs removes what etdac derived from a previous run in out
         sc, SolverSettings(), out, stages, args.quiet, True, 1e-3)
     if not run.solution.termination.success:
-        print(f"etdac: error: run ended early: {run.solution.termination_message}", file=sys.stderr)
+        from .integrators.budget import ended
+        print(f"etdac: error: run ended early: {ended(run.solution)}", file=sys.stderr)
     with stages.stage("verify"):
         try:
             verified = _verify(run, out)

@@ -24,6 +24,7 @@ import numpy as np
 
 from . import __version__
 from .integrators.auto import BackendChoice, choose_backend
+from .integrators.budget import ended
 from .integrators.hybrid import Backend, SolverSettings, simulate
 from .integrators.solution import EventLog, HybridSolution
 from .model.closed_loop import ClosedLoop, build_closed_loop
@@ -274,7 +275,7 @@ def summary(run: Run, wall_time: float) -> dict:
         "scenario_name": sc.name,
         "agents": agent_summary(sol, sc.n_agents),
         "termination": sol.termination.name,
-        "termination_message": sol.termination_message,
+        "termination_message": ended(sol),
         "t_end": sol.t_end,
         "components": [[[i + 1 for i in comp] for comp in sc.layout.components(k)] for k in range(len(sc.phases))],
         "scenario": sc.to_dict(),

@@ -81,7 +81,7 @@ typedef struct {
 
 typedef struct {
   long long n_jumps, cap_jumps, n_fired, cap_fired;
-  double *jt, *jbracket, *jx_before, *jx_after;
+  double *jt, *jbracket, *jf, *jxh; /* record_states: f_i and x_hat_i after the jump, per firing (what changed) */
   long long *jstart, *jcount, *fired;
   double t_end;
   double *x_end; /* caller's buffer of gx_size */
@@ -210,7 +210,7 @@ static void export_state(Sim *S, double T, double *gx, const long long *which, l
 static int fire(Sim *S, long long *fired, long long nf, double T, double bracket_w, long long src) {
   const AModel *M = S->M;
   AResult *r = S->r;
-  long long n = r->n_jumps, gxs = M->gx_size;
+  long long n = r->n_jumps;
   int rc = reserve_jump(S, nf);
   if (rc) return rc;
   /* the affected set: fired agents and their active neighbours */
@@ -245,7 +245,6 @@ static int fire(Sim *S, long long *fired, long long nf, double T, double bracket
     r->stats.restarts++;
   }
   /* everyone at T, the restarted agents from the states just set */
-  if (S->s->record_states) export_state(S, T, r->jx_before + n * gxs, NULL, 0);
   for (long long q = 0; q < nf; q++) {
     jump_agent(S, fired[q], T);
     r->stats.function_calls++;
@@ -260,13 +259,11 @@ static int fire(Sim *S, long long *fired, long long nf, double T, double bracket
   r->stats.jumps++;
   r->stats.guard_firings += nf;
   /* everyone else is at T too in the exported state, and unchanged */
-  if (S->s->record_states) {
-    double *xa = r->jx_after + n * gxs, *xb = r->jx_before + n * gxs;
-    memcpy(xa, xb, sizeof(double) * gxs);
+  if (S->s->record_states) {  /* what the jump changed: O(1) per firing, not an O(n) state export */
     for (long long q = 0; q < nf; q++) {
-      long long a = fired[q];
-      xa[M->gx_xh + a] = S->xh[a];
-      xa[M->gx_f + a] = M->fbar[a];
+      long long a = fired[q], w = r->n_fired - nf + q;
+      r->jxh[w] = S->xh[a];
+      r->jf[w] = M->fbar[a];
     }
   }
   int ok = ec_storm_push(&S->storm, T, S->s->storm_window, S->s->storm_events);
@@ -338,15 +335,14 @@ static int time_event(Sim *S) {
     if (nf) {
       /* apply the final jump without restarting anyone */
       AResult *r = S->r;
-      long long n = r->n_jumps, gxs = M->gx_size;
+      long long n = r->n_jumps;
       int rc = reserve_jump(S, nf);
       if (rc) return rc;
-      if (S->s->record_states) export_state(S, te, r->jx_before + n * gxs, NULL, 0);
       for (long long q = 0; q < nf; q++) {
         jump_agent(S, fired[q], te);
         r->fired[r->n_fired + q] = fired[q];
+        if (S->s->record_states) { r->jxh[r->n_fired + q] = S->xh[fired[q]]; r->jf[r->n_fired + q] = M->fbar[fired[q]]; }
       }
-      if (S->s->record_states) export_state(S, te, r->jx_after + n * gxs, NULL, 0);
       r->jt[n] = te; r->jbracket[n] = 0.0; r->jstart[n] = r->n_fired; r->jcount[n] = nf;
       r->n_fired += nf; r->n_jumps = n + 1; r->stats.jumps++; r->stats.guard_firings += nf;
     }
@@ -483,10 +479,10 @@ cleanup:
 }
 
 void etdac_async_free(AResult *r) {
-  free(r->jt); free(r->jbracket); free(r->jx_before); free(r->jx_after);
+  free(r->jt); free(r->jbracket); free(r->jf); free(r->jxh);
   free(r->jstart); free(r->jcount); free(r->fired);
   free(r->st); free(r->sx); free(r->sj);
-  r->jt = r->jbracket = r->jx_before = r->jx_after = NULL;
+  r->jt = r->jbracket = r->jf = r->jxh = NULL;
   r->jstart = r->jcount = r->fired = NULL;
   r->st = r->sx = NULL; r->sj = NULL;
   r->n_jumps = r->cap_jumps = r->n_fired = r->cap_fired = 0;

@@ -50,7 +50,7 @@ import numpy as np
 from ..model import expressions as ex
 from .native import Poll, build_library, copy_array, load_library
 from .settings import Backend, Record, SolverSettings
-from .solution import HybridSolution, JumpRecord, SolverStats, Termination
+from .solution import EventLog, HybridSolution, SolverStats, Termination
 from .tableau import DP5
 
 if TYPE_CHECKING:
@@ -59,8 +59,8 @@ if TYPE_CHECKING:
 _TERMINATION = {0: Termination.REACHED_T_FINAL, 1: Termination.EVENT_STORM,
                 2: Termination.STEP_SIZE_UNDERFLOW, 3: Termination.MAX_STEPS, 5: Termination.MEMORY_BUDGET}
 
-#: ``record_states=None`` records x_before/x_after (an O(n) copy per jump)
-#: only up to this many agents.
+#: ``record_states=None`` records what each jump changed (the firing agents' f_i and x_hat_i, O(1) per
+#: firing) up to this many agents; beyond it only the event log.
 RECORD_STATES_MAX_AGENTS = 200
 
 
@@ -243,7 +243,7 @@ class _AStats(ctypes.Structure):
 class _AResult(ctypes.Structure):
     _fields_ = [("n_jumps", ctypes.c_longlong), ("cap_jumps", ctypes.c_longlong),
                 ("n_fired", ctypes.c_longlong), ("cap_fired", ctypes.c_longlong),
-                ("jt", _D), ("jbracket", _D), ("jx_before", _D), ("jx_after", _D),
+                ("jt", _D), ("jbracket", _D), ("jf", _D), ("jxh", _D),
                 ("jstart", _L), ("jcount", _L), ("fired", _L),
                 ("t_end", ctypes.c_double), ("x_end", _D), ("termination", ctypes.c_int),
                 ("stats", _AStats),
@@ -355,11 +355,11 @@ def simulate_async(scenario: Scenario, settings: SolverSettings | None = None, *
         (from each agent's own dense output, as accurate as its steps) in
         ``samples_t``/``samples_j``/``samples_x``, at ``O(n)`` per sample.
     record_states : bool, optional
-        Store ``x_before``/``x_after`` of every jump in
-        :class:`~etdac.model.layout.StateLayout` order.  That is an ``O(n)``
-        evaluation and copy per jump, which breaks the flat cost per event,
-        so None (default) records them only up to
-        :data:`RECORD_STATES_MAX_AGENTS` agents; when not recorded they are None.
+        Store what every jump changed: the firing agents' ``f_i`` and
+        ``x_hat_i`` after it, at their :class:`~etdac.model.layout.StateLayout`
+        indices (:attr:`~.solution.EventLog.where`), ``O(1)`` per firing; None
+        (default) up to :data:`RECORD_STATES_MAX_AGENTS` agents.  There is no
+        global dense output to rebuild the states on both sides from.
     restart : {"step", "dense"}
         How an agent interrupted mid-step by a jump gets its state at the jump
         time ``T``: ``"step"`` (default) by one fresh DP5 step from its step
@@ -437,11 +437,17 @@ def _solution(res, sc, lay, settings, wall, x_end, record_states) -> HybridSolut
     fired = arr(res.fired, (res.n_fired,), np.int64)
     jstart, jcount = arr(res.jstart, (K,), np.int64), arr(res.jcount, (K,), np.int64)
     jt, jbr = arr(res.jt, (K,)), arr(res.jbracket, (K,))
-    if record_states:
-        xb, xa = arr(res.jx_before, (K, nx)), arr(res.jx_after, (K, nx))
-    jumps = tuple(JumpRecord(float(jt[k]), k + 1, tuple(int(g) for g in fired[jstart[k]:jstart[k] + jcount[k]]),
-                             xb[k] if record_states else None, xa[k] if record_states else None, float(jbr[k]))
-                  for k in range(K))
+    jumps = EventLog(jt, jbr, np.append(jstart, res.n_fired).astype(np.int64), fired)  # arrays, not K records
+    if record_states:   # per jump: the firing agents' f_i, then their x_hat_i (ascending state indices)
+        F = res.n_fired
+        jf, jxh = arr(res.jf, (F,)), arr(res.jxh, (F,))
+        owner = np.repeat(np.arange(K), jcount)
+        pos, part = np.tile(np.arange(F), 2), np.repeat([0, 1], F)
+        order = np.lexsort((pos, part, np.concatenate([owner, owner])))
+        where = np.concatenate([lay.f.start + fired, lay.x_hat.start + fired])[order]
+        values = np.concatenate([jf, jxh])[order]
+        jumps = dataclasses.replace(jumps, where=where.astype(np.int64), values=values,
+                                    value_offsets=2 * jumps.offsets)
     st = res.stats
     stats = AsyncStats(**{f: int(getattr(st, f)) for f in _STAT_FIELDS})
     stats.max_root_bracket = float(st.max_root_bracket)

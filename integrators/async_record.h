@@ -24,25 +24,25 @@ static int over_budget(const Sim *S, double jumps, double fired) {
 /* Room in the result for one more jump firing ``nf`` agents; -1 on no memory, -2 over the budget. */
 static int reserve_jump(Sim *S, long long nf) {
   AResult *r = S->r;
-  long long n = r->n_jumps, gxs = S->M->gx_size;
+  long long n = r->n_jumps;
   if (n + 1 > r->cap_jumps) {
-    double row = 2.0 * sizeof(double) + 2.0 * sizeof(long long) + (S->s->record_states ? 2.0 * sizeof(double) * gxs : 0);
+    double row = 2.0 * sizeof(double) + 2.0 * sizeof(long long);
     long long nc = next_cap(r->cap_jumps, n + 1, row);
     if (over_budget(S, row * (double)nc, S->mem_fired)) return -2;
     S->mem_jumps = row * (double)nc;
     if (grow((void **)&r->jt, sizeof(double), nc) || grow((void **)&r->jbracket, sizeof(double), nc) ||
         grow((void **)&r->jstart, sizeof(long long), nc) || grow((void **)&r->jcount, sizeof(long long), nc))
       return -1;
-    if (S->s->record_states && (grow((void **)&r->jx_before, sizeof(double) * gxs, nc) ||
-                                grow((void **)&r->jx_after, sizeof(double) * gxs, nc)))
-      return -1;
     r->cap_jumps = nc;
   }
   if (r->n_fired + nf > r->cap_fired) {
-    long long nc = next_cap(r->cap_fired, r->n_fired + nf, (double)sizeof(long long));
-    if (over_budget(S, S->mem_jumps, (double)sizeof(long long) * (double)nc)) return -2;
-    S->mem_fired = (double)sizeof(long long) * (double)nc;
+    double row = sizeof(long long) + (S->s->record_states ? 2.0 * sizeof(double) : 0.0);
+    long long nc = next_cap(r->cap_fired, r->n_fired + nf, row);
+    if (over_budget(S, S->mem_jumps, row * (double)nc)) return -2;
+    S->mem_fired = row * (double)nc;
     if (grow((void **)&r->fired, sizeof(long long), nc)) return -1;
+    if (S->s->record_states && (grow((void **)&r->jf, sizeof(double), nc) || grow((void **)&r->jxh, sizeof(double), nc)))
+      return -1;
     r->cap_fired = nc;
   }
   return 0;

@@ -22,6 +22,7 @@ from ..model.system import HybridSystem
 from . import native
 from .compiled import CompiledSystem, compile_system
 from .rootfind import bracket_sign_change
+from .jumpstates import changes
 from .solution import EventLog, HybridSolution, JumpRecord, SolverStats, Termination
 # Settings live in their own module; they are re-exported here, where users look.
 from .settings import Backend, Record, SolverSettings  # noqa: F401
@@ -89,7 +90,7 @@ class _Run:
         nx, nd = system.n_state, settings.tableau.dense.shape[1]
         self.memory = 0
         self.step_bytes = 8 * nx * (1 + nd) + system.n_modes + 3 * 112 + 4 * 32
-        self.jump_bytes = 200 + (2 * (8 * nx + 112) if settings.recording.dense else 0)
+        self.jump_bytes = 200 + (2 * 112 if settings.recording.dense else 0)
         self.sample_bytes = 8 * nx + 112 + 2 * 32
 
     # -- modes ------------------------------------------------------------
@@ -120,12 +121,12 @@ class _Run:
             self.stats.function_calls += 1
         self.x = x
         self.j += 1
-        keep = self.set.recording.dense
-        self.jumps.append(JumpRecord(self.t, self.j, tuple(sorted(fired)), before if keep else None,
-                                     x.copy() if keep else None, bracket))
+        # what the jump changed (x_hat_i, f_i of the firing agents), not the state before and after it
+        where, values = changes(before, x) if self.set.recording.dense else (None, None)
+        self.jumps.append(JumpRecord(self.t, self.j, tuple(sorted(fired)), where, values, bracket))
         self.stats.jumps += 1
         self.stats.guard_firings += len(fired)
-        self.memory += self.jump_bytes + 8 * len(fired)
+        self.memory += self.jump_bytes + 8 * len(fired) + (16 * where.size if where is not None else 0)
         self.recent.append(self.t)
         while self.recent and self.recent[0] < self.t - self.set.events.storm_window:
             self.recent.popleft()

@@ -120,8 +120,9 @@ def _result_type(nx: int) -> type:
                     ("mode", ctypes.POINTER(ctypes.c_byte)),
                     ("n_jumps", ctypes.c_longlong), ("cap_jumps", ctypes.c_longlong),
                     ("n_fired", ctypes.c_longlong), ("cap_fired", ctypes.c_longlong),
-                    ("jt", D), ("jbracket", D), ("jx_before", D), ("jx_after", D),
-                    ("jstart", L), ("jcount", L), ("fired", L),
+                    ("n_vals", ctypes.c_longlong), ("cap_vals", ctypes.c_longlong),
+                    ("jt", D), ("jbracket", D), ("jvals", D),
+                    ("jstart", L), ("jcount", L), ("fired", L), ("jvstart", L), ("jwhere", L),
                     ("t_end", ctypes.c_double), ("x_end", ctypes.c_double * max(nx, 1)),
                     ("termination", ctypes.c_int), ("stats", _Stats),
                     ("n_samples", ctypes.c_longlong), ("cap_samples", ctypes.c_longlong),
@@ -258,10 +259,13 @@ class NativeModel:
         jstart, jcount = arr(res.jstart, (K,), np.int64), arr(res.jcount, (K,), np.int64)
         jt, jbr = arr(res.jt, (K,)), arr(res.jbracket, (K,))
         if settings.recording.dense:
-            xb, xa = arr(res.jx_before, (K, nx)), arr(res.jx_after, (K, nx))
+            # what each jump changed (jumpstates.jump_states rebuilds both sides from the dense output)
+            V = res.n_vals
+            vals, where = arr(res.jvals, (V,)), arr(res.jwhere, (V,), np.int64)
+            vo = np.append(arr(res.jvstart, (K,), np.int64), V).tolist()
             jumps = tuple(JumpRecord(float(jt[k]), k + 1,
                                      tuple(int(g) for g in fired[jstart[k]:jstart[k] + jcount[k]]),
-                                     xb[k], xa[k], float(jbr[k])) for k in range(K))
+                                     where[vo[k]:vo[k + 1]], vals[vo[k]:vo[k + 1]], float(jbr[k])) for k in range(K))
         else:
             jumps = EventLog(jt, jbr, np.append(jstart, res.n_fired).astype(np.int64), fired)
         M = res.n_samples

@@ -52,10 +52,11 @@ typedef struct {
   double *t0, *h, *y0, *G;
   long long *j, *phase;
   signed char *mode;
-  /* jumps */
-  long long n_jumps, cap_jumps, n_fired, cap_fired;
-  double *jt, *jbracket, *jx_before, *jx_after;
-  long long *jstart, *jcount, *fired;
+  /* jumps; with dense output also what each changed (the firing agents' x_hat_i, f_i): jump k set
+   * the entries jwhere[jvstart[k] ..< jvstart[k + 1]] to jvals[...], not two copies of the state */
+  long long n_jumps, cap_jumps, n_fired, cap_fired, n_vals, cap_vals;
+  double *jt, *jbracket, *jvals;
+  long long *jstart, *jcount, *fired, *jvstart, *jwhere;
   /* end */
   double t_end;
   double x_end[NX > 0 ? NX : 1];
@@ -128,7 +129,7 @@ typedef struct {
   long long storm_events;
   long long next_sample; /* index k of the next grid time k * sample_dt */
   double mem_used; /* bytes of all result tables, against s->max_memory */
-  double mem_steps, mem_jumps, mem_fired, mem_samples; /* each table's share */
+  double mem_steps, mem_jumps, mem_fired, mem_samples, mem_vals; /* each table's share */
 } Run;
 
 /* y0 + sum_k G[:, k] theta^(k+1).  G is column-major (NX x ND), as CasADi
@@ -268,12 +269,11 @@ static int apply_jump(Run *run, const int *fired, int nf, double bracket) {
   }
   long long n = r->n_jumps;
   if (n + 1 > r->cap_jumps) {
-    long long nc = next_cap(r->cap_jumps, n + 1, sizeof(double) * (4.0 + (run->s->store_dense ? 2.0 * NX : 0.0)));
+    long long nc = next_cap(r->cap_jumps, n + 1, sizeof(double) * (4.0 + (run->s->store_dense ? 1.0 : 0.0)));
     void **arrs[] = {(void **)&r->jt, (void **)&r->jbracket, (void **)&r->jstart, (void **)&r->jcount,
-                     (void **)&r->jx_before, (void **)&r->jx_after};
-    size_t rows[] = {sizeof(double), sizeof(double), sizeof(long long), sizeof(long long),
-                     sizeof(double) * NX, sizeof(double) * NX};
-    int rc = resize(run, &run->mem_jumps, arrs, rows, run->s->store_dense ? 6 : 4, nc);
+                     (void **)&r->jvstart};
+    size_t rows[] = {sizeof(double), sizeof(double), sizeof(long long), sizeof(long long), sizeof(long long)};
+    int rc = resize(run, &run->mem_jumps, arrs, rows, run->s->store_dense ? 5 : 4, nc);
     if (rc) return rc;
     r->cap_jumps = nc;
   }
@@ -285,6 +285,16 @@ static int apply_jump(Run *run, const int *fired, int nf, double bracket) {
     if (rc) return rc;
     r->cap_fired = nc;
   }
+  long long nch = 0; /* entries the jump changed: kept with the dense output */
+  for (int i = 0; run->s->store_dense && i < NX; i++) nch += run->x[i] != before[i];
+  if (r->n_vals + nch > r->cap_vals) {
+    long long nc = next_cap(r->cap_vals, r->n_vals + nch, sizeof(double) + sizeof(long long));
+    void **arrs[] = {(void **)&r->jvals, (void **)&r->jwhere};
+    size_t rows[] = {sizeof(double), sizeof(long long)};
+    int rc = resize(run, &run->mem_vals, arrs, rows, 2, nc);
+    if (rc) return rc;
+    r->cap_vals = nc;
+  }
   run->j += 1;
   r->jt[n] = run->t;
   r->jbracket[n] = bracket;
@@ -293,8 +303,9 @@ static int apply_jump(Run *run, const int *fired, int nf, double bracket) {
   for (q = 0; q < nf; q++) r->fired[r->n_fired + q] = fired[q];
   r->n_fired += nf;
   if (run->s->store_dense) {
-    memcpy(r->jx_before + n * NX, before, sizeof(double) * NX);
-    memcpy(r->jx_after + n * NX, run->x, sizeof(double) * NX);
+    r->jvstart[n] = r->n_vals;
+    for (int i = 0; i < NX; i++)
+      if (run->x[i] != before[i]) { r->jwhere[r->n_vals] = i; r->jvals[r->n_vals++] = run->x[i]; }
   }
   r->n_jumps = n + 1;
   r->stats.jumps++;
@@ -526,8 +537,8 @@ int etdac_simulate(const double *x0, const double *p, const double *phase_starts
 
 void etdac_free(Result *r) {
   free(r->t0); free(r->h); free(r->y0); free(r->G); free(r->j); free(r->phase); free(r->mode);
-  free(r->jt); free(r->jbracket); free(r->jx_before); free(r->jx_after);
-  free(r->jstart); free(r->jcount); free(r->fired);
+  free(r->jt); free(r->jbracket); free(r->jvals);
+  free(r->jstart); free(r->jcount); free(r->fired); free(r->jvstart); free(r->jwhere);
   free(r->st); free(r->sj); free(r->sx);
   memset(r, 0, sizeof(*r));
 }

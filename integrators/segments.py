@@ -35,7 +35,7 @@ def _shift(sol: HybridSolution, j0: int) -> HybridSolution:
     """``sol`` with its hybrid index continued from ``j0`` jumps."""
     if j0 == 0:
         return sol
-    jumps = tuple(JumpRecord(r.t, r.j + j0, r.guards, r.x_before, r.x_after, r.bracket) for r in sol.jumps)
+    jumps = tuple(JumpRecord(r.t, r.j + j0, r.guards, r.where, r.values, r.bracket) for r in sol.jumps)
     return dataclasses.replace(sol, j=sol.j + j0, jumps=jumps, samples_j=sol.samples_j + j0)
 
 

@@ -36,39 +36,9 @@ class Termination(enum.Enum):
         return self is Termination.REACHED_T_FINAL
 
 
-def size_text(nbytes: float) -> str:
-    """A byte count as people read it, in the binary units ``--max-memory`` takes (``4G`` = 4 GiB): ``"412 MiB"``."""
-    for unit, scale in (("TiB", 2.0 ** 40), ("GiB", 2.0 ** 30), ("MiB", 2.0 ** 20), ("KiB", 2.0 ** 10)):
-        if nbytes >= scale:
-            return f"{nbytes / scale:.3g} {unit}"
-    return f"{nbytes:.0f} B"
-
-
-def termination_message(termination: Termination, settings: SolverSettings, t_end: float) -> str:
-    """Why a run ended, in one line with the sizes and the option that changes them.
-
-    The :class:`Termination` values are fixed texts; a run that hit a budget
-    also says at what time, how large the budget was, and what to change
-    (``--max-memory``, ``--max-steps``, ``--record events``).
-    """
-    if termination is Termination.MEMORY_BUDGET:
-        b = settings.budgets
-        twice = f"{2 * b.max_memory >> 30}G" if 2 * b.max_memory >= 1 << 30 else f"{max(2 * b.max_memory >> 20, 1)}M"
-        alt = ("" if settings.recording.record is Record.EVENTS else
-               f", or keep only the event log (--record events; verified while it runs with --verify)")
-        return (f"memory budget exhausted at t = {t_end:g} s: the recorded result "
-                f"({settings.recording.record.value}) reached its share {size_text(b.result_bytes)} of --max-memory "
-                f"{size_text(b.max_memory)}; raise --max-memory (e.g. --max-memory {twice})"
-                + alt)
-    if termination is Termination.MAX_STEPS:
-        return (f"step budget exhausted at t = {t_end:g} s: {settings.budgets.max_steps} step attempts "
-                f"(raise it with --max-steps)")
-    return termination.value
-
-
 @dataclass(frozen=True, eq=False)
 class JumpRecord:
-    """One jump: the guards that fired together at time ``t``.
+    """One jump: the guards that fired together at time ``t``, and what the jump changed.
 
     Attributes
     ----------
@@ -78,9 +48,13 @@ class JumpRecord:
         Hybrid time index *after* the jump (the first jump has ``j = 1``).
     guards : tuple of int
         Firing guards (0-based), ascending: the order the jump maps were applied.
-    x_before, x_after : ndarray or None
-        State just before and just after the jump (None when the run kept only
-        its event log, ``Record.EVENTS``).
+    where, values : ndarray or None
+        The state entries the jump changed (indices, ascending) and their
+        values after it -- for this closed loop the firing agents' ``x_hat_i``
+        and ``f_i`` (eq. 7), not the whole state: memory grows with events x
+        (what changed), not events x n.  The state before the jump is the
+        dense output at ``t`` (:func:`.jumpstates.jump_states` rebuilds both
+        sides).  None when the run kept only its event log (``Record.EVENTS``).
     bracket : float
         Width in seconds of the root bracket that located ``t`` (0 for a guard
         that was already non-positive at the start of a flow).
@@ -89,17 +63,23 @@ class JumpRecord:
     t: float
     j: int
     guards: tuple
-    x_before: np.ndarray
-    x_after: np.ndarray
+    where: np.ndarray | None
+    values: np.ndarray | None
     bracket: float
+
+    def after(self, before: np.ndarray) -> np.ndarray:
+        """The state after the jump from the state before it."""
+        x = np.array(before, dtype=float)
+        x[self.where] = self.values
+        return x
 
 
 @dataclass(frozen=True, eq=False)
 class EventLog:
-    """The jumps of a run kept as arrays (``Record.EVENTS``): a sequence of JumpRecord.
+    """The jumps of a run kept as arrays: a sequence of JumpRecord.
 
     A million jumps as Python objects cost about a gigabyte; as arrays, 30 MB.
-    Records are built on access, without states (``x_before = x_after = None``).
+    Records are built on access.
 
     Attributes
     ----------
@@ -107,12 +87,18 @@ class EventLog:
     offsets : ndarray, shape (K + 1,)
         Jump ``k`` fired ``guards[offsets[k]:offsets[k + 1]]``.
     guards : ndarray of int
+    where, values, value_offsets : ndarray or None
+        Jump ``k`` changed the entries ``where[value_offsets[k]:value_offsets[k + 1]]`` to
+        ``values[...]`` (:attr:`JumpRecord.where`); None when only the event log was kept.
     """
 
     t: np.ndarray
     bracket: np.ndarray
     offsets: np.ndarray
     guards: np.ndarray
+    where: np.ndarray | None = None
+    values: np.ndarray | None = None
+    value_offsets: np.ndarray | None = None
 
     def __len__(self) -> int:
         return int(self.t.size)
@@ -122,7 +108,10 @@ class EventLog:
             return [self[i] for i in range(*k.indices(len(self)))]
         k = range(len(self))[k]
         g = tuple(int(v) for v in self.guards[self.offsets[k]:self.offsets[k + 1]])
-        return JumpRecord(float(self.t[k]), k + 1, g, None, None, float(self.bracket[k]))
+        if self.value_offsets is None:
+            return JumpRecord(float(self.t[k]), k + 1, g, None, None, float(self.bracket[k]))
+        lo, hi = self.value_offsets[k], self.value_offsets[k + 1]
+        return JumpRecord(float(self.t[k]), k + 1, g, self.where[lo:hi], self.values[lo:hi], float(self.bracket[k]))
 
     def __iter__(self):
         return (self[k] for k in range(len(self)))
@@ -218,9 +207,8 @@ class HybridSolution:
     def save(self, directory) -> dict:
         """Write this solution as ``directory/solution.npz`` + ``directory/solution.json``.
 
-        The npz holds every array (steps, jumps as an event log plus the
-        states before and after each jump when they were kept, grid samples,
-        ``p``); the JSON sidecar holds the schema version
+        The npz holds every array (steps, jumps as an event log plus what
+        each changed, grid samples, ``p``); the JSON sidecar holds the schema version
         (:data:`SCHEMA_VERSION`), the counts that fix every array's shape,
         the scalars, stats, settings and names, and the npz's SHA-256.  Both
         are written atomically, the sidecar last.  For runs that keep their
@@ -246,11 +234,6 @@ class HybridSolution:
             is read with ``allow_pickle=False``.
         """
         return load_solution(directory)
-
-    @property
-    def termination_message(self) -> str:
-        """Why the run ended, with sizes and the option to change (:func:`termination_message`)."""
-        return termination_message(self.termination, self.settings, self.t_end)
 
     @property
     def has_dense(self) -> bool:
@@ -315,10 +298,12 @@ class HybridSolution:
 # --------------------------------------------------------------------------
 #: Version of the ``solution.json`` / ``solution.npz`` pair :meth:`HybridSolution.save` writes.
 #: 2: the settings in the sidecar are the nested form of :meth:`SolverSettings.as_dict`.
-SCHEMA_VERSION = 2
+#: 3: a jump keeps what it changed (``jump_where``, ``jump_values``, ``jump_value_offsets``), not the
+#: whole state before and after it (version 2's ``jump_x_before``/``jump_x_after``; refused).
+SCHEMA_VERSION = 3
 SOLUTION_NPZ, SOLUTION_JSON = "solution.npz", "solution.json"
 _SCHEMA = "etdac.HybridSolution"
-_COUNTS = ("steps", "state", "degree", "modes", "jumps", "fired", "samples", "params", "guards")
+_COUNTS = ("steps", "state", "degree", "modes", "jumps", "fired", "samples", "params", "guards", "changed")
 _MAX_COUNT = 2 ** 40
 
 
@@ -330,17 +315,18 @@ def _bad(path, problem: str) -> SolutionFileError:
     return SolutionFileError(str(path), problem, "simulate again to rewrite it")
 
 
-def _array_specs(n: dict, jump_states: bool) -> dict:
+def _array_specs(n: dict, jump_changes: bool) -> dict:
     """Name -> (dtype, shape) of every array of a saved solution, from the sidecar's counts."""
-    N, nx, d, nm, K, F, M, P = (n[k] for k in _COUNTS[:-1])
+    N, nx, d, nm, K, F, M, P = (n[k] for k in _COUNTS[:-2])
     f, i, b = np.float64, np.int64, np.int8
     specs = {"t0": (f, (N,)), "h": (f, (N,)), "y0": (f, (N, nx)), "G": (f, (N, nx, d)),
              "j": (i, (N,)), "phase": (i, (N,)), "mode": (b, (N, nm)),
              "x_start": (f, (nx,)), "x_end": (f, (nx,)), "p": (f, (P,)),
              "samples_t": (f, (M,)), "samples_j": (i, (M,)), "samples_x": (f, (M, nx)),
              "jump_t": (f, (K,)), "jump_bracket": (f, (K,)), "jump_offsets": (i, (K + 1,)), "jump_guards": (i, (F,))}
-    if jump_states:
-        specs.update(jump_x_before=(f, (K, nx)), jump_x_after=(f, (K, nx)))
+    if jump_changes:
+        V = n["changed"]
+        specs.update(jump_where=(i, (V,)), jump_values=(f, (V,)), jump_value_offsets=(i, (K + 1,)))
     return specs
 
 
@@ -383,16 +369,20 @@ def _atomic(path: Path, write) -> str:
 
 def _jump_arrays(jumps) -> dict:
     if isinstance(jumps, EventLog):
-        return {"jump_t": jumps.t, "jump_bracket": jumps.bracket, "jump_offsets": jumps.offsets,
-                "jump_guards": jumps.guards}
+        out = {"jump_t": jumps.t, "jump_bracket": jumps.bracket, "jump_offsets": jumps.offsets,
+               "jump_guards": jumps.guards}
+        if jumps.value_offsets is not None:
+            out.update(jump_where=jumps.where, jump_values=jumps.values, jump_value_offsets=jumps.value_offsets)
+        return out
     counts = [len(r.guards) for r in jumps]
     out = {"jump_t": np.array([r.t for r in jumps], dtype=float),
            "jump_bracket": np.array([r.bracket for r in jumps], dtype=float),
            "jump_offsets": np.concatenate([[0], np.cumsum(counts)]).astype(np.int64),
            "jump_guards": np.array([g for r in jumps for g in r.guards], dtype=np.int64)}
-    if jumps and jumps[0].x_before is not None:
-        out["jump_x_before"] = np.array([r.x_before for r in jumps], dtype=float)
-        out["jump_x_after"] = np.array([r.x_after for r in jumps], dtype=float)
+    if jumps and jumps[0].where is not None:
+        out["jump_where"] = np.concatenate([r.where for r in jumps]).astype(np.int64)
+        out["jump_values"] = np.concatenate([r.values for r in jumps]).astype(float)
+        out["jump_value_offsets"] = np.concatenate([[0], np.cumsum([r.where.size for r in jumps])]).astype(np.int64)
     return out
 
 
@@ -436,10 +426,10 @@ def save_solution(sol: "HybridSolution", directory) -> dict:
     counts = {"steps": sol.n_steps, "state": int(sol.x_start.size), "degree": int(sol.G.shape[2]),
               "modes": int(sol.mode.shape[1]), "jumps": len(sol.jumps), "fired": int(arrays["jump_guards"].size),
               "samples": int(arrays["samples_t"].size), "params": int(arrays["p"].size),
-              "guards": len(sol.guard_names)}
+              "guards": len(sol.guard_names), "changed": int(arrays["jump_where"].size) if "jump_where" in arrays else 0}
     digest = _atomic(out / SOLUTION_NPZ, lambda stream: _write_npz(stream, arrays))
     meta = {"schema": _SCHEMA, "version": SCHEMA_VERSION, "counts": counts,
-            "jump_states": "jump_x_before" in arrays, "t_start": sol.t_start, "t_end": sol.t_end,
+            "jump_changes": "jump_where" in arrays, "t_start": sol.t_start, "t_end": sol.t_end,
             "termination": sol.termination.name, "stats": sol.stats.as_dict(), "settings": sol.settings.as_dict(),
             "state_names": list(sol.state_names), "guard_names": list(sol.guard_names),
             "p_names": list(sol.p_names), "npz_sha256": digest}
@@ -466,7 +456,7 @@ def _meta(path: Path) -> dict:
     if not isinstance(counts, dict) or set(counts) != set(_COUNTS) or not all(
             isinstance(v, int) and not isinstance(v, bool) and 0 <= v <= _MAX_COUNT for v in counts.values()):
         raise _bad(path, f"counts must be {', '.join(_COUNTS)}, each an integer >= 0")
-    for key, kind in (("t_start", float), ("t_end", float), ("jump_states", bool), ("stats", dict),
+    for key, kind in (("t_start", float), ("t_end", float), ("jump_changes", bool), ("stats", dict),
                       ("settings", dict), ("state_names", list), ("guard_names", list), ("p_names", list),
                       ("termination", str), ("npz_sha256", str)):
         value = meta.get(key)
@@ -508,6 +498,13 @@ def _check_arrays(path: Path, a: dict, n: dict) -> None:
          "fired guards must be guard indices")
     need(bool(np.all(np.diff(a["jump_t"]) >= 0)) and bool(np.all(a["jump_bracket"] >= 0)),
          "jump times must ascend and brackets be >= 0")
+    if "jump_where" in a:
+        vo = a["jump_value_offsets"]
+        need(vo[0] == 0 and vo[-1] == n["changed"] and bool(np.all(np.diff(vo) >= 0)),
+             "jump value offsets must start at 0, ascend and end at the number of changed entries")
+        need(bool(np.all((a["jump_where"] >= 0) & (a["jump_where"] < max(n["state"], 1)))),
+             "changed entries of a jump must be state indices")
+        need(bool(np.all(np.isfinite(a["jump_values"]))), "array jump_values has non-finite entries")
 
 
 def _read_members(path: Path, fh, specs: dict) -> dict:
@@ -561,7 +558,7 @@ def load_solution(directory) -> "HybridSolution":
     meta = _meta(d / SOLUTION_JSON)
     n = meta["counts"]
     path = d / SOLUTION_NPZ
-    specs = _array_specs(n, meta["jump_states"])
+    specs = _array_specs(n, meta["jump_changes"])
     try:
         # one open file: the bytes that are hashed are the bytes that are read
         with open(path, "rb") as fh:
@@ -580,11 +577,13 @@ def load_solution(directory) -> "HybridSolution":
     _check_arrays(path, arrays, n)
     log = EventLog(arrays["jump_t"], arrays["jump_bracket"], arrays["jump_offsets"], arrays["jump_guards"])
     jumps = log
-    if meta["jump_states"]:
-        xb, xa = arrays["jump_x_before"], arrays["jump_x_after"]
+    if meta["jump_changes"]:
+        w, v = arrays["jump_where"], arrays["jump_values"]
         # from plain lists: building the records through EventLog.__getitem__ costs 3x as much
-        t, br, off, g = (arrays[k].tolist() for k in ("jump_t", "jump_bracket", "jump_offsets", "jump_guards"))
-        jumps = tuple(JumpRecord(t[k], k + 1, tuple(g[off[k]:off[k + 1]]), xb[k], xa[k], br[k]) for k in range(len(t)))
+        t, br, off, g, vo = (arrays[k].tolist() for k in ("jump_t", "jump_bracket", "jump_offsets", "jump_guards",
+                                                            "jump_value_offsets"))
+        jumps = tuple(JumpRecord(t[k], k + 1, tuple(g[off[k]:off[k + 1]]), w[vo[k]:vo[k + 1]], v[vo[k]:vo[k + 1]],
+                                 br[k]) for k in range(len(t)))
     stats = SolverStats(**meta["stats"])
     return HybridSolution(
         t0=arrays["t0"], h=arrays["h"], y0=arrays["y0"], G=arrays["G"], j=arrays["j"], phase=arrays["phase"],

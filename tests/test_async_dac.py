@@ -82,22 +82,23 @@ def test_paper_scenario_same_events(paper_pair):
     assert asyn.stats.jumps == glob.stats.jumps and asyn.stats.guard_firings == glob.stats.guard_firings
 
 
-def test_paper_scenario_jump_states(paper_pair):
-    """x_before/x_after are the global state in StateLayout order, as the global loop's."""
+def test_paper_scenario_jump_changes(paper_pair):
+    """Each jump records what it changed -- the firing agents' f_i = fbar_i and x_hat_i = x_i(t), at their
+    StateLayout indices -- as the global loop does, and nothing else."""
+    from etdac.integrators.jumpstates import jump_states
     sc, glob, asyn = paper_pair
     lay = sc.layout
     r = [parse_expression(str(e)) for e in sc.references]
-    for a, g in zip(asyn.jumps, glob.jumps):
-        assert a.x_before.shape == (lay.size,)
-        assert np.max(np.abs(a.x_before - g.x_before)) < 1e-6
-        assert np.max(np.abs(a.x_after - g.x_after)) < 1e-6
-        assert min(a.x_before[lay.f][i] for i in a.guards) <= 0.0  # the event is at the bracket's right end
-        for i in a.guards:
-            assert a.x_after[lay.f][i] == sc.parameters.fbar[i]
-            assert a.x_after[lay.x_hat][i] == pytest.approx(a.x_before[lay.z][i] + float(r[i](a.t)), abs=1e-14)
-        untouched = np.ones(lay.size, bool)
-        untouched[[lay.f.start + i for i in a.guards] + [lay.x_hat.start + i for i in a.guards]] = False
-        np.testing.assert_array_equal(a.x_before[untouched], a.x_after[untouched])
+    gb, ga = jump_states(glob)
+    for a, g, before, after in zip(asyn.jumps, glob.jumps, gb, ga):
+        fired = list(a.guards)
+        np.testing.assert_array_equal(a.where, [lay.f.start + i for i in fired] + [lay.x_hat.start + i for i in fired])
+        np.testing.assert_array_equal(a.where, g.where)
+        assert np.max(np.abs(a.values - after[a.where])) < 1e-6
+        np.testing.assert_array_equal(a.values[:len(fired)], np.asarray(sc.parameters.fbar)[fired])
+        x_now = [before[lay.z][i] + float(r[i](a.t)) for i in fired]   # eq. (7): x_hat_i = x_i(t_i^k)
+        assert np.max(np.abs(a.values[len(fired):] - x_now)) < 1e-6
+        assert min(before[lay.f][i] for i in fired) <= 1e-9  # the event is at the bracket's right end
         assert 0.0 < a.bracket <= SolverSettings().events.root_tol
 
 
@@ -140,7 +141,7 @@ def test_cost_per_event_flat_in_n():
 def test_states_not_recorded_when_large():
     sol = simulate_async(ring_scenario(300, t_final=0.002))
     assert sol.settings.backend is Backend.ASYNC and sol.settings.recording.record is Record.EVENTS
-    assert sol.jumps and sol.jumps[0].x_before is None and sol.jumps[0].x_after is None
+    assert sol.jumps and sol.jumps[0].where is None and sol.jumps[0].values is None
     assert sol.x_end.shape == (ring_scenario(300, t_final=0.002).layout.size,)
 
 

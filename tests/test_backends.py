@@ -53,7 +53,7 @@ def test_event_log_only_record_keeps_events_and_exact_samples(paper_loop, backen
     log = simulate(paper_loop.system, SolverSettings(backend=backend, recording=Recording(Record.EVENTS, sample_dt=dt)))
     # recording does not change the computation
     assert _events(log) == _events(dense)
-    assert log.n_steps == 0 and log.jumps[0].x_before is None and not log.has_dense
+    assert log.n_steps == 0 and log.jumps[0].where is None and not log.has_dense
     # samples on the grid k*dt, each equal to the dense output at that (t, j)
     k = np.arange(log.samples_t.size)
     np.testing.assert_array_equal(log.samples_t, k * dt)

@@ -310,12 +310,13 @@ def test_jump_records_follow_the_trigger_and_reset(paper_short):
     lay = cl.layout
     fbar = np.asarray(sc.parameters.fbar)
     assert sol.jumps
-    for r in sol.jumps:
+    from etdac.integrators.jumpstates import jump_states
+    for r, x_before, x_after in zip(sol.jumps, *jump_states(sol)):
         fired = np.array([int(g) for g in r.guards])
         others = np.setdiff1d(np.arange(sc.n_agents), fired)
         k = sc.phase_at(r.t)
-        fb, fa = r.x_before[lay.f], r.x_after[lay.f]
-        fdot = np.asarray(cl.flows[k](r.t, r.x_before, cl.p_value)).reshape(-1)[lay.f]
+        fb, fa = x_before[lay.f], x_after[lay.f]
+        fdot = np.asarray(cl.flows[k](r.t, x_before, cl.p_value)).reshape(-1)[lay.f]
         # eq. (7): the located agent has f <= 0, at most |f'| * bracket below;
         # co-firing agents reach 0 within the simultaneity window; the others
         # have not triggered.
@@ -326,13 +327,16 @@ def test_jump_records_follow_the_trigger_and_reset(paper_short):
         assert np.all(fb[others] > 0.0)
         # eq. (5) reset and the broadcast: f_i = fbar_i, e_i = 0; nothing else moves.
         np.testing.assert_array_equal(fa[fired], fbar[fired])
-        e_after = cl.evaluate_outputs(k, [r.t], r.x_after[None, :])["e"][0]
-        x_after = cl.evaluate_outputs(k, [r.t], r.x_after[None, :])["x"][0]
-        assert np.all(np.abs(e_after[fired]) <= 4 * EPS * np.abs(x_after[fired]))
+        e_after = cl.evaluate_outputs(k, [r.t], x_after[None, :])["e"][0]
+        x_now = cl.evaluate_outputs(k, [r.t], x_after[None, :])["x"][0]
+        # x_hat_i = z_i + r_i(t) rounded, against z_i of the state rebuilt from the dense output (an ulp of z_i)
+        scale = np.abs(x_now[fired]) + np.abs(x_after[lay.z][fired])
+        assert np.all(np.abs(e_after[fired]) <= 4 * EPS * scale)
         mask = np.ones(lay.size, bool)
         mask[lay.f.start + fired] = False
         mask[lay.x_hat.start + fired] = False
-        np.testing.assert_array_equal(r.x_after[mask], r.x_before[mask])
+        np.testing.assert_array_equal(x_after[mask], x_before[mask])
+        assert set(r.where.tolist()) == set((lay.f.start + fired).tolist()) | set((lay.x_hat.start + fired).tolist())
     # Every agent broadcasts at t = 0: e(0) = 0 (no jump record is needed).
     e0 = cl.evaluate_outputs(0, [0.0], sol.x_start[None, :])["e"][0]
     assert np.all(e0 == 0.0)

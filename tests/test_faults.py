@@ -107,7 +107,8 @@ def test_event_storm_ends_on_the_memory_budget(backend, record, deadline):
     per_jump = 8 * 4 + (2 * 8 * sol.x_end.size if record == "dense" else 0)
     assert len(sol.jumps) * per_jump <= settings.budgets.result_bytes  # the recorded jumps fit the budget
     assert "memory budget" in sol.termination.value and "--max-memory" in sol.termination.value
-    msg = sol.termination_message  # what the CLI prints: the sizes in MB/GB and the options, no attribute names
+    from etdac.integrators.budget import ended
+    msg = ended(sol)  # what the CLI prints: the sizes in MB/GB and the options, no attribute names
     assert "1 MiB" in msg and "4 MiB" in msg and f"t = {sol.t_end:g} s" in msg and "SolverSettings" not in msg
     assert ("--record events" in msg) == (record == "dense") and "--max-memory 8M" in msg
 

@@ -106,9 +106,10 @@ def test_four_guards_simultaneous_firings_are_one_record(four_run):
 
 
 def test_four_guards_residual_at_each_event(four_run):
+    from etdac.integrators.jumpstates import jump_states
     sol = four_run
-    for r in sol.jumps:
-        g = r.x_before
+    xb, xa = jump_states(sol)
+    for r, g, after in zip(sol.jumps, xb, xa):
         fired = np.array([int(k) for k in r.guards])
         slopes = np.array(RATES)
         lead = fired[np.argmin(g[fired])]
@@ -129,8 +130,9 @@ def test_four_guards_residual_at_each_event(four_run):
         others = np.setdiff1d(np.arange(4), fired)
         assert np.all(g[others] > 0.0)
         # Jump map: fired guards reset to exactly 1, the rest untouched.
-        assert np.all(r.x_after[fired] == 1.0)
-        np.testing.assert_array_equal(r.x_after[others], r.x_before[others])
+        assert np.all(after[fired] == 1.0)
+        np.testing.assert_array_equal(after[others], g[others])
+        assert set(r.where.tolist()) <= set(fired.tolist())      # a jump records only what it changed
 
 
 def test_guards_reaching_zero_at_t_final_fire_there(simulate):
@@ -180,17 +182,20 @@ def test_simultaneity_window_does_not_depend_on_step_ends(simulate, offset, step
 # --------------------------------------------------------------------------
 
 def test_evaluate_left_and_right_limits_at_jump(four_run):
+    from etdac.integrators.jumpstates import jump_states
     sol = four_run
-    for r in sol.jumps[:6]:
+    xb, xa = jump_states(sol)   # rebuilt from the dense output at t and what each jump changed
+    for r, before, after in zip(sol.jumps[:6], xb, xa):
         left = sol.evaluate(r.t, left=True)
         right = sol.evaluate(r.t)
-        # The left limit is the dense output at the end of the truncated step
-        # (same polynomial, rescaled: a few ulp), the right limit the start of
-        # the next step, i.e. the jump map's value.
-        np.testing.assert_allclose(left, r.x_before, rtol=0, atol=16 * EPS)
-        np.testing.assert_array_equal(right, r.x_after)
-        np.testing.assert_allclose(sol.evaluate(r.t, j=r.j - 1), r.x_before, rtol=0, atol=16 * EPS)
-        np.testing.assert_array_equal(sol.evaluate(r.t, j=r.j), r.x_after)
+        # The left limit is the dense output at the end of the truncated step, the right limit the
+        # start of the next step, i.e. the loop's state after the jump map: the changed entries
+        # bit for bit, the others the left limit's (the located state, rescaled: a few ulp).
+        np.testing.assert_allclose(left, before, rtol=0, atol=16 * EPS)
+        np.testing.assert_allclose(right, after, rtol=0, atol=16 * EPS)
+        np.testing.assert_array_equal(right[r.where], r.values)
+        np.testing.assert_allclose(sol.evaluate(r.t, j=r.j - 1), before, rtol=0, atol=16 * EPS)
+        np.testing.assert_array_equal(sol.evaluate(r.t, j=r.j)[r.where], after[r.where])
         # Between events the flow is exact: f_k(t) = 1 - rate_k (t - last firing).
     t = 0.3
     np.testing.assert_allclose(sol.evaluate(t), 1.0 - np.array(RATES) * t + np.array([0, 0, 0, 1.0]), atol=1e-13)
@@ -272,13 +277,17 @@ def test_guard_left_on_zero_by_a_jump_fires_at_the_same_time(simulate):
     assert sol.termination is Termination.REACHED_T_FINAL
     assert [tuple(int(g) for g in r.guards) for r in sol.jumps] == [(0,), (1,), (0,), (1,)]
     assert [r.j for r in sol.jumps] == [1, 2, 3, 4]
-    for first, second in (sol.jumps[0:2], sol.jumps[2:4]):
+    from etdac.integrators.jumpstates import jump_states
+    xb, xa = jump_states(sol)   # the second jump has no step before it: its before-state is the first's after
+    for k in (0, 2):
+        first, second = sol.jumps[k], sol.jumps[k + 1]
         assert second.t == first.t  # same instant, separate jump
         assert second.bracket == 0.0  # no flow in between
-        np.testing.assert_array_equal(second.x_before, first.x_after)
-        np.testing.assert_array_equal(second.x_after, [1.0, 5.0])
+        np.testing.assert_array_equal(xb[k + 1], xa[k])
+        np.testing.assert_array_equal(xa[k + 1], [1.0, 5.0])
+        np.testing.assert_array_equal(sol.evaluate(second.t, j=second.j), xa[k + 1])
         # Guard 1 was positive at the first jump (x1 ~ 5 - 0.1 t), so it did not co-fire.
-        assert first.x_before[1] > 4.0
+        assert xb[k][1] > 4.0
     np.testing.assert_allclose([sol.jumps[0].t, sol.jumps[2].t], [1.0, 2.0], atol=2 * DEFAULT.events.root_tol + 8 * EPS)
     # x1 after the last reset: 5 - 0.1 (2.5 - t_2).
     assert sol.x_end[1] == pytest.approx(5.0 - 0.1 * (2.5 - sol.jumps[2].t), abs=1e-13)

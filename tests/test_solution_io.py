@@ -34,8 +34,9 @@ def test_save_then_load_gives_the_same_solution(run, tmp_path):
     for k in ("t0", "h", "y0", "G", "j", "phase", "mode", "x_start", "x_end", "p", "samples_t", "samples_x"):
         assert np.array_equal(getattr(back, k), getattr(sol, k)), k
     assert same_events(back.jumps, sol.jumps)
-    assert all(np.array_equal(a.x_before, b.x_before) and np.array_equal(a.x_after, b.x_after)
+    assert all(np.array_equal(a.where, b.where) and np.array_equal(a.values, b.values)
                for a, b in zip(back.jumps, sol.jumps))
+    assert sum(r.where.size for r in sol.jumps) == 2 * sum(len(r.guards) for r in sol.jumps)  # x_hat_i, f_i
     assert back.termination is sol.termination and back.stats == sol.stats and back.p_names == sol.p_names
     t = 0.5 * T
     assert np.array_equal(back.evaluate(t), sol.evaluate(t))

@@ -42,9 +42,9 @@ def test_the_replayed_dense_solution_is_the_saved_one_bit_for_bit(saved):
     for k in DENSE_ARRAYS:
         assert np.array_equal(getattr(again, k), getattr(stored, k)), k
     assert again.n_steps == stored.n_steps > 100 and len(again.jumps) == len(stored.jumps) > 20
-    for a, b in zip(again.jumps, stored.jumps):   # every jump: time, guards, bracket and both states
+    for a, b in zip(again.jumps, stored.jumps):   # every jump: time, guards, bracket and what it changed
         assert (a.t, a.j, a.guards, a.bracket) == (b.t, b.j, b.guards, b.bracket)
-        assert np.array_equal(a.x_before, b.x_before) and np.array_equal(a.x_after, b.x_after)
+        assert np.array_equal(a.where, b.where) and np.array_equal(a.values, b.values)
     # and both are the run that was written (events.csv)
     fa, ft = firings(stored.jumps)
     assert np.array_equal(fa, rec.agents) and np.array_equal(ft, rec.times)

@@ -144,13 +144,14 @@ def build_context(sol, cl, settings: VerifySettings, consts: tuple | None = None
 def _jump_rows(sol, cl, consts, kernel, acc, tol) -> JumpRows:
     """Evaluate the states on both sides of every jump (V; the invariants folded into ``acc``)."""
     lay = cl.layout
-    nx, m = lay.size, len(sol.jumps)
+    m = len(sol.jumps)
     fbar = np.asarray(cl.scenario.parameters.fbar)
     root_tol = float(sol.settings.events.root_tol)
     jt = np.array([r.t for r in sol.jumps], dtype=float)
     jj = np.array([r.j for r in sol.jumps], dtype=np.int64)
-    xb = np.array([r.x_before for r in sol.jumps], dtype=float).reshape(m, nx)
-    xa = np.array([r.x_after for r in sol.jumps], dtype=float).reshape(m, nx)
+    # the loops keep what a jump changed; both sides come from the dense output at t plus that change
+    from ..integrators.jumpstates import jump_states
+    xb, xa = jump_states(sol)
     br = np.maximum(np.array([r.bracket for r in sol.jumps], dtype=float), root_tol)
     phase = np.array([lay.phase_at(t) for t in jt], dtype=np.int64)
     ncomp = max(len(c) for c in cl.components)

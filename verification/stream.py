@@ -24,6 +24,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..integrators.budget import ended
 from ..integrators.solution import EventLog
 from .asymptotic import convergence, gain_convergence, judged_windows, uniform_over_time
 from .constants import CONNECTIVITY_NOTE, proof_constants
@@ -142,7 +143,7 @@ class StreamVerifier:
         r = self.run
         r["t_end"], r["termination"] = float(piece.t_end), piece.termination.value
         r["complete"] = piece.termination.success
-        self.end_reason = piece.termination_message
+        self.end_reason = ended(piece)
         r["steps"] += int(piece.n_steps)
         r["jumps"] += len(piece.jumps)
         r["pieces"] += 1

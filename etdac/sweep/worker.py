@@ -156,6 +156,7 @@ def execute(spec: RunSpec) -> dict:
     else:
         run, report = run_scenario(sc, settings), None
     sol = run.solution
+    from ..integrators.budget import ended
     n = sc.n_agents
     total, mins, means = _interval_stats(sol, n)
     horizon = sol.t_end - sol.t_start
@@ -163,7 +164,8 @@ def execute(spec: RunSpec) -> dict:
     row = {
         "key": spec.key, "point": spec.point, "seed": spec.seed,
         "status": OK if sol.termination.success else ENDED_EARLY,
-        "termination": sol.termination.name, "message": "" if sol.termination.success else sol.termination_message,
+        "termination": sol.termination.name,
+        "message": "" if sol.termination.success else ended(sol),
         "t_end": float(sol.t_end), "backend": run.settings.backend.value,
         "jumps": int(len(sol.jumps)), "steps": int(sol.stats.steps),
         "total_i": total, "min_i": mins, "mean_interval_i": means,

@@ -26,6 +26,7 @@ from . import __version__
 from .integrators.auto import BackendChoice, choose_backend
 from .integrators.budget import ended
 from .integrators.hybrid import Backend, SolverSettings, simulate
+from .integrators.settings import Record
 from .integrators.solution import EventLog, HybridSolution
 from .model.closed_loop import ClosedLoop, build_closed_loop
 from .model.errors import InputError
@@ -67,10 +68,31 @@ def choose(scenario: Scenario, settings: SolverSettings | None = None, dense: bo
             built.append(build_closed_loop(scenario))
         return built[0].system
     choice = choose_backend(scenario, system, settings, dense)
+    if dense is None and choice.record is Record.DENSE and choice.backend is Backend.NATIVE:
+        choice = _fit_record(choice, system(), settings)
     settings = dataclasses.replace(settings, backend=choice.backend).with_recording(choice.record)
     if choice.backend is not Backend.ASYNC:
         system()
     return (built[0] if built else None), settings, choice
+
+
+def _fit_record(choice: BackendChoice, system, settings: SolverSettings) -> BackendChoice:
+    """Keep the dense output only when its estimate fits the result's budget, else the event log (one line why).
+
+    Nothing asked for the dense output (``dense=None``: no ``--record``), so a
+    run whose dense output would end it on the memory budget records the
+    event log and grid samples instead (``simulate --verify`` then verifies it
+    while it runs) rather than stopping early (:func:`.integrators.budget.estimate_recording`).
+    """
+    from .integrators.budget import estimate_recording
+    budget = settings.budgets.result_bytes
+    est = estimate_recording(system, settings)
+    if est.dense_bytes <= budget:
+        return choice
+    note = (f"{est.line(budget)}: recording the event log and grid samples instead (--record dense to insist, "
+            "--max-memory to raise the budget; --verify verifies it while it runs)")
+    return dataclasses.replace(choice, record=Record.EVENTS, notice=note if choice.notice is None
+                               else f"{choice.notice}; {note}")
 
 
 def run_scenario(scenario: Scenario, settings: SolverSettings | None = None, progress=None,
@@ -91,7 +113,7 @@ def run_scenario(scenario: Scenario, settings: SolverSettings | None = None, pro
         # per-agent integration from the scenario: the global CasADi closed loop
         # (seconds to build for 10^3 agents) is not built
         from .integrators.async_dac import simulate_async
-        sol = simulate_async(scenario, settings)
+        sol = simulate_async(scenario, settings, progress=progress)
     else:
         sol = simulate(cl.system, settings, progress=progress)
     return Run(scenario, cl, sol, settings, choice)
@@ -207,24 +229,34 @@ def trajectory(run: Run, sample_dt: float = 1e-3,
             X *= th[:, None]
         X += sol.y0[s]
         phase = sol.phase[s]
+        blocks = [X]
     else:  # event log only: the solver's grid samples (if any) and the final state
         t = np.append(sol.samples_t, sol.t_end)
         j = np.append(sol.samples_j, sol.final_j)
-        X = np.vstack([sol.samples_x.reshape(-1, sol.x_end.size), sol.x_end[None, :]])
+        # two blocks, not one stacked copy: the grid of a 200-agent run is ~0.5 GB
+        blocks = [sol.samples_x.reshape(-1, sol.x_end.size), sol.x_end[None, :]]
         phase = np.array([sc.layout.phase_at(tt) for tt in t], dtype=np.int64)
     names = _FULL_KEYS if full else _REPORT_KEYS
-    outs = {name: np.empty((t.size, sc.n_agents)) for name in names}
-    for k in np.unique(phase):
-        sel = phase == k
-        for name, v in numpy_outputs(sc, int(k), t[sel], X[sel], names).items():
-            outs[name][sel] = v
     lay = sc.layout
-    parts = lay.unpack(X)
+    kept = ("c", "c_hat", "f", "z", "x_hat") if full else ("c", "c_hat", "f")
+    outs = {name: np.empty((t.size, sc.n_agents)) for name in names}
+    outs.update({name: np.empty((t.size, len(range(*getattr(lay, name).indices(lay.size))))) for name in kept})
+    off = 0
+    for B in (B for B in blocks if len(B)):
+        ph = phase[off:off + len(B)]
+        cuts = np.flatnonzero(np.diff(ph)) + 1   # samples are in time order: each phase is one run of rows
+        for a, b in zip(np.r_[0, cuts], np.r_[cuts, len(B)]):
+            rows = slice(off + a, off + b)
+            for name, v in numpy_outputs(sc, int(ph[a]), t[rows], B[a:b], names).items():
+                outs[name][rows] = v
+            for name in kept:
+                outs[name][rows] = B[a:b, getattr(lay, name)]
+        off += len(B)
     ev_agent, ev_time = broadcasts(sol, sc.n_agents)
-    arrays = {"t": t, "j": j, "phase": phase, **outs,
-              "c": parts["c"], "c_hat": parts["c_hat"], "f": parts["f"]}
+    arrays = {"t": t, "j": j, "phase": phase, **{k: outs[k] for k in names},
+              "c": outs["c"], "c_hat": outs["c_hat"], "f": outs["f"]}
     if full:
-        arrays.update(z=parts["z"], x_hat=parts["x_hat"])
+        arrays.update(z=outs["z"], x_hat=outs["x_hat"])
     arrays.update(pairs=np.array(lay.pairs, dtype=np.int64).reshape(-1, 2) + 1,
                   event_agent=ev_agent + 1, event_time=ev_time)
     return arrays

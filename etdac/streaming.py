@@ -137,6 +137,13 @@ def simulate_and_verify(sc, settings, out: Path, stages, args, dense: bool | Non
     from .verification import VerifySettings, verify
     vs = VerifySettings(window_s=args.window_s)
     content = TrajectoryContent(args.trajectory)
+    if dense is None and resolve_backend(settings.backend) is Backend.NATIVE:
+        from .run import choose   # no --record: dense only when its estimate fits the budget, else stream
+        choice = choose(sc, settings, None)[2]
+        if choice.record is Record.EVENTS:
+            import sys
+            print(f"etdac: note: {choice.notice}", file=sys.stderr)
+            dense = False
     if dense is False and resolve_backend(settings.backend) is Backend.NATIVE:
         with stages.stage("simulate + verify"):
             run, report = simulate_verified(sc, settings.with_recording(Record.EVENTS, args.sample_dt), vs)

@@ -435,7 +435,8 @@ int etdac_async_simulate(const AModel *M, const ASettings *s, AResult *r, poll_c
   long long passes = 0;
   while (term < 0) {
     long long k = S.heap[0];
-    if (poll && ++passes % POLL_EVERY == 0 && poll(S.key[k], 0)) { term = 6; break; }
+    /* kind 1: also a progress report (the time of the next action), every POLL_EVERY actions */
+    if (poll && ++passes % POLL_EVERY == 0 && poll(S.key[k], 1)) { term = 6; break; }
     int ok = 1;
     int rs = sample_until(&S, S.key[k]);
     if (rs) { term = rs == -2 ? 5 : 4; break; }

@@ -337,7 +337,7 @@ class _ModelArrays:
 
 
 def simulate_async(scenario: Scenario, settings: SolverSettings | None = None, *,
-                   record_states: bool | None = None, restart: str = "step") -> HybridSolution:
+                   record_states: bool | None = None, restart: str = "step", progress=None) -> HybridSolution:
     """Simulate ``scenario`` with one adaptive integrator per agent.
 
     Parameters
@@ -369,6 +369,8 @@ def simulate_async(scenario: Scenario, settings: SolverSettings | None = None, *
         event), so its dense output is accurate; the asynchronous steps are
         longer, and on the ring tests restarting from the dense output
         made event times about 5x less accurate than the global loop's.
+    progress : callable, optional
+        Called with the simulated time every few thousand actions.
 
     Returns
     -------
@@ -419,7 +421,7 @@ def simulate_async(scenario: Scenario, settings: SolverSettings | None = None, *
     res.x_end = x_end.ctypes.data_as(_D)
     w0 = time.perf_counter()
     try:
-        with Poll() as poll:  # lets SIGINT/SIGTERM stop the kernel (see native.Poll)
+        with Poll(progress) as poll:  # progress every few thousand actions; SIGINT/SIGTERM stop the kernel
             lib.etdac_async_simulate(ctypes.byref(arrays.struct), ctypes.byref(s), ctypes.byref(res),
                                      poll.c_callback)
         wall = time.perf_counter() - w0

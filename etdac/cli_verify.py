@@ -15,6 +15,7 @@ Exit codes: 0 every required check passed, 3 a required check did not pass
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import math
 import os
 import sys
@@ -156,14 +157,37 @@ def _verify(job: _Job):
     vs = VerifySettings(min_interval=job.min_interval, window_s=job.window_s)
     if job.run_folder is not None:
         return verify_folder(job.run_folder, vs)
-    from .integrators.hybrid import resolve_backend, simulate
-    from .integrators.settings import Backend
+    from .integrators.auto import choose_backend
+    from .integrators.hybrid import simulate
+    from .integrators.settings import Backend, Record
     from .model.closed_loop import build_closed_loop
-    cl = build_closed_loop(job.scenario)   # a scenario: simulate and verify in one streaming pass where possible
-    if resolve_backend(job.settings.backend, cl.system, job.settings.tableau) is Backend.NATIVE:
-        from .streaming import simulate_verified
-        return with_source(simulate_verified(job.scenario, job.settings, vs)[1], Source.SIMULATED)
-    return with_source(verify(simulate(cl.system, job.settings), cl, settings=vs), Source.SIMULATED)
+    from .progress import Stages, interactive
+    from .streaming import simulate_verified
+    sc, built = job.scenario, []
+
+    def system():   # built only when the choice needs it: a network too large to compile never is
+        if not built:
+            built.append(build_closed_loop(sc))
+        return built[0].system
+    # the loop `simulate` would pick (a large network: the asynchronous kernel, not the Python loop
+    # after minutes of building a global model it cannot compile), said in one line
+    choice = choose_backend(sc, system, job.settings, None)
+    print(f"backend: {choice.reason}", file=sys.stderr)
+    settings = dataclasses.replace(job.settings, backend=choice.backend)
+    with Stages(interactive(False)).simulation(sc.phases[0].start, sc.t_final) as progress:
+        if choice.backend is Backend.PYTHON:
+            if choice.notice:
+                print(f"etdac: note: {choice.notice}", file=sys.stderr)
+            report = verify(simulate(system(), settings, progress=progress), built[0], settings=vs)
+        else:   # compiled loop: simulated and verified segment by segment; async: event log and grid samples
+            if choice.backend is Backend.ASYNC:
+                settings = settings.with_recording(Record.EVENTS, _GRID_S)
+            report = simulate_verified(sc, settings, vs, progress=progress)[1]
+    return with_source(report, Source.SIMULATED)
+
+
+#: Grid of the state samples an event-log verification judges the windowed evidence on [s] (simulate's default).
+_GRID_S = 1e-3
 
 
 def _write(job: _Job, report) -> None:

@@ -224,3 +224,25 @@ def test_a_run_that_ended_early_exits_3_naming_the_reason(tmp_path, capsys):
     assert data["run"]["t_end"] < T_FINAL
     failures = ET.parse(path).getroot().findall("testcase/failure")
     assert [f.get("message").split()[0] for f in failures] == ["run.complete"]
+
+
+def test_scenario_too_large_to_compile_is_verified_by_the_async_kernel(toml, tmp_path, monkeypatch, capsys):
+    """verify SCENARIO.toml takes simulate's loop: a model above the compile limit runs the asynchronous
+    kernel and its event-log checks, without building the global closed loop (minutes for 200 agents)."""
+    import etdac.integrators.auto as auto
+    import etdac.model.closed_loop as closed_loop
+    monkeypatch.setattr(auto, "NATIVE_MAX_INSTRUCTIONS", 1000)    # the paper's 8 agents count as large here
+    def refuse(*_):
+        raise AssertionError("the global closed loop was built")
+    monkeypatch.setattr(closed_loop, "build_closed_loop", refuse)
+    out = tmp_path / "v"
+    code = main(["verify", str(toml), "--out", str(out)])
+    cap = capsys.readouterr()
+    assert "asynchronous per-agent integrator" in cap.err
+    data = json.loads((out / "verification.json").read_text())
+    status = {c["id"]: c["status"] for c in data["checks"]}
+    assert status["run.complete"] == "pass" and data["run"]["t_end"] == pytest.approx(T_FINAL)
+    # Theorem 2's bound needs the sups of |e_i| along every interval: not judged from grid samples, so the
+    # default required checks are inconclusive and verify says so with exit 3 instead of passing
+    assert status["thm2.min_interval_bound"] == "inconclusive" and code == 3
+    assert "thm2.min_interval_bound" in cap.err

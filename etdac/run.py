@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import dataclasses
 import enum
-import io
 import json
 import math
 import os
@@ -262,18 +261,46 @@ def trajectory(run: Run, sample_dt: float = 1e-3,
     return arrays
 
 
+class _Drain:
+    """A write-only stream whose bytes are taken out as they come (no tell/seek: zipfile streams)."""
+
+    def __init__(self) -> None:
+        self.parts: list = []
+
+    def write(self, data) -> int:
+        self.parts.append(bytes(data))
+        return len(data)
+
+    def flush(self) -> None:
+        pass
+
+    def take(self) -> bytes:
+        out, self.parts = b"".join(self.parts), []
+        return out
+
+
+def npz_chunks(arrays: dict[str, np.ndarray], level: int = 1):
+    """``arrays`` as ``.npz`` byte chunks, one array at a time (what :func:`npz_bytes` returns, in pieces).
+
+    For :func:`atomic_write`: the compressed file is never held whole in
+    memory (a 200-agent trajectory is ~0.5 GB compressed).
+    """
+    drain = _Drain()
+    with zipfile.ZipFile(drain, "w", compression=zipfile.ZIP_DEFLATED, compresslevel=level) as zf:
+        for name, value in arrays.items():
+            with zf.open(f"{name}.npy", "w", force_zip64=True) as fh:
+                np.lib.format.write_array(fh, np.ascontiguousarray(value), allow_pickle=False)
+            yield drain.take()
+    yield drain.take()
+
+
 def npz_bytes(arrays: dict[str, np.ndarray], level: int = 1) -> bytes:
     """``arrays`` as ``.npz`` bytes (what ``numpy.load`` reads), deflated at zlib ``level``.
 
     Level 1 gives nearly the size of ``savez_compressed``'s level 6 on these
     float arrays in about half the time (measured on the paper run).
     """
-    buf = io.BytesIO()
-    with zipfile.ZipFile(buf, "w", compression=zipfile.ZIP_DEFLATED, compresslevel=level) as zf:
-        for name, value in arrays.items():
-            with zf.open(f"{name}.npy", "w", force_zip64=True) as fh:
-                np.lib.format.write_array(fh, np.ascontiguousarray(value), allow_pickle=False)
-    return buf.getvalue()
+    return b"".join(npz_chunks(arrays, level))
 
 
 def versions() -> dict:
@@ -450,10 +477,10 @@ def write_outputs(run: Run, out: Path, wall_time: float, sample_dt: float = 1e-3
     summ = summary(run, wall_time)
     summ["trajectory"] = content.value
     summary_bytes = (json.dumps(summ, indent=2, allow_nan=False, default=_json_default) + "\n").encode()
-    npz = npz_bytes(trajectory(run, sample_dt, content))
+    npz = trajectory(run, sample_dt, content)
     out.mkdir(parents=True, exist_ok=True)
     begin_run(out)  # from here until finish_run the folder is refused as incomplete
-    atomic_write(out / "trajectory.npz", npz)
+    atomic_write(out / "trajectory.npz", npz_chunks(npz))
     atomic_write(out / "events.csv", _events_csv(*broadcasts(run.solution, sc.n_agents)))
     atomic_write(out / "summary.json", summary_bytes)
     names, digests = RUN_FILES, {}

@@ -194,12 +194,15 @@ def check_belongs(sol, rec: RecordedRun, cl) -> None:
 
 
 def _dense_bytes_estimate(rec: RecordedRun) -> float:
-    """Bytes of the dense output a one-piece replay holds: ~8 (degree + 1) n per step plus the jump states."""
+    """Bytes of the dense output a one-piece replay holds: ~8 (degree + 1) n per step plus ~64 per jump (its
+    time, bracket, guards and the two entries it changed)."""
     stats = rec.summary.get("stats") if isinstance(rec.summary.get("stats"), dict) else {}
     steps = stats.get("steps", 0)
     steps = steps if isinstance(steps, int) and steps >= 0 else 0
     n = rec.scenario.layout.size
-    return 8.0 * steps * n * (rec.settings.tableau.dense.shape[1] + 2) + 16.0 * n * rec.times.size
+    from .integrators.budget import capacity   # the C tables reserve doubling capacities, not rows
+    row = 8.0 * (4 + n * (rec.settings.tableau.dense.shape[1] + 1))
+    return capacity(steps, row) * row + 64.0 * rec.times.size
 
 
 def verify_folder(folder: Path, settings=None, progress=None):
@@ -212,6 +215,7 @@ def verify_folder(folder: Path, settings=None, progress=None):
         reproduce ``events.csv``, or a one-piece event-log run whose dense
         output would not fit the memory budget.
     """
+    from .integrators.budget import size_text
     from .integrators.replay import replay_pieces
     from .integrators.settings import Backend, Record
     from .integrators.solution import SOLUTION_JSON, SOLUTION_NPZ, HybridSolution
@@ -235,9 +239,9 @@ def verify_folder(folder: Path, settings=None, progress=None):
     if rec.segment is None:
         need = _dense_bytes_estimate(rec)
         if s.recording.record is Record.EVENTS and need > s.budgets.result_bytes:
-            raise InputError(str(folder), f"was simulated in one piece with --record events; replaying it needs its "
-                             f"dense output at once (~{need / 1e9:.3g} GB), above the memory budget of "
-                             f"{s.budgets.result_bytes / 1e9:.3g} GB", "simulate it with --record events --verify "
+            raise InputError(str(folder), f"kept only its event log (simulated in one piece); replaying it needs its "
+                             f"dense output at once (~{size_text(need)}), above the result's share {size_text(s.budgets.result_bytes)} "
+                             f"of the memory budget (--max-memory)", "simulate it with --record events --verify "
                              "(verified in segments while it runs), or verify SCENARIO.toml --t-final T (one streaming "
                              "pass)")
         (sol,) = replay_pieces(rec.scenario, s, closed_loop=cl, p=rec.p, expected=expected, progress=progress,

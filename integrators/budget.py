@@ -59,7 +59,7 @@ PROBE_FRACTION = 0.1
 GROWTH = 2.0
 
 
-def _capacity(rows: float, row_bytes: float) -> float:
+def capacity(rows: float, row_bytes: float) -> float:
     """Rows the C tables reserve to hold ``rows`` (buffers.h ``next_cap``: ~1 MB first, then doubling)."""
     cap = max(16, int((1 << 20) / row_bytes)) if row_bytes > 1024 else 1024
     while cap < rows:
@@ -128,8 +128,8 @@ def estimate_recording(system, settings: SolverSettings) -> RecordingEstimate:
     nx, nd, nm = system.n_state, settings.tableau.dense.shape[1], system.n_modes
     N, K, F = steps_s * horizon, jumps_s * horizon, fired_s * horizon
     step_row = 8.0 * (4 + nx * (1 + nd)) + max(nm, 1)
-    events = _capacity(K, 32.0) * 32.0 + _capacity(F, 8.0) * 8.0
-    dense = _capacity(N, step_row) * step_row + _capacity(K, 40.0) * 8.0 + events + _capacity(2 * F, 16.0) * 16.0
+    events = capacity(K, 32.0) * 32.0 + capacity(F, 8.0) * 8.0
+    dense = capacity(N, step_row) * step_row + capacity(K, 40.0) * 8.0 + events + capacity(2 * F, 16.0) * 16.0
     dt = settings.recording.sample_dt
     samples = (horizon / dt) * 8.0 * (2 + nx) if dt else 0.0
     return RecordingEstimate(probe, steps_s, jumps_s, fired_s, horizon, dense + samples, events + samples)

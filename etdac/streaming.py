@@ -140,10 +140,11 @@ def simulate_and_verify(sc, settings, out: Path, stages, args, dense: bool | Non
     if dense is None and resolve_backend(settings.backend) is Backend.NATIVE:
         from .run import choose   # no --record: dense only when its estimate fits the budget, else stream
         choice = choose(sc, settings, None)[2]
-        if choice.record is Record.EVENTS:
-            import sys
-            print(f"etdac: note: {choice.notice}", file=sys.stderr)
-            dense = False
+        if choice.backend is Backend.NATIVE:     # (a large network: the asynchronous kernel, stored path)
+            if choice.record is Record.EVENTS:
+                import sys
+                print(f"etdac: note: {choice.notice}", file=sys.stderr)
+            dense = choice.record is Record.DENSE   # decided: the stored path does not probe again
     if dense is False and resolve_backend(settings.backend) is Backend.NATIVE:
         with stages.stage("simulate + verify"):
             run, report = simulate_verified(sc, settings.with_recording(Record.EVENTS, args.sample_dt), vs)

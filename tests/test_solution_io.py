@@ -82,6 +82,11 @@ TAMPERED = [
     ("offsets", _set("jump_offsets", lambda v: v[::-1].copy()), "offsets"),
     ("guard", _set("jump_guards", lambda v: v + 100), "guard indices"),
     ("extra", lambda m, a: a.update(evil=np.zeros(1)), "holds arrays"),
+    # schema 2 kept both whole states of every jump; schema 3 keeps what each changed: refused in one line
+    ("version 2", lambda m, a: m.update(version=2), "schema version 2; this etdac reads version 3"),
+    ("changed entry", _set("jump_where", lambda v: v + 10 ** 6), "state indices"),
+    ("value offsets", _set("jump_value_offsets", lambda v: v[::-1].copy()), "value offsets"),
+    ("changed value", _set("jump_values", lambda v: np.where(np.arange(v.size) == 0, np.inf, v)), "non-finite"),
 ]
 
 

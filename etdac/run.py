@@ -207,6 +207,10 @@ def _sample_points(sol: HybridSolution, sample_dt: float, every_step: bool
     return s_all[order], th_all[order], t_all[order], sol.j[s_all[order]]
 
 
+#: Rows of samples whose outputs are computed at once (their per-pair temporaries: ~10 MB for 200 agents).
+_ROWS = 1024
+
+
 def trajectory(run: Run, sample_dt: float = 1e-3,
                content: TrajectoryContent = TrajectoryContent.REPORT) -> dict[str, np.ndarray]:
     """Samples of the run for plots and comparisons without re-simulating.
@@ -244,12 +248,14 @@ def trajectory(run: Run, sample_dt: float = 1e-3,
     for B in (B for B in blocks if len(B)):
         ph = phase[off:off + len(B)]
         cuts = np.flatnonzero(np.diff(ph)) + 1   # samples are in time order: each phase is one run of rows
-        for a, b in zip(np.r_[0, cuts], np.r_[cuts, len(B)]):
-            rows = slice(off + a, off + b)
-            for name, v in numpy_outputs(sc, int(ph[a]), t[rows], B[a:b], names).items():
-                outs[name][rows] = v
-            for name in kept:
-                outs[name][rows] = B[a:b, getattr(lay, name)]
+        for a0, b0 in zip(np.r_[0, cuts], np.r_[cuts, len(B)]):
+            for a in range(int(a0), int(b0), _ROWS):   # in blocks of rows: the outputs' temporaries stay small
+                b = min(a + _ROWS, int(b0))
+                rows = slice(off + a, off + b)
+                for name, v in numpy_outputs(sc, int(ph[a]), t[rows], B[a:b], names).items():
+                    outs[name][rows] = v
+                for name in kept:
+                    outs[name][rows] = B[a:b, getattr(lay, name)]
         off += len(B)
     ev_agent, ev_time = broadcasts(sol, sc.n_agents)
     arrays = {"t": t, "j": j, "phase": phase, **{k: outs[k] for k in names},
@@ -274,8 +280,8 @@ class _Drain:
     def flush(self) -> None:
         pass
 
-    def take(self) -> bytes:
-        out, self.parts = b"".join(self.parts), []
+    def take(self) -> list:
+        out, self.parts = self.parts, []
         return out
 
 
@@ -290,8 +296,8 @@ def npz_chunks(arrays: dict[str, np.ndarray], level: int = 1):
         for name, value in arrays.items():
             with zf.open(f"{name}.npy", "w", force_zip64=True) as fh:
                 np.lib.format.write_array(fh, np.ascontiguousarray(value), allow_pickle=False)
-            yield drain.take()
-    yield drain.take()
+            yield from drain.take()   # the pieces as written: no joined copy of a compressed array
+    yield from drain.take()
 
 
 def npz_bytes(arrays: dict[str, np.ndarray], level: int = 1) -> bytes:

@@ -81,9 +81,9 @@ class RecordingEstimate:
         Seconds the run covers.
     dense_bytes, events_bytes : float
         Bytes of the C tables with dense output (every step's ``y0`` and interpolant, ``8 (4 + n (d + 1))
-        + n_modes`` bytes, plus 32 bytes per jump and 24 per changed entry) and with the event log only
-        (32 bytes per jump, 8 per firing), each with the tables' doubling; plus the grid samples
-        (``8 (2 + n)`` bytes each) when ``sample_dt`` is set.
+        + n_modes`` bytes, 40 bytes per jump, 8 per firing and 16 per changed entry, two per firing) and
+        with the event log only (32 bytes per jump, 8 per firing), each with the tables' doubling; plus
+        the grid samples (``8 (2 + n)`` bytes each) when ``sample_dt`` is set.
     """
 
     probe_s: float
@@ -129,7 +129,9 @@ def estimate_recording(system, settings: SolverSettings) -> RecordingEstimate:
     N, K, F = steps_s * horizon, jumps_s * horizon, fired_s * horizon
     step_row = 8.0 * (4 + nx * (1 + nd)) + max(nm, 1)
     events = capacity(K, 32.0) * 32.0 + capacity(F, 8.0) * 8.0
-    dense = capacity(N, step_row) * step_row + capacity(K, 40.0) * 8.0 + events + capacity(2 * F, 16.0) * 16.0
+    # with dense output a jump row also holds where its changes start, and each change (2 a firing) 16 bytes
+    dense = (capacity(N, step_row) * step_row + capacity(K, 40.0) * 40.0 + capacity(F, 8.0) * 8.0
+             + capacity(2 * F, 16.0) * 16.0)
     dt = settings.recording.sample_dt
     samples = (horizon / dt) * 8.0 * (2 + nx) if dt else 0.0
     return RecordingEstimate(probe, steps_s, jumps_s, fired_s, horizon, dense + samples, events + samples)

@@ -108,7 +108,8 @@ def _simulate_into(args: argparse.Namespace, sc, settings, out) -> int:
           + (", verification.json, windows.npz" if report is not None else "") + f"; {stages.line()}")
     sol = run.solution
     if not sol.termination.success:
-        print(f"etdac: error: run ended early at t = {sol.t_end!r} s: {sol.termination.value}", file=sys.stderr)
+        from .integrators.budget import ended
+        print(f"etdac: error: run ended early at t = {sol.t_end!r} s: {ended(sol)}", file=sys.stderr)
         return EXIT_INTERNAL
     if report is not None:
         from .verification import DEFAULT_REQUIRED

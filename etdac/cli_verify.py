@@ -6,14 +6,17 @@ TARGET is a ``simulate`` output folder (verified from its saved solution
 ``.toml`` scenario, which is simulated first.  Writes ``verification.json``
 (and optionally JUnit XML) atomically and prints a table.
 
-Exit codes: 0 every required check passed, 3 a required check did not pass,
-2 bad input (one line on stderr, nothing written), 1 internal failure.
+Required checks: thm2.min_interval_bound, thm1.invariants and run.complete
+(the run reached t_final); --require adds to them, --require-only replaces them.
+Exit codes: 0 every required check passed, 3 a required check did not pass
+(a run that ended early fails run.complete, with the reason), 2 bad input (one line on stderr, nothing written), 1 internal failure.
 """
 
 from __future__ import annotations
 
 import argparse
 import contextlib
+import dataclasses
 import math
 import os
 import sys
@@ -37,8 +40,11 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--require-min-interval", metavar="SECONDS", type=float, default=None,
                    help="fail (exit 3) if any agent's observed minimum inter-event interval is below SECONDS")
     p.add_argument("--require", metavar="CHECK_ID", action="append", default=None,
-                   help="fail unless this check passes (repeatable; default: thm2.min_interval_bound, "
-                        "thm1.invariants)")
+                   help="also require this check (repeatable), in addition to the default required checks "
+                        "thm2.min_interval_bound, thm1.invariants, run.complete")
+    p.add_argument("--require-only", metavar="CHECK_ID", nargs="+", action="extend", default=None,
+                   help="require exactly these checks instead of the default ones (with --require: these plus "
+                        "those)")
     p.add_argument("--junit", metavar="FILE", default=None, help="also write JUnit XML, one test case per check; a required check that does not pass "
                         "is a failure (so failures > 0 exactly when verify exits 3), any other check that "
                         "does not pass is skipped with its reason")
@@ -91,6 +97,8 @@ def run(args: argparse.Namespace) -> int:
     failed = report.failed(job.required)
     if failed:
         print(f"required checks not passed: {', '.join(failed)}", file=sys.stderr)
+        for cid in failed:
+            print(f"  {cid}: {report.get(cid).reason}", file=sys.stderr)
         return EXIT_REQUIRED
     print(f"required checks passed: {', '.join(job.required)}")
     return EXIT_OK
@@ -99,10 +107,14 @@ def run(args: argparse.Namespace) -> int:
 def _job(args) -> _Job:
     from .run import default_out_dir, prepare_out_dir
     from .verification import CHECK_IDS, DEFAULT_REQUIRED
-    required = tuple(args.require) if args.require else DEFAULT_REQUIRED
-    for cid in required:
-        if cid not in CHECK_IDS:
-            raise InputError("--require", f"unknown check id {cid!r}", f"use one of {', '.join(CHECK_IDS)}")
+    for name, ids in (("--require-only", args.require_only), ("--require", args.require)):
+        for cid in ids or ():
+            if cid not in CHECK_IDS:
+                raise InputError(name, f"unknown check id {cid!r}", f"use one of {', '.join(CHECK_IDS)}")
+    # --require adds to the defaults (a CI line naming one extra check keeps Theorem 2's bound and the
+    # invariants required); only the explicit --require-only replaces them
+    base = tuple(args.require_only) if args.require_only is not None else DEFAULT_REQUIRED
+    required = tuple(dict.fromkeys(base + tuple(args.require or ())))
     mi = args.require_min_interval
     if mi is not None and not (math.isfinite(mi) and mi >= 0):
         raise InputError("--require-min-interval", f"must be a finite number of seconds >= 0, got {mi!r}")
@@ -151,14 +163,37 @@ def _verify(job: _Job):
     vs = VerifySettings(min_interval=job.min_interval, window_s=job.window_s)
     if job.run_folder is not None:
         return verify_folder(job.run_folder, vs)
-    from .integrators.hybrid import resolve_backend, simulate
-    from .integrators.settings import Backend
+    from .integrators.auto import choose_backend
+    from .integrators.hybrid import simulate
+    from .integrators.settings import Backend, Record
     from .model.closed_loop import build_closed_loop
-    cl = build_closed_loop(job.scenario)   # a scenario: simulate and verify in one streaming pass where possible
-    if resolve_backend(job.settings.backend, cl.system, job.settings.tableau) is Backend.NATIVE:
-        from .streaming import simulate_verified
-        return with_source(simulate_verified(job.scenario, job.settings, vs)[1], Source.SIMULATED)
-    return with_source(verify(simulate(cl.system, job.settings), cl, settings=vs), Source.SIMULATED)
+    from .progress import Stages, interactive
+    from .streaming import simulate_verified
+    sc, built = job.scenario, []
+
+    def system():   # built only when the choice needs it: a network too large to compile never is
+        if not built:
+            built.append(build_closed_loop(sc))
+        return built[0].system
+    # the loop `simulate` would pick (a large network: the asynchronous kernel, not the Python loop
+    # after minutes of building a global model it cannot compile), said in one line
+    choice = choose_backend(sc, system, job.settings, None)
+    print(f"backend: {choice.reason}", file=sys.stderr)
+    settings = dataclasses.replace(job.settings, backend=choice.backend)
+    with Stages(interactive(False)).simulation(sc.phases[0].start, sc.t_final) as progress:
+        if choice.backend is Backend.PYTHON:
+            if choice.notice:
+                print(f"etdac: note: {choice.notice}", file=sys.stderr)
+            report = verify(simulate(system(), settings, progress=progress), built[0], settings=vs)
+        else:   # compiled loop: simulated and verified segment by segment; async: event log and grid samples
+            if choice.backend is Backend.ASYNC:
+                settings = settings.with_recording(Record.EVENTS, _GRID_S)
+            report = simulate_verified(sc, settings, vs, progress=progress)[1]
+    return with_source(report, Source.SIMULATED)
+
+
+#: Grid of the state samples an event-log verification judges the windowed evidence on [s] (simulate's default).
+_GRID_S = 1e-3
 
 
 def _write(job: _Job, report) -> None:

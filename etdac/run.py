@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import dataclasses
 import enum
-import io
 import json
 import math
 import os
@@ -24,7 +23,9 @@ import numpy as np
 
 from . import __version__
 from .integrators.auto import BackendChoice, choose_backend
+from .integrators.budget import ended
 from .integrators.hybrid import Backend, SolverSettings, simulate
+from .integrators.settings import Record
 from .integrators.solution import EventLog, HybridSolution
 from .model.closed_loop import ClosedLoop, build_closed_loop
 from .model.errors import InputError
@@ -65,10 +66,31 @@ def choose(scenario: Scenario, settings: SolverSettings | None = None, dense: bo
             built.append(build_closed_loop(scenario))
         return built[0].system
     choice = choose_backend(scenario, system, settings, dense)
+    if dense is None and choice.record is Record.DENSE and choice.backend is Backend.NATIVE:
+        choice = _fit_record(choice, system(), settings)
     settings = dataclasses.replace(settings, backend=choice.backend).with_recording(choice.record)
     if choice.backend is not Backend.ASYNC:
         system()
     return (built[0] if built else None), settings, choice
+
+
+def _fit_record(choice: BackendChoice, system, settings: SolverSettings) -> BackendChoice:
+    """Keep the dense output only when its estimate fits the result's budget, else the event log (one line why).
+
+    Nothing asked for the dense output (``dense=None``: no ``--record``), so a
+    run whose dense output would end it on the memory budget records the
+    event log and grid samples instead (``simulate --verify`` then verifies it
+    while it runs) rather than stopping early (:func:`.integrators.budget.estimate_recording`).
+    """
+    from .integrators.budget import estimate_recording
+    budget = settings.budgets.result_bytes
+    est = estimate_recording(system, settings)
+    if est.dense_bytes <= budget:
+        return choice
+    note = (f"{est.line(budget)}: recording the event log and grid samples instead (--record dense to insist, "
+            "--max-memory to raise the budget; --verify verifies it while it runs)")
+    return dataclasses.replace(choice, record=Record.EVENTS, notice=note if choice.notice is None
+                               else f"{choice.notice}; {note}")
 
 
 def run_scenario(scenario: Scenario, settings: SolverSettings | None = None, progress=None,
@@ -89,7 +111,7 @@ def run_scenario(scenario: Scenario, settings: SolverSettings | None = None, pro
         # per-agent integration from the scenario: the global CasADi closed loop
         # (seconds to build for 10^3 agents) is not built
         from .integrators.async_dac import simulate_async
-        sol = simulate_async(scenario, settings)
+        sol = simulate_async(scenario, settings, progress=progress)
     else:
         sol = simulate(cl.system, settings, progress=progress)
     return Run(scenario, cl, sol, settings, choice)
@@ -184,6 +206,10 @@ def _sample_points(sol: HybridSolution, sample_dt: float, every_step: bool
     return s_all[order], th_all[order], t_all[order], sol.j[s_all[order]]
 
 
+#: Rows of samples whose outputs are computed at once (their per-pair temporaries: ~10 MB for 200 agents).
+_ROWS = 1024
+
+
 def trajectory(run: Run, sample_dt: float = 1e-3,
                content: TrajectoryContent = TrajectoryContent.REPORT) -> dict[str, np.ndarray]:
     """Samples of the run for plots and comparisons without re-simulating.
@@ -205,43 +231,81 @@ def trajectory(run: Run, sample_dt: float = 1e-3,
             X *= th[:, None]
         X += sol.y0[s]
         phase = sol.phase[s]
+        blocks = [X]
     else:  # event log only: the solver's grid samples (if any) and the final state
         t = np.append(sol.samples_t, sol.t_end)
         j = np.append(sol.samples_j, sol.final_j)
-        X = np.vstack([sol.samples_x.reshape(-1, sol.x_end.size), sol.x_end[None, :]])
+        # two blocks, not one stacked copy: the grid of a 200-agent run is ~0.5 GB
+        blocks = [sol.samples_x.reshape(-1, sol.x_end.size), sol.x_end[None, :]]
         phase = np.array([sc.layout.phase_at(tt) for tt in t], dtype=np.int64)
     names = _FULL_KEYS if full else _REPORT_KEYS
-    outs = {name: np.empty((t.size, sc.n_agents)) for name in names}
-    for k in np.unique(phase):
-        sel = phase == k
-        for name, v in numpy_outputs(sc, int(k), t[sel], X[sel], names).items():
-            outs[name][sel] = v
     lay = sc.layout
-    parts = lay.unpack(X)
+    kept = ("c", "c_hat", "f", "z", "x_hat") if full else ("c", "c_hat", "f")
+    outs = {name: np.empty((t.size, sc.n_agents)) for name in names}
+    outs.update({name: np.empty((t.size, len(range(*getattr(lay, name).indices(lay.size))))) for name in kept})
+    off = 0
+    for B in (B for B in blocks if len(B)):
+        ph = phase[off:off + len(B)]
+        cuts = np.flatnonzero(np.diff(ph)) + 1   # samples are in time order: each phase is one run of rows
+        for a0, b0 in zip(np.r_[0, cuts], np.r_[cuts, len(B)]):
+            for a in range(int(a0), int(b0), _ROWS):   # in blocks of rows: the outputs' temporaries stay small
+                b = min(a + _ROWS, int(b0))
+                rows = slice(off + a, off + b)
+                for name, v in numpy_outputs(sc, int(ph[a]), t[rows], B[a:b], names).items():
+                    outs[name][rows] = v
+                for name in kept:
+                    outs[name][rows] = B[a:b, getattr(lay, name)]
+        off += len(B)
     ev_agent, ev_time = broadcasts(sol, sc.n_agents)
-    arrays = {"t": t, "j": j, "phase": phase, **outs,
-              "c": parts["c"], "c_hat": parts["c_hat"], "f": parts["f"]}
+    arrays = {"t": t, "j": j, "phase": phase, **{k: outs[k] for k in names},
+              "c": outs["c"], "c_hat": outs["c_hat"], "f": outs["f"]}
     if full:
-        arrays.update(z=parts["z"], x_hat=parts["x_hat"])
+        arrays.update(z=outs["z"], x_hat=outs["x_hat"])
     arrays.update(pairs=np.array(lay.pairs, dtype=np.int64).reshape(-1, 2) + 1,
                   event_agent=ev_agent + 1, event_time=ev_time)
     return arrays
 
 
-def npz_bytes(arrays: dict[str, np.ndarray]) -> bytes:
-    """``arrays`` as uncompressed ``.npz`` bytes (what ``np.savez`` writes and ``numpy.load`` reads).
+class _Drain:
+    """A write-only stream whose bytes are taken out as they come (no tell/seek: zipfile streams)."""
 
-    Not deflated: on the 20 s paper run's event-log trajectory (13.5 MB of
-    float arrays) zlib at level 1 saved 5.8 MB (43 %) but took 0.29 s to write
-    on an idle core and 0.2 s more to read, against ~0.01 s to write the 5.8 MB
-    it saved (benchmarks/RESULTS.md, "Streaming that observes the run").
+    def __init__(self) -> None:
+        self.parts: list = []
+
+    def write(self, data) -> int:
+        self.parts.append(bytes(data))
+        return len(data)
+
+    def flush(self) -> None:
+        pass
+
+    def take(self) -> list:
+        out, self.parts = self.parts, []
+        return out
+
+
+def npz_chunks(arrays: dict[str, np.ndarray]):
+    """``arrays`` as uncompressed ``.npz`` byte chunks, one array at a time (what :func:`npz_bytes` returns).
+
+    For :func:`atomic_write`: the file is never held whole in memory (a
+    200-agent trajectory is ~1 GB).  Not deflated: on the 20 s paper run's
+    event-log trajectory (13.5 MB of float arrays) zlib at level 1 saved
+    5.8 MB (43 %) but took 0.29 s to write on an idle core and 0.2 s more to
+    read (benchmarks/RESULTS.md, "Streaming that observes the run"); on the
+    200-agent run it was 28-35 s of the run.
     """
-    buf = io.BytesIO()
-    with zipfile.ZipFile(buf, "w", compression=zipfile.ZIP_STORED) as zf:
+    drain = _Drain()
+    with zipfile.ZipFile(drain, "w", compression=zipfile.ZIP_STORED) as zf:
         for name, value in arrays.items():
             with zf.open(f"{name}.npy", "w", force_zip64=True) as fh:
                 np.lib.format.write_array(fh, np.ascontiguousarray(value), allow_pickle=False)
-    return buf.getvalue()
+            yield from drain.take()   # the pieces as written: no joined copy of an array
+    yield from drain.take()
+
+
+def npz_bytes(arrays: dict[str, np.ndarray]) -> bytes:
+    """``arrays`` as uncompressed ``.npz`` bytes (what ``np.savez`` writes and ``numpy.load`` reads)."""
+    return b"".join(npz_chunks(arrays))
 
 
 def installed_version(name: str) -> str | None:
@@ -287,7 +351,7 @@ def summary(run: Run, wall_time: float) -> dict:
         "scenario_name": sc.name,
         "agents": agent_summary(sol, sc.n_agents),
         "termination": sol.termination.name,
-        "termination_message": sol.termination.value,
+        "termination_message": ended(sol),
         "t_end": sol.t_end,
         "components": [[[i + 1 for i in comp] for comp in sc.layout.components(k)] for k in range(len(sc.phases))],
         "scenario": sc.to_dict(),
@@ -443,11 +507,11 @@ def write_outputs(run: Run, out: Path, wall_time: float, sample_dt: float = 1e-3
     summ = summary(run, wall_time)
     summ["trajectory"] = content.value
     summary_bytes = (json.dumps(summ, indent=2, allow_nan=False, default=_json_default) + "\n").encode()
-    npz = npz_bytes(trajectory(run, sample_dt, content))
+    npz = trajectory(run, sample_dt, content)
     out.mkdir(parents=True, exist_ok=True)
     with folder_lock(out):  # one writer per folder (the CLI already holds it from before the simulation)
         begin_run(out)  # from here until finish_run the folder is refused as incomplete
-        atomic_write(out / "trajectory.npz", npz)
+        atomic_write(out / "trajectory.npz", npz_chunks(npz))
         atomic_write(out / "events.csv", _events_csv(*broadcasts(run.solution, sc.n_agents)))
         atomic_write(out / "summary.json", summary_bytes)
         names, digests = RUN_FILES, {}

@@ -209,12 +209,15 @@ def check_belongs(sol, rec: RecordedRun, cl) -> None:
 
 
 def _dense_bytes_estimate(rec: RecordedRun) -> float:
-    """Bytes of the dense output a one-piece replay holds: ~8 (degree + 1) n per step plus the jump states."""
+    """Bytes of the dense output a one-piece replay holds: ~8 (degree + 1) n per step plus ~64 per jump (its
+    time, bracket, guards and the two entries it changed)."""
     stats = rec.summary.get("stats") if isinstance(rec.summary.get("stats"), dict) else {}
     steps = stats.get("steps", 0)
     steps = steps if isinstance(steps, int) and steps >= 0 else 0
     n = rec.scenario.layout.size
-    return 8.0 * steps * n * (rec.settings.tableau.dense.shape[1] + 2) + 16.0 * n * rec.times.size
+    from .integrators.budget import capacity   # the C tables reserve doubling capacities, not rows
+    row = 8.0 * (4 + n * (rec.settings.tableau.dense.shape[1] + 1))
+    return capacity(steps, row) * row + 64.0 * rec.times.size
 
 
 def verify_folder(folder: Path, settings=None, progress=None):
@@ -227,6 +230,7 @@ def verify_folder(folder: Path, settings=None, progress=None):
         reproduce ``events.csv``, or a one-piece event-log run whose dense
         output would not fit the memory budget.
     """
+    from .integrators.budget import size_text
     from .integrators.replay import replay_pieces
     from .integrators.settings import Backend, Record
     from .integrators.solution import SOLUTION_JSON, SOLUTION_NPZ, HybridSolution
@@ -261,9 +265,10 @@ def verify_folder(folder: Path, settings=None, progress=None):
     need = _dense_bytes_estimate(rec)
     if s.recording.record is Record.EVENTS and need > s.budgets.result_bytes:
         raise InputError(str(folder), f"was simulated by the {s.backend.value} loop with --record events; replaying "
-                         f"it needs its dense output at once (~{need / 1e9:.3g} GB), above the memory budget of "
-                         f"{s.budgets.result_bytes / 1e9:.3g} GB", "simulate it with the compiled loop (--backend "
-                         "native), or verify SCENARIO.toml --t-final T (one streaming pass)")
+                         f"it needs its dense output at once (~{size_text(need)}), above the result's share "
+                         f"{size_text(s.budgets.result_bytes)} of the memory budget (--max-memory)",
+                         "simulate it with the compiled loop (--backend native), or verify SCENARIO.toml --t-final T "
+                         "(one streaming pass)")
     (sol,) = replay_pieces(rec.scenario, s, closed_loop=cl, p=rec.p, expected=expected, progress=progress,
                            expected_at=at)
     return with_source(verify(sol, cl, settings=settings), Source.REPLAY)

@@ -34,8 +34,9 @@ def test_save_then_load_gives_the_same_solution(run, tmp_path):
     for k in ("t0", "h", "y0", "G", "j", "phase", "mode", "x_start", "x_end", "p", "samples_t", "samples_x"):
         assert np.array_equal(getattr(back, k), getattr(sol, k)), k
     assert same_events(back.jumps, sol.jumps)
-    assert all(np.array_equal(a.x_before, b.x_before) and np.array_equal(a.x_after, b.x_after)
+    assert all(np.array_equal(a.where, b.where) and np.array_equal(a.values, b.values)
                for a, b in zip(back.jumps, sol.jumps))
+    assert sum(r.where.size for r in sol.jumps) == 2 * sum(len(r.guards) for r in sol.jumps)  # x_hat_i, f_i
     assert back.termination is sol.termination and back.stats == sol.stats and back.p_names == sol.p_names
     t = 0.5 * T
     assert np.array_equal(back.evaluate(t), sol.evaluate(t))
@@ -81,6 +82,11 @@ TAMPERED = [
     ("offsets", _set("jump_offsets", lambda v: v[::-1].copy()), "offsets"),
     ("guard", _set("jump_guards", lambda v: v + 100), "guard indices"),
     ("extra", lambda m, a: a.update(evil=np.zeros(1)), "holds arrays"),
+    # schema 2 kept both whole states of every jump; schema 3 keeps what each changed: refused in one line
+    ("version 2", lambda m, a: m.update(version=2), "schema version 2; this etdac reads version 3"),
+    ("changed entry", _set("jump_where", lambda v: v + 10 ** 6), "state indices"),
+    ("value offsets", _set("jump_value_offsets", lambda v: v[::-1].copy()), "value offsets"),
+    ("changed value", _set("jump_values", lambda v: np.where(np.arange(v.size) == 0, np.inf, v)), "non-finite"),
 ]
 
 

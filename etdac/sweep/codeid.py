@@ -30,14 +30,20 @@ def _folder(package: str) -> Path:
     return Path(next(iter(spec.submodule_search_locations)))
 
 
-@functools.lru_cache(maxsize=1)
-def code_digest() -> str:
-    """SHA-256 (24 hex digits) over the names and contents of the row-determining source files."""
+@functools.lru_cache(maxsize=None)
+def code_digest(packages: tuple = _PACKAGES, files: tuple = ()) -> str:
+    """SHA-256 (24 hex digits) over the names and contents of the row-determining source files.
+
+    ``packages``: every source file of these packages; ``files``: ``(package, file name)``
+    pairs of single files besides (``etdac identify`` names its worker's files and
+    ``etdac/run.py`` this way, so an edit of a command or a report keeps its rows).
+    """
     h = hashlib.sha256()
-    for package in _PACKAGES:
-        folder = _folder(package)
-        for path in sorted(p for p in folder.iterdir() if p.suffix in _SUFFIXES and p.is_file()):
-            data = path.read_bytes()
-            h.update(f"{package}/{path.name}\0{len(data)}\0".encode())
-            h.update(data)
+    paths = [(package, path) for package in packages for path in sorted(
+        p for p in _folder(package).iterdir() if p.suffix in _SUFFIXES and p.is_file())]
+    paths += [(package, _folder(package) / name) for package, name in files]
+    for package, path in paths:
+        data = path.read_bytes()
+        h.update(f"{package}/{path.name}\0{len(data)}\0".encode())
+        h.update(data)
     return h.hexdigest()[:24]

@@ -113,13 +113,15 @@ def _row(spec: RunSpec, row: dict) -> dict:
 
 def run_sweep(sweep: Sweep, source_text: str, out: Path, *, scheduler: str | None = None,
               workers: int | None = None, retry_errors: bool = False, csv: bool = False,
-              progress: bool = False, client=None, log=print) -> SweepOutcome:
+              progress: bool = False, client=None, log=print, task=execute) -> SweepOutcome:
     """Compute every run of ``sweep`` not yet in ``out``'s table; returns what was done.
 
     KeyboardInterrupt: rows already received are written, pending tasks are
     cancelled and the cluster is shut down before the interrupt propagates.
     ``client``: an existing ``distributed.Client`` to use (and leave open)
     instead of connecting to ``scheduler`` or starting a LocalCluster.
+    ``task``: what a worker does with one run (default the sweep's
+    :func:`~.worker.execute`; ``etdac identify`` passes its own), returning the row.
     """
     store = ResultStore(out)
     store.prepare(sweep, source_text)
@@ -139,7 +141,7 @@ def run_sweep(sweep: Sweep, source_text: str, out: Path, *, scheduler: str | Non
             n_workers = len(client.scheduler_info(n_workers=-1)["workers"])
             log(f"sweep {sweep.name}: {len(todo)} of {len(sweep.runs)} runs to compute on {n_workers} workers"
                 + (f"; dashboard {dashboard}" if dashboard else ""))
-            futures = {client.submit(execute, spec, key=f"etdac-run-{spec.key}", retries=sweep.retries, pure=False):
+            futures = {client.submit(task, spec, key=f"etdac-run-{spec.key}", retries=sweep.retries, pure=False):
                        spec for spec in todo}
             bar = Progress(len(todo), progress)
             try:

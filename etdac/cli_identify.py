@@ -1,0 +1,73 @@
+"""``etdac identify SPEC.toml --out DIR``: which network fits the paper's Table 2 (see docs/identify.md).
+
+Exit codes: 0 every run has a row (``ok`` or ended early), 2 bad input
+(nothing written), 1 some runs are error rows or an internal failure,
+130 interrupted (the rows received so far are written; rerun to finish).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from .cli_sweep import _workers
+from .exitcodes import EXIT_INPUT, EXIT_INTERNAL, EXIT_OK
+
+
+def _count(text: str) -> int:
+    try:
+        n = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
+    if not 1 <= n <= 100_000:
+        raise argparse.ArgumentTypeError(f"expected a number in 1..100000, got {n}")
+    return n
+
+
+def add_parser(subparsers) -> None:
+    """Register ``identify`` on an ``argparse`` subparsers object."""
+    s = subparsers.add_parser(
+        "identify", help="rank candidate networks by how well their Table 2 fits the paper's",
+        description="etdac identify SPEC.toml --out DIR: run every candidate network of SPEC on seeds "
+                    "(successive halving), rank them by the distance of their Table 2 from the target, and "
+                    "write DIR/ranking.parquet and DIR/identify-report.pdf (runs already in DIR are reused).")
+    s.add_argument("spec", metavar="SPEC.toml", help="an identify file (e.g. scenarios/identify-fig2.toml)")
+    s.add_argument("--out", required=True, help="output folder")
+    s.add_argument("--max-candidates", type=_count, help="only the first N candidates (in their fixed order)")
+    s.add_argument("--seeds", type=_count, help="every candidate on S seeds, no successive halving")
+    s.add_argument("--scheduler", help="address of a running Dask scheduler, tcp://HOST:PORT (default: a LocalCluster)")
+    s.add_argument("--workers", type=_workers, help="LocalCluster worker processes (default: one per core)")
+    s.add_argument("--no-report", action="store_true", help="do not build the PDF")
+    s.add_argument("--quiet", action="store_true", help="no progress bar")
+    s.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from .identify.search import run_identify
+    from .identify.spec import load_identify
+    from .model.errors import InputError
+    from .run import prepare_out_dir
+    from .sweep.execute import check_scheduler, progress_wanted
+    if args.scheduler is not None:
+        check_scheduler(args.scheduler)
+    if args.workers is not None and args.scheduler is not None:
+        raise InputError("--workers", "only applies to the LocalCluster", "drop --workers with --scheduler")
+    ident = load_identify(args.spec, max_candidates=args.max_candidates, seeds=args.seeds)
+    out = prepare_out_dir(args.out)
+    text = Path(args.spec).read_text(encoding="utf-8")
+    res = run_identify(ident, text, out, scheduler=args.scheduler, workers=args.workers,
+                       progress=progress_wanted(args.quiet))
+    print(f"{ident.name}: {len(ident.candidates)} candidates x {len(ident.horizons)} horizons, {res.runs} runs "
+          f"({res.flat_runs} without halving), {res.computed} computed ({res.errors} error rows) in "
+          f"{res.wall_s:.1f} s; ranking {out}/ranking.parquet")
+    code = EXIT_INTERNAL if res.errors else EXIT_OK
+    if not args.no_report:
+        from .identify.report import build_identify_report
+        try:
+            pdf = build_identify_report(ident, out)
+        except Exception as err:  # noqa: BLE001 - the ranking is written; a figure failure is not bad input
+            print(f"etdac: internal error: identify report: {type(err).__name__}: {err}", file=sys.stderr)
+            return EXIT_INTERNAL
+        print(f"report {pdf}")
+    return code if code is not None else EXIT_INPUT

@@ -1,0 +1,71 @@
+"""Re-judge the paper's limit claims on the networks that fit Table 2: the long-horizon streaming verification.
+
+What ``etdac paper`` runs for its long-horizon section
+(:func:`etdac.streaming.simulate_verified` on the compiled loop, the event
+log and a 0.1 s grid kept, the checks' default windows), here on the best
+candidates of a ranking and on the base scenario's graph, one Dask task
+each; their verdicts of ``thm1.convergence``, ``thm1.gain_convergence`` and
+``thm2.uniform_over_time`` go to ``DIR/rejudge.json`` (drawn by the report).
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+from ..run import atomic_write
+from .report import REJUDGE, best_per_candidate, fit_numbers
+from .search import read_ranking
+
+CHECKS = ("thm1.convergence", "thm1.gain_convergence", "thm2.uniform_over_time")
+
+
+def judge(scenario: dict) -> dict:
+    """Simulate and verify one scenario (file form) in streaming mode; the limit verdicts and their reasons."""
+    from ..integrators.settings import Record, Recording, SolverSettings
+    from ..model.scenario import scenario_from_dict
+    from ..streaming import simulate_verified
+    w0, c0 = time.perf_counter(), time.process_time()
+    sc = scenario_from_dict(scenario)
+    run, report = simulate_verified(sc, SolverSettings(recording=Recording(Record.EVENTS, sample_dt=0.1)))
+    out = {"verdicts": {}, "reasons": {}, "t_end_s": float(run.solution.t_end)}
+    for cid in CHECKS:
+        c = report.get(cid)
+        out["verdicts"][cid] = c.status.value
+        out["reasons"][cid] = c.reason
+    out["wall_s"], out["cpu_s"] = time.perf_counter() - w0, time.process_time() - c0
+    return out
+
+
+def rejudge(ident, out: Path, *, top: int = 5, t_final: float = 300.0, seed: int = 0, client=None) -> dict:
+    """Verify the ``top`` best candidates of ``out``'s ranking and the base graph at ``t_final`` (seed ``seed``)."""
+    per = best_per_candidate(read_ranking(out))
+    by_id = {c.cid: c for c in ident.candidates}
+    chosen = per[:top] + [r for r in per if r["is_base_graph"] and r not in per[:top]]
+    jobs = [(r, ident.scenario_dict(by_id[r["candidate_id"]], seed, t_final)) for r in chosen]
+    w0 = time.perf_counter()
+    if client is None:
+        results = [judge(d) for _, d in jobs]
+    else:
+        results = client.gather([client.submit(judge, d, pure=False) for _, d in jobs])
+    rows = []
+    for (r, _), res in zip(jobs, results):
+        fit = fit_numbers(r["total_mean"], ident.target.total)
+        rank = per.index(r) + 1
+        name = f"#{rank} {r['candidate_id']}" + (" (rings)" if r["is_base_graph"] else "")
+        rows.append({"name": name, "candidate_id": r["candidate_id"], "rank": rank, "fits": fit["fits"],
+                     "fit": fit, "distance": r["distance"], **res})
+    fitting = [x for x in rows if x["fits"]] or [x for x in rows if not x["candidate_id"] == ""][:top]
+    conclusions = []
+    for cid in CHECKS:
+        seen = sorted({x["verdicts"][cid] for x in fitting})
+        conclusions.append(f"{cid}: " + (f"the same verdict ({seen[0]}) on every network that fits"
+                                         if len(seen) == 1 else f"differs between the networks that fit ({', '.join(seen)})"))
+    doc = {"what": f"Long-horizon streaming verification ({t_final:g} s, seed {seed}, as etdac paper's long-horizon "
+                   f"stage) of the {top} best candidates and the base graph; 'fits' = the Table 2 totals meet rank "
+                   "correlation >= 0.85, median |log ratio| <= 0.3, largest <= 0.6.",
+           "checks": list(CHECKS), "rows": rows, "conclusions": conclusions,
+           "fitting": [x["name"] for x in fitting], "wall_s": time.perf_counter() - w0, "t_final_s": t_final}
+    atomic_write(out / REJUDGE, json.dumps(doc, indent=1, allow_nan=False, default=float) + "\n")
+    return doc

@@ -38,6 +38,11 @@ def add_parser(subparsers) -> None:
     s.add_argument("--seeds", type=_count, help="every candidate on S seeds, no successive halving")
     s.add_argument("--scheduler", help="address of a running Dask scheduler, tcp://HOST:PORT (default: a LocalCluster)")
     s.add_argument("--workers", type=_workers, help="LocalCluster worker processes (default: one per core)")
+    s.add_argument("--rejudge", type=_count, metavar="N",
+                   help="also verify the N best candidates and the base graph over --rejudge-horizon in streaming "
+                        "mode (etdac paper's long-horizon run) and put the verdicts in the report")
+    s.add_argument("--rejudge-horizon", type=float, default=300.0, metavar="T",
+                   help="horizon of the re-judging runs [s] (default 300)")
     s.add_argument("--no-report", action="store_true", help="do not build the PDF")
     s.add_argument("--quiet", action="store_true", help="no progress bar")
     s.set_defaults(func=run)
@@ -53,6 +58,8 @@ def run(args: argparse.Namespace) -> int:
         check_scheduler(args.scheduler)
     if args.workers is not None and args.scheduler is not None:
         raise InputError("--workers", "only applies to the LocalCluster", "drop --workers with --scheduler")
+    if not 0 < args.rejudge_horizon <= 1e5:
+        raise InputError("--rejudge-horizon", f"{args.rejudge_horizon:g} s is out of range", "use (0, 1e5] s")
     ident = load_identify(args.spec, max_candidates=args.max_candidates, seeds=args.seeds)
     out = prepare_out_dir(args.out)
     text = Path(args.spec).read_text(encoding="utf-8")
@@ -62,6 +69,11 @@ def run(args: argparse.Namespace) -> int:
           f"({res.flat_runs} without halving), {res.computed} computed ({res.errors} error rows) in "
           f"{res.wall_s:.1f} s; ranking {out}/ranking.parquet")
     code = EXIT_INTERNAL if res.errors else EXIT_OK
+    if args.rejudge:
+        from .identify.rejudge import rejudge
+        doc = rejudge(ident, out, top=args.rejudge, t_final=args.rejudge_horizon, workers=args.workers)
+        print(f"re-judged {len(doc['rows'])} networks over {args.rejudge_horizon:g} s in {doc['wall_s']:.0f} s: "
+              + "; ".join(doc["conclusions"]))
     if not args.no_report:
         from .identify.report import build_identify_report
         try:

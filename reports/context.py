@@ -396,6 +396,7 @@ def build_context(inputs: RunInputs, figures: Sequence[FigureRef], figure_dir: s
         "figure_dir": Tex(figure_dir.rstrip("/") + "/"), "topology_figure": figures[0], "figures": list(figures[1:]),
         "table2": table2_rows(inputs), "paper_table2": inputs.is_paper and len(s.get("agents", [])) == 8,
         "totals_ratio": totals_ratio(inputs), "long_table": sc.n_agents > 30,
+        "network_note": next((prose_tex(n) for n in sc.notes if "identified" in n or "Fig. 2" in n), None),
         "notes_tex": [prose_tex(n) for n in sc.notes], "extra_sections": [], "samples_note": _samples_note(inputs.solver),
         "verified": verification_section(inputs), "solver": solver_section(s, inputs.solver),
     }

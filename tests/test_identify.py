@@ -211,3 +211,12 @@ def test_identify_end_to_end_ranks_the_candidate_that_made_the_target_first(tmp_
     again = json.loads((out / "identify.json").read_text())
     assert again["invocations"][-1]["computed"] == 0 and again["invocations"][0]["computed"] == 6
     assert repr(read_ranking(out)) == repr(rows)  # NaN spreads (one seed) compare equal as text
+
+
+def test_equivalence_is_two_standard_errors_of_the_difference():
+    from etdac.identify.search import equivalent_to_best
+    rows = [{"candidate_id": "a", "distance": 0.10, "distance_se": 0.03, "seeds_run": 4},
+            {"candidate_id": "b", "distance": 0.18, "distance_se": 0.03, "seeds_run": 4},   # 0.08 < 2*0.0424
+            {"candidate_id": "c", "distance": 0.19, "distance_se": 0.03, "seeds_run": 4},   # 0.09 > 2*0.0424
+            {"candidate_id": "d", "distance": 0.05, "distance_se": None, "seeds_run": 1}]   # one seed: no spread
+    assert [r["candidate_id"] for r in equivalent_to_best(rows)] == ["a", "b"]

@@ -11,6 +11,7 @@ each; their verdicts of ``thm1.convergence``, ``thm1.gain_convergence`` and
 from __future__ import annotations
 
 import json
+import math
 import time
 from pathlib import Path
 
@@ -19,6 +20,31 @@ from .report import REJUDGE, best_per_candidate, fit_numbers
 from .search import read_ranking
 
 CHECKS = ("thm1.convergence", "thm1.gain_convergence", "thm2.uniform_over_time")
+#: Folder of the verdicts already computed, one file per scenario and code (a rerun reuses them).
+CACHE = "rejudge"
+#: The sources a verdict depends on (not the commands or the report).
+SOURCES = {"packages": ("etdac.model", "etdac.integrators", "etdac.verification"),
+           "files": (("etdac", "run.py"), ("etdac", "streaming.py"))}
+
+
+def _cache_key(scenario: dict) -> str:
+    import hashlib
+    from ..model.scenario import scenario_from_dict
+    from ..sweep.codeid import code_digest
+    text = json.dumps({"scenario": scenario_from_dict(scenario).content_hash(), "code": code_digest(**SOURCES)},
+                      sort_keys=True)
+    return hashlib.sha256(text.encode()).hexdigest()[:24]
+
+
+def _finite(obj):
+    """JSON-safe: non-finite floats (a rank correlation of a constant row) to None."""
+    if isinstance(obj, dict):
+        return {k: _finite(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_finite(v) for v in obj]
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return None
+    return obj
 
 
 def judge(scenario: dict) -> dict:
@@ -38,17 +64,37 @@ def judge(scenario: dict) -> dict:
     return out
 
 
-def rejudge(ident, out: Path, *, top: int = 5, t_final: float = 300.0, seed: int = 0, client=None) -> dict:
+def rejudge(ident, out: Path, *, top: int = 5, t_final: float = 300.0, seed: int = 0, workers: int | None = None,
+            client=None) -> dict:
     """Verify the ``top`` best candidates of ``out``'s ranking and the base graph at ``t_final`` (seed ``seed``)."""
     per = best_per_candidate(read_ranking(out))
     by_id = {c.cid: c for c in ident.candidates}
     chosen = per[:top] + [r for r in per if r["is_base_graph"] and r not in per[:top]]
     jobs = [(r, ident.scenario_dict(by_id[r["candidate_id"]], seed, t_final)) for r in chosen]
     w0 = time.perf_counter()
-    if client is None:
-        results = [judge(d) for _, d in jobs]
-    else:
-        results = client.gather([client.submit(judge, d, pure=False) for _, d in jobs])
+    cache = out / CACHE
+    cache.mkdir(exist_ok=True)
+    keys = [_cache_key(d) for _, d in jobs]
+    results: list = [None] * len(jobs)
+    for k, key in enumerate(keys):
+        try:
+            results[k] = json.loads((cache / f"{key}.json").read_text(encoding="utf-8"))
+        except (OSError, ValueError):
+            pass
+    todo = [k for k, r in enumerate(results) if r is None]
+    if todo and client is not None:
+        for k, res in zip(todo, client.gather([client.submit(judge, jobs[k][1], pure=False) for k in todo])):
+            results[k] = res
+            atomic_write(cache / f"{keys[k]}.json", json.dumps(_finite(res)) + "\n")
+    elif todo:
+        from ..sweep.execute import dask_client
+        with dask_client(None, workers, 1) as cl:
+            futures = {cl.submit(judge, jobs[k][1], pure=False): k for k in todo}
+            from distributed import as_completed
+            for fut in as_completed(futures):
+                k = futures[fut]
+                results[k] = fut.result()
+                atomic_write(cache / f"{keys[k]}.json", json.dumps(_finite(results[k])) + "\n")
     rows = []
     for (r, _), res in zip(jobs, results):
         fit = fit_numbers(r["total_mean"], ident.target.total)
@@ -56,16 +102,18 @@ def rejudge(ident, out: Path, *, top: int = 5, t_final: float = 300.0, seed: int
         name = f"#{rank} {r['candidate_id']}" + (" (rings)" if r["is_base_graph"] else "")
         rows.append({"name": name, "candidate_id": r["candidate_id"], "rank": rank, "fits": fit["fits"],
                      "fit": fit, "distance": r["distance"], **res})
-    fitting = [x for x in rows if x["fits"]] or [x for x in rows if not x["candidate_id"] == ""][:top]
+    fitting = [x for x in rows if x["fits"]]
+    group, what = (fitting, "every re-judged network that fits") if fitting else (
+        rows[:top], f"the {top} best candidates (none meets the fit thresholds)")
     conclusions = []
     for cid in CHECKS:
-        seen = sorted({x["verdicts"][cid] for x in fitting})
-        conclusions.append(f"{cid}: " + (f"the same verdict ({seen[0]}) on every network that fits"
-                                         if len(seen) == 1 else f"differs between the networks that fit ({', '.join(seen)})"))
+        seen = sorted({x["verdicts"][cid] for x in group})
+        conclusions.append(f"{cid}: " + (f"the same verdict ({seen[0]}) on {what}" if len(seen) == 1
+                                         else f"differs on {what} ({', '.join(seen)})"))
     doc = {"what": f"Long-horizon streaming verification ({t_final:g} s, seed {seed}, as etdac paper's long-horizon "
                    f"stage) of the {top} best candidates and the base graph; 'fits' = the Table 2 totals meet rank "
                    "correlation >= 0.85, median |log ratio| <= 0.3, largest <= 0.6.",
            "checks": list(CHECKS), "rows": rows, "conclusions": conclusions,
            "fitting": [x["name"] for x in fitting], "wall_s": time.perf_counter() - w0, "t_final_s": t_final}
-    atomic_write(out / REJUDGE, json.dumps(doc, indent=1, allow_nan=False, default=float) + "\n")
+    atomic_write(out / REJUDGE, json.dumps(_finite(doc), indent=1, allow_nan=False) + "\n")
     return doc

@@ -27,6 +27,12 @@ from etdac.model.scenario import (
 
 ROOT = Path(__file__).resolve().parents[1]
 PAPER_FILES = (ROOT / "etdac" / "data" / "paper.toml", ROOT / "scenarios" / "paper.toml")
+#: The rings we assumed for Fig. 2 before the network was identified from Table 2 (docs/identify.md).
+RINGS_FILE = ROOT / "scenarios" / "paper-rings.toml"
+
+
+def rings_scenario() -> Scenario:
+    return load_scenario(RINGS_FILE)
 
 
 def paper_dict() -> dict:
@@ -76,22 +82,33 @@ def mutated(base, path, value, *, delete=False):
 
 
 # -- the paper's scenario ---------------------------------------------------------
-def test_paper_scenario_matches_section_iv():
-    s = paper_scenario()
-    assert (s.name, s.n_agents, s.t_final, s.seed) == ("paper", 8, 20.0, 0)
+@pytest.mark.parametrize("which", ["identified", "rings"])
+def test_paper_scenario_matches_section_iv(which):
+    s = paper_scenario() if which == "identified" else rings_scenario()
+    assert (s.name, s.n_agents, s.seed) == ({"identified": "paper", "rings": "paper-rings"}[which], 8, 0)
     p = s.parameters
     assert (p.gamma, p.mu1, p.mu2) == (1.0, 1.0, 0.01)
     assert p.fbar == (10.0,) * 8 and p.delta == (1.0,) * 8
     assert p.alpha == (0.01,) * 8 and p.beta == (100.0,) * 8
-    assert p.sigma == (5.0,) * 10 and p.nu == (5.0,) * 10
-    assert len(s.edges) == 10 and len(s.phases) == 2
+    ne = len(s.edges)
+    assert p.sigma == (5.0,) * ne and p.nu == (5.0,) * ne
+    assert len(s.phases) == 2
     assert [ph.start for ph in s.phases] == [0.0, 6.0]
     assert s.phase_components(0) == (tuple(range(8)),)
     assert s.phase_components(1) == ((0, 1, 2, 3), (4, 5, 6, 7))
     assert set(s.phases[0].edges) - set(s.phases[1].edges) == {(1, 6), (3, 4)}  # links 2-7 and 4-5
     assert all(-5 <= z <= 5 for z in s.z0)
-    assert all(60 <= c <= 80 for c in s.c0) and s.c_hat0 == (50.0,) * 10
+    assert all(60 <= c <= 80 for c in s.c0) and s.c_hat0 == (50.0,) * ne
     assert (s.bounds.eps1, s.bounds.eps2) == (8.0, 6.4)
+
+
+def test_rings_are_the_former_default_and_differ_from_the_identified_one_only_in_network_and_horizon():
+    r, s = rings_scenario(), paper_scenario()
+    assert r.t_final == 20.0 and len(r.edges) == 10
+    assert r.phases[1].edges == ((0, 1), (0, 3), (1, 2), (2, 3), (4, 5), (4, 7), (5, 6), (6, 7))
+    assert r.parameters.gamma == s.parameters.gamma and r.parameters.fbar == s.parameters.fbar
+    assert r.references == s.references and r.z0 == s.z0 and r.bounds == s.bounds
+    assert r.phases[1].edges != s.phases[1].edges
 
 
 def test_paper_references_are_i_sin_or_cos_of_0_1_i_t():
@@ -102,10 +119,12 @@ def test_paper_references_are_i_sin_or_cos_of_0_1_i_t():
         np.testing.assert_allclose(r(ts), i * wave(0.1 * i * ts), rtol=1e-12, atol=1e-12)
 
 
-def test_paper_notes_state_the_assumed_topology_and_z_range():
+def test_paper_notes_state_the_identified_topology_and_z_range():
     notes = " ".join(paper_scenario().notes)
-    assert "Fig. 2" in notes and "1-2-3-4-1" in notes and "5-6-7-8-5" in notes and "2-7" in notes
-    assert "[-5, 5] is ours" in notes
+    assert "Fig. 2" in notes and "identified" in notes and "identify-fig2" in notes and "2-7" in notes
+    assert "distance" in notes and "[-5, 5] is ours" in notes
+    rings = " ".join(rings_scenario().notes)
+    assert "1-2-3-4-1" in rings and "5-6-7-8-5" in rings and "2-7" in rings
     text = PAPER_FILES[0].read_text(encoding="utf-8")
     comments = "\n".join(line for line in text.splitlines() if line.lstrip().startswith("#"))
     assert "Fig. 2" in comments and "missing" in comments and "[-5, 5]" in comments
@@ -118,11 +137,11 @@ def test_both_paper_files_are_identical_and_load_the_same():
 
 def test_phase_at_is_right_continuous():
     s = paper_scenario()
-    assert [s.phase_at(t) for t in (0.0, 5.999999, 6.0, 6.5, 20.0, 100.0)] == [0, 0, 1, 1, 1, 1]
+    assert [s.phase_at(t) for t in (0.0, 5.999999, 6.0, 6.5, s.t_final, 100.0)] == [0, 0, 1, 1, 1, 1]
     for bad in (-1e-9, math.nan):
         with pytest.raises(ValueError):
             s.phase_at(bad)
-    assert s.phase_interval(0) == (0.0, 6.0) and s.phase_interval(1) == (6.0, 20.0)
+    assert s.phase_interval(0) == (0.0, 6.0) and s.phase_interval(1) == (6.0, s.t_final)
     with pytest.raises(IndexError):
         s.phase_interval(2)
 
@@ -143,14 +162,14 @@ def test_draws_follow_the_documented_order():
     s = paper_scenario()
     rng = np.random.default_rng(0)
     np.testing.assert_array_equal(s.z0, rng.uniform(-5.0, 5.0, size=8))
-    np.testing.assert_array_equal(s.c0, rng.uniform(60.0, 80.0, size=10))
+    np.testing.assert_array_equal(s.c0, rng.uniform(60.0, 80.0, size=len(s.edges)))
 
 
 def test_explicit_z_leaves_the_stream_to_c():
     data = paper_dict()
     data["initial"]["z"] = [0.0] * 8
     s = scenario_from_dict(data)
-    np.testing.assert_array_equal(s.c0, np.random.default_rng(0).uniform(60.0, 80.0, size=10))
+    np.testing.assert_array_equal(s.c0, np.random.default_rng(0).uniform(60.0, 80.0, size=len(s.edges)))
 
 
 def test_same_seed_same_draws_different_seed_different_draws():
@@ -165,8 +184,8 @@ def test_uniform_c_hat_is_drawn_after_c():
     data = mutated(paper_dict(), ["initial", "c_hat"], {"uniform": [10.0, 50.0]})
     s = scenario_from_dict(data)
     rng = np.random.default_rng(0)
-    rng.uniform(size=18)
-    np.testing.assert_array_equal(s.c_hat0, rng.uniform(10.0, 50.0, size=10))
+    rng.uniform(size=8 + len(s.edges))   # z, then c
+    np.testing.assert_array_equal(s.c_hat0, rng.uniform(10.0, 50.0, size=len(s.edges)))
 
 
 def test_degenerate_uniform_range_is_constant():
@@ -233,7 +252,7 @@ def test_to_dict_round_trips_exactly(make, tmp_path):
 
 
 def test_to_dict_is_in_file_form():
-    d = paper_scenario().to_dict()
+    d = rings_scenario().to_dict()
     assert d["agents"] == 8 and d["topology"][1] == {
         "from": 6.0, "edges": [[1, 2], [1, 4], [2, 3], [3, 4], [5, 6], [5, 8], [6, 7], [7, 8]],
     }
@@ -292,7 +311,8 @@ def test_dataclasses_are_frozen_and_validated():
     s = paper_scenario()
     with pytest.raises(dataclasses.FrozenInstanceError):
         s.t_final = 1.0  # type: ignore[misc]
-    with pytest.raises(ScenarioError, match=r'^initial\.c\["1-2"\]: c\(0\) = 40 is below c_hat\(0\) = 50'):
+    first = re.escape(edge_label(s.edges[0]))
+    with pytest.raises(ScenarioError, match=rf'^initial\.c\["{first}"\]: c\(0\) = 40 is below c_hat\(0\) = 50'):
         dataclasses.replace(s, c0=(40.0,) + s.c0[1:])
     with pytest.raises(ScenarioError, match=r"^parameters\.alpha\[2\]: .*0 < alpha_i <= 1"):
         dataclasses.replace(s.parameters, alpha=(0.5, 2.0) + (0.5,) * 6)

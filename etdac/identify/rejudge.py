@@ -65,11 +65,14 @@ def judge(scenario: dict) -> dict:
 
 
 def rejudge(ident, out: Path, *, top: int = 5, t_final: float = 300.0, seed: int = 0, workers: int | None = None,
-            client=None) -> dict:
-    """Verify the ``top`` best candidates of ``out``'s ranking and the base graph at ``t_final`` (seed ``seed``)."""
+            client=None, extra: tuple = (), base: bool = False, cached_only: bool = False) -> dict:
+    """Verify the ``top`` best candidates of ``out``'s ranking (and the candidates ``extra``, and with ``base``
+    the base graph) at ``t_final`` on seed ``seed``.  ``cached_only``: only those already in ``DIR/rejudge``
+    (the others are listed as not run)."""
     per = best_per_candidate(read_ranking(out))
     by_id = {c.cid: c for c in ident.candidates}
-    chosen = per[:top] + [r for r in per if r["is_base_graph"] and r not in per[:top]]
+    chosen = per[:top] + [r for r in per if r["candidate_id"] in extra and r not in per[:top]]
+    chosen += [r for r in per if base and r["is_base_graph"] and r not in chosen]
     jobs = [(r, ident.scenario_dict(by_id[r["candidate_id"]], seed, t_final)) for r in chosen]
     w0 = time.perf_counter()
     cache = out / CACHE
@@ -82,6 +85,10 @@ def rejudge(ident, out: Path, *, top: int = 5, t_final: float = 300.0, seed: int
         except (OSError, ValueError):
             pass
     todo = [k for k, r in enumerate(results) if r is None]
+    not_run = [jobs[k][0]["candidate_id"] for k in todo] if cached_only else []
+    if cached_only:
+        keep = [k for k in range(len(jobs)) if results[k] is not None]
+        jobs, keys, results, todo = [jobs[k] for k in keep], [keys[k] for k in keep], [results[k] for k in keep], []
     if todo and client is not None:
         for k, res in zip(todo, client.gather([client.submit(judge, jobs[k][1], pure=False) for k in todo])):
             results[k] = res
@@ -114,6 +121,7 @@ def rejudge(ident, out: Path, *, top: int = 5, t_final: float = 300.0, seed: int
                    f"stage) of the {top} best candidates and the base graph; 'fits' = the Table 2 totals meet rank "
                    "correlation >= 0.85, median |log ratio| <= 0.3, largest <= 0.6.",
            "checks": list(CHECKS), "rows": rows, "conclusions": conclusions,
-           "fitting": [x["name"] for x in fitting], "wall_s": time.perf_counter() - w0, "t_final_s": t_final}
+           "fitting": [x["name"] for x in fitting], "wall_s": time.perf_counter() - w0, "t_final_s": t_final,
+           "not_run": not_run}
     atomic_write(out / REJUDGE, json.dumps(_finite(doc), indent=1, allow_nan=False) + "\n")
     return doc

@@ -109,6 +109,9 @@ def summary_lines(ident, rows: list[dict], summary: dict) -> list[str]:
              f"({summary.get('flat_runs', 0) / max(summary.get('runs', 1), 1):.2f}x fewer).",
              f"First invocation: {first.get('computed', '?')} runs computed in {first.get('wall_s', math.nan):.0f} s "
              f"on {first.get('workers', '?')} workers (1-min load at its end {first.get('load_1min_at_end', math.nan):.2f}).",
+             f"The rows cost {summary.get('cpu_s_of_rows', math.nan):.0f} s of worker CPU in all "
+             f"({summary.get('cpu_s_of_rows', math.nan) / 120:.1f} min on 2 idle cores) and "
+             f"{summary.get('wall_s_of_rows', math.nan):.0f} s of worker wall time (the machine was shared).",
              "",
              f"Best: {best['candidate_id']} at T = {best['t_final']:g} s, distance {best['distance']:.4f} "
              f"(sd over seeds {best['distance_sd']:.4f}, {best['seeds_run']} seeds); parts total "
@@ -251,8 +254,11 @@ def _totals_page(pdf, ident, per) -> None:
 def _rejudge_page(pdf, data: dict) -> None:
     lines = [data.get("what", ""), ""]
     checks = data.get("checks", [])
-    lines.append("  " + f"{'network':<24}" + "".join(f"{c:<26}" for c in checks))
+    lines.append("  " + f"{'network (* fits totals)':<26}" + "".join(f"{c:<26}" for c in checks))
     for row in data.get("rows", []):
-        lines.append("  " + f"{row['name']:<24}" + "".join(f"{row['verdicts'].get(c, '-'):<26}" for c in checks))
+        name = row["name"] + (" *" if row.get("fits") else "")
+        lines.append("  " + f"{name:<26}" + "".join(f"{row['verdicts'].get(c, '-'):<26}" for c in checks))
     lines += [""] + list(data.get("conclusions", []))
+    if data.get("not_run"):
+        lines += ["", "Not re-judged (no time on the shared machine): " + ", ".join(data["not_run"])]
     _text_page(pdf, "Re-judged at the long horizon", lines)

@@ -11,7 +11,7 @@ finds every run's row and computes nothing; the halving is deterministic in
 the rows, so the rerun takes the same rounds.
 
 The ranking (``DIR/ranking.parquet``) has one row per candidate x horizon,
-over all the seeds it was run on.  Two candidates are *equivalent* when their
+over all the seeds it was run on, the last round's candidates first.  Two candidates are *equivalent* when their
 mean distances differ by less than twice the standard error of the
 difference (:func:`equivalent_to_best`).
 """
@@ -149,12 +149,18 @@ def run_identify(ident: Identify, source_text: str, out: Path, *, scheduler: str
     write_ranking(ident, score(ident, rows), out)
     outcome = SearchOutcome(tuple(logs), len(runs), len(ident.candidates) * ident.rounds[-1], computed, errors,
                             time.perf_counter() - w0, n_workers)
-    _write_summary(ident, outcome, out)
+    _write_summary(ident, outcome, out, rows)
     return outcome
 
 
 def ranking_rows(ident: Identify, scores: dict) -> list[dict]:
-    """One row per candidate x horizon, sorted by mean distance (ties by candidate order)."""
+    """One row per candidate x horizon: those of the last round first (most seeds), then each earlier round's,
+    each by mean distance (ties by candidate order).
+
+    A candidate dropped after one seed can have a lower single-seed distance than the survivors' means (the
+    survivors were picked on their lucky first seeds and regress); ranking by round first keeps the
+    successive-halving order: a candidate is only ranked above another on as many seeds.
+    """
     by_id = {c.cid: c for c in ident.candidates}
     out = []
     for (cid, h), acc in scores.items():
@@ -179,7 +185,7 @@ def ranking_rows(ident: Identify, scores: dict) -> list[dict]:
         row["seeds"] = sorted(acc["seeds"])
         row["is_base_graph"] = ident.base_edges is not None and tuple(c.group_edges) == tuple(ident.base_edges)
         out.append(row)
-    out.sort(key=lambda r: (r["distance"], r["point"], r["t_final"]))
+    out.sort(key=lambda r: (-r["seeds_run"], r["distance"], r["point"], r["t_final"]))
     for k, r in enumerate(out):
         r["rank"] = k + 1
     return out
@@ -228,7 +234,7 @@ def equivalent_to_best(rows: list[dict], z: float = 2.0) -> list[dict]:
     return sorted(out, key=lambda r: r["distance"])
 
 
-def _write_summary(ident: Identify, res: SearchOutcome, out: Path) -> None:
+def _write_summary(ident: Identify, res: SearchOutcome, out: Path, rows: list) -> None:
     """``DIR/identify.json``: this invocation's rounds, and every earlier invocation's (a rerun keeps them)."""
     import os
     try:
@@ -242,5 +248,8 @@ def _write_summary(ident: Identify, res: SearchOutcome, out: Path) -> None:
            "runs": res.runs, "flat_runs": res.flat_runs, "computed": res.computed, "errors": res.errors,
            "wall_s": res.wall_s, "workers": res.workers, "candidates": len(ident.candidates),
            "horizons_s": list(ident.horizons), "weights": dict(zip(ROWS, ident.distance.weights)),
-           "keep": ident.keep}
+           "keep": ident.keep,
+           # what the rows cost where they were computed (any invocation): CPU of the worker processes
+           "cpu_s_of_rows": float(sum(r.get("cpu_s") or 0.0 for r in rows)),
+           "wall_s_of_rows": float(sum(r.get("wall_s") or 0.0 for r in rows))}
     atomic_write(out / SUMMARY, json.dumps(doc, indent=1, allow_nan=False) + "\n")

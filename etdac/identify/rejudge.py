@@ -118,7 +118,7 @@ def rejudge(ident, out: Path, *, top: int = 5, t_final: float = 300.0, seed: int
         conclusions.append(f"{cid}: " + (f"the same verdict ({seen[0]}) on {what}" if len(seen) == 1
                                          else f"differs on {what} ({', '.join(seen)})"))
     doc = {"what": f"Long-horizon streaming verification ({t_final:g} s, seed {seed}, as etdac paper's long-horizon "
-                   f"stage) of the {top} best candidates and the base graph; 'fits' = the Table 2 totals meet rank "
+                   f"stage) of the best candidates; 'fits' = the Table 2 totals meet rank "
                    "correlation >= 0.85, median |log ratio| <= 0.3, largest <= 0.6.",
            "checks": list(CHECKS), "rows": rows, "conclusions": conclusions,
            "fitting": [x["name"] for x in fitting], "wall_s": time.perf_counter() - w0, "t_final_s": t_final,

@@ -107,8 +107,9 @@ def summary_lines(ident, rows: list[dict], summary: dict) -> list[str]:
              f"{ident.keep:g} of the candidates each time: {summary.get('runs')} runs instead of "
              f"{summary.get('flat_runs')} for every candidate on {ident.rounds[-1]} seeds "
              f"({summary.get('flat_runs', 0) / max(summary.get('runs', 1), 1):.2f}x fewer).",
-             f"First invocation: {first.get('computed', '?')} runs computed in {first.get('wall_s', math.nan):.0f} s "
-             f"on {first.get('workers', '?')} workers (1-min load at its end {first.get('load_1min_at_end', math.nan):.2f}).",
+             f"First recorded invocation: {first.get('computed', '?')} runs computed in {first.get('wall_s', math.nan):.0f} s "
+             f"on {first.get('workers', '?')} workers (1-min load at its end {first.get('load_1min_at_end', math.nan):.2f}); "
+             "rows of interrupted invocations are reused by the next and counted only below.",
              f"The rows cost {summary.get('cpu_s_of_rows', math.nan):.0f} s of worker CPU in all "
              f"({summary.get('cpu_s_of_rows', math.nan) / 120:.1f} min on 2 idle cores) and "
              f"{summary.get('wall_s_of_rows', math.nan):.0f} s of worker wall time (the machine was shared).",
@@ -131,6 +132,12 @@ def summary_lines(ident, rows: list[dict], summary: dict) -> list[str]:
                   f"({b['seeds_run']} seeds); its totals: rank correlation {fb['rank_correlation']:.2f}, median "
                   f"|log ratio| {fb['median_abs_log_ratio']:.2f}, largest {fb['max_abs_log_ratio']:.2f}."]
     lines.append("")
+    fitting = [r for r in per if fit_numbers(r["total_mean"], ident.target.total)["fits"]]
+    lines.append(f"Candidates whose totals meet the thresholds (rank correlation >= 0.85, median |log ratio| <= 0.3, "
+                 f"largest <= 0.6): {len(fitting)}" + (": " + ", ".join(
+                     f"#{per.index(r) + 1} {r['candidate_id']} (" + " | ".join(
+                         r.get(f"group{g + 1}_edges") or "" for g in range(len(ident.groups))) + ")"
+                     for r in fitting[:8]) if fitting else "") + ".")
     if len(eq) <= 1:
         lines.append("Separation: the best candidate is separated from every other one run on as many seeds by more "
                      "than twice the standard error of the difference of mean distances.")
@@ -254,10 +261,10 @@ def _totals_page(pdf, ident, per) -> None:
 def _rejudge_page(pdf, data: dict) -> None:
     lines = [data.get("what", ""), ""]
     checks = data.get("checks", [])
-    lines.append("  " + f"{'network (* fits totals)':<26}" + "".join(f"{c:<26}" for c in checks))
+    lines.append("  " + f"{'network (* fits totals)':<25}" + "".join(f"{c:<23}" for c in checks))
     for row in data.get("rows", []):
         name = row["name"] + (" *" if row.get("fits") else "")
-        lines.append("  " + f"{name:<26}" + "".join(f"{row['verdicts'].get(c, '-'):<26}" for c in checks))
+        lines.append("  " + f"{name:<25}" + "".join(f"{row['verdicts'].get(c, '-'):<23}" for c in checks))
     lines += [""] + list(data.get("conclusions", []))
     if data.get("not_run"):
         lines += ["", "Not re-judged (no time on the shared machine): " + ", ".join(data["not_run"])]

@@ -57,7 +57,9 @@ from .graphs import MAX_PAIRS, all_pairs, connected_graphs
 from .worker import identify_code
 
 #: The loop every candidate runs on.  The asynchronous kernel takes the graph as data (one library for all
-#: candidates); when the compiled loop does (docs/graph-as-data.md), this line becomes Backend.NATIVE.
+#: candidates); when the compiled loop does (docs/graph-as-data.md), this line becomes Backend.NATIVE -- with a
+#: recording that keeps the states at the jumps (the compiled loop's Record.EVENTS keeps none, and low_i from
+#: the grid alone is too large: up to 2.1x with a 1e-2 s grid, 1.2x with 1e-3 s, on the rings; docs/identify.md).
 BACKEND = Backend.ASYNC
 #: What a row holds; part of every run key.
 ROW_VERSION = 1

@@ -23,8 +23,13 @@ PAPER = dict(gamma=1.0, mu1=1.0, mu2=0.01, fbar=10.0, delta=1.0, alpha=0.01, bet
 
 
 def paper_reference(i: int, t: float) -> float:
-    """r_i = a_i sin(b_i t) (odd i), a_i cos(b_i t) (even i), a_i = i, b_i = 0.1 i; i from 1."""
-    return i * (math.sin if i % 2 else math.cos)(0.1 * i * t)
+    """r_i = a_i sin(b_i t) (odd i), a_i cos(b_i t) (even i), a_i = i, b_i = 0.1 i; i from 1.
+
+    ``b_i`` is ``i / 10``, the double nearest to the file's literal (``0.7``); ``0.1 * i`` is one ulp
+    off for i = 3, 7, and at t ~ 20 that shifts r_i by ~1e-14, which beta * sum c * |e_i| turns into
+    ~1e-10 in df_i/dt, above the flow test's rounding bound.
+    """
+    return i * (math.sin if i % 2 else math.cos)(i / 10 * t)
 
 
 def test_scenario_matches_section_iv():

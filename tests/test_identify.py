@@ -220,3 +220,30 @@ def test_equivalence_is_two_standard_errors_of_the_difference():
             {"candidate_id": "c", "distance": 0.19, "distance_se": 0.03, "seeds_run": 4},   # 0.09 > 2*0.0424
             {"candidate_id": "d", "distance": 0.05, "distance_se": None, "seeds_run": 1}]   # one seed: no spread
     assert [r["candidate_id"] for r in equivalent_to_best(rows)] == ["a", "b"]
+
+
+def test_rejudge_says_whether_a_verdict_is_the_same_on_every_network_that_fits(tmp_path):
+    """From cached verdicts (no simulation): the networks whose totals fit are those compared; a verdict that
+    differs between two of them is reported as differing, one that differs only on a non-fitting one is not."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+    from etdac.identify.rejudge import CACHE, _cache_key, rejudge
+    ident = identify_from_dict(_with(("target", "total"), {"values": list(range(10, 18)), "unit": "count"}),
+                               max_candidates=4)
+    p = np.asarray(ident.target.total, dtype=float)
+    totals = [p * 1.1, p * 0.9, p[::-1], p[::-1] * 2]          # the first two fit, the last two do not
+    rows = [{"candidate_id": c.cid, "rank": k + 1, "distance": 0.1 * (k + 1), "total_mean": list(t),
+             "is_base_graph": False} for k, (c, t) in enumerate(zip(ident.candidates, totals))]
+    pq.write_table(pa.Table.from_pylist(rows), tmp_path / "ranking.parquet")
+    verdicts = [("fail", "pass", "fail"), ("fail", "fail", "fail"), ("pass", "pass", "pass"), ("fail", "fail", "fail")]
+    (tmp_path / CACHE).mkdir()
+    for c, v in zip(ident.candidates, verdicts):
+        key = _cache_key(ident.scenario_dict(c, 0, 300.0))
+        doc = {"verdicts": dict(zip(("thm1.convergence", "thm1.gain_convergence", "thm2.uniform_over_time"), v)),
+               "reasons": {}, "t_end_s": 300.0, "wall_s": 1.0, "cpu_s": 1.0}
+        (tmp_path / CACHE / f"{key}.json").write_text(json.dumps(doc))
+    doc = rejudge(ident, tmp_path, top=4, cached_only=True)
+    assert [r["fits"] for r in doc["rows"]] == [True, True, False, False] and doc["not_run"] == []
+    same, differs, same2 = doc["conclusions"]
+    assert "same verdict (fail)" in same and "differs" in differs and "same verdict (fail)" in same2
+    assert json.loads((tmp_path / "rejudge.json").read_text())["fitting"] == [r["name"] for r in doc["rows"][:2]]

@@ -492,7 +492,7 @@ class _nothing:
 # --------------------------------------------------------------------------
 # 8. exit codes: bad input is 2 and one line, whatever the file holds
 # --------------------------------------------------------------------------
-_PAPER_TOML = (Path(__file__).parents[1] / "scenarios" / "paper.toml").read_text()
+_PAPER_TOML = (Path(__file__).parents[1] / "scenarios" / "paper-rings.toml").read_text()  # its lines are pinned below
 
 
 @pytest.mark.parametrize("old, new, field", [

@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import tracemalloc
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -13,7 +14,7 @@ from etdac.integrators.hybrid import SolverSettings, resolve_backend
 from etdac.integrators.segments import chunks, concatenate, simulate_segments
 from etdac.integrators.settings import Backend
 from etdac.model.closed_loop import build_closed_loop
-from etdac.model.scenario import paper_scenario
+from etdac.model.scenario import load_scenario, paper_scenario
 from etdac.verification import Status, StreamVerifier, VerificationReport, verify
 from etdac.verification import theorem1
 
@@ -38,7 +39,8 @@ def _same(a: VerificationReport, b: VerificationReport) -> None:
 
 
 def _stream_and_stored(t_final: float, segment: float, window_s: float):
-    sc = paper_scenario().with_t_final(t_final)
+    # the rings (scenarios/paper-rings.toml): the step counts below are theirs (> 2 chunks of 997 steps in 1.2 s)
+    sc = load_scenario(Path(__file__).resolve().parents[1] / "scenarios" / "paper-rings.toml").with_t_final(t_final)
     cl = build_closed_loop(sc)
     v = StreamVerifier(cl, None)
     v.settings = dataclasses.replace(v.settings, window_s=window_s)

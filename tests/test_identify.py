@@ -203,7 +203,9 @@ def test_identify_end_to_end_ranks_the_candidate_that_made_the_target_first(tmp_
     assert all(r["seeds_run"] == 1 for r in rows if r["candidate_id"] not in {r2["candidate_id"] for r2 in rows
                                                                                if r2["seeds_run"] == 2})
     assert [r["rank"] for r in rows] == list(range(1, 9))
-    assert all(a["distance"] <= b["distance"] for a, b in itertools.pairwise(rows))
+    # the last round's candidates first, each round by mean distance
+    assert all((-a["seeds_run"], a["distance"]) <= (-b["seeds_run"], b["distance"]) for a, b in itertools.pairwise(rows))
+    assert rows[0]["seeds_run"] == 2 and rows[-1]["seeds_run"] == 1
     assert all(e["seeds_run"] > 1 for e in equivalent_to_best(rows))
     # a rerun: nothing computed, the same ranking
     assert main(["identify", str(path), "--out", str(out), "--max-candidates", "4", "--workers", "1", "--quiet",

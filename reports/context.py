@@ -493,6 +493,7 @@ def build_context(inputs: RunInputs, figures: Sequence[FigureRef], figure_dir: s
         "phases": _phase_rows(inputs), "n_agents": sc.n_agents, "superset_note": _superset_note(sc),
         "figure_dir": Tex(figure_dir.rstrip("/") + "/"), "topology_figure": figures[0], "figures": list(figures[1:]),
         "table2": table2_section(inputs), "long_table": sc.n_agents > 30,
+        "network_note": next((prose_tex(n) for n in sc.notes if "identified" in n or "Fig. 2" in n), None),
         "notes_tex": [prose_tex(n) for n in sc.notes], "extra_sections": [], "samples_note": _samples_note(inputs.solver),
         "verified": verification_section(inputs), "solver": solver_section(s, inputs.solver, sc.t_final),
     }

@@ -17,7 +17,7 @@ __all__ = ["Difference", "paper_differences", "title_changes", "COMPARABLE_KEYS"
 
 #: Sections of the file form whose change makes the paper's Table 2 another experiment's numbers.
 #: ``seed`` and ``initial`` are not among them: the paper's own random draws are unknown, ours are our own
-#: either way; ``t_final`` is not either (the report says the totals compare only for a full 20 s run).
+#: either way; ``t_final`` is not either (the paper states no horizon: the identify search put it at 12 s).
 COMPARABLE_KEYS = ("agents", "parameters", "references", "topology", "bounds")
 
 

@@ -14,7 +14,7 @@ baseline, this tree, baseline, ... so a change of machine load hits both.
 Printed per run: the loop's wall time (the C call, ``stats.wall_time``), the
 CPU time of the simulating thread, steps and jumps; then the ratios of the
 medians, and how far the two event sequences agree (they part once round-off
-differences are amplified by the closed loop: README).  The load average is
+differences are amplified by the closed loop: docs/simulator.md).  The load average is
 printed at start and end: report it with the numbers.
 """
 
@@ -142,7 +142,7 @@ def main(argv=None) -> int:
           f"CPU {med['baseline']['cpu'] / med['this tree']['cpu']:.2f}")
     print(f"event logs: the same agents in the same order for the first {agree['prefix']} jumps (until "
           f"t = {agree['prefix_until']:.4f} s); jump times within 1e-12 s until t = {agree[1e-12]:.4f} s, within "
-          f"1e-9 s until t = {agree[1e-9]:.4f} s (the closed loop amplifies round-off: README)")
+          f"1e-9 s until t = {agree[1e-9]:.4f} s (the closed loop amplifies round-off: docs/simulator.md)")
     load = os.getloadavg()
     print(f"load average at end: {load[0]:.2f} {load[1]:.2f} {load[2]:.2f}")
     return 0

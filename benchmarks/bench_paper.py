@@ -19,8 +19,8 @@ Prints wall times, the ratios, and for each run the agreement of its event
 sequence with the reference: the length of the identical prefix (same agents
 in the same order), the largest event-time difference on it, and the first
 time a difference exceeds 1e-8 s.  The closed loop amplifies event-time
-perturbations (see README), so agreement is reported as a function of time
-rather than as one number.
+perturbations (docs/simulator.md, "Sensitivity of event times"), so agreement is
+reported as a function of time rather than as one number.
 
 Usage::
 

@@ -159,7 +159,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--solution", choices=("auto", "always", "never"), default="auto",
                    help="save the dense solution as solution.npz + solution.json, which verify DIR loads instead "
                         "of replaying the run: auto (default) when the run kept its dense output and it is at most "
-                        "256 MiB (the 20 s paper run: 114 MB), always (any size; needs --record dense), never")
+                        "256 MiB (the 20 s paper run: 100 MB), always (any size; needs --record dense), never")
     s.add_argument("--verify", action="store_true",
                    help="also check Theorems 1-2 and write verification.json and windows.npz; with --record "
                         "events the run is verified segment by segment while it is simulated (streaming)")

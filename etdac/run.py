@@ -452,7 +452,7 @@ class SolutionPolicy(enum.Enum):
 
     ``verify DIR`` loads a saved solution; without one it takes the one replay
     path (:mod:`etdac.integrators.replay`), which re-simulates the recorded
-    run bit for bit.  Saving costs disk (``8 (d + 1) n`` bytes per step: 114 MB
+    run bit for bit.  Saving costs disk (``8 (d + 1) n`` bytes per step: 100 MB
     for the 20 s paper run) and write time (~0.2 s for that run); replaying
     costs the simulation again (~0.5 s for it).
     """

@@ -398,8 +398,8 @@ def solution_nbytes(sol: "HybridSolution") -> int:
     """Bytes of the arrays :meth:`HybridSolution.save` writes (``solution.npz`` is this plus ~1 kB of headers).
 
     The dense output dominates: ``8 (d + 1) n`` bytes per step for ``n``
-    states and a degree-``d`` interpolant (the 20 s paper run: 37 867 steps,
-    n = 64, d = 4, 114 MB).
+    states and a degree-``d`` interpolant (the 20 s paper run: 37 954 steps,
+    n = 64, d = 4, 97 MB of the 100 MB).
     """
     arrays = _arrays(sol)
     return int(sum(a.nbytes for a in arrays.values()))

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import pytest
 
 from etdac.integrators import native
@@ -41,12 +43,14 @@ def test_default_record_follows_the_estimate(tmp_path, capsys):
     """No --record: dense output only when it fits the budget, else the event log, said in one line; the run
     reaches t_final where --record dense stops on the budget with the sizes and options."""
     from etdac.cli import main
-    assert main(["simulate", "--t-final", "2", "--max-memory", "64M", "--out", str(tmp_path / "a")]) == 0
+    # the rings (scenarios/paper-rings.toml): 2 s of their dense output exceed the 16 MiB share of 64M
+    rings = str(Path(__file__).resolve().parents[1] / "scenarios" / "paper-rings.toml")
+    assert main(["simulate", rings, "--t-final", "2", "--max-memory", "64M", "--out", str(tmp_path / "a")]) == 0
     cap = capsys.readouterr()
     notes = [ln for ln in cap.err.splitlines() if ln.startswith("etdac: note:")]
     assert len(notes) == 1 and "MiB" in notes[0] and "--record dense" in notes[0] and "event log" in notes[0]
     assert "reached t_final" in cap.out
-    assert main(["simulate", "--t-final", "2", "--max-memory", "64M", "--record", "dense",
+    assert main(["simulate", rings, "--t-final", "2", "--max-memory", "64M", "--record", "dense",
                  "--out", str(tmp_path / "b")]) == 1
     err = capsys.readouterr().err
     assert "16 MiB" in err and "64 MiB" in err and "--max-memory 128M" in err and "SolverSettings" not in err

@@ -63,9 +63,11 @@ def test_all_pairs_and_explicit_supersets_are_read():
     sc = scenario_from_dict(superset_data())
     assert sc.superset == sc.edges == tuple((i, j) for i in range(8) for j in range(i + 1, 8))
     d = superset_data()
-    d["graph"] = {"superset": [[1, 2], [2, 3], [3, 4], [4, 1], [5, 6], [6, 7], [7, 8], [8, 5], [2, 7], [4, 5], [1, 5]]}
+    used = sorted({tuple(sorted(e)) for ph in d["topology"] for e in ph["edges"]})   # the phases' edges, 1-based
+    assert (1, 5) not in used
+    d["graph"] = {"superset": [list(e) for e in used] + [[1, 5]]}
     sc = scenario_from_dict(d)
-    assert len(sc.edges) == 11 and (0, 4) in sc.edges and (0, 4) not in sc.phases[0].edges
+    assert len(sc.edges) == len(used) + 1 and (0, 4) in sc.edges and (0, 4) not in sc.phases[0].edges
     assert scenario_from_dict(sc.to_dict()) == sc       # the file form keeps the superset
     plain = scenario_from_dict(paper_scenario_data())
     assert plain.superset is None and ParameterLayout.of(plain).weight_phases == 0

@@ -67,7 +67,8 @@ def test_stream_equals_stored_dense_solution():
     assert pieces[-1].t_end == 1.2
     assert all(p.j[0] == (q.jumps[-1].j if q.jumps else q.j[-1]) for q, p in zip(pieces, pieces[1:]) if p.n_steps)
     from etdac.integrators.hybrid import simulate
-    whole = simulate(build_closed_loop(paper_scenario().with_t_final(1.2)).system)
+    rings = load_scenario(Path(__file__).resolve().parents[1] / "scenarios" / "paper-rings.toml")
+    whole = simulate(build_closed_loop(rings.with_t_final(1.2)).system)   # the scenario _stream_and_stored ran
     for name in ("t0", "h", "y0", "G", "j", "phase", "mode"):
         assert np.array_equal(getattr(sol, name), getattr(whole, name)), name
     assert [(r.t, r.j, r.guards) for r in sol.jumps] == [(r.t, r.j, r.guards) for r in whole.jumps]

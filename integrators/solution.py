@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from ..model.errors import InputError
+from ..model.npzread import member_start
 from .settings import Record, SolverSettings
 
 
@@ -520,7 +521,6 @@ def _read_members(path: Path, fh, specs: dict) -> dict:
     copy) instead of through ``zipfile`` (a CRC per chunk and a second copy)
     halves the load time; the digest already vouches for every byte.
     """
-    import struct
     fmt = np.lib.format
     length = os.fstat(fh.fileno()).st_size   # what the file really holds: no size may claim more
     with zipfile.ZipFile(fh) as zf:
@@ -533,12 +533,9 @@ def _read_members(path: Path, fh, specs: dict) -> dict:
         info = infos[f"{k}.npy"]
         if info.compress_type != zipfile.ZIP_STORED:
             raise _bad(path, f"array {k} is compressed; etdac writes solutions uncompressed")
-        fh.seek(info.header_offset)
-        local = fh.read(30)
-        if len(local) != 30 or local[:4] != b"PK\x03\x04":
+        start = member_start(fh, info)
+        if start is None:
             raise _bad(path, f"array {k} has no local zip header")
-        name_len, extra_len = struct.unpack("<HH", local[26:30])
-        start = info.header_offset + 30 + name_len + extra_len
         if info.compress_size != info.file_size or start + info.file_size > length:
             raise _bad(path, f"array {k} claims {info.file_size} bytes, more than the file holds ({length} bytes)")
         fh.seek(start)

@@ -98,14 +98,26 @@ def read_npz(folder: Path, name: str, keys: tuple[str, ...] | None = None) -> di
             raise _bad(where, f"cannot be read: {type(err).__name__}: {err}") from None
 
 
-def _check_member(fh, info: zipfile.ZipInfo, length: int, where: str) -> None:
-    """Refuse a member whose recorded sizes do not fit the file on disk or the compression method."""
+def member_start(fh, info: zipfile.ZipInfo) -> int | None:
+    """The file offset of ``info``'s data, read from its local header (None: no local header there).
+
+    The central directory's offset and the local header's name and extra
+    lengths together place the data; both come from the file, so the caller
+    checks the result against the file's real length before reading.
+    """
     fh.seek(info.header_offset)
     local = fh.read(30)
     if len(local) != 30 or local[:4] != b"PK\x03\x04":
-        raise _bad(where, f"member {info.filename} has no local zip header")
+        return None
     name_len, extra_len = struct.unpack("<HH", local[26:30])
-    start = info.header_offset + 30 + name_len + extra_len
+    return info.header_offset + 30 + name_len + extra_len
+
+
+def _check_member(fh, info: zipfile.ZipInfo, length: int, where: str) -> None:
+    """Refuse a member whose recorded sizes do not fit the file on disk or the compression method."""
+    start = member_start(fh, info)
+    if start is None:
+        raise _bad(where, f"member {info.filename} has no local zip header")
     if start + info.compress_size > length:
         raise _bad(where, f"member {info.filename} claims {info.compress_size} bytes from offset {start}, past the "
                    f"end of the file ({length} bytes)")

@@ -86,10 +86,12 @@ def test_distance_is_symmetric_in_the_log_ratio_and_honours_the_weights():
 
 
 # -- Table 2 from an event log -------------------------------------------------------
-@pytest.mark.slow
 def test_table2_of_an_async_event_log_is_the_verifiers_table2():
     """Over 0.4 s (before the two loops' event times part) total and min agree exactly and low_i (sups over
-    the jump states and a 1e-3 s grid vs the verifier's Gauss-Lobatto sups) to 0.2 %."""
+    |e_i| just before each broadcast and a 1e-3 s grid vs the verifier's Gauss-Lobatto sups) to 0.2 %.
+
+    In the default suite (a few seconds): as a slow test it hid that the jump records had lost the states
+    this read (issue 20's jump storage), and every candidate run of the search failed."""
     import dataclasses
     from etdac.identify.table2 import table2_at, table2_from_events
     from etdac.integrators.settings import Backend, Record, SolverSettings
@@ -169,7 +171,6 @@ def test_a_bad_spec_gives_one_line_naming_the_field_exit_2_and_writes_nothing(tm
 
 
 # -- end to end -------------------------------------------------------------------------
-@pytest.mark.slow
 def test_identify_end_to_end_ranks_the_candidate_that_made_the_target_first(tmp_path, monkeypatch):
     """4 candidates on 1 s: the target is candidate 3's own Table 2 on seed 0, so after round 1 (1 seed) it
     has distance 0 and is kept; after round 2 (2 seeds) its mean distance is half its seed-1 distance.  A

@@ -1,4 +1,4 @@
-"""The paper's Table 2 (total_i, min_i, low_i) of a run, from its event log and the states at its jumps.
+"""The paper's Table 2 (total_i, min_i, low_i) of a run, from its event log, what its jumps changed and its grid.
 
 ``low_i = fbar_i / (eta_bar_i + delta_i)`` with ``eta_bar_i = beta_i
 sum_j a_ij c_bar_ij e_bar_i`` (eq. 33 and below eq. 29), exactly as
@@ -6,12 +6,11 @@ sum_j a_ij c_bar_ij e_bar_i`` (eq. 33 and below eq. 29), exactly as
 links over all phases, ``c_bar_ij`` the sup of ``c_ij`` while the link is
 active, ``e_bar_i`` the sup of ``|e_i| = |x_hat_i - x_i|`` over the run.
 The verifier takes the sups over the Gauss-Lobatto nodes of every step; here
-they are taken over the states just before and just after every jump and
-over the ``sample_dt`` grid, which is what an event-log run keeps.  ``|e_i|``
-grows from 0 between agent i's broadcasts and is largest just before one
-(its guard is driven down by ``|e_i|``, eq. 6), so the jump states hold its
-sup up to the grid's resolution; tests/test_identify.py measures the
-difference from the verifier's ``low_i``.
+they are taken over the ``sample_dt`` grid and, for ``|e_i|``, just before
+every broadcast (rebuilt from what the jumps changed: ``|e_i|`` grows from 0
+between agent i's broadcasts and is largest just before one, its guard being
+driven down by it, eq. 6), which is what an event-log run keeps;
+tests/test_identify.py measures the difference from the verifier's ``low_i``.
 """
 
 from __future__ import annotations
@@ -36,22 +35,43 @@ class Table2:
 
 
 def _states(sol) -> tuple[np.ndarray, np.ndarray]:
-    """``(t, X)``: the jump states (before and after) and the grid samples, stacked."""
-    ts, xs = [], []
-    for r in sol.jumps:
-        for x in (r.x_before, r.x_after):
-            if x is not None:
-                ts.append(r.t)
-                xs.append(np.asarray(x, dtype=float))
-    t = np.array(ts, dtype=float)
-    X = np.array(xs, dtype=float).reshape(len(ts), -1) if xs else np.zeros((0, sol.x_end.size))
+    """``(t, X)``: the grid samples and the end state, stacked."""
+    t, X = np.zeros(0), np.zeros((0, sol.x_end.size))
     if sol.samples_t is not None and np.size(sol.samples_t):
-        st = np.asarray(sol.samples_t, dtype=float)
-        t = np.concatenate([t, st])
-        X = np.concatenate([X, np.asarray(sol.samples_x, dtype=float).reshape(st.size, -1)])
+        t = np.asarray(sol.samples_t, dtype=float)
+        X = np.asarray(sol.samples_x, dtype=float).reshape(t.size, -1)
     t = np.concatenate([t, [float(sol.t_end)]])
     X = np.concatenate([X, np.asarray(sol.x_end, dtype=float)[None, :]])
     return t, X
+
+
+def _errors_at_broadcasts(sol, lay) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(t, agent, |e|)`` just before every broadcast, from what the jumps changed.
+
+    A broadcast of agent i sets ``x_hat_i = x_i(t)`` (eq. 7) and ``x_hat_i`` is
+    constant between i's broadcasts, so ``|e_i(t-)| = |x_hat_i(before) -
+    x_hat_i(after)|``: the previous broadcast value (or ``x_hat_i(0)``) against
+    this one.  These are the peaks of ``|e_i|`` (its guard is driven down by
+    it, eq. 6), which a sample grid misses.
+    """
+    jumps = sol.jumps
+    if getattr(jumps, "value_offsets", None) is not None:
+        where, values = np.asarray(jumps.where), np.asarray(jumps.values)
+        times = np.repeat(np.asarray(jumps.t, dtype=float), np.diff(jumps.value_offsets))
+    else:
+        recs = [r for r in jumps if r.where is not None]
+        where = np.concatenate([np.asarray(r.where) for r in recs]) if recs else np.zeros(0, np.int64)
+        values = np.concatenate([np.asarray(r.values) for r in recs]) if recs else np.zeros(0)
+        times = np.concatenate([np.full(len(r.where), r.t) for r in recs]) if recs else np.zeros(0)
+    xh = lay.x_hat
+    sel = (where >= xh.start) & (where < xh.stop)
+    agent, new, t = where[sel] - xh.start, values[sel], times[sel]
+    order = np.lexsort((t, agent))                          # by agent, then in time
+    agent, new, t = agent[order], new[order], t[order]
+    prev = np.asarray(sol.x_start, dtype=float)[xh][agent]  # x_hat_i(0) before each agent's first broadcast
+    same = np.r_[False, agent[1:] == agent[:-1]]
+    prev[same] = new[:-1][same[1:]]
+    return t, agent, np.abs(prev - new)
 
 
 def table2_from_events(sol, scenario, t_end: float | None = None) -> Table2:
@@ -70,7 +90,8 @@ def table2_at(sol, scenario, horizons) -> list:
     n = sc.n_agents
     t, X = _states(sol)
     if t.size <= 1:
-        raise ValueError("the run kept neither jump states nor grid samples: low_i needs them")
+        raise ValueError("the run kept no grid samples: low_i needs them")
+    tj, aj, ej = _errors_at_broadcasts(sol, lay)
     r = np.stack([np.broadcast_to(np.asarray(ref(t), dtype=float), t.shape) for ref in sc.references], axis=1)
     e_abs = np.abs(X[:, lay.x_hat] - (X[:, lay.z] + r))
     starts = np.array([ph.start for ph in sc.phases], dtype=float)
@@ -83,6 +104,8 @@ def table2_at(sol, scenario, horizons) -> list:
     for h in horizons:
         keep = t <= h
         e_bar = e_abs[keep].max(0)
+        on = tj <= h
+        np.maximum.at(e_bar, aj[on], ej[on])    # the peaks just before each broadcast
         c_bar = c[keep].max(0) if c.shape[1] else np.zeros(0)
         total, mins, low = [], [], []
         for i in range(n):

@@ -28,6 +28,7 @@ import argparse
 import json
 import os
 import statistics
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -76,8 +77,14 @@ def load() -> str:
 
 def run_once(argv: list[str], python: str = sys.executable) -> dict:
     """Wall, CPU (self + waited-for children) and peak RSS of one process."""
-    if python != sys.executable:  # the previous tree replaced a run without --force and does not know it
+    if python != sys.executable:
+        # the previous tree does not know --force, and refuses to re-make some of what it wrote itself
+        # (issue 19 item 11): it writes a folder of its own, made afresh each time
         argv = [a for a in argv if a != "--force"]
+        if "--out" in argv:
+            k = argv.index("--out") + 1
+            argv[k] += "-ref"
+            shutil.rmtree(argv[k], ignore_errors=True)
     w0 = time.perf_counter()
     # -P: not the working directory first on sys.path, or both trees would import the etdac found there
     proc = subprocess.Popen([python, "-P", "-m", "etdac.cli", *argv],

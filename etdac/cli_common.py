@@ -25,6 +25,19 @@ def _positive(name: str):
     return parse
 
 
+def whole_number(name: str, lo: int, hi: int):
+    """An ``argparse`` type: an integer in ``lo..hi`` (range-checked here, before it reaches a worker or C)."""
+    def parse(text: str) -> int:
+        try:
+            n = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{name} must be a whole number, got {text!r}") from None
+        if not lo <= n <= hi:
+            raise argparse.ArgumentTypeError(f"{name} must be in {lo}..{hi}, got {n}")
+        return n
+    return parse
+
+
 def load_target_scenario(path: str | None, t_final: float | None, sets: list[str] | None = None):
     """The scenario of a file, or the embedded paper scenario when ``path`` is None.
 

@@ -11,18 +11,9 @@ import argparse
 import sys
 from pathlib import Path
 
+from .cli_common import whole_number
 from .cli_sweep import _workers
 from .exitcodes import EXIT_INPUT, EXIT_INTERNAL, EXIT_OK
-
-
-def _count(text: str) -> int:
-    try:
-        n = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
-    if not 1 <= n <= 100_000:
-        raise argparse.ArgumentTypeError(f"expected a number in 1..100000, got {n}")
-    return n
 
 
 def add_parser(subparsers) -> None:
@@ -34,11 +25,13 @@ def add_parser(subparsers) -> None:
                     "write DIR/ranking.parquet and DIR/identify-report.pdf (runs already in DIR are reused).")
     s.add_argument("spec", metavar="SPEC.toml", help="an identify file (e.g. scenarios/identify-fig2.toml)")
     s.add_argument("--out", required=True, help="output folder")
-    s.add_argument("--max-candidates", type=_count, help="only the first N candidates (in their fixed order)")
-    s.add_argument("--seeds", type=_count, help="every candidate on S seeds, no successive halving")
+    s.add_argument("--max-candidates", type=whole_number("--max-candidates", 1, 100_000),
+                   help="only the first N candidates (in their fixed order)")
+    s.add_argument("--seeds", type=whole_number("--seeds", 1, 100_000),
+                   help="every candidate on S seeds, no successive halving")
     s.add_argument("--scheduler", help="address of a running Dask scheduler, tcp://HOST:PORT (default: a LocalCluster)")
     s.add_argument("--workers", type=_workers, help="LocalCluster worker processes (default: one per core)")
-    s.add_argument("--rejudge", type=_count, metavar="N",
+    s.add_argument("--rejudge", type=whole_number("--rejudge", 1, 100_000), metavar="N",
                    help="also verify the N best candidates and the base graph over --rejudge-horizon in streaming "
                         "mode (etdac paper's long-horizon run) and put the verdicts in the report")
     s.add_argument("--rejudge-horizon", type=float, default=300.0, metavar="T",

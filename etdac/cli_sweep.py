@@ -11,17 +11,11 @@ import argparse
 import sys
 from pathlib import Path
 
+from .cli_common import whole_number
 from .exitcodes import EXIT_INPUT, EXIT_INTERNAL, EXIT_OK
 
 
-def _workers(text: str) -> int:
-    try:
-        n = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"--workers must be a whole number, got {text!r}") from None
-    if not 1 <= n <= 1024:
-        raise argparse.ArgumentTypeError(f"--workers must be in 1..1024, got {n}")
-    return n
+_workers = whole_number("--workers", 1, 1024)
 
 
 def add_parser(subparsers) -> None:

@@ -51,7 +51,7 @@ from pathlib import Path
 from ..integrators.settings import Backend, Record, Recording, SolverSettings, StepControl
 from ..model.errors import InputError
 from ..model.scenario import scenario_from_dict
-from ..sweep.spec import SweepError, _base_dict, _describe, _integer, _number, _table
+from ..sweep.spec import SweepError, _base_dict, _describe, _integer, _name, _number, _table
 from .distance import ROWS, UNIT_SECONDS, Distance, Target
 from .graphs import MAX_PAIRS, all_pairs, connected_graphs
 from .worker import identify_code
@@ -269,9 +269,7 @@ def identify_from_dict(data: object, *, source: str = "<dict>", path: Path | Non
     ``seeds``: every candidate on that many seeds, no halving (``--seeds``).
     """
     top = _table(data, "", _TOP, _TOP_REQUIRED)
-    name = top["name"]
-    if not isinstance(name, str) or not 0 < len(name) <= 100 or any(not ch.isprintable() for ch in name):
-        raise SweepError("name", f"expected a printable name of 1-100 characters, got {_describe(name)}", "rename it")
+    name = _name(top["name"])
     base = _base_dict(top.get("base", "paper"), path)
     n = base.get("agents") if isinstance(base.get("agents"), int) else 0
     if n < 1:

@@ -255,6 +255,13 @@ class Sweep:
         return tuple(a.name for a in self.axes)
 
 
+def _name(name: object) -> str:
+    """The file's ``name``: printable, 1-100 characters (it names folders and report titles)."""
+    if not isinstance(name, str) or not 0 < len(name) <= 100 or any(not ch.isprintable() for ch in name):
+        raise SweepError("name", f"expected a printable name of 1-100 characters, got {_describe(name)}", "rename it")
+    return name
+
+
 def _base_dict(base: object, where: Path | None) -> dict:
     if base == "paper" or base is None:
         text = resources.files("etdac").joinpath("data", "paper.toml").read_text(encoding="utf-8")
@@ -331,9 +338,7 @@ def sweep_from_dict(data: object, *, source: str = "<dict>", path: Path | None =
         Schema violations; any point's scenario error, with the point's values.
     """
     top = _table(data, "", _TOP_KEYS, _TOP_REQUIRED)
-    name = top["name"]
-    if not isinstance(name, str) or not 0 < len(name) <= 100 or any(not ch.isprintable() for ch in name):
-        raise SweepError("name", f"expected a printable name of 1-100 characters, got {_describe(name)}", "rename it")
+    name = _name(top["name"])
     base = _base_dict(top.get("base", "paper"), path)
     n = base.get("agents") if isinstance(base.get("agents"), int) else 0
     axes_t = _table(top["axes"], "axes", PARAMETER_AXES + RANGE_AXES)

@@ -53,7 +53,7 @@ class CompiledSystem:
         self.n_guards = sx.n_guards
         self.n_modes = sx.n_modes
         sw = [ph.switches if ph.switches is not None else ca.SX(0, 1) for ph in sx.phases]
-        ind = [ca.vertcat(sx.guards, s) for s in sw]
+        ind = [ca.vertcat(sx.phase_guards(k), s) for k, s in enumerate(sw)]
         self._ind_exprs = tuple(ind)
         self.steps = tuple(self._build_step(ph.rhs, ind[k], k) for k, ph in enumerate(sx.phases))
         self.indicators = tuple(ca.Function(f"indicators_{k}", [t, x, m, p], [ind[k]])
@@ -64,7 +64,9 @@ class CompiledSystem:
             ca.Function(f"switch_rate_{k}", [t, x, m, p],
                         [ca.jtimes(sw[k], x, ph.rhs) + ca.jacobian(sw[k], t)])
             for k, ph in enumerate(sx.phases))
-        self.guard_fn = ca.Function("guards", [t, x, p], [sx.guards])
+        # per phase: a guard may read the phase's edges (a mechanism's q_i, d2_i)
+        self.guard_fns = tuple(ca.Function(f"guards_{k}", [t, x, p], [sx.phase_guards(k)])
+                               for k in range(len(sx.phases)))
 
     def _build_step(self, rhs: ca.SX, ind_expr: ca.SX, k: int) -> ca.Function:
         sx, tab = self.system, self.tableau

@@ -135,7 +135,7 @@ class _Run:
 
     def guards_now(self) -> np.ndarray:
         self.stats.function_calls += 1
-        return np.asarray(self.cs.guard_fn(self.t, self.x, self.p)).reshape(-1)
+        return np.asarray(self.cs.guard_fns[self.phase](self.t, self.x, self.p)).reshape(-1)
 
     # -- steps ------------------------------------------------------------
     def error_norm(self, y1: np.ndarray, err: np.ndarray) -> float:
@@ -429,7 +429,7 @@ def _finish(run: _Run) -> Termination:
         h, G = run.last_step
         x_w = _dense(run.last_x0, G, 1.0 + run.set.events.simultaneity / h)
         run.stats.function_calls += 1
-        fired |= np.asarray(run.cs.guard_fn(run.t + run.set.events.simultaneity, x_w, run.p)).reshape(-1) <= 0.0
+        fired |= np.asarray(run.cs.guard_fns[run.phase](run.t + run.set.events.simultaneity, x_w, run.p)).reshape(-1) <= 0.0
     if np.any(fired):
         run.apply_jump(list(np.nonzero(fired)[0]), 0.0)
     return Termination.REACHED_T_FINAL
@@ -459,7 +459,7 @@ def _stop_inside(run: _Run, h: float, G: np.ndarray, theta: float, bracket: floa
     run.t, run.x = t_s, x_s
     g_s = run.guards_now()
     run.stats.function_calls += 1
-    g_w = np.asarray(run.cs.guard_fn(t_s + (th_w - theta) * h, x_w, run.p)).reshape(-1)
+    g_w = np.asarray(run.cs.guard_fns[run.phase](t_s + (th_w - theta) * h, x_w, run.p)).reshape(-1)
     fired = list(np.nonzero((g_s <= 0.0) | (g_w <= 0.0))[0])
     run.stats.max_root_bracket = max(run.stats.max_root_bracket, bracket)
     if fired:

@@ -300,7 +300,7 @@ def _functions(cs: CompiledSystem) -> list[ca.Function]:
                 _dense_fn(cs.switch_rates[k], f"m_rate_{k}"), _dense_fn(cs.rhs[k], f"m_rhs_{k}"),
                 _dense_fn(every, f"m_dind_{k}")]
         fns += [_dense_fn(f, f"m_dind_{k}_{i}") for i, f in enumerate(ones)]
-    fns.append(_dense_fn(cs.guard_fn, "m_guards"))
+    fns += [_dense_fn(g, f"m_guards_{k}") for k, g in enumerate(cs.guard_fns)]
     J = ca.horzcat(*sysm.jumps) if sysm.jumps else ca.SX(sysm.n_state, 0)
     fns.append(ca.Function("m_jumps", [sysm.t, sysm.x, sysm.p], [ca.densify(J)]))
     return fns
@@ -331,8 +331,8 @@ def _header(cs: CompiledSystem) -> str:
               + "/* IND1[k * (NG + NM) + i]: indicator i of phase k alone on the dense output */\n"
               f"static int (*IND1[])(const double**, double**, long long*, double*, int) = {{{ones}}};\n"
               f"static int (*IND1_WORK[])(long long*, long long*, long long*, long long*) = {{{one_works}}};\n"
-              + "#define GUARD m_guards\n#define GUARD_WORK m_guards_work\n"
-                "#define JUMPS m_jumps\n#define JUMPS_WORK m_jumps_work\n")
+              + table("GUARD", "m_guards")
+              + "#define JUMPS m_jumps\n#define JUMPS_WORK m_jumps_work\n")
     return head + "\0" + tables
 
 

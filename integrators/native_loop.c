@@ -5,7 +5,7 @@
  *   NX NG NM NP NPH ND NS NERR ERRNORM_DOP853 ORDER ERROR_ORDER N_ALL_STAGES
  *   and the tables STEP[] (the step without indicator samples), IND[], RATE[],
  *   RHS[], DIND[] (the indicators on a step's dense output; one per phase),
- *   IND1[] (each indicator alone on the dense output), GUARD, JUMPS with their
+ *   IND1[] (each indicator alone on the dense output), GUARD[] (per phase), JUMPS with their
  *   *_WORK counterparts.
  * The per-step rules -- step-size control, error norm, initial step, event
  * detection on the dense output, bracketing and re-check, mode locking, the
@@ -173,7 +173,7 @@ static void indicators(Run *run, double t, const double *x, const double *m, dou
 static void guards(Run *run, double t, const double *x, double *out) {
   const double *arg[4] = {&t, x, run->p, NULL};
   double *res[2] = {out, NULL};
-  call(&run->work, GUARD, arg, res);
+  call(&run->work, GUARD[run->phase], arg, res);
   run->r->stats.function_calls++;
 }
 
@@ -500,9 +500,9 @@ int etdac_simulate(const double *x0, const double *p, const double *phase_starts
   for (k = 0; k < NPH; k++)
     work_failed |= ensure_work(&run.work, STEP_WORK[k]) | ensure_work(&run.work, IND_WORK[k])
                    | ensure_work(&run.work, RATE_WORK[k]) | ensure_work(&run.work, RHS_WORK[k])
-                   | ensure_work(&run.work, DIND_WORK[k]);
+                   | ensure_work(&run.work, DIND_WORK[k]) | ensure_work(&run.work, GUARD_WORK[k]);
   for (k = 0; k < NPH * (NG + NM); k++) work_failed |= ensure_work(&run.work, IND1_WORK[k]);
-  work_failed |= ensure_work(&run.work, GUARD_WORK) | ensure_work(&run.work, JUMPS_WORK);
+  work_failed |= ensure_work(&run.work, JUMPS_WORK);
   if (work_failed) { free(run.storm.t); free_work(&run.work); r->termination = LOOP_NO_MEMORY; return -1; }
 
   determine_modes(&run);

@@ -38,12 +38,16 @@ class FlowPhase:
         mode entry (None when the system has no modes).
     label : str
         Human-readable name (``"phase 1 (t >= 0)"``).
+    guards : casadi.SX or None
+        This phase's guards ``g_k(t, x, p)`` when they depend on the phase (a
+        guard that reads the active edges' ``a_ij``); None: the system's.
     """
 
     start: float
     rhs: ca.SX
     switches: ca.SX | None = None
     label: str = ""
+    guards: ca.SX | None = None
 
 
 @dataclass(frozen=True, eq=False)
@@ -118,6 +122,8 @@ class HybridSystem:
         if len(self.jumps) != ng or any(J.shape != (nx, 1) for J in self.jumps):
             raise ValueError("one jump map of the state's shape is needed per guard")
         for p in self.phases:
+            if p.guards is not None and p.guards.shape != (ng, 1):
+                raise ValueError(f"guards of {p.label or p.start} have shape {p.guards.shape}, expected ({ng}, 1)")
             n_sw = 0 if p.switches is None else p.switches.numel()
             if n_sw != nm:
                 raise ValueError(f"{p.label or p.start}: one switching function is needed per mode entry")
@@ -156,6 +162,11 @@ class HybridSystem:
     @property
     def n_params(self) -> int:
         return int(self.p.numel())
+
+    def phase_guards(self, k: int) -> ca.SX:
+        """The guards active in phase ``k``."""
+        g = self.phases[k].guards
+        return self.guards if g is None else g
 
     def phase_at(self, t: float) -> int:
         """Index of the phase active at ``t`` (phases are right-continuous)."""

@@ -334,6 +334,18 @@ class _ModelArrays:
             d(self.tab_a), d(self.tab_c), d(self.tab_e), d(self.tab_P), tab.order, tab.error_order)
 
 
+def mechanism_unsupported(scenario: Scenario) -> str | None:
+    """Why this kernel cannot run ``scenario``'s mechanism (None for the paper's law).
+
+    Its per-agent C model (``async_local.h``) is the paper's law; other
+    mechanisms run on the global loops, which compile any mechanism's
+    expressions.
+    """
+    if scenario.mechanism.is_paper:
+        return None
+    return f"mechanism {scenario.mechanism.id}: the asynchronous kernel implements only the paper's law (xu-dynamic)"
+
+
 def simulate_async(scenario: Scenario, settings: SolverSettings | None = None, *,
                    record_states: bool | None = None, restart: str = "step", progress=None) -> HybridSolution:
     """Simulate ``scenario`` with one adaptive integrator per agent.
@@ -399,6 +411,9 @@ def simulate_async(scenario: Scenario, settings: SolverSettings | None = None, *
     * at ``t_final`` the window extrapolates each agent's own last step when
       that step was not truncated (the global loop: the last global step).
     """
+    if not scenario.mechanism.is_paper:
+        from ..model.errors import InputError
+        raise InputError("--backend", f"async: {mechanism_unsupported(scenario)}", "use --backend auto or native")
     settings = settings or SolverSettings()
     if restart not in _RESTART:
         raise ValueError(f"restart must be one of {', '.join(_RESTART)}, got {restart!r}")

@@ -60,7 +60,9 @@ class BackendChoice:
 
 def async_unsupported(scenario: Scenario) -> str | None:
     """Why the asynchronous kernel cannot run ``scenario``, or None when it can."""
-    from .async_dac import UnsupportedReference, reference_terms
+    from .async_dac import UnsupportedReference, mechanism_unsupported, reference_terms
+    if mechanism_unsupported(scenario):
+        return mechanism_unsupported(scenario)
     try:
         for r in scenario.references:
             reference_terms(r)

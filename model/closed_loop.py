@@ -14,13 +14,16 @@ also built once per structure.
 from __future__ import annotations
 
 import collections
+import dataclasses
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
 import casadi as ca
 import numpy as np
 
+from . import generic_law
 from .layout import StateLayout
+from .mechanism import Gains, Law, Trigger
 from .pvector import ParameterLayout, structure_key
 from .system import FlowPhase, HybridSystem
 
@@ -175,6 +178,11 @@ class _Params:
                      for i in range(lay.n_agents)]
         # a_ij per phase and undirected edge, when the graph is data (a superset); else built in
         self.a = [p[pl.weights(k)] for k in range(pl.weight_phases)]
+        # a generic mechanism's parameters (model/mechanism.py), 1 or n entries each
+        self.mech = {}
+        for key, _ in pl.mechanism:
+            sl = pl.mechanism_parameter(key)
+            self.mech[key] = [p[j] for j in range(sl.start, sl.stop)]
 
 
 def _references(sc: Scenario, t: ca.SX, P: _Params) -> ca.SX:
@@ -297,6 +305,7 @@ class _Symbolic:
     guards: ca.SX
     jumps: tuple
     flow_fns: tuple     # per phase: Function (t, x, p) -> dx/dt of the true flow
+    phase_guards: tuple  # per phase: the guards when they read the phase's edges (else None entries)
     #: per phases' components: (outputs, Functions (t, state, p) -> OUTPUT_NAMES) of each phase;
     #: one entry per structure without a superset, one per set of components with one
     outputs: dict = field(default_factory=dict)
@@ -316,34 +325,59 @@ def _symbolic(sc: Scenario, pl: ParameterLayout) -> _Symbolic:
     if key in _STRUCTURES:
         _STRUCTURES.move_to_end(key)
         return _STRUCTURES[key]
-    n, lay = sc.n_agents, sc.layout
-    t, xs, m, p = ca.SX.sym("t"), ca.SX.sym("x", lay.size), ca.SX.sym("m", 2 * n), pl.symbols()
+    n, lay, mech = sc.n_agents, sc.layout, sc.mechanism
+    # only the paper's dynamic trigger has kinks in its flow (|e_i|, min{eta_i, 0}) to lock modes on
+    locking = mech.law is Law.PAPER and mech.trigger is Trigger.DYNAMIC
+    t, xs, m, p = ca.SX.sym("t"), ca.SX.sym("x", lay.size), ca.SX.sym("m", 2 * n if locking else 0), pl.symbols()
     P = _Params(pl, lay, p)
-    meta = m[n:]
+    me, meta = (m[:n], m[n:]) if locking else (ca.SX.zeros(n), None)
     r = _references(sc, t, P)
     rdot = ca.jacobian(r, t)
     mu = P.mu1 * ca.exp(-P.mu2 * t)
-    locked, switches, flows, terms = [], [], [], []
+    locked, switches, flows, terms, pguards, names0 = [], [], [], [], [], None
     for k in range(len(sc.phases)):
         if lay.weighted:
-            tm = _weighted_terms(sc, lay, t, xs, m[:n], P.a[k], P)
+            tm = _weighted_terms(sc, lay, t, xs, me, P.a[k], P)
         else:
-            tm = _terms(sc, lay, t, xs, m[:n], lay.adjacency[k], P)
-        locked.append(_flow(sc, tm, xs, lay, (1 - meta) / 2 * tm.eta_locked, P))
-        switches.append(ca.vertcat(tm.e, tm.eta_locked))
-        flows.append(_flow(sc, tm, xs, lay, None, P))
+            tm = _terms(sc, lay, t, xs, me, lay.adjacency[k], P)
+        if mech.gains is Gains.FIXED:
+            tm = dataclasses.replace(tm, cdot=ca.SX.zeros(tm.cdot.shape), chatdot=ca.SX.zeros(tm.chatdot.shape))
         terms.append(tm)
+        if locking:
+            locked.append(_flow(sc, tm, xs, lay, (1 - meta) / 2 * tm.eta_locked, P))
+            switches.append(ca.vertcat(tm.e, tm.eta_locked))
+            flows.append(_flow(sc, tm, xs, lay, None, P))
+            pguards.append(None)
+            continue
+        a_pairs = [P.a[k][q // 2] for q in range(2 * lay.n_edges)] if lay.weighted else lay.adjacency[k]
+        names = [generic_law.agent_names(i, xs, lay, tm, t, mu, a_pairs, P, mech) for i in range(n)]
+        names0 = names0 or names
+        zdot = -P.gamma * xs[lay.z] + tm.u
+        if mech.law is Law.GENERIC:
+            fdot, g = generic_law.state_flow(mech, names, t, n), generic_law.guards(mech, names, t, n)
+        else:  # the static trigger: broadcast when eta_i <= 0; the f_i slot is unused
+            fdot, g = ca.SX.zeros(n), tm.eta
+        flow = ca.vertcat(zdot, tm.cdot, tm.chatdot, fdot, generic_law.x_hat_flow(mech, zdot, rdot, n))
+        locked.append(flow)
+        flows.append(flow)
+        switches.append(None)
+        pguards.append(g)
     x_now = xs[lay.z] + r
-    jumps = []
-    for i in range(n):
-        xp = ca.SX(xs)
-        xp[lay.x_hat.start + i] = x_now[i]
-        xp[lay.f.start + i] = P.fbar[i]
-        jumps.append(xp)
+    if locking:
+        jumps = []
+        for i in range(n):
+            xp = ca.SX(xs)
+            xp[lay.x_hat.start + i] = x_now[i]
+            xp[lay.f.start + i] = P.fbar[i]
+            jumps.append(xp)
+        guards = xs[lay.f]
+    else:
+        jumps = generic_law.jumps(mech, names0, xs, x_now, lay, t)
+        guards = pguards[0]
     flow_fns = tuple(ca.Function(f"flow_{k}", [t, xs, p], [flows[k]], ["t", "x", "p"], ["dxdt"])
                      for k in range(len(flows)))
     sym = _Symbolic(t, xs, m, p, P, tuple(locked), tuple(switches), tuple(flows), tuple(terms), r, rdot, mu,
-                    xs[lay.f], tuple(jumps), flow_fns)
+                    guards, tuple(jumps), flow_fns, tuple(pguards))
     _STRUCTURES[key] = sym
     while len(_STRUCTURES) > _STRUCTURES_MAX:
         _STRUCTURES.popitem(last=False)
@@ -370,14 +404,22 @@ def build_closed_loop(scenario: Scenario) -> ClosedLoop:
     pv = pl.values(sc)
     sym = _symbolic(sc, pl)
     t, xs, p = sym.t, sym.xs, sym.p
-    phases = tuple(FlowPhase(float(ph.start), sym.locked[k], sym.switches[k], f"phase {k + 1} (t >= {ph.start:g} s)")
-                   for k, ph in enumerate(sc.phases))
+    phases = tuple(FlowPhase(float(ph.start), sym.locked[k], sym.switches[k], f"phase {k + 1} (t >= {ph.start:g} s)",
+                             sym.phase_guards[k]) for k, ph in enumerate(sc.phases))
+    mech = sc.mechanism
+    names, f0 = lay.names(), sc.parameters.fbar
+    if mech.law is Law.GENERIC:
+        f0 = generic_law.initial_state(mech, dict(sc.mechanism_values), n)
+        label = mech.state.name if mech.state is not None else "unused"
+        names = tuple(f"{label}[{s[2:]}" if s.startswith("f[") else s for s in names)
+    switch_names = (tuple([f"e[{i + 1}]" for i in range(n)] + [f"eta[{i + 1}]" for i in range(n)])
+                    if sym.m.numel() else ())
     system = HybridSystem(
         name=sc.name, t=t, x=xs, m=sym.m, phases=phases, guards=sym.guards, jumps=sym.jumps,
-        x0=lay.pack(sc.z0, sc.c0, sc.c_hat0, sc.parameters.fbar, np.asarray(sc.z0) + _r0(sc)),
-        t_final=float(sc.t_final), state_names=lay.names(),
+        x0=lay.pack(sc.z0, sc.c0, sc.c_hat0, f0, np.asarray(sc.z0) + _r0(sc)),
+        t_final=float(sc.t_final), state_names=names,
         guard_names=tuple(f"agent {i + 1}" for i in range(n)),
-        switch_names=tuple([f"e[{i + 1}]" for i in range(n)] + [f"eta[{i + 1}]" for i in range(n)]),
+        switch_names=switch_names,
         p=p, p_value=pv, p_names=pl.names(sc.edges), structure=structure_key(sc))
     comps = tuple(lay.components(k) for k in range(len(sc.phases)))
     outputs, output_fns = _outputs(sym, comps)

@@ -39,6 +39,13 @@ class Time:
 
 
 @dataclass(frozen=True)
+class Var:
+    """A named variable other than ``t`` (a mechanism's ``e``, its states and parameters, :mod:`.mechanism`)."""
+
+    name: str
+
+
+@dataclass(frozen=True)
 class Neg:
     """Unary minus."""
 
@@ -87,8 +94,8 @@ class Where:
     otherwise: Node
 
 
-Node = Union[Const, NamedConst, Time, Neg, BinOp, Pow, Call, Compare, Where]
-_NODE_TYPES = (Const, NamedConst, Time, Neg, BinOp, Pow, Call, Compare, Where)
+Node = Union[Const, NamedConst, Time, Var, Neg, BinOp, Pow, Call, Compare, Where]
+_NODE_TYPES = (Const, NamedConst, Time, Var, Neg, BinOp, Pow, Call, Compare, Where)
 
 
 # --------------------------------------------------------------------------
@@ -118,10 +125,12 @@ _COMPARISONS: Mapping[str, Callable[[Any, Any], Any]] = {
 }
 
 
-def _fold(node: Node, time: Any, backend: _Backend) -> Any:
-    """Evaluate ``node`` bottom-up with the primitives of ``backend``."""
+def _fold(node: Node, time: Any, backend: _Backend, variables: Mapping[str, Any] | None = None) -> Any:
+    """Evaluate ``node`` bottom-up with the primitives of ``backend`` (``variables``: the values of :class:`Var`)."""
 
     def go(n: Node) -> Any:
+        if isinstance(n, Var):
+            return variables[n.name]
         if isinstance(n, Const):
             return backend.const(n.value)
         if isinstance(n, NamedConst):
@@ -177,6 +186,8 @@ def _shape(node: Node) -> str:
         return node.name
     if isinstance(node, Time):
         return "t"
+    if isinstance(node, Var):
+        return node.name
     if isinstance(node, Neg):
         return f"(-{_shape(node.operand)})"
     if isinstance(node, BinOp):

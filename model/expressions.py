@@ -39,7 +39,7 @@ import numpy as np
 
 from .errors import ExpressionError
 from .expr_tree import (_NODE_TYPES, BinOp, Call, Compare, Const, NamedConst, Neg, Node, Pow, Time,  # noqa: F401
-                        Where, _Backend, _fold, _shape, _walk)
+                        Var, Where, _Backend, _fold, _shape, _walk)
 
 if TYPE_CHECKING:
     import sympy
@@ -62,6 +62,8 @@ __all__ = [
     "Node",
     "Expression",
     "parse_expression",
+    "parse_condition",
+    "Var",
 ]
 
 MAX_SOURCE_LENGTH = 500
@@ -179,7 +181,7 @@ class Expression:
         """The formula with every literal replaced by ``#``: what compiled code depends on."""
         return _shape(self.tree)
 
-    def to_casadi(self, t: ca.SX | ca.MX | ca.DM, constants=None) -> ca.SX | ca.MX | ca.DM:
+    def to_casadi(self, t: ca.SX | ca.MX | ca.DM, constants=None, variables=None) -> ca.SX | ca.MX | ca.DM:
         """Build the CasADi expression :math:`r_i(t)`.
 
         Parameters
@@ -190,6 +192,8 @@ class Expression:
             Stand-ins for :attr:`constants`, one each and in that order (e.g.
             entries of a parameter vector), so that the expression's structure
             is independent of the values; default: the literals themselves.
+        variables : mapping of str to casadi.SX, optional
+            Values of the formula's :class:`Var` names (mechanism expressions).
 
         Returns
         -------
@@ -212,7 +216,7 @@ class Expression:
                 raise ValueError(f"{self.source!r} has {len(self.constants)} constants, got {len(constants)}")
             stand_ins = iter(constants)
             backend = dataclasses.replace(backend, const=lambda v: next(stand_ins))
-        return type(t)(_fold(self.tree, t, backend))
+        return type(t)(_fold(self.tree, t, backend, variables))
 
     def to_sympy(self, t_symbol: sympy.Symbol) -> sympy.Expr:
         """Build the SymPy expression :math:`r_i(t)` (``where`` becomes ``Piecewise``).
@@ -231,6 +235,16 @@ class Expression:
         For typesetting the references of Section IV in reports.
         """
         return _fold(self.tree, t_symbol, _sympy_backend())
+
+    @functools.cached_property
+    def names(self) -> frozenset:
+        """The :class:`Var` names the formula reads."""
+        return frozenset(n.name for n in _walk(self.tree) if isinstance(n, Var))
+
+    def evaluate(self, variables: Mapping, t=0.0):
+        """Evaluate with NumPy, ``variables`` giving the values of the :class:`Var` names (floats or arrays)."""
+        with np.errstate(all="ignore"):
+            return _fold(self.tree, np.asarray(t, dtype=float), _NUMPY_BACKEND, variables)
 
     def __call__(self, t: float | np.ndarray) -> float | np.ndarray:
         """Evaluate :math:`r_i(t)` with NumPy.
@@ -289,9 +303,10 @@ def _one_line(text: str, limit: int = 40) -> str:
 class _Converter:
     """Walks a Python AST, rejecting everything outside the grammar."""
 
-    def __init__(self, source: str, field: str) -> None:
+    def __init__(self, source: str, field: str, names: tuple = ()) -> None:
         self.source = source
         self.field = field
+        self.names = tuple(names)
 
     def fail(self, problem: str, fix: str = _FIX) -> ExpressionError:
         return ExpressionError(self.field, problem, fix)
@@ -349,11 +364,15 @@ class _Converter:
     def name(self, node: ast.Name) -> Node:
         if node.id == "t":
             return Time()
+        if node.id in self.names:
+            # a vocabulary name shadows a constant: in a mechanism, e is e_i of eq. (4), Euler's number exp(1)
+            return Var(node.id)
         if node.id in _NAMED_CONSTANTS:
             return NamedConst(node.id)
         if node.id in _FUNCTIONS:
             raise self.fail(f"function '{node.id}' must be called, e.g. {node.id}(t)")
-        raise self.fail(f"unknown name '{_one_line(node.id)}'; allowed names are t, pi, e")
+        allowed = ", ".join(dict.fromkeys(("t", *self.names, "pi", "e")))
+        raise self.fail(f"unknown name '{_one_line(node.id)}'; allowed names are {allowed}", f"use only {allowed}")
 
     def unary(self, node: ast.UnaryOp) -> Node:
         if isinstance(node.op, ast.USub):
@@ -470,7 +489,7 @@ def _parse_tree(source: str, field: str) -> ast.Expression:
         raise ExpressionError(field, f"is not a valid formula: {_one_line(str(err), 80)}", _FIX) from None
 
 
-def parse_expression(source: str, *, field: str = "expression") -> Expression:
+def parse_expression(source: str, *, field: str = "expression", names: tuple = ()) -> Expression:
     """Parse and validate a reference formula :math:`r_i(t)`.
 
     Parameters
@@ -480,6 +499,9 @@ def parse_expression(source: str, *, field: str = "expression") -> Expression:
     field : str, optional
         Name of the field the formula came from, used in error messages,
         e.g. ``"references.r[3]"``.
+    names : tuple of str, optional
+        Further variable names allowed besides ``t`` (a mechanism's
+        vocabulary, :mod:`.mechanism`); they become :class:`Var` nodes.
 
     Returns
     -------
@@ -497,6 +519,26 @@ def parse_expression(source: str, *, field: str = "expression") -> Expression:
     The formula defines :math:`r_i(t)` in eq. (1), :math:`x_i = z_i + r_i`.
     Python never evaluates it: only the allow-listed AST is converted.
     """
+    tree = _checked_tree(source, field)
+    return Expression(source, _Converter(source, field, names).convert(tree.body))
+
+
+def parse_condition(source: str, *, field: str, names: tuple = ()) -> Expression:
+    """Parse a comparison such as ``"h > 0"`` or ``"0 < alpha <= 1"`` (a mechanism's parameter rule).
+
+    Raises
+    ------
+    ExpressionError
+        If ``source`` is outside the grammar or its top level is not a comparison.
+    """
+    tree = _checked_tree(source, field)
+    conv = _Converter(source, field, names)
+    if not isinstance(tree.body, ast.Compare):
+        raise conv.fail(f"{conv.snippet(tree.body)} is not a comparison", "write a rule such as h > 0")
+    return Expression(source, conv.condition(tree.body))
+
+
+def _checked_tree(source: str, field: str) -> ast.Expression:
     tree = _parse_tree(source, field)
     count = sum(1 for _ in ast.walk(tree))
     if count > MAX_NODES:
@@ -506,4 +548,4 @@ def parse_expression(source: str, *, field: str = "expression") -> Expression:
     if depth > MAX_DEPTH:
         problem = f"formula nests {depth} levels deep, more than the {MAX_DEPTH} allowed"
         raise ExpressionError(field, problem, "simplify it")
-    return Expression(source, _Converter(source, field).convert(tree.body))
+    return tree

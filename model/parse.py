@@ -26,7 +26,7 @@ from .schema import (Edge, check_start, describe, edge_field, edge_label, final_
                      name_of, number, table, union)
 
 TOP_KEYS = ("name", "agents", "t_final", "seed", "parameters", "references", "initial", "topology", "bounds", "notes",
-            "graph")
+            "graph", "mechanism")
 TOP_REQUIRED = TOP_KEYS[:8]
 SCALAR_PARAMS = ("gamma", "mu1", "mu2")
 AGENT_PARAMS = ("fbar", "delta", "alpha", "beta")
@@ -329,6 +329,9 @@ def parse(data: object) -> Parsed:
     bounds = _bounds(top.get("bounds", {}))
     notes = _notes(top.get("notes", []))
     z0, c0, c_hat0 = _initial(top["initial"], n, edges, seed, names)
+    from .mechanisms import resolve
+    mechanism, values = resolve(top.get("mechanism"), n)
     return Parsed(dict(name=name, n_agents=n, t_final=t_final, seed=seed, parameters=parameters,
                        references=references, z0=z0, edges=edges, c0=c0, c_hat0=c_hat0, phases=phases,
-                       bounds=bounds, notes=notes, superset=superset), names)
+                       bounds=bounds, notes=notes, superset=superset, mechanism=mechanism,
+                       mechanism_values=tuple(values.items())), names)

@@ -13,6 +13,7 @@ Layout of ``p`` (``n`` agents, ``m`` undirected edges of ``Scenario.edges``)::
     fbar[n], delta[n], alpha[n], beta[n] eqs. (5), (6)
     sigma[m], nu[m]                      eqs. (8), (9)
     the literals of r_1(t), ..., r_n(t)  in the order Expression.constants lists them
+    a generic mechanism's parameters     in its declared order, 1 or n entries each (model/mechanism.py)
     a[n_phases * m]                      eqs. (3), (6), (8): a_ij of each phase, phase by phase,
                                          only when the scenario declares a superset (then the
                                          m edges are the superset's; docs/graph-as-data.md)
@@ -52,12 +53,14 @@ class ParameterLayout:
     n_edges: int
     ref_constants: tuple
     weight_phases: int = 0
+    mechanism: tuple = ()   # (name, size) of each mechanism parameter
 
     @classmethod
     def of(cls, scenario) -> "ParameterLayout":
         weights = len(scenario.phases) if scenario.superset is not None else 0
+        mech = tuple((k, len(v)) for k, v in scenario.mechanism_values)
         return cls(scenario.n_agents, len(scenario.edges), tuple(len(r.constants) for r in scenario.references),
-                   weights)
+                   weights, mech)
 
     @functools.cached_property
     def _slices(self) -> dict:
@@ -68,6 +71,8 @@ class ParameterLayout:
             out[key], at = slice(at, at + size), at + size
         for i, size in enumerate(self.ref_constants):
             out[i], at = slice(at, at + size), at + size
+        for key, size in self.mechanism:
+            out[("mechanism", key)], at = slice(at, at + size), at + size
         out["a"], at = slice(at, at + self.weight_phases * self.n_edges), at + self.weight_phases * self.n_edges
         out["size"] = at
         return out
@@ -87,6 +92,10 @@ class ParameterLayout:
         start = self._slices["a"].start + k * self.n_edges
         return slice(start, start + self.n_edges)
 
+    def mechanism_parameter(self, name: str) -> slice:
+        """Entries holding the mechanism parameter ``name`` (1 or ``n_agents`` of them)."""
+        return self._slices[("mechanism", name)]
+
     def reference(self, i: int) -> slice:
         """Entries holding the literals of agent ``i``'s reference (0-based)."""
         return self._slices[i]
@@ -100,6 +109,8 @@ class ParameterLayout:
             out += [f"{key}[{edge_label(e)}]" for e in edges]
         for i, size in enumerate(self.ref_constants):
             out += [f"r[{i + 1}].c[{k + 1}]" for k in range(size)]
+        for key, size in self.mechanism:
+            out += [key] if size == 1 and self.n_agents > 1 else [f"{key}[{i + 1}]" for i in range(size)]
         for k in range(self.weight_phases):
             out += [f"a[{k + 1}][{edge_label(e)}]" for e in edges]
         return tuple(out)
@@ -111,6 +122,7 @@ class ParameterLayout:
         par = scenario.parameters
         parts = [[par.gamma, par.mu1, par.mu2]] + [getattr(par, k) for k in _AGENT + _EDGE]
         parts += [r.constants for r in scenario.references]
+        parts += [v for _, v in scenario.mechanism_values]
         if self.weight_phases:
             # a_ij per phase and undirected edge: the even (i, j) columns of the per-pair adjacency
             parts.append(scenario.layout.adjacency[:, 0::2].reshape(-1))
@@ -125,8 +137,9 @@ class ParameterLayout:
 def structure_key(scenario) -> str:
     """Hex SHA-256 of what the closed loop's expressions depend on, and nothing else.
 
-    The agents, the undirected edges, each phase's edges, and each reference's
-    shape (:attr:`Expression.shape`).  Two scenarios with equal keys have the
+    The agents, the undirected edges, each phase's edges, each reference's
+    shape (:attr:`Expression.shape`) and, for any mechanism but the paper's,
+    the mechanism (:attr:`~.mechanism.Mechanism.digest`).  Two scenarios with equal keys have the
     same CasADi expressions in ``(t, x, m, p)``, hence the same generated C.
     Values -- gains, literals, initial states, phase start times, ``t_final``,
     the seed -- are not in it.  With a declared superset the phases' edges are
@@ -136,8 +149,12 @@ def structure_key(scenario) -> str:
     if scenario.superset is not None:
         data = {"agents": scenario.n_agents, "superset": [list(e) for e in scenario.superset],
                 "n_phases": len(scenario.phases), "references": [r.shape for r in scenario.references]}
-        return hashlib.sha256(json.dumps(data, sort_keys=True, separators=(",", ":")).encode()).hexdigest()
-    data = {"agents": scenario.n_agents, "edges": [list(e) for e in scenario.edges],
-            "phases": [[list(e) for e in ph.edges] for ph in scenario.phases],
-            "references": [r.shape for r in scenario.references]}
+    else:
+        data = {"agents": scenario.n_agents, "edges": [list(e) for e in scenario.edges],
+                "phases": [[list(e) for e in ph.edges] for ph in scenario.phases],
+                "references": [r.shape for r in scenario.references]}
+    if not scenario.mechanism.is_paper:
+        # the paper's law keeps the key it always had (compiled libraries stay valid)
+        data["mechanism"] = scenario.mechanism.digest
+        data["mechanism_sizes"] = [[k, len(v)] for k, v in scenario.mechanism_values]
     return hashlib.sha256(json.dumps(data, sort_keys=True, separators=(",", ":")).encode()).hexdigest()

@@ -29,8 +29,6 @@ import functools
 import hashlib
 import json
 import math
-import os
-import stat
 import tomllib
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -43,6 +41,10 @@ from . import toml_write
 from .errors import InputError, ScenarioError
 from .expressions import Expression
 from .layout import StateLayout
+from .mechanism import Mechanism
+from .mechanisms import XU_DYNAMIC
+from .mechanisms import to_table as mechanism_table
+from .readfile import MAX_SCENARIO_BYTES, inline_mechanism_file, read_bounded as _read_bounded  # noqa: F401
 from .parse import AGENT_PARAMS, BOUND_KEYS, EDGE_PARAMS, SCALAR_PARAMS, parse
 from .rules import apply_rule, check_initial_gains, check_references, check_values
 from .schema import (Edge, active_edges, check_edges_tuple, check_start, check_superset, describe, edge_label,
@@ -183,6 +185,11 @@ class Scenario:
         ``edges``: the weights :math:`a_{ij}` of each phase are then inputs
         of the compiled model, so any graph inside it runs on one library
         (docs/graph-as-data.md).  None: the phases' edges are built in.
+    mechanism : Mechanism
+        The triggering mechanism (``[mechanism]``, :mod:`.mechanisms`); default
+        the paper's ``xu-dynamic``, eqs. (5)-(9).
+    mechanism_values : tuple of (str, tuple of float)
+        Its parameters' values (``[mechanism.parameters]``, defaults filled in).
 
     Notes
     -----
@@ -205,8 +212,12 @@ class Scenario:
     bounds: Bounds = Bounds()
     notes: tuple[str, ...] = ()
     superset: tuple[Edge, ...] | None = None
+    mechanism: Mechanism = XU_DYNAMIC
+    mechanism_values: tuple = ()
 
     def __post_init__(self) -> None:
+        if not isinstance(self.mechanism, Mechanism):
+            raise ScenarioError("mechanism", f"expected a Mechanism, got {describe(self.mechanism)}")
         _check_header(self)
         _check_phases(self)
         _check_sizes(self)
@@ -317,6 +328,9 @@ class Scenario:
         data["topology"] = [{"from": ph.start, "edges": [[i + 1, j + 1] for i, j in ph.edges]} for ph in self.phases]
         if self.superset is not None:
             data["graph"] = {"superset": [[i + 1, j + 1] for i, j in self.superset]}
+        mech = mechanism_table(self.mechanism, dict(self.mechanism_values))
+        if mech is not None:
+            data["mechanism"] = mech
         return data
 
     def to_toml(self) -> str:
@@ -388,7 +402,7 @@ class Scenario:
         return Scenario(
             self.name, self.n_agents, t_final, self.seed, parameters, self.references, self.z0, edges,
             tuple(self.c0[k] for k in keep), tuple(self.c_hat0[k] for k in keep), phases, self.bounds, self.notes,
-            superset,
+            superset, self.mechanism, self.mechanism_values,
         )
 
 
@@ -496,30 +510,6 @@ def scenario_from_dict(data: Mapping, *, source: str = "<dict>") -> Scenario:
         raise type(err)(f"{source}: {err.field}", err.problem, err.fix) from None
 
 
-#: Largest scenario file read (a generated 10 000-agent scenario is ~2 MB).
-MAX_SCENARIO_BYTES = 64 << 20
-
-
-def _read_bounded(path: Path, where: str) -> bytes:
-    """The bytes of a regular file of at most MAX_SCENARIO_BYTES.
-
-    A FIFO would block forever and /dev/zero never ends: anything but a
-    regular file is refused before it is opened for reading (and opened
-    non-blocking, so a FIFO swapped in after the check does not hang).
-    """
-    if path.is_dir():
-        raise IsADirectoryError(where)
-    if path.exists() and not path.is_file():
-        raise ScenarioError(where, "is not a regular file (a FIFO, device or socket)", "give the path of a .toml file")
-    with open(os.open(path, os.O_RDONLY | os.O_NONBLOCK | os.O_CLOEXEC), "rb") as fh:
-        if not stat.S_ISREG(os.fstat(fh.fileno()).st_mode):  # replaced since the check
-            raise ScenarioError(where, "is not a regular file", "give the path of a .toml file")
-        data = fh.read(MAX_SCENARIO_BYTES + 1)
-    if len(data) > MAX_SCENARIO_BYTES:
-        raise ScenarioError(where, f"is larger than {MAX_SCENARIO_BYTES >> 20} MiB", "give a scenario file")
-    return data
-
-
 def load_scenario(path: str | PathLike[str]) -> Scenario:
     """Read, validate and resolve a TOML scenario file.
 
@@ -564,9 +554,12 @@ def read_scenario_file(path: str | PathLike[str], kind: str = "scenario") -> dic
     except UnicodeDecodeError as err:
         raise ScenarioError(where, f"is not UTF-8 text (byte {err.start})", "save the file as UTF-8") from None
     try:
-        return tomllib.loads(text)
+        data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as err:
         raise ScenarioError(where, f"is not valid TOML: {' '.join(str(err).split())}", "fix the syntax") from None
+    if kind == "scenario":
+        inline_mechanism_file(data, Path(path).parent)
+    return data
 
 
 def paper_scenario_data() -> dict[str, Any]:

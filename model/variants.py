@@ -55,6 +55,9 @@ def _set(data: dict, key: str, value: Any) -> None:
     parts = key.split(".")
     for depth, part in enumerate(parts[:-1]):
         child = node.get(part)
+        if child is None and parts[:depth + 1] in (["mechanism"], ["mechanism", "parameters"]):
+            # the default file has no [mechanism] table: --set mechanism.name=static makes one
+            child = node[part] = {}
         if not isinstance(child, dict):
             where = ".".join(parts[:depth + 1])
             if child is None:
@@ -77,8 +80,11 @@ def apply_overrides(data: Mapping, overrides: Mapping[str, Any]) -> tuple[dict, 
     return out, t_final
 
 
-def scenario_with_sets(data: Mapping, sets: Iterable[str], source: str = "--set") -> Scenario:
+def scenario_with_sets(data: Mapping, sets: Iterable[str], source: str = "--set", base_dir=None) -> Scenario:
     """Validate ``data`` with every ``KEY=VALUE`` of ``sets`` applied (later ones win).
+
+    ``mechanism.file`` set here is read relative to ``base_dir`` (the scenario
+    file's folder; default: the working directory).
 
     Raises
     ------
@@ -87,7 +93,7 @@ def scenario_with_sets(data: Mapping, sets: Iterable[str], source: str = "--set"
         the paper (the field names the key).
     """
     pairs = dict(parse_assignment(s) for s in sets)
-    return _resolve(data, pairs, source)
+    return _resolve(data, pairs, source, base_dir)
 
 
 def with_overrides(scenario: Scenario, overrides: Mapping[str, Any]) -> Scenario:
@@ -95,8 +101,9 @@ def with_overrides(scenario: Scenario, overrides: Mapping[str, Any]) -> Scenario
     return _resolve(scenario.to_dict(), dict(overrides), "<overrides>")
 
 
-def _resolve(data: Mapping, overrides: dict, source: str) -> Scenario:
+def _resolve(data: Mapping, overrides: dict, source: str, base_dir=None) -> Scenario:
     new, t_final = apply_overrides(data, overrides)
+    _one_mechanism(new, overrides, base_dir)
     if t_final is not None and isinstance(new.get("t_final"), (int, float)) and isinstance(t_final, (int, float)):
         # validate at the longer horizon, then cut: phases after t_final are dropped, not an error
         new["t_final"] = max(float(new["t_final"]), float(t_final))
@@ -106,3 +113,22 @@ def _resolve(data: Mapping, overrides: dict, source: str) -> Scenario:
     except InputError as err:
         raise type(err)(f"{source} {err.field}" if source != "<overrides>" else err.field,
                         err.problem, err.fix) from None
+
+
+def _one_mechanism(new: dict, overrides: Mapping, base_dir) -> None:
+    """A ``--set`` of ``mechanism.name`` or ``mechanism.file`` replaces the file's choice (and its parameters)."""
+    table = new.get("mechanism")
+    if not isinstance(table, dict):
+        return
+    chosen = [k for k in ("name", "file") if f"mechanism.{k}" in overrides]
+    if chosen:
+        for other in ("name", "file", "definition", "source"):
+            if other not in chosen:
+                table.pop(other, None)
+        if not any(k.startswith("mechanism.parameters") for k in overrides):
+            table.pop("parameters", None)
+    if "file" in table:
+        from pathlib import Path
+
+        from .scenario import inline_mechanism_file
+        inline_mechanism_file(new, Path.cwd() if base_dir is None else Path(base_dir))

@@ -56,8 +56,8 @@ def test_sweep_file_and_its_base_must_be_regular_files(tmp_path, capsys, deadlin
 
 def test_a_sweep_file_over_the_size_limit_is_refused_before_it_is_read_whole(tmp_path, capsys, monkeypatch):
     from etdac.cli import main
-    from etdac.model import scenario
-    monkeypatch.setattr(scenario, "MAX_SCENARIO_BYTES", 4096)
+    from etdac.model import readfile
+    monkeypatch.setattr(readfile, "MAX_SCENARIO_BYTES", 4096)
     path = tmp_path / "big.toml"
     path.write_text(_sweep_toml() + "notes = [\"" + "x" * 5000 + "\"]\n")
     assert main(["sweep", str(path), "--out", str(tmp_path / "o"), "--quiet"]) == 2

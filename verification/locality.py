@@ -26,12 +26,15 @@ numbers -- with respect to the state ``x``, the modes ``m`` and the parameters
 mechanism puts on its parameters name no global quantity.
 
 What a structural analysis sees: the expression graph CasADi holds.  SX
-simplifies some operations when they are *built* (``x * 0`` and ``x - x``
-become ``0``), so a dependency cancelled that way is gone and is, correctly,
-not reported.  A dependency that vanishes only numerically (a coefficient that
-is a parameter whose value is 0, ``sin(x)**2 + cos(x)**2 - 1``) is still in
-the graph and is reported: the analysis errs towards "non-local", so a
-"local" verdict holds for every parameter value.  See docs/locality.md.
+simplifies some expressions when they are *built* (``x * 0``, ``x - x``,
+``x / x - 1``, even ``sin(x)**2 + cos(x)**2 - 1`` become ``0``), so a
+dependency cancelled that way is gone and is, correctly, not reported.  One
+that vanishes by an identity SX does not apply (``(x + 1)**2 - x**2 - 2 x -
+1``), or only for some values (a coefficient that is a parameter, whose value
+may be 0), is still in the graph and is reported, as is one through an
+operation of zero derivative (``floor``, a comparison): the analysis errs
+towards "non-local", so a "local" verdict holds for every parameter value.
+See docs/locality.md.
 """
 
 from __future__ import annotations

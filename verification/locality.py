@@ -268,6 +268,8 @@ class _Ownership:
     @classmethod
     def of(cls, system: HybridSystem, layout: StateLayout) -> "_Ownership":
         n, nx = layout.n_agents, system.n_state
+        if nx < layout.size:
+            raise ValueError(f"the system has {nx} states, fewer than its layout's {layout.size}")
         x_names = system.state_names or tuple(f"x[{k + 1}]" for k in range(nx))
         state = np.full(nx, -1)
         agents = np.arange(n)
@@ -288,9 +290,9 @@ class _Ownership:
         mode = np.arange(nm) % n    # m[b n + i] is agent i's lock of its b-th kink (|e_i|, min(eta_i, 0))
         m_names = tuple(f"m[{k + 1}]" + (f" (the lock of {system.switch_names[k]})" if system.switch_names else "")
                         for k in range(nm))
-        p_names = system.p_names or tuple(f"p[{k + 1}]" for k in range(system.n_params))
-        if not system.p_names and system.n_params:
+        if system.n_params and not system.p_names:
             raise ValueError("the parameters have no names (HybridSystem.p_names): their owners are unknown")
+        p_names = tuple(system.p_names)
         edges = set(layout.edges)
         params = tuple(_label_owner(name, n, edges) for name in p_names)
         per_phase = []
@@ -436,12 +438,13 @@ def system_locality(system: HybridSystem, layout: StateLayout, *,
 
 
 def _changed_rows(jump: ca.SX, x: ca.SX) -> list:
-    """Rows of a jump map that are not the identity ``x_k -> x_k`` (what the reset changes)."""
-    rows, cols = ca.jacobian_sparsity(jump, x).get_triplet()
-    reads = [[] for _ in range(x.numel())]
-    for r, c in zip(rows, cols):
-        reads[r].append(c)
-    return [r for r in range(x.numel()) if reads[r] != [r] or not ca.is_equal(jump[r], x[r])]
+    """Rows of a jump map that are not the identity ``x_k -> x_k`` (what the reset changes).
+
+    ``x_k - x_k`` is built as the constant 0, which :func:`casadi.sparsify`
+    drops: the rows left are those whose new value is anything else (an
+    identity CasADi cannot see, such as ``(x_k + 1) - 1``, counts as a change).
+    """
+    return sorted(set(ca.sparsify(jump - x).sparsity().row()))
 
 
 # --------------------------------------------------------------------------

@@ -234,7 +234,37 @@ def test_a_switching_function_reading_another_agents_mode_is_flagged(paper):
     sw[n + 2] = sw[n + 2] * s.m[3]   # eta_3's switching function, times agent 4's lock of |e_4|
     changed = with_system(paper, phases=(dataclasses.replace(ph, switches=sw),) + s.phases[1:])
     assert only(locality(changed)) == \
-        f"agent 3's switching function eta[3] in {ph.label} reads m[4] (the lock of e[4]) (agent 4's mode)"
+        f"agent 3's switching function eta[3] in {ph.label} reads m[4] (agent 4's mode, the lock of e[4])"
+
+
+def with_internal_variable(cl, reads_from: int):
+    """``cl`` with one more state per agent, ``chi[i]``, whose flow reads ``chi[reads_from(i)]`` (Girard's form).
+
+    ``chi_i' = -chi_i + e_i^2 - chi_k`` with ``k = reads_from(i)``; the jump of agent i resets ``chi_i`` to 0.
+    """
+    s, n = cl.system, cl.scenario.n_agents
+    chi = ca.SX.sym("chi", n)
+    x = ca.vertcat(s.x, chi)
+    e = s.phases[0].switches[:n]
+    flow = ca.vertcat(*[-chi[i] + e[i] ** 2 - chi[reads_from(i)] for i in range(n)])
+    phases = tuple(dataclasses.replace(ph, rhs=ca.vertcat(ph.rhs, flow)) for ph in s.phases)
+    jumps = []
+    for i, J in enumerate(s.jumps):
+        reset = ca.SX(chi)
+        reset[i] = 0
+        jumps.append(ca.vertcat(J, reset))
+    return with_system(cl, x=x, phases=phases, jumps=tuple(jumps), x0=np.append(s.x0, np.zeros(n)),
+                       state_names=s.state_names + tuple(f"chi[{i + 1}]" for i in range(n)))
+
+
+def test_states_a_mechanism_adds_belong_to_the_agent_their_name_gives(paper):
+    n = paper.scenario.n_agents
+    assert locality(with_internal_variable(paper, lambda i: i)).verdict is Locality.LOCAL
+    result = locality(with_internal_variable(paper, lambda i: (i + 1) % n))
+    assert len(result.offences) == n * len(paper.system.phases)
+    label = paper.system.phases[0].label
+    assert result.per_agent[1][0] == f"agent 1's flow of chi[1] in {label} reads chi[2] (agent 2's state)"
+    assert result.per_agent[n][0] == f"agent {n}'s flow of chi[{n}] in {label} reads chi[1] (agent 1's state)"
 
 
 # --------------------------------------------------------------------------
@@ -292,7 +322,7 @@ def test_a_rule_naming_a_global_quantity_is_flagged():
 def test_a_rule_naming_another_agents_parameter_is_flagged():
     own = [("alpha_i >= beta_i", ("alpha_i", "beta_i")), ("sigma_ij = sigma_ji", ("sigma_ij", "sigma_ji")),
            ("c_hat_ij(0) >= 1", ("c_hat_ij",)), ("fbar[i] > delta[i]", ("fbar[i]", "delta[i]")),
-           ("mu1 > 0", ("mu1",))]
+           ("mu1 > 0", ("mu1",)), ("h_i <= 1/d_i", ("h_i", "d_i"))]   # d_i, agent i's own degree, is local
     assert rule_locality(own).verdict is Locality.LOCAL
     for name in ("fbar_j", "fbar[3]", "sigma_jk", "sigma[2-7]"):
         result = rule_locality([(f"alpha_i < {name}", ("alpha_i", name))])

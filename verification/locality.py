@@ -173,7 +173,7 @@ class LocalityResult:
     def of(cls, offences: Iterable[Offence]) -> "LocalityResult":
         """The result of ``offences`` (duplicates dropped, agents in order, rules last)."""
         unique = sorted(set(offences), key=lambda o: (o.agent is None, o.agent or 0, o.part.value, o.phase,
-                                                       o.target, o.symbol))
+                                                       o.target, not o.writes, o.symbol, o.why))
         verdict = Locality.NONLOCAL if unique else Locality.LOCAL
         return cls(verdict, tuple(unique), _evidence(unique))
 
@@ -261,6 +261,7 @@ class _Ownership:
     params: tuple           # _Owner per entry of p
     x_names: tuple
     m_names: tuple
+    locks: tuple            # per mode entry: which kink it locks, for the evidence
     p_names: tuple
     neighbours: tuple       # per layout phase: per agent, frozenset of neighbours
     any_neighbours: tuple   # per agent: neighbours in any phase
@@ -270,7 +271,10 @@ class _Ownership:
         n, nx = layout.n_agents, system.n_state
         if nx < layout.size:
             raise ValueError(f"the system has {nx} states, fewer than its layout's {layout.size}")
-        x_names = system.state_names or tuple(f"x[{k + 1}]" for k in range(nx))
+        if nx > layout.size and not system.state_names:
+            raise ValueError("the states beyond the layout's have no names (HybridSystem.state_names): "
+                             "their owners are unknown")
+        x_names = system.state_names or layout.names()
         state = np.full(nx, -1)
         agents = np.arange(n)
         for part in (layout.z, layout.f, layout.x_hat):
@@ -288,8 +292,8 @@ class _Ownership:
         if nm % n:
             raise ValueError(f"{nm} mode entries: expected blocks of one entry per agent ({n} agents)")
         mode = np.arange(nm) % n    # m[b n + i] is agent i's lock of its b-th kink (|e_i|, min(eta_i, 0))
-        m_names = tuple(f"m[{k + 1}]" + (f" (the lock of {system.switch_names[k]})" if system.switch_names else "")
-                        for k in range(nm))
+        m_names = tuple(f"m[{k + 1}]" for k in range(nm))
+        locks = tuple(f", the lock of {system.switch_names[k]}" if system.switch_names else "" for k in range(nm))
         if system.n_params and not system.p_names:
             raise ValueError("the parameters have no names (HybridSystem.p_names): their owners are unknown")
         p_names = tuple(system.p_names)
@@ -303,7 +307,7 @@ class _Ownership:
                     nb[i].add(j)
             per_phase.append(tuple(frozenset(s) for s in nb))
         any_nb = tuple(frozenset().union(*(ph[i] for ph in per_phase)) for i in range(n))
-        return cls(n, state, broadcast, mode, params, tuple(x_names), m_names, tuple(p_names), tuple(per_phase),
+        return cls(n, state, broadcast, mode, params, tuple(x_names), m_names, locks, p_names, tuple(per_phase),
                    any_nb)
 
     def offence(self, col: int, i: int, nbrs: frozenset, shared: Collection, scope: str):
@@ -318,7 +322,7 @@ class _Ownership:
             return self.x_names[col], f"agent {o + 1}'s state"
         if col < nx + nm:
             o = int(self.mode[col - nx])
-            return None if o == i else (self.m_names[col - nx], f"agent {o + 1}'s mode")
+            return None if o == i else (self.m_names[col - nx], f"agent {o + 1}'s mode{self.locks[col - nx]}")
         k = col - nx - nm
         owner, name = self.params[k], self.p_names[k]
         if owner.kind is _Kind.AGENT:
@@ -509,12 +513,8 @@ def _rule_name_offence(name: str) -> str | None:
     """Why ``name`` in an agent's rule is global information, or None when it is the agent's own."""
     if name in GLOBAL_QUANTITIES:
         return f"a global quantity: {GLOBAL_QUANTITIES[name]}"
-    match = _RULE_NAME.match(name)
-    if match is None:
-        return None
-    base, index = match["base"], match["sub"] or match["idx"]
-    if base in GLOBAL_QUANTITIES:
-        return f"a global quantity: {GLOBAL_QUANTITIES[base]}"
+    match = _RULE_NAME.match(name)   # matches every non-empty name
+    index = match["sub"] or match["idx"]   # d_i, agent i's own degree, is local: only whole names are global
     if index is not None and index not in _OWN_INDICES:
         return f"another agent's or edge's parameter (index {index}, not i or ij)"
     return None

@@ -309,8 +309,8 @@ def test_a_superset_is_dropped_first():
 # --------------------------------------------------------------------------
 def test_a_rule_naming_a_global_quantity_is_flagged():
     result = rule_locality([("fbar_i > 0", ("fbar_i",)), ("eps_i < 1/lambda2", ("eps_i", "lambda2"))])
-    assert only(result) == \
-        "parameter rule 'eps_i < 1/lambda2' names lambda2 (a global quantity: the algebraic connectivity lambda_2 of the graph)"
+    assert only(result) == ("parameter rule 'eps_i < 1/lambda2' names lambda2 "
+                            "(a global quantity: the algebraic connectivity lambda_2 of the graph)")
     for name, what in [("n", "the number of agents"), ("n_agents", "the number of agents"),
                        ("dmax", "the maximum degree of the graph"), ("max_degree", "the maximum degree of the graph"),
                        ("n_edges", "the number of edges of the graph")]:

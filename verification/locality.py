@@ -47,6 +47,7 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
+from ..model.closed_loop import ClosedLoop, build_closed_loop
 from ..model.layout import StateLayout
 from ..model.system import HybridSystem
 
@@ -341,7 +342,7 @@ class _Ownership:
 # --------------------------------------------------------------------------
 # The analysis
 # --------------------------------------------------------------------------
-def locality(closed_loop, *, shared: Collection[str] = DESIGN_CONSTANTS) -> LocalityResult:
+def locality(closed_loop: ClosedLoop, *, shared: Collection[str] = DESIGN_CONSTANTS) -> LocalityResult:
     """Whether every agent's part of the closed loop reads local information only (Table 1).
 
     Parameters
@@ -371,7 +372,6 @@ def locality(closed_loop, *, shared: Collection[str] = DESIGN_CONSTANTS) -> Loca
     what the new values read) and ``i``'s switching functions.
     """
     if closed_loop.layout.weighted:
-        from ..model.closed_loop import build_closed_loop
         closed_loop = build_closed_loop(closed_loop.scenario.without_superset())
     return system_locality(closed_loop.system, closed_loop.layout, shared=shared)
 

@@ -267,6 +267,17 @@ def test_states_a_mechanism_adds_belong_to_the_agent_their_name_gives(paper):
     assert result.per_agent[n][0] == f"agent {n}'s flow of chi[{n}] in {label} reads chi[1] (agent 1's state)"
 
 
+def test_a_law_without_events_is_analysed_by_its_flow(paper):
+    # no guards and no jumps (continuous communication): the flows and switching functions remain
+    quiet = with_system(paper, guards=ca.SX(0, 1), jumps=(), guard_names=())
+    assert locality(quiet).verdict is Locality.LOCAL
+    label = quiet.system.phases[0].label
+    assert only(locality(with_flow(quiet, 0, "z[1]", state(quiet, "z[2]")))) == \
+        f"agent 1's flow of z[1] in {label} reads z[2] (agent 2's state)"
+    with pytest.raises(ValueError, match="3 guards for 8 agents"):
+        locality(with_system(paper, guards=paper.system.guards[:3], jumps=paper.system.jumps[:3], guard_names=()))
+
+
 # --------------------------------------------------------------------------
 # What a structural analysis sees
 # --------------------------------------------------------------------------

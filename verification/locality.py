@@ -383,7 +383,7 @@ def system_locality(system: HybridSystem, layout: StateLayout, *,
     Parameters
     ----------
     system : HybridSystem
-        One guard and one jump map per agent, agent ``k``'s being entry ``k``;
+        One guard and one jump map per agent, agent ``k``'s being entry ``k`` (or none);
         mode entries in blocks of one per agent (entry ``k`` is agent ``k mod n``'s).
     layout : StateLayout
         Owner of every state (the pair ``(i, j)``'s gains are agent ``i``'s)
@@ -402,8 +402,8 @@ def system_locality(system: HybridSystem, layout: StateLayout, *,
     so they may read the broadcast value of a neighbour of any phase.
     """
     n = layout.n_agents
-    if system.n_guards != n:
-        raise ValueError(f"{system.n_guards} guards for {n} agents: expected one per agent")
+    if system.n_guards not in (0, n):   # none: a law without events (continuous communication)
+        raise ValueError(f"{system.n_guards} guards for {n} agents: expected one per agent, or none")
     own = _Ownership.of(system, layout)
     shared = tuple(shared)
     syms = ca.vertcat(system.x, system.m, system.p)

@@ -69,5 +69,9 @@ def inline_mechanism_file(data: dict, base_dir: Path) -> None:
         raise ScenarioError(where, f"is not UTF-8 text (byte {err.start})") from None
     except tomllib.TOMLDecodeError as err:
         raise ScenarioError(where, f"is not valid TOML: {' '.join(str(err).split())}", "fix the syntax") from None
+    # validated here as well, so that an error names the file the user wrote and its field
+    # (``mechanism.file (my.toml).guard``), not the ``definition`` the file becomes
+    from .mechanism_file import mechanism_from_dict  # CasADi: only once a scenario names a mechanism file
+    mechanism_from_dict(definition, source=name, field=f"mechanism.file ({name})")
     del table["file"]
     table["definition"] = definition

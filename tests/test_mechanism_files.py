@@ -97,3 +97,13 @@ def test_bad_mechanism_file_exit_code_of_the_process(tmp_path):
                           capture_output=True, text=True, timeout=300)
     assert proc.returncode == 2 and len(proc.stderr.strip().splitlines()) == 1 and "guard" in proc.stderr
     assert not out.exists()
+
+
+def test_async_backend_refuses_other_mechanisms(tmp_path, capsys):
+    """The asynchronous kernel runs only the paper's law: asked for another mechanism, one line naming --backend."""
+    out = tmp_path / "out"
+    code = main(["simulate", "--set", 'mechanism.name="periodic"', "--backend", "async", "--t-final", "0.05",
+                 "--out", str(out), "--quiet"])
+    lines = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(lines) == 1 and "--backend" in lines[0] and "periodic" in lines[0], lines
+    assert not out.exists()

@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import math
 import sys
+from pathlib import Path
 
 from .console import print_table2
 from .model.errors import InputError
@@ -48,7 +49,9 @@ def load_target_scenario(path: str | None, t_final: float | None, sets: list[str
     if sets:
         from .model.variants import scenario_with_sets
         data = paper_scenario_data() if path is None else read_scenario_file(path)
-        sc = scenario_with_sets(data, sets, source="--set" if path is None else f"{path} with --set")
+        # a --set mechanism.file is relative to the scenario file, like the file's own (else the working directory)
+        base = None if path is None else Path(path).parent
+        sc = scenario_with_sets(data, sets, source="--set" if path is None else f"{path} with --set", base_dir=base)
     else:
         sc = paper_scenario() if path is None else load_scenario(path)
     if t_final is not None:

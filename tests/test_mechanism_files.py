@@ -107,3 +107,18 @@ def test_async_backend_refuses_other_mechanisms(tmp_path, capsys):
     lines = capsys.readouterr().err.strip().splitlines()
     assert code == 2 and len(lines) == 1 and "--backend" in lines[0] and "periodic" in lines[0], lines
     assert not out.exists()
+
+
+def test_set_mechanism_file_is_relative_to_the_scenario_file(tmp_path, capsys, monkeypatch):
+    """``SCENARIO --set mechanism.file=PATH``: PATH is read next to the scenario, as the file's own ``file =`` is."""
+    folder = tmp_path / "scenarios"
+    folder.mkdir()
+    scenario = _scenario(folder, GOOD_PERIODIC)
+    scenario.write_text(scenario.read_text(encoding="utf-8").replace('file = "mech.toml"', 'name = "threshold"'),
+                        encoding="utf-8")
+    monkeypatch.chdir(tmp_path)                     # mech.toml is not in the working directory
+    out = tmp_path / "out"
+    code = main(["simulate", str(scenario), "--set", 'mechanism.file="mech.toml"', "--out", str(out), "--quiet"])
+    assert code == 0, capsys.readouterr().err
+    import json
+    assert json.loads((out / "summary.json").read_text())["scenario"]["mechanism"]["definition"]["id"] == "my-periodic"

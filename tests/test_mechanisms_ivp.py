@@ -22,6 +22,7 @@ import numpy as np
 import pytest
 from mechanism_reference import PaperModel, small
 
+from etdac.integrators import native
 from etdac.integrators.settings import Budgets, Record, Recording, SolverSettings
 from etdac.integrators.solution import Termination
 from etdac.model.scenario import paper_scenario_data
@@ -113,6 +114,8 @@ def test_static_agrees_with_an_independent_event_loop():
     assert gaps.max() <= tol, gaps.max()
 
 
+@pytest.mark.skipif(native.compiler() is None, reason="without a C compiler the Python loop needs ~3 min to reach "
+                    "the budget (20 000 broadcasts in 0.13 ms)")
 def test_static_on_the_paper_scenario_is_an_event_storm():
     """A finding, not a bug: on the paper's scenario the static trigger (eta_i <= 0) broadcasts ~10^8 times a second.
 
@@ -121,12 +124,12 @@ def test_static_on_the_paper_scenario_is_an_event_storm():
     alpha = 0.01, beta = 100 and c_ij ~ 70 that is ~1e-6 of the disagreement
     ``|x_hat_i - x_hat_j|``, reached in 1e-8 to 1e-6 s.  Without f_i (eq. 5)
     nothing spaces the broadcasts out.  The run cannot reach t_final under
-    any affordable budget: it ends on the memory budget (here 64 MiB) within
+    any affordable budget: it ends on the memory budget (here 16 MiB) within
     a few milliseconds, with a termination that says which budget and how to
     raise it.
     """
     sc = scenario_with_sets(paper_scenario_data(), ['mechanism.name="static"'])
-    settings = SolverSettings(budgets=Budgets(max_memory=64 << 20), recording=Recording(Record.EVENTS))
+    settings = SolverSettings(budgets=Budgets(max_memory=16 << 20), recording=Recording(Record.EVENTS))
     sol = run_scenario(sc, settings).solution
     assert sol.termination is Termination.MEMORY_BUDGET and not sol.termination.success
     assert "memory budget" in sol.termination.value and "--max-memory" in sol.termination.value

@@ -23,14 +23,21 @@ FREQS = (0.1, 0.2, 0.3, 0.4)
 
 def small(n: int, t_final: float, z0, *, alpha: float = 0.1, beta: float = 1.0, c0: float = 1.0,
           c_hat0: float = 1.0, mu1: float = 1.0, mu2: float = 0.01, sigma: float = 5.0, nu: float = 5.0,
-          gamma: float = 1.0) -> dict:
-    """A path 1 - 2 - ... - n with ``r_i = AMPS[i] sin(FREQS[i] t)``; every value satisfies the paper's rules."""
+          gamma: float = 1.0, cut: float | None = None) -> dict:
+    """A path 1 - 2 - ... - n with ``r_i = AMPS[i] sin(FREQS[i] t)``; every value satisfies the paper's rules.
+
+    ``cut``: the path's middle link fails at this time (a second topology phase, two components).
+    """
+    path = [[i, i + 1] for i in range(1, n)]
+    topology = [{"from": 0.0, "edges": path}]
+    if cut is not None:
+        topology.append({"from": cut, "edges": [e for e in path if e != [n // 2, n // 2 + 1]]})
     return {"name": "mechanism-test", "agents": n, "t_final": t_final, "seed": 1,
             "parameters": {"gamma": gamma, "mu1": mu1, "mu2": mu2, "fbar": 10.0, "delta": 1.0, "alpha": alpha,
                            "beta": beta, "sigma": sigma, "nu": nu},
             "references": {"r": [f"{AMPS[i]!r}*sin({FREQS[i]!r}*t)" for i in range(n)]},
             "initial": {"z": [float(v) for v in z0], "c": c0, "c_hat": c_hat0},
-            "topology": [{"from": 0.0, "edges": [[i, i + 1] for i in range(1, n)]}]}
+            "topology": topology}
 
 
 class PaperModel:
@@ -46,8 +53,12 @@ class PaperModel:
         self.gamma, self.mu1, self.mu2 = float(p["gamma"]), float(p["mu1"]), float(p["mu2"])
         self.alpha = np.full(n, float(p["alpha"]))
         self.beta = np.full(n, float(p["beta"]))
-        edges = [(a - 1, b - 1) for a, b in data["topology"][0]["edges"]]
+        phases = [(float(ph["from"]), {(a - 1, b - 1) for a, b in ph["edges"]}) for ph in data["topology"]]
+        edges = sorted(set().union(*(e for _, e in phases)))
         self.pairs = [pr for (i, j) in edges for pr in ((i, j), (j, i))]
+        #: phase starts and a_ij per pair in each phase (1 while the link works, else 0)
+        self.starts = np.array([start for start, _ in phases])
+        self.a = np.array([[1.0 if (min(p), max(p)) in e else 0.0 for p in self.pairs] for _, e in phases])
         self.I = np.array([i for i, _ in self.pairs], dtype=int)
         self.J = np.array([j for _, j in self.pairs], dtype=int)
         m = len(self.pairs)
@@ -70,19 +81,24 @@ class PaperModel:
         n, m = self.n, len(self.pairs)
         return y[:n], y[n:n + m], y[n + m:]
 
-    def _q_u(self, t, y, x_hat):
+    def phase(self, t: float) -> int:
+        """The topology phase at time t (a phase starts at its ``from``, inclusive)."""
+        return int(np.searchsorted(self.starts, t, side="right")) - 1
+
+    def _q_u(self, t, y, x_hat, k=None):
         _, c, _ = self.split(y)
+        a = self.a[self.phase(t) if k is None else k]
         mu = self.mu1 * np.exp(-self.mu2 * t)
         d = x_hat[self.I] - x_hat[self.J]
-        q = d ** 2 / (np.abs(d) + mu)                                 # eqs. (6), (8), a_ij = 1
+        q = a * d ** 2 / (np.abs(d) + mu)                             # eqs. (6), (8)
         u = np.zeros(self.n)
-        np.add.at(u, self.I, -c * d / (np.abs(d) + mu))               # eq. (3)
+        np.add.at(u, self.I, -a * c * d / (np.abs(d) + mu))           # eq. (3)
         return q, u
 
-    def rhs(self, t, y, x_hat) -> np.ndarray:
-        """d/dt (z, c, c_hat): eqs. (2), (3), (8), (9) with ``x_hat`` held."""
+    def rhs(self, t, y, x_hat, k: int | None = None) -> np.ndarray:
+        """d/dt (z, c, c_hat): eqs. (2), (3), (8), (9) with ``x_hat`` held (in phase ``k``, default: the one at t)."""
         z, c, ch = self.split(y)
-        q, u = self._q_u(t, y, x_hat)
+        q, u = self._q_u(t, y, x_hat, k)
         return np.concatenate([-self.gamma * z + u, q - self.sigma * (c - ch), self.nu * (c - ch)])
 
     def xdot(self, t, y, x_hat) -> np.ndarray:
@@ -97,19 +113,32 @@ class PaperModel:
         e = x_hat - (z + self.r(t))
         direct, gain = np.zeros(self.n), np.zeros(self.n)
         np.add.at(direct, self.I, q)
-        np.add.at(gain, self.I, c)
+        np.add.at(gain, self.I, self.a[self.phase(t)] * c)
         return self.alpha * direct - self.beta * gain * np.abs(e)
 
-    def d2(self, x_hat) -> np.ndarray:
-        """sum_j a_ij (x_hat_i - x_hat_j)^2 per agent."""
+    def d2(self, t: float, x_hat) -> np.ndarray:
+        """sum_j a_ij (x_hat_i - x_hat_j)^2 per agent, a_ij of the phase at time t."""
         out = np.zeros(self.n)
-        np.add.at(out, self.I, (x_hat[self.I] - x_hat[self.J]) ** 2)
+        np.add.at(out, self.I, self.a[self.phase(t)] * (x_hat[self.I] - x_hat[self.J]) ** 2)
         return out
 
-    def continuous(self, t_final: float, rtol: float, atol: float):
-        """Continuous communication: ``x_hat = x = z + r`` substituted into eqs. (2), (3), (8), (9)."""
-        return solve_ivp(lambda t, y: self.rhs(t, y, y[:self.n] + self.r(t)), (0.0, t_final), self.y0(),
-                         method="DOP853", rtol=rtol, atol=atol, dense_output=True)
+    def continuous(self, t_final: float, rtol: float, atol: float) -> list:
+        """Continuous communication: ``x_hat = x = z + r`` substituted into eqs. (2), (3), (8), (9).
+
+        One ``solve_ivp`` per topology phase (the flow jumps where a link fails), each
+        started from the previous one's end.  Returns the solutions, phase by phase.
+        """
+        bounds = list(self.starts[self.starts < t_final]) + [t_final]
+        out, y = [], self.y0()
+        for lo, hi in zip(bounds[:-1], bounds[1:]):
+            k = self.phase(lo)
+
+            def f(t, y, k=k):   # the phase of [lo, hi], also at t = hi where the next one starts
+                return self.rhs(t, y, y[:self.n] + self.r(t), k)
+            sol = solve_ivp(f, (lo, hi), y, method="DOP853", rtol=rtol, atol=atol, dense_output=True)
+            out.append(sol)
+            y = sol.y[:, -1]
+        return out
 
     def static_events(self, t_final: float, rtol: float, atol: float, max_events: int = 10_000) -> list:
         """The static trigger by an event loop: agent i broadcasts when eta_i <= 0 (eq. 6 without f_i).
@@ -120,8 +149,9 @@ class PaperModel:
         agents whose ``eta_i`` is then ``<= 0`` broadcast together
         (``x_hat_i <- x_i``), and this repeats at the same time until every
         ``eta_i > 0`` (a broadcast changes its neighbours' ``eta_j``).
-        Returns ``[(t, agents), ...]``, agents 0-based and ascending.
+        Returns ``[(t, agents), ...]``, agents 0-based and ascending.  One topology phase only.
         """
+        assert self.starts.size == 1, "static_events integrates one topology phase"
         t, y = 0.0, self.y0()
         x_hat = y[:self.n] + self.r(0.0)
         log: list = []

@@ -159,7 +159,8 @@ GIRARD = {"lam": 5.0, "sig": 0.001, "theta": 0.2, "chi0": 0.01}
 
 @pytest.fixture(scope="module")
 def girard():
-    data = small(4, 1.0, [0.0, 3.0, 6.0, 9.0])
+    """A 4-agent path whose middle link fails at 0.5 s: d2_2 and d2_3 lose a term there (guards per phase)."""
+    data = small(4, 1.0, [0.0, 3.0, 6.0, 9.0], cut=0.5)
     run = _run(data, ['mechanism.name="girard"'] + [f"mechanism.parameters.{k}={v!r}" for k, v in GIRARD.items()])
     assert all(run.solution.event_times(i).size >= 5 for i in range(4))
     return data, run
@@ -198,9 +199,9 @@ def test_girard_guard_is_zero_at_every_broadcast(girard):
 
     ``g_i' = chi_i' - 2 theta e_i e_i'`` (d2_i is constant between
     broadcasts), with ``e_i' = -x_i'`` by eqs. (1)-(3).  A broadcast of a
-    neighbour changes ``d2_i``; when that makes ``g_i <= 0`` agent i fires in
-    the next jump at the same instant (bracket 0), so there ``g_i <= 0``
-    is what is asked.
+    neighbour changes ``d2_i``, and so does a link failure; when that makes
+    ``g_i <= 0`` agent i fires at that instant (bracket 0), so there ``g_i
+    <= 0`` is what is asked.
     """
     data, run = girard
     model = PaperModel(data)
@@ -208,9 +209,9 @@ def test_girard_guard_is_zero_at_every_broadcast(girard):
     lam, sig, theta = GIRARD["lam"], GIRARD["sig"], GIRARD["theta"]
 
     def guard(t, x):
-        e = x[..., lay.x_hat] - (x[..., lay.z] + model.r(np.asarray(t)[..., None]))
-        d2 = np.apply_along_axis(model.d2, -1, x[..., lay.x_hat])
-        return x[..., lay.f] + theta * (sig * d2 - e ** 2), e, d2
+        e = x[lay.x_hat] - (x[lay.z] + model.r(t))
+        d2 = model.d2(t, x[lay.x_hat])
+        return x[lay.f] + theta * (sig * d2 - e ** 2), e, d2
 
     def _guard_roundoff(x, e, d2):
         # the sum's own rounding, plus e = x_hat - (z + r) and d = x_hat_i - x_hat_j rounded at the scale of x
@@ -229,17 +230,18 @@ def test_girard_guard_is_zero_at_every_broadcast(girard):
         rate = abs(chidot) + 2 * theta * abs(e[i]) * abs(model.xdot(t, y, x[lay.x_hat])[i])
         ro = _guard_roundoff(x, e, d2)
         bracket = sol.jumps[k].bracket
-        if bracket == 0.0:   # fired on entering the flow: a neighbour's broadcast just changed d2_i
-            assert k > 0 and times[k - 1] == t and g[i] <= ro
+        if bracket == 0.0:   # fired on entering the flow: a neighbour's broadcast or a link failure changed d2_i
+            assert (k > 0 and times[k - 1] == t) or t in model.starts, (k, i, t)
+            assert g[i] <= ro
             immediate += 1
         else:
             assert -rate * bracket - ro <= g[i] <= rate * ev.simultaneity + ro, (k, i, g[i])
     # inside every step (strictly before its end, where a broadcast may be due) no guard is negative
-    nodes = np.array([0.0, 0.25, 0.5, 0.75])
     for s in range(sol.n_steps):
-        x = sol.evaluate_step(s, nodes)
-        g, e, d2 = guard(sol.t0[s] + nodes * sol.h[s], x)
-        assert np.all(g >= -np.array([_guard_roundoff(x[m], e[m], d2[m]) for m in range(nodes.size)])), (s, g.min())
+        for theta_s in (0.0, 0.25, 0.5, 0.75):
+            t, x = sol.t0[s] + theta_s * sol.h[s], sol.evaluate_step(s, theta_s)
+            g, e, d2 = guard(t, x)
+            assert np.all(g >= -_guard_roundoff(x, e, d2)), (s, theta_s, g.min())
     assert immediate < len(_firings(sol))
 
 

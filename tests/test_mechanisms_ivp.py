@@ -45,7 +45,8 @@ def _gains_by_pair(lay, model: PaperModel, X: np.ndarray) -> np.ndarray:
 # -- continuous -----------------------------------------------------------------------------------------------------
 @pytest.fixture(scope="module")
 def continuous():
-    data = small(4, 1.0, [0.0, 3.0, 6.0, 9.0], alpha=0.01, beta=100.0, c0=60.0, c_hat0=50.0)
+    """A 4-agent path whose middle link fails at 0.5 s (the flow changes there; two components after it)."""
+    data = small(4, 1.0, [0.0, 3.0, 6.0, 9.0], alpha=0.01, beta=100.0, c0=60.0, c_hat0=50.0, cut=0.5)
     run = scenario_with_sets(data, ['mechanism.name="continuous"'])
     return data, run_scenario(run)
 
@@ -73,18 +74,28 @@ def test_continuous_has_no_events_and_no_error(continuous):
 
 
 def test_continuous_equals_the_continuous_communication_ode(continuous):
-    """(z, c, c_hat) equal solve_ivp on eqs. (2), (3), (8), (9) with x_hat = x = z + r, at every dense-output node."""
+    """(z, c, c_hat) equal solve_ivp on eqs. (2), (3), (8), (9) with x_hat = x = z + r, at every dense-output node.
+
+    The reference restarts at the link failure (one solve per phase); each of
+    etdac's nodes is compared with the reference of its step's phase.
+    """
     data, run = continuous
     sol, lay = run.solution, run.closed_loop.layout
     model = PaperModel(data)
-    ref = model.continuous(float(run.scenario.t_final), RTOL, ATOL)
-    assert ref.success
-    t, _, X = sol.sample(per_step=4)
+    refs = model.continuous(float(run.scenario.t_final), RTOL, ATOL)
+    assert len(refs) == 2 and all(r.success for r in refs)
+    per_step = 4
+    t, _, X = sol.sample(per_step=per_step)
+    phase = np.repeat(sol.phase, per_step + 2)              # sample(): per_step + 2 nodes per step
+    assert t.size == phase.size and set(phase) == {0, 1}
     ours = _gains_by_pair(lay, model, X)
-    theirs = ref.sol(t).T
+    theirs = np.empty_like(ours)
+    for k, ref in enumerate(refs):
+        theirs[phase == k] = ref.sol(t[phase == k]).T
     scale = float(np.abs(theirs).max())
+    ref_steps = sum(r.t.size - 1 for r in refs)
     tol = (_local_error_sum(sol.n_steps, X.shape[1], sol.settings.steps, scale)
-           + (ref.t.size - 1) * math.sqrt(theirs.shape[1]) * (ATOL + RTOL * scale))
+           + ref_steps * math.sqrt(theirs.shape[1]) * (ATOL + RTOL * scale))
     assert np.abs(ours - theirs).max() <= tol, (np.abs(ours - theirs).max(), tol)
     # the loop did something to compare: the gains adapt (eq. 8) and the estimates move towards the average
     assert np.abs(ours[-1, 4:] - ours[0, 4:]).max() > 1.0

@@ -35,6 +35,7 @@ from hypothesis import strategies as st
 from mechanism_reference import PaperModel, small
 
 from etdac.integrators.jumpstates import jump_states
+from etdac.integrators.solution import Termination
 from etdac.model.errors import ScenarioError
 from etdac.model.pvector import structure_key
 from etdac.model.scenario import paper_scenario_data, scenario_from_dict
@@ -47,7 +48,7 @@ SCENARIOS = Path(__file__).resolve().parents[1] / "scenarios"
 def _run(data: dict, sets=(), base_dir=None):
     sc = scenario_with_sets(data, list(sets), base_dir=base_dir)
     run = run_scenario(sc)
-    assert run.solution.termination.name == "REACHED_T_FINAL", run.solution.termination
+    assert run.solution.termination is Termination.REACHED_T_FINAL, run.solution.termination
     return run
 
 

@@ -68,7 +68,7 @@ def resolve(value: object, n_agents: int) -> tuple:
         raise ScenarioError("mechanism", f"expected a table, got {type(value).__name__}",
                             'write [mechanism] name = "static"')
     for key in value:
-        if key not in ("name", "file", "definition", "parameters"):
+        if key not in ("name", "file", "definition", "parameters", "source"):
             raise ScenarioError(f"mechanism.{key}", "is not a known key", "use name, file or parameters")
     if "file" in value:
         raise ScenarioError("mechanism.file", "is resolved only when the scenario is read from a file",
@@ -79,7 +79,10 @@ def resolve(value: object, n_agents: int) -> tuple:
     if "name" in value:
         mech = builtin(value["name"])
     else:
-        mech = mechanism_from_dict(value["definition"], source=str(value.get("source", "file")),
+        label = value.get("source", "file")
+        if not isinstance(label, str) or len(label) > 200 or not label.isprintable():
+            raise ScenarioError("mechanism.source", "expected the mechanism file's name (printable, <= 200 characters)")
+        mech = mechanism_from_dict(value["definition"], source=label,
                                    field="mechanism.definition")
     params = value.get("parameters", {})
     if not isinstance(params, dict):
@@ -94,7 +97,8 @@ def to_table(mech: Mechanism, values: dict) -> dict | None:
     """The scenario file form of a mechanism choice (None for the default: files stay as they were)."""
     if mech is XU_DYNAMIC or (mech.law is Law.PAPER and mech.id == DEFAULT_ID):
         return None
-    out: dict = {"name": mech.id} if mech.source == "built-in" else {"definition": mech.definition}
+    out: dict = ({"name": mech.id} if mech.source == "built-in"
+                 else {"definition": mech.definition, "source": mech.source})
     if values:
         out["parameters"] = {k: (v[0] if len(v) == 1 else list(v)) for k, v in values.items()}
     return out

@@ -75,3 +75,4 @@ def inline_mechanism_file(data: dict, base_dir: Path) -> None:
     mechanism_from_dict(definition, source=name, field=f"mechanism.file ({name})")
     del table["file"]
     table["definition"] = definition
+    table["source"] = name   # a label for reports and run folders: the file as the user named it

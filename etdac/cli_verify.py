@@ -7,7 +7,9 @@ TARGET is a ``simulate`` output folder (verified from its saved solution
 (and optionally JUnit XML) atomically and prints a table.
 
 Required checks: thm2.min_interval_bound, thm1.invariants and run.complete
-(the run reached t_final); --require adds to them, --require-only replaces them.
+(the run reached t_final); --require adds to them, --require-only replaces them. A check that does not
+apply to the run's mechanism (etdac mechanisms) is reported "not applicable" with the reason and
+dropped from the defaults; requiring it by name is bad input.
 Exit codes: 0 every required check passed, 3 a required check did not pass
 (a run that ended early fails run.complete, with the reason), 2 bad input (one line on stderr, nothing written), 1 internal failure.
 """
@@ -72,6 +74,7 @@ class _Job:
     min_interval: float | None
     run_folder: Path | None = None
     window_s: float = 10.0
+    explicit: tuple = ()      # the ids the user named (--require, --require-only, --require-min-interval)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -83,6 +86,7 @@ def run(args: argparse.Namespace) -> int:
         # folder, for the whole verification, so the run cannot be replaced under it
         with folder_lock(job.out, "TARGET") if into_run else contextlib.nullcontext():
             report, source = _verify(job)
+            job = _applicable(job, lambda cid: _reason(report, cid))
             _write(job, report)
     except InputError as err:
         print(str(err), file=sys.stderr)
@@ -146,8 +150,32 @@ def _job(args) -> _Job:
         prepare_out_dir(Path(args.junit).parent, "--junit")
         if Path(args.junit).is_dir():
             raise InputError("--junit", f"{args.junit!r} is a folder", "give a file name such as checks.xml")
-    return _Job(scenario, settings, out, Path(args.junit) if args.junit else None, required, mi,
-                target if target.is_dir() else None, args.window_s)
+    explicit = tuple(args.require_only or ()) + tuple(args.require or ()) + (("user.min_interval",) if mi is not None
+                                                                            else ())
+    job = _Job(scenario, settings, out, Path(args.junit) if args.junit else None, required, mi,
+               target if target.is_dir() else None, args.window_s, explicit)
+    # a scenario's mechanism is known now (a run folder's once it is read): refuse before simulating
+    return job if scenario is None else _applicable(job, scenario.mechanism.not_applicable)
+
+
+def _reason(report, cid: str) -> str:
+    from .verification import Status
+    c = report.get_or_none(cid)
+    return c.reason if c is not None and c.status is Status.NOT_APPLICABLE else ""
+
+
+def _applicable(job: _Job, not_applicable) -> _Job:
+    """The job requiring only checks that apply to the run's mechanism.
+
+    A default required check that does not apply is dropped (a CI line verifying ``periodic`` exits 0/3 on
+    what applies to it); one the user named is bad input: one line, exit 2, saying why.
+    """
+    for cid in job.explicit:
+        why = not_applicable(cid)
+        if why:
+            raise InputError("--require", f"{cid} does not apply to this run: {why}",
+                             "require a check that applies (etdac mechanisms lists what each mechanism is)")
+    return dataclasses.replace(job, required=tuple(c for c in job.required if not not_applicable(c)))
 
 
 def _from_toml(path: Path, sets: list[str] | None = None):

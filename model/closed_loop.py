@@ -128,6 +128,12 @@ class ClosedLoop:
             cache[key] = build()
         return cache[key]
 
+    def mechanism_names(self, phase: int) -> list:
+        """Per agent, what the mechanism's names (``e``, ``q``, its state, its parameters) stand for in
+        ``phase``, as SX of ``(t, x, p)``: the substitution the closed loop itself was built with."""
+        s = self._sym
+        return _agent_names(self.scenario, self.layout, phase, s.terms[phase], s.t, s.xs, s.mu, s.params)
+
     def outputs_expr(self, phase: int) -> dict:
         """The named outputs of ``phase`` as SX expressions of ``(t, x, p)``."""
         return dict(zip(OUTPUT_NAMES, self._outputs[phase]))
@@ -349,8 +355,7 @@ def _symbolic(sc: Scenario, pl: ParameterLayout) -> _Symbolic:
             flows.append(_flow(sc, tm, xs, lay, None, P))
             pguards.append(None)
             continue
-        a_pairs = [P.a[k][q // 2] for q in range(2 * lay.n_edges)] if lay.weighted else lay.adjacency[k]
-        names = [generic_law.agent_names(i, xs, lay, tm, t, mu, a_pairs, P, mech) for i in range(n)]
+        names = _agent_names(sc, lay, k, tm, t, xs, mu, P)
         names0 = names0 or names
         zdot = -P.gamma * xs[lay.z] + tm.u
         if mech.law is Law.GENERIC:
@@ -382,6 +387,13 @@ def _symbolic(sc: Scenario, pl: ParameterLayout) -> _Symbolic:
     while len(_STRUCTURES) > _STRUCTURES_MAX:
         _STRUCTURES.popitem(last=False)
     return sym
+
+
+def _agent_names(sc: Scenario, lay: StateLayout, k: int, tm: _Terms, t: ca.SX, xs: ca.SX, mu: ca.SX,
+                 P: _Params) -> list:
+    """Per agent, the bindings of a mechanism's names in phase ``k`` (:func:`.generic_law.agent_names`)."""
+    a_pairs = [P.a[k][q // 2] for q in range(2 * lay.n_edges)] if lay.weighted else lay.adjacency[k]
+    return [generic_law.agent_names(i, xs, lay, tm, t, mu, a_pairs, P, sc.mechanism) for i in range(sc.n_agents)]
 
 
 def build_closed_loop(scenario: Scenario) -> ClosedLoop:

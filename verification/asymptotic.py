@@ -161,14 +161,15 @@ def uniform_over_time(ws: WindowSeries, cl, rule: TrendRule, sel: np.ndarray) ->
                   f"the per-window minimum interval of agent {i + 1}", unit=" ms", scale=1e3)
         ok = np.isfinite(y)
         ratio = (y / ws.low[sel, i])[ok]
+        ratio = ratio[np.isfinite(ratio)]        # no low_i^W for a mechanism other than the paper's law
         if v.trend is Trend.UNKNOWN:
             st, why = Status.INCONCLUSIVE, v.reason
         elif v.trend is Trend.DECREASING and v.t_to - v.t_from >= rule.min_horizon:
             st, why = Status.FAIL, (f"shrinks: from {v.first * 1e3:.3g} ms to {np.nanmin(y[-rule.final_windows:]) * 1e3:.3g}"
                                     f" ms between {v.t_from:.4g} s and {v.t_to:.4g} s, Theil-Sen slope "
                                     f"{v.slope * 1e3:.3g} ms per s, {100 * rule.confidence:.0f} % CI [{v.ci[0] * 1e3:.3g}, "
-                                    f"{v.ci[1] * 1e3:.3g}]; the window's own low_i^W falls with it (ratio min/low "
-                                    f"{ratio.min():.3g}-{ratio.max():.3g})")
+                                    f"{v.ci[1] * 1e3:.3g}]" + (f"; the window's own low_i^W falls with it (ratio "
+                                    f"min/low {ratio.min():.3g}-{ratio.max():.3g})" if ratio.size else ""))
         elif v.trend is Trend.DECREASING:
             # the band of the judge (the smallest float) means nothing here: keep only its numbers
             st, why = Status.INCONCLUSIVE, f"decreasing over {v.t_to - v.t_from:.3g} s, shorter than " \

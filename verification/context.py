@@ -165,8 +165,11 @@ def _jump_rows(sol, cl, consts, kernel, acc, tol) -> JumpRows:
     for k in np.unique(phase):
         s = phase == k
         nc, c = len(cl.components[k]), consts[k]
-        Vb[s, :nc] = kernel.evaluate(int(k), 1, jt[s], xb[s], jj[s] - 1, br[s], cl.p_value, c, tol, acc)["V"]
-        Va[s, :nc] = kernel.evaluate(int(k), 1, jt[s], xa[s], jj[s], br[s], cl.p_value, c, tol, acc)["V"]
+        # a mechanism other than the paper's law has no V (its kernel exports none): V stays 0, unread
+        before = kernel.evaluate(int(k), 1, jt[s], xb[s], jj[s] - 1, br[s], cl.p_value, c, tol, acc)
+        after = kernel.evaluate(int(k), 1, jt[s], xa[s], jj[s], br[s], cl.p_value, c, tol, acc)
+        if "V" in before:
+            Vb[s, :nc], Va[s, :nc] = before["V"], after["V"]
     # one row per (jump, component of a firing agent), in jump order then component order
     n_g = np.array([len(r.guards) for r in sol.jumps], dtype=np.int64)
     g = np.fromiter((a for r in sol.jumps for a in r.guards), dtype=np.int64, count=int(n_g.sum()))

@@ -72,12 +72,19 @@ class Invariants:
     def __init__(self, settings) -> None:
         self.settings = settings
 
-    def result(self, pool: LinkPool) -> CheckResult:
+    def result(self, pool: LinkPool, claim: str | None = None, atol_rule: str | None = None) -> CheckResult:
+        """The check from the reduced links; ``claim`` and ``atol_rule`` for a mechanism other than the
+        paper's law (:mod:`.mechanism_checks`), whose invariants are not the paper's."""
         status, margin, where, summaries = pool.reduce()
         reason = {Status.FAIL: f"an invariant is violated: {where.step if where else ''}",
                   Status.INCONCLUSIVE: "nothing to check"}.get(status, "")
-        tolerance = {**self.settings.tolerance.to_dict(), "f_atol_rule": F_ATOL_RULE}
-        return CheckResult("thm1.invariants", "c_ij = c_ji, c_hat_ij = c_hat_ji, c_ij >= c_hat_ij >= 1, "
-                           "0 <= f_i <= fbar_i, df_i/dt <= 0, sum_i u_i = 0 on each component",
-                           "Section III-C, (3), (5), (8), (9)", status, margin, where, pool.points, tolerance,
+        if claim is None:
+            tolerance = {**self.settings.tolerance.to_dict(), "f_atol_rule": F_ATOL_RULE}
+            claim = ("c_ij = c_ji, c_hat_ij = c_hat_ji, c_ij >= c_hat_ij >= 1, 0 <= f_i <= fbar_i, df_i/dt <= 0, "
+                     "sum_i u_i = 0 on each component")
+            equation = "Section III-C, (3), (5), (8), (9)"
+        else:
+            tolerance = {**self.settings.tolerance.to_dict(), "declared_atol_rule": atol_rule}
+            equation = "(3), (8), (9), the mechanism's invariants"
+        return CheckResult("thm1.invariants", claim, equation, status, margin, where, pool.points, tolerance,
                            {"links": per_label(summaries)}, reason)

@@ -22,13 +22,12 @@ import ctypes
 import os
 import tempfile
 import threading
-from dataclasses import dataclass
 from pathlib import Path
 
 import casadi as ca
 import numpy as np
 
-from .links import ACC_WIDTH, LinkAccumulator, empty_rows, merge_rows
+from .links import ACC_WIDTH, LinkAccumulator, KernelFunction, kernel_function, empty_rows, merge_rows
 from .result import Link, Tolerance, summarise
 
 _D = ctypes.POINTER(ctypes.c_double)
@@ -43,38 +42,7 @@ _CORES = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (
 FLOW_EXPORTS = ("xtilde", "e", "V", "xt2")
 
 
-@dataclass(frozen=True, eq=False)
-class _Fn:
-    """One generated Function: ``(t, x, theta1, theta2) -> [exports, slack, scale, extra]``."""
-
-    name: str
-    fn: ca.Function
-    exports: tuple          # ((name, offset, size), ...)
-    n_exp: int
-    specs: list             # [(check id, LinkSpec)]
-
-    @property
-    def n_links(self) -> int:
-        return len(self.specs)
-
-
-def _function(name: str, cl, ins: list, exports: list, specs: list) -> _Fn:
-    parts, lay, off = [], [], 0
-    for ename, e in exports:
-        e = ca.densify(ca.vec(e))
-        lay.append((ename, off, int(e.numel())))
-        off += int(e.numel())
-        parts.append(e)
-    links = [s for _, s in specs]
-    parts += [ca.vertcat(*[s.slack for s in links]), ca.vertcat(*[s.scale for s in links]),
-              ca.vertcat(*[s.extra if s.extra is not None else ca.SX(0) for s in links])]
-    # outputs, V-derivatives and terms are built separately and repeat subexpressions
-    # (e, dx_hat, |dx_hat| + mu, ...): common subexpression elimination evaluates each once
-    fn = ca.Function(name, [cl.t, cl.xs, cl.p, *ins], [ca.cse(ca.densify(ca.vertcat(*parts)))])
-    return _Fn(name, fn, tuple(lay), off, specs)
-
-
-def phase_functions(cl, k: int) -> tuple[_Fn, _Fn]:
+def phase_functions(cl, k: int) -> tuple[KernelFunction, KernelFunction]:
     """The flow and the jump Function of phase ``k``, ``(t, x, p, theta1, theta2, consts) ->`` row, with
     their links (check id, LinkSpec); ``consts`` holds ``eps_bar`` then ``mu_bar1`` of each component."""
     from .derivatives import DER_NAMES, derivatives_function
@@ -93,10 +61,10 @@ def phase_functions(cl, k: int) -> tuple[_Fn, _Fn]:
     specs += [("thm1.invariants", s) for s in state_links(cl, der["fdot"], k) + flow_links(cl, k, out, der)]
     specs += [("monotone", s) for s in monotone_links(cl, k, der)]
     ins = [th1, th2, kc]
-    flow = _function(f"ck_flow_{k}", cl, ins,
+    flow = kernel_function(f"ck_flow_{k}", cl, ins,
                      [("xtilde", out["xtilde"]), ("e", out["e"]), ("V", der["V"]),
                       ("xt2", ca.vertcat(*[T.sum_xt2 for T in terms]))], specs)
-    jump = _function(f"ck_jump_{k}", cl, ins, [("V", der["V"])],
+    jump = kernel_function(f"ck_jump_{k}", cl, ins, [("V", der["V"])],
                      [("thm1.invariants", s) for s in state_links(cl, der["fdot"], None)])
     return flow, jump
 
@@ -130,7 +98,7 @@ static void etdac_fold(const double *slack, const double *scale, const double *e
 """ % {"W": ACC_WIDTH}
 
 
-def _driver(f: _Fn, nx: int) -> str:
+def _driver(f: KernelFunction, nx: int) -> str:
     fn, L, E = f.fn, f.n_links, f.n_exp
     return f"""
 int etdac_{f.name}(long long n, const double *t, const double *X, const double *jj, const double *br,
@@ -162,10 +130,10 @@ class CheckKernel:
     arguments, so one kernel serves every scenario of a structure.
     """
 
-    def __init__(self, cl, compiled: bool) -> None:
+    def __init__(self, cl, compiled: bool, build=None) -> None:
         self.nx, self.np = cl.layout.size, cl.p_layout.size
         self.pairs = cl.layout.pairs
-        self.fns = [phase_functions(cl, k) for k in range(len(cl.components))]
+        self.fns = [(build or phase_functions)(cl, k) for k in range(len(cl.components))]
         self.lib = None
         if compiled:
             from ..integrators.native import _cflags, build_library, load_library
@@ -219,7 +187,7 @@ class CheckKernel:
             exports = self._vm(f, t, X, jj, br, pv[:self.np], th1, th2, kc, tol, acc)
         return {name: exports[:, off:off + size] for name, off, size in f.exports}
 
-    def _compiled(self, f: _Fn, n: int, t, X, jj, br, pv, th1, th2, kc, tol, exports, rows) -> None:
+    def _compiled(self, f: KernelFunction, n: int, t, X, jj, br, pv, th1, th2, kc, tol, exports, rows) -> None:
         """The generated C over the points; above :data:`SPLIT_POINTS` on a machine with two cores or more, the
         second half in a thread of its own (ctypes calls run without the interpreter lock) into fresh rows,
         merged after the first half's (:func:`~.links.merge_rows`: the same rows as one pass, bit for bit)."""
@@ -243,7 +211,7 @@ class CheckKernel:
             raise RuntimeError("the generated verification kernel failed")
 
     @staticmethod
-    def _vm(f: _Fn, t, X, jj, br, p, th1, th2, kc, tol, acc) -> np.ndarray:
+    def _vm(f: KernelFunction, t, X, jj, br, p, th1, th2, kc, tol, acc) -> np.ndarray:
         """CasADi's virtual machine, mapped over the points; links reduced by :func:`summarise`."""
         from .samples import CHUNK
         rows = []
@@ -266,7 +234,13 @@ class CheckKernel:
 
 
 def check_kernel(cl) -> CheckKernel:
-    """The kernel of ``cl``'s structure (built once per structure and kept with it)."""
+    """The kernel of ``cl``'s structure (built once per structure and kept with it).
+
+    For a mechanism other than the paper's law, the kernel of :mod:`.mechanism_checks` (no V, no proof
+    steps: they do not apply to it, and are not compiled)."""
     from ..integrators.native import compiler
     compiled = os.environ.get("ETDAC_VERIFY_KERNEL", "c") != "casadi" and compiler() is not None
-    return cl.derived(("check_kernel", compiled), lambda: CheckKernel(cl, compiled))
+    if cl.scenario.mechanism.is_paper:
+        return cl.derived(("check_kernel", compiled), lambda: CheckKernel(cl, compiled))
+    from .mechanism_checks import phase_functions as mechanism_functions
+    return cl.derived(("mechanism_kernel", compiled), lambda: CheckKernel(cl, compiled, mechanism_functions))

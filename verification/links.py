@@ -13,6 +13,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import casadi as ca
 import numpy as np
 
 from .result import LinkKind, LinkSummary, Location, merge
@@ -137,3 +138,34 @@ class LinkAccumulator:
                 key = (s.label, s.phase, s.component)
                 by_key[key] = merge(by_key.get(key), summ)
         return list(by_key.values())
+
+
+@dataclass(frozen=True, eq=False)
+class KernelFunction:
+    """One generated Function: ``(t, x, theta1, theta2) -> [exports, slack, scale, extra]``."""
+
+    name: str
+    fn: ca.Function
+    exports: tuple          # ((name, offset, size), ...)
+    n_exp: int
+    specs: list             # [(check id, LinkSpec)]
+
+    @property
+    def n_links(self) -> int:
+        return len(self.specs)
+
+
+def kernel_function(name: str, cl, ins: list, exports: list, specs: list) -> KernelFunction:
+    parts, lay, off = [], [], 0
+    for ename, e in exports:
+        e = ca.densify(ca.vec(e))
+        lay.append((ename, off, int(e.numel())))
+        off += int(e.numel())
+        parts.append(e)
+    links = [s for _, s in specs]
+    parts += [ca.vertcat(*[s.slack for s in links]), ca.vertcat(*[s.scale for s in links]),
+              ca.vertcat(*[s.extra if s.extra is not None else ca.SX(0) for s in links])]
+    # outputs, V-derivatives and terms are built separately and repeat subexpressions
+    # (e, dx_hat, |dx_hat| + mu, ...): common subexpression elimination evaluates each once
+    fn = ca.Function(name, [cl.t, cl.xs, cl.p, *ins], [ca.cse(ca.densify(ca.vertcat(*parts)))])
+    return KernelFunction(name, fn, tuple(lay), off, specs)

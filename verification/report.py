@@ -277,7 +277,9 @@ class VerificationReport:
         """
         req = set(self.ids if required is None else required)
         bad = [c for c in self.checks if c.status is not Status.PASS]
-        failures = [c for c in bad if c.id in req]
+        # a check that does not apply to the run's mechanism is skipped, never failed (the CLI refuses
+        # to require one)
+        failures = [c for c in bad if c.id in req and c.status is not Status.NOT_APPLICABLE]
         suite = ET.Element("testsuite", name=name, tests=str(len(self.checks)), failures=str(len(failures)),
                            errors="0", skipped=str(len(bad) - len(failures)))
         for c in self.checks:
@@ -288,6 +290,8 @@ class VerificationReport:
                 ET.SubElement(props, "property", name=key, value=value)
             if c in failures:
                 ET.SubElement(case, "failure", message=_describe(c)).text = c.claim
+            elif c.status is Status.NOT_APPLICABLE:
+                ET.SubElement(case, "skipped", message=f"not applicable: {c.reason}")
             elif c.status is not Status.PASS:
                 ET.SubElement(case, "skipped", message=f"not required: {_describe(c)}")
             ET.SubElement(case, "system-out").text = f"{c.equation}: margin {_fmt(c.margin)}, {c.points} points"
@@ -301,12 +305,33 @@ class VerificationReport:
         w = [max(len(r[k]) for r in rows + [head]) for k in range(5)]
         line = lambda r: "  ".join(r[k].ljust(w[k]) for k in range(5)) + "  " + r[5]
         out = [line(head), line(tuple("-" * x for x in w) + ("-----",))] + [line(r) for r in rows]
+        out += [f"not applicable: {ids}: {why}" for why, ids in self.not_applicable().items()]
         # intervals in ms, as in every table etdac prints (simulate, compare, the report)
         ms = lambda v: "-" if v is None or not math.isfinite(v) else f"{v * 1e3:.4f}"  # noqa: E731
-        out += ["", "Table 2 (intervals in ms)",
-                f"{'agent':>5} {'low_i [ms]':>12} {'min_i [ms]':>12} {'total_i':>8} {'fbar/delta [ms]':>15}"]
-        out += [f"{r.agent:>5} {ms(r.low):>12} {ms(r.min):>12} {r.total:>8} {ms(r.upper):>15}" for r in self.table2]
+        if self.paper_bounds:
+            out += ["", "Table 2 (intervals in ms)",
+                    f"{'agent':>5} {'low_i [ms]':>12} {'min_i [ms]':>12} {'total_i':>8} {'fbar/delta [ms]':>15}"]
+            out += [f"{r.agent:>5} {ms(r.low):>12} {ms(r.min):>12} {r.total:>8} {ms(r.upper):>15}"
+                    for r in self.table2]
+        else:   # low_i and fbar_i/delta_i are the paper's law's bounds (33): only the observed columns
+            out += ["", "Table 2, observed columns (intervals in ms; the bounds low_i, fbar_i/delta_i of (33) are "
+                    "the paper's law's)", f"{'agent':>5} {'min_i [ms]':>12} {'total_i':>8}"]
+            out += [f"{r.agent:>5} {ms(r.min):>12} {r.total:>8}" for r in self.table2]
         return "\n".join(out + [""] + list(self.notes))
+
+    def not_applicable(self) -> dict:
+        """Reason -> the ids (comma-separated) of the checks that do not apply to the run's mechanism."""
+        out: dict = {}
+        for c in self.checks:
+            if c.status is Status.NOT_APPLICABLE:
+                out.setdefault(c.reason, []).append(c.id)
+        return {why: ", ".join(ids) for why, ids in out.items()}
+
+    @property
+    def paper_bounds(self) -> bool:
+        """Whether Table 2's bounds (eq. 33) apply: ``thm2.min_interval_bound`` is not "not applicable"."""
+        c = self.get_or_none("thm2.min_interval_bound")
+        return c is None or c.status is not Status.NOT_APPLICABLE
 
 
 def _fmt(v) -> str:

@@ -30,6 +30,8 @@ class Status(enum.Enum):
     PASS = "pass"
     FAIL = "fail"
     INCONCLUSIVE = "inconclusive"
+    #: the check's claim is not a statement about the run's mechanism (``Mechanism.not_applicable``)
+    NOT_APPLICABLE = "not-applicable"
 
 
 @dataclass(frozen=True)
@@ -313,7 +315,7 @@ class CheckResult:
         try:
             status = Status(d.get("status"))
         except ValueError:
-            raise ValueError(f"{cid}: status must be one of pass, fail, inconclusive") from None
+            raise ValueError(f"{cid}: status must be one of {', '.join(s.value for s in Status)}") from None
         margin = d.get("margin")
         if margin is not None and not isinstance(margin, (int, float)):
             raise ValueError(f"{cid}: margin must be a number or null")

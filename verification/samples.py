@@ -90,5 +90,5 @@ def sample_phases(sol, cl, constants, nodes: int, kernel, accumulators, toleranc
         out.append(PhaseSamples(
             k, t, j, np.repeat(steps, nodes), np.tile(np.arange(nodes), steps.size),
             (sol.h[sel, None] * w[None, :]).reshape(flat), X, {"xtilde": ex["xtilde"], "e": ex["e"]},
-            {"V": ex["V"], "xt2": ex["xt2"]}))
+            {k: ex[k] for k in ("V", "xt2") if k in ex}))   # none for a mechanism other than the paper's law
     return tuple(out)

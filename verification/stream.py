@@ -32,6 +32,7 @@ from .context import VerifySettings, build_context
 from .ids import PROOF_STEP_IDS
 from .invariants import Invariants
 from .kernel import check_kernel
+from .mechanism_checks import DECLARED_ATOL_RULE, fixed_gain_links, invariants_claim, not_applicable
 from .proof import PROOF_STEPS
 from .report import RunCoverage, VerificationReport
 from .result import CheckResult, Link, LinkKind, LinkPool, Status
@@ -122,6 +123,9 @@ class StreamVerifier:
         self.min_interval = MinInterval(cl, s, t0)
         self.windows = WindowAccumulator(cl, s.window_s, t0)
         self.act = active_pairs(cl)
+        self.mech = cl.scenario.mechanism
+        self.mech_loop = None     # a mechanism's invariants on grid samples need the CasADi closed loop
+        self.mech_pool = LinkPool()   # thm1.invariants checked in NumPy (fixed gains)
         self.dense = None
         self.grid_points = 0
         self.end_reason = ""
@@ -152,8 +156,15 @@ class StreamVerifier:
         if self.jump_links is None:
             self.flow_links, self.jump_links = check_kernel(self.cl).accumulators()
         ctx = build_context(piece, self.cl, self.settings, self.consts, (self.flow_links, self.jump_links))
-        self.jumps.update(ctx)
-        self.integrated.update(ctx)
+        if self.mech.is_paper:
+            self.jumps.update(ctx)
+            self.integrated.update(ctx)
+        else:
+            for ps in ctx.samples:
+                self.mech_pool.add(fixed_gain_links(self.cl, ps.t, ps.j, ps.x, self.settings.tolerance))
+            J = ctx.jumps
+            for X, jj in ((J.x_before, J.jj - 1), (J.x_after, J.jj)):
+                self.mech_pool.add(fixed_gain_links(self.cl, J.jt, jj, X, self.settings.tolerance))
         self.monotone.add(jump_monotone_links(ctx), int(ctx.jumps.jt.size))
         fired = firings(piece)
         self.min_interval.update(ctx, fired)
@@ -185,10 +196,32 @@ class StreamVerifier:
                 e_sup[m] = np.abs(self.cl.evaluate_outputs(int(k), t[m], X[m])["e"])
             self.min_interval.update_arrays(t, phase, e_sup, X[:, lay.c], fired, float(piece.t_end),
                                             j0 + len(log))
+            if not self.mech.is_paper:
+                self._grid_invariants(piece, t, X, phase, fired, j0)
         else:
             self.min_interval.update_arrays(np.zeros(0), np.zeros(0, dtype=int), np.zeros((0, lay.n_agents)),
                                             np.zeros((0, 2 * lay.n_edges)), fired, float(piece.t_end), j0 + len(log))
         self.windows.add_events(fa, ft)
+
+    def _grid_invariants(self, piece, t, X, phase, fired, j0: int) -> None:
+        """A mechanism's ``thm1.invariants`` at the grid samples of an event-log piece (its kernel's flow side)."""
+        if self.mech_loop is None:
+            from ..model.closed_loop import build_closed_loop
+            cl = self.cl if not isinstance(self.cl, ScenarioLoop) else build_closed_loop(self.cl.scenario)
+            self.mech_loop = cl
+            self.flow_links, self.jump_links = check_kernel(cl).accumulators()
+        cl, kernel = self.mech_loop, check_kernel(self.mech_loop)
+        ft, fj = fired[1], fired[2]
+        order = np.argsort(ft, kind="stable")
+        at = np.searchsorted(ft[order], t, side="right")       # broadcasts at or before each sample
+        j = fj[order][np.maximum(at - 1, 0)] if ft.size else np.zeros(t.size, dtype=int)
+        j = np.where(at > 0, j, j0)
+        root_tol = float(piece.settings.events.root_tol)
+        for k in np.unique(phase):
+            m = phase == k
+            kernel.evaluate(int(k), 0, t[m], X[m], j[m], root_tol, cl.p_value, self.consts[int(k)],
+                            self.settings.tolerance, self.flow_links[int(k)])
+        self.mech_pool.add(fixed_gain_links(cl, t, j, X, self.settings.tolerance))
 
     # -- results ------------------------------------------------------------------------------------
     def window_series(self):
@@ -204,7 +237,12 @@ class StreamVerifier:
         sel = judged_windows(ws, switch, s.window_s if s.transient_s is None else s.transient_s)
         rows, mi = self.min_interval.result()
         comps = cl.components
-        if self.dense:
+        mech = self.mech
+        if not mech.is_paper:
+            checks = [not_applicable(cid, claim, eq, mech.not_applicable(cid)) for cid, (claim, eq) in PAPER_ONLY]
+            checks += [not_applicable(cid, PROOF_STEPS[cid][0], PROOF_STEPS[cid][1], mech.not_applicable(cid))
+                       for cid in PROOF_STEP_IDS]
+        elif self.dense:
             checks = [self.flow.result(self.flow_links, comps), self.jumps.result(), self.integrated.result(cl)]
             checks += [acc.result(self.flow_links, comps) for acc in self.proof.values()]
         else:
@@ -220,12 +258,16 @@ class StreamVerifier:
         for acc in self.flow_links:
             monotone.add_summaries(acc.summaries("monotone"), acc.points)
         checks.append(gain_convergence(ws, cl, TrendRule(gap_band, rule_h, s.confidence), sel, monotone))
-        invariants = LinkPool()
-        for acc in [*self.flow_links, self.jump_links] if self.dense else []:
-            invariants.add_summaries(acc.summaries("thm1.invariants"), acc.points)
-        checks.append(self.invariants.result(invariants) if self.dense else
-                      _not_run("thm1.invariants", "c_ij = c_ji, c >= c_hat >= 1, 0 <= f <= fbar, sum u = 0",
-                               "Section III-C"))
+        invariants = LinkPool() if mech.is_paper else self.mech_pool.copy()
+        for acc in [*self.flow_links, self.jump_links] if self.dense or not mech.is_paper else []:
+            if acc is not None:
+                invariants.add_summaries(acc.summaries("thm1.invariants"), acc.points)
+        if not mech.is_paper:
+            checks.append(self.invariants.result(invariants, invariants_claim(mech), DECLARED_ATOL_RULE))
+        else:
+            checks.append(self.invariants.result(invariants) if self.dense else
+                          _not_run("thm1.invariants", "c_ij = c_ji, c >= c_hat >= 1, 0 <= f <= fbar, sum u = 0",
+                                   "Section III-C"))
         if not self.dense:
             mi = CheckResult(mi.id, mi.claim, mi.equation, Status.INCONCLUSIVE, None, None, 0, mi.tolerance,
                              {"not_run": True, "observed": mi.details}, GRID_SUPS)
@@ -234,6 +276,10 @@ class StreamVerifier:
         if s.min_interval is not None:
             checks.append(required_min_interval(None, rows, s.min_interval))
         checks.append(run_complete(self.run, float(cl.scenario.t_final), self.end_reason))
+        # a check the mechanism says does not apply (the paper's V, its bound (33), a limit of constant
+        # gains, intervals of a run without events) is reported so, with the reason, whatever was computed
+        checks = [c if not mech.not_applicable(c.id) or c.status is Status.NOT_APPLICABLE
+                  else not_applicable(c.id, c.claim, c.equation, mech.not_applicable(c.id)) for c in checks]
         notes = [CONNECTIVITY_NOTE]
         if self.run["termination"] is not None and not self.run["complete"]:
             notes.append(f"the run did not reach t_final ({self.run['termination']}); checks cover "
@@ -241,10 +287,20 @@ class StreamVerifier:
         if any(not c.theta_admissible for phase in self.consts for c in phase):
             notes.append("theta1/theta2 were overridden below 1 + 2 eps_bar / 2 + 6 eps_bar: the proof's "
                          "requirement fails")
-        if not self.dense:
+        if not self.dense and mech.is_paper:
             notes.append(NOT_RUN)
+        if not mech.is_paper:
+            notes.append(f"mechanism {mech.id}: {mech.summary}; the checks of the paper's V and bound (33) are "
+                         "not applicable (each says why)")
         return VerificationReport(tuple(checks), self.consts, rows, cl.scenario.to_dict(), RunCoverage(**self.run),
                                   tuple(notes), _settings_dict(s), ws)
+
+
+#: The checks of the paper's V and bound (33) besides the proof steps, with their claims (reported as not
+#: applicable for another mechanism).
+PAPER_ONLY = (("thm1.flow_inequality", ("during flows dV/dt <= -gamma ||x_tilde||^2 + mu_bar1 exp(-mu2 t)", "(26)")),
+              ("thm1.jump_nonincrease", ("V does not increase at any event", "(12), (13b), (27)")),
+              ("thm1.integrated_bound", ("V(t) + gamma int ||x_tilde||^2 <= V(0) + mu_bar1/mu2", "(27)")))
 
 
 def run_complete(run: dict, t_final: float, why: str = "") -> CheckResult:

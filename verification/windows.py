@@ -197,6 +197,8 @@ class WindowAccumulator:
         np.add.at(c_sum.T, self.owner, cs.T)
         low = self.fbar / (self.beta * c_sum * stack("e_max") + self.delta)
         low[np.array([r["w"] for r in rows]) == 0] = np.nan      # no points in the window: sups unknown
+        if not self.cl.scenario.mechanism.is_paper:
+            low[:] = np.nan      # (33) is the paper's law's bound: no low_i^W for another mechanism
         xt_max = stack("xt_max")
         xt_max[np.array([r["w"] for r in rows]) == 0] = np.nan
         return WindowSeries(self.width, start, covered, self.source, xt_max,

@@ -114,7 +114,7 @@ def _simulate_into(args: argparse.Namespace, sc, settings, out) -> int:
     if report is not None:
         from .verification import DEFAULT_REQUIRED
         print(report.table())
-        failed = report.failed(DEFAULT_REQUIRED)
+        failed = report.failed(report.applicable(DEFAULT_REQUIRED))   # what applies to the run's mechanism
         if failed:
             print(f"required checks not passed: {', '.join(failed)}", file=sys.stderr)
             return EXIT_REQUIRED

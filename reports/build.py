@@ -87,11 +87,44 @@ def _phases(inputs: RunInputs) -> list[tuple[float, float, list[tuple[int, int]]
     return [(*sc.phase_interval(k), [(i + 1, j + 1) for i, j in ph.edges]) for k, ph in enumerate(sc.phases)]
 
 
-def _window_caption(window: TimeWindow, requested: TimeWindow, clipped: bool, agents: tuple[int, ...]) -> Tex:
+#: Greek letters a mechanism's state may be named after (typeset as the letter, not as a word).
+_GREEK = ("alpha", "beta", "gamma", "delta", "epsilon", "zeta", "eta", "theta", "kappa", "lambda", "mu", "nu", "xi",
+          "rho", "sigma", "tau", "phi", "chi", "psi", "omega")
+
+
+_SLOT = "in the slot of the paper's f_i"
+
+
+def _state_plotted_symbol(m) -> str:
+    name = m.state.name
+    return "\\" + name if name in _GREEK else r"\mathrm{" + name.replace("_", r"\_") + "}"
+
+
+def _state_plotted(sc) -> tuple | None:
+    """``(TeX symbol, unit, fbar or None)`` of what the f_i slot holds, or None when it holds nothing to draw
+    (a mechanism without a state; ``static``, whose slot is the unused constant fbar_i)."""
+    from ..model.mechanism import Law, Trigger
+    m = sc.mechanism
+    if m.law is Law.PAPER:
+        return ("f", "-", sc.parameters.fbar) if m.trigger is Trigger.DYNAMIC else None
+    if m.state is None:
+        return None
+    return _state_plotted_symbol(m), m.state.unit, None
+
+
+def _window_caption(window: TimeWindow, requested: TimeWindow, clipped: bool, agents: tuple[int, ...],
+                    mech=None) -> Tex:
     who = escape(", ".join(map(str, agents)))
-    text = (r"Counterpart of the paper's Fig.~7: the dynamic triggering functions $f_i(t)$ (eq.~(5)) of agents "
-            f"{who} over $[{math_num(window.start)}, {math_num(window.end)}]$~s; the ticks under $f_i = 0$ mark "
-            r"the events (eq.~(7)), the dotted line is $\bar f_i$.")
+    span = f"$[{math_num(window.start)}, {math_num(window.end)}]$~s"
+    if mech is not None and mech.state is not None and not mech.law.value == "paper":
+        sym = _state_plotted_symbol(mech)
+        text = (f"The state ${sym}_i(t)$ [{escape(mech.state.unit)}] of mechanism \\texttt{{{escape(mech.id)}}} "
+                f"({escape(mech.state.doc or _SLOT)}) of agents {who} over "
+                f"{span}; the ticks mark the broadcasts. The paper's Fig.~7 shows its $f_i$ instead.")
+    else:
+        text = (r"Counterpart of the paper's Fig.~7: the dynamic triggering functions $f_i(t)$ (eq.~(5)) of agents "
+                f"{who} over {span}; the ticks under $f_i = 0$ mark "
+                r"the events (eq.~(7)), the dotted line is $\bar f_i$.")
     if clipped:
         text += (f" The requested window $[{math_num(requested.start)}, {math_num(requested.end)}]$~s lies beyond the "
                  r"run's horizon, so the last part of the run is shown instead.")
@@ -161,11 +194,14 @@ def write_figures(inputs: RunInputs, folder: Path, window: TimeWindow) -> list[F
              f"${math_num(transient, 3)}$~s (inset: full scale)" + _ZOOM_END + "; bottom: $|\\tilde x_i(t)|$ on a logarithmic "
              r"scale, on which the residual and its decay (Theorem~1) can be read.")),
         ("gains", F.gains_figure(d["t"], *_used_gains(sc, d)), None),
-        ("triggering", F.triggering_figure(d["t"], d["f"], d["event_agent"], d["event_time"],
-                                           (shown.start, shown.end), agents, sc.parameters.fbar),
-         _window_caption(shown, window, clipped, agents)),
     ]
-    if _samples_only(inputs):
+    state = _state_plotted(sc)
+    if state is not None:   # the f_i slot holds the paper's f_i, or the mechanism's state (else nothing to draw)
+        symbol, unit, fbar = state
+        plots.append(("triggering", F.triggering_figure(d["t"], d["f"], d["event_agent"], d["event_time"],
+                                                        (shown.start, shown.end), agents, fbar, (symbol, unit)),
+                      _window_caption(shown, window, clipped, agents, sc.mechanism)))
+    if _samples_only(inputs) and state is not None:
         dt = inputs.solver.recording.sample_dt
         grid = f"the ${math_num(dt)}$~s grid" if dt is not None else "its sample grid"
         note = Tex(f" This run kept no dense output: $f_i$ is drawn on {grid} only, so its resets between "

@@ -21,7 +21,7 @@ from ..integrators.settings import Backend, SolverSettings
 from ..verification.report import VerificationReport
 from ..verification.result import CheckResult, Location, Status
 from .figures import agent_ranges
-from .equations import align_rows, closed_loop_equations, reference_equations, uniform
+from .equations import align_rows, closed_loop_equations, mechanism_summary, reference_equations, uniform
 from .inputs import RunInputs
 from .latex import Tex, escape, fixed, math_num, num
 from .paper_diff import paper_differences, title_changes
@@ -197,6 +197,12 @@ def paper_comparison(inputs: RunInputs) -> tuple[bool, Tex]:
         return False, escape(f"The scenario {inputs.scenario.name!r} is not the paper's Section IV scenario, "
                              "so there are no paper values to compare with.")
     blocking = [d for d in paper_differences(inputs.scenario) if d.blocks_comparison]
+    mech = inputs.scenario.mechanism
+    if not mech.is_paper:
+        return False, escape(f"The paper's values are not shown: this run uses the triggering mechanism {mech.id} "
+                             f"({mech.summary}), not the paper's law (eqs. (5)-(9)), so the paper's Table 2 is the "
+                             "result of another experiment; and the bound low_i of eq. (33) is the paper's law's, "
+                             "so only the observed columns are shown.")
     if blocking:
         listed = "; ".join(f"{d.key} = {d.value} (paper: {d.paper})" for d in blocking[:4])
         more = f" and {len(blocking) - 4} more" if len(blocking) > 4 else ""
@@ -217,7 +223,8 @@ def table2_rows(inputs: RunInputs, compare: bool | None = None) -> list[dict]:
     """
     agents = inputs.summary.get("agents", [])
     v = inputs.verification
-    lows = {r.agent: r.low for r in v.table2} if v is not None else {}
+    # low_i is the paper's law's bound (33): none for another mechanism
+    lows = {r.agent: r.low for r in v.table2} if v is not None and v.paper_bounds else {}
     compare = paper_comparison(inputs)[0] if compare is None else compare
     paper = compare and len(agents) == len(PAPER_TABLE2["low"])
     rows = []
@@ -253,7 +260,7 @@ def table2_section(inputs: RunInputs) -> dict:
     compare, why_not = paper_comparison(inputs)
     compare = compare and len(inputs.summary.get("agents", [])) == len(PAPER_TABLE2["low"])
     v = inputs.verification
-    lows = {r.agent - 1: r.low for r in v.table2} if v is not None else {}
+    lows = {r.agent - 1: r.low for r in v.table2} if v is not None and v.paper_bounds else {}
     mins = _min_intervals(inputs)
     # worst first: the smallest margin min_i - low_i of the bound (33), else the shortest min_i
     bad = [None if m is None else -(m - lows[i]) if i in lows else -m for i, m in enumerate(mins)]
@@ -312,6 +319,8 @@ def _status(c: CheckResult) -> Tex:
         return Tex(r"\textbf{fail}")
     if c.status is Status.INCONCLUSIVE:
         return Tex("inconclusive")
+    if c.status is Status.NOT_APPLICABLE:
+        return Tex("not applicable")
     if c.margin is not None and c.margin < 0:
         return Tex("pass, within tolerance")
     return Tex("pass")
@@ -320,7 +329,8 @@ def _status(c: CheckResult) -> Tex:
 def _check_row(c: CheckResult) -> dict:
     return {"id": Tex(r"\texttt{" + escape(c.id).replace(".", r".\allowbreak{}") + "}"),
             "claim": prose_tex(c.claim), "equation": escape(c.equation), "status": _status(c),
-            "failed": c.status is Status.FAIL, "margin": margin_tex(c.margin), "tolerance": _tolerance(c),
+            "failed": c.status is Status.FAIL, "margin": margin_tex(c.margin),
+            "tolerance": Tex("-") if c.status is Status.NOT_APPLICABLE else _tolerance(c),
             "where": describe_where(c.where), "reason": prose_tex(c.reason)}
 
 
@@ -361,9 +371,12 @@ def _verdict(rows: list[dict], v: VerificationReport) -> Tex:
             + (f" ({within} of them within the tolerance: a negative margin smaller than the allowed round-off)"
                if within else "")
             + f", {n[Status.FAIL]} {'fails' if n[Status.FAIL] == 1 else 'fail'} and "
-            + f"{n[Status.INCONCLUSIVE]} {'is' if n[Status.INCONCLUSIVE] == 1 else 'are'} inconclusive.")
+            + f"{n[Status.INCONCLUSIVE]} {'is' if n[Status.INCONCLUSIVE] == 1 else 'are'} inconclusive"
+            + (f"; {n[Status.NOT_APPLICABLE]} do not apply to the run's mechanism" if n[Status.NOT_APPLICABLE]
+               else "") + ".")
     parts = [escape(text)]
-    for status, label in ((Status.FAIL, "Failing"), (Status.INCONCLUSIVE, "Inconclusive")):
+    for status, label in ((Status.FAIL, "Failing"), (Status.INCONCLUSIVE, "Inconclusive"),
+                          (Status.NOT_APPLICABLE, "Not applicable")):
         by_reason: dict[str, list[str]] = {}   # checks that share a reason ("not run: ...") are named once
         for r, c in zip(rows, v.checks):
             if c.status is status:
@@ -496,4 +509,5 @@ def build_context(inputs: RunInputs, figures: Sequence[FigureRef], figure_dir: s
         "network_note": next((prose_tex(n) for n in sc.notes if "identified" in n or "Fig. 2" in n), None),
         "notes_tex": [prose_tex(n) for n in sc.notes], "extra_sections": [], "samples_note": _samples_note(inputs.solver),
         "verified": verification_section(inputs), "solver": solver_section(s, inputs.solver, sc.t_final),
+        "mechanism": mechanism_summary(sc),
     }

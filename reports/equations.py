@@ -14,9 +14,9 @@ from dataclasses import dataclass
 import sympy
 
 from ..model.scenario import Scenario
-from .latex import Tex, math_num
+from .latex import Tex, escape, escape_code, math_num
 
-__all__ = ["Equation", "closed_loop_equations", "reference_equations", "uniform", "align_rows"]
+__all__ = ["Equation", "closed_loop_equations", "reference_equations", "uniform", "align_rows", "mechanism_summary"]
 
 _DIFF = r"\hat x_i(t)-\hat x_j(t)"
 _SUM = r"\sum_{j=1}^{n} a_{ij}(t)"
@@ -102,7 +102,66 @@ def closed_loop_equations(sc: Scenario) -> list[Equation]:
          "composite adaptive gain"),
         ("9", rf"\dot{{\hat c}}_{{ij}}(t) &= {nu}\bigl(c_{{ij}}(t) - \hat c_{{ij}}(t)\bigr)", "compensation term"),
     ]
-    return [Equation(tag, Tex(tex), what) for tag, tex, what in rows]
+    return [Equation(tag, Tex(tex), what) for tag, tex, what in _mechanism_rows(sc, rows)]
+
+
+def _code(text: str) -> str:
+    return r"\text{\texttt{" + escape_code(text) + "}}"
+
+
+def _mechanism_rows(sc: Scenario, rows: list) -> list:
+    """Eqs. (1)-(9) as the run's mechanism changes them: its trigger instead of (5)-(7), constant gains
+    instead of (8)-(9), ``x_hat_i = x_i`` instead of (4) for continuous communication."""
+    from ..model.mechanism import Broadcast, Gains, Law, Trigger
+    m = sc.mechanism
+    if m.is_paper:
+        return rows
+    by = {r[0]: r for r in rows}
+    out = [r for r in rows if r[0] in ("1", "2", "3", "")]
+    if m.broadcast is Broadcast.CONTINUOUS:
+        out.append(("4'", r"\hat x_i(t) &= x_i(t),\qquad e_i(t) = 0", "continuous communication: no events"))
+    else:
+        out.append(by["4"])
+    if m.law is Law.PAPER and m.trigger is Trigger.DYNAMIC:
+        out += [by["5"], by["6"], by["7"]]
+    elif m.law is Law.PAPER:
+        out += [by["6"], ("7'", r"t_i^{k_i+1} &= \inf\{t > t_i^{k_i} \mid \eta_i(t) \leq 0\}",
+                          "static trigger (eq. 6 without f_i)")]
+    else:
+        if m.state is not None:
+            st = m.state
+            reset = rf",\qquad {_code(st.name)} \leftarrow {_code(st.reset.source)}" if st.reset is not None else ""
+            out.append(("", rf"\tfrac{{d}}{{dt}}{_code(st.name)} &= {_code(st.flow.source)},\qquad "
+                            rf"{_code(st.name)}(0) = {_code(st.initial.source)}{reset}",
+                        f"the mechanism's state [{st.unit}]"))
+        if m.guard is not None:
+            out.append(("", rf"t_i^{{k_i+1}} &= \inf\{{t > t_i^{{k_i}} \mid {_code(m.guard.source)} \leq 0\}}",
+                        f"mechanism {m.id}'s trigger"))
+    if m.gains is Gains.FIXED:
+        out.append(("8'", r"c_{ij}(t) &= c_{ij}(0),\qquad \hat c_{ij}(t) = \hat c_{ij}(0)",
+                    "fixed gains: eqs. (8)-(9) switched off"))
+    else:
+        out += [by["8"], by["9"]]
+    return out
+
+
+def mechanism_summary(sc: Scenario) -> dict | None:
+    """Page 1's paragraph on a run whose mechanism is not the paper's law (None for the paper's)."""
+    m = sc.mechanism
+    if m.is_paper:
+        return None
+    values = dict(sc.mechanism_values)
+    params = []
+    for p in m.parameters:
+        v = values.get(p.name, ())
+        shown = f"{v[0]:g}" if len(set(v)) == 1 else ", ".join(f"{x:g}" for x in v)
+        unit = "" if p.unit == "-" else f" {p.unit}"
+        params.append(escape(f"{p.name} = {shown}{unit}" + (" (every agent)" if len(v) > 1 and len(set(v)) == 1
+                                                              else "") + (f": {p.doc}" if p.doc else "")))
+    if m.law.value == "paper":
+        params.append(escape("the scenario's fbar, delta, alpha, beta, sigma, nu (Table A1)"))
+    return {"id": escape(m.id), "summary": escape(m.summary), "equations": escape_code(m.equations),
+            "parameters": params, "source": escape(m.source)}
 
 
 def reference_equations(sc: Scenario) -> list[Equation]:

@@ -365,7 +365,7 @@ def gains_figure(t: np.ndarray, c: np.ndarray, c_hat: np.ndarray, pairs: np.ndar
 
 def triggering_figure(t: np.ndarray, f: np.ndarray, event_agent: np.ndarray, event_time: np.ndarray,
                       window: tuple[float, float], agents: Sequence[int] | None = None,
-                      fbar: Sequence[float] | None = None) -> Plot:
+                      fbar: Sequence[float] | None = None, state: tuple[str, str] = ("f", "-")) -> Plot:
     """Fig. 7: the dynamic triggering functions :math:`f_i(t)` (eq. (5)) over a time window, events marked.
 
     Parameters
@@ -382,6 +382,9 @@ def triggering_figure(t: np.ndarray, f: np.ndarray, event_agent: np.ndarray, eve
         Agents to show (from 1); default :func:`default_agents`.
     fbar : sequence of float, optional
         :math:`\\bar f_i` per agent, drawn as a reference line.
+    state : (str, str)
+        The plotted state's TeX symbol and unit: the paper's ``f`` (``"-"``), or a mechanism's state in
+        the slot of ``f_i`` (``("\\tau", "s")`` for periodic).
 
     Returns
     -------
@@ -397,16 +400,17 @@ def triggering_figure(t: np.ndarray, f: np.ndarray, event_agent: np.ndarray, eve
     series, events = [], []
     for ax, a in zip(axes, agents):
         color = _color(a - 1, f.shape[1])
-        ax.plot(t[sel], f[sel, a - 1], color=color, label=f"$f_{{{a}}}$")
-        series.append(Series(f"$f_{{{a}}}$", t[sel], f[sel, a - 1], len(series), ("f", a)))
+        sym, unit = state
+        ax.plot(t[sel], f[sel, a - 1], color=color, label=f"${sym}_{{{a}}}$")
+        series.append(Series(f"${sym}_{{{a}}}$", t[sel], f[sel, a - 1], len(series), ("f", a)))
         te = np.sort(event_time[(event_agent == a) & (event_time >= lo) & (event_time <= hi)])
         events.append((a, te))
         # thin ticks in a strip under f = 0: they stay apart at ~100 events/s, where markers merge
-        top = float(fbar[a - 1]) if fbar is not None else float(np.max(f[sel, a - 1], initial=1.0))
+        top = float(fbar[a - 1]) if fbar is not None else float(np.max(np.abs(f[sel, a - 1]), initial=0.0)) or 1.0
         ax.vlines(te, -0.2 * top, -0.04 * top, color="black", linewidth=0.4, zorder=3)
         if fbar is not None:  # on top of the trace, which touches it at every reset
             ax.axhline(fbar[a - 1], color="black", linewidth=0.9, linestyle=(0, (1, 1.5)), zorder=4)
-        ax.set_ylabel(f"$f_{{{a}}}(t)$ [-]")
+        ax.set_ylabel(f"${sym}_{{{a}}}(t)$ [{unit}]")
         # above the panel, right-aligned: inside it the label covered the traces
         ax.set_title(f"agent {a}: {te.size} events in the window", loc="right", fontsize=7.5, pad=1.5)
         ax.set_ylim(-0.22 * top, 1.08 * top)

@@ -18,7 +18,7 @@ __all__ = ["Difference", "paper_differences", "title_changes", "COMPARABLE_KEYS"
 #: Sections of the file form whose change makes the paper's Table 2 another experiment's numbers.
 #: ``seed`` and ``initial`` are not among them: the paper's own random draws are unknown, ours are our own
 #: either way; ``t_final`` is not either (the paper states no horizon: the identify search put it at 12 s).
-COMPARABLE_KEYS = ("agents", "parameters", "references", "topology", "bounds")
+COMPARABLE_KEYS = ("agents", "parameters", "references", "topology", "bounds", "mechanism")
 
 
 @dataclass(frozen=True)
@@ -65,7 +65,9 @@ def _fields(sc: Scenario, horizon: float) -> dict:
     """The scenario's values by file key, typed; the topology up to ``horizon`` (a shorter run drops the later
     phases, as ``with_t_final`` does: the same experiment, cut short)."""
     p = sc.parameters
-    out = {"agents": sc.n_agents, "t_final": sc.t_final, "seed": sc.seed,
+    # the triggering mechanism (its id, and its parameters' values): the paper's Table 2 is of its own law
+    mech = {"mechanism": sc.mechanism.id, **{f"mechanism.parameters.{k}": v for k, v in sc.mechanism_values}}
+    out = {**mech, "agents": sc.n_agents, "t_final": sc.t_final, "seed": sc.seed,
            **{f"parameters.{k}": getattr(p, k) for k in ("gamma", "mu1", "mu2", "fbar", "delta", "alpha", "beta")},
            # per edge, keyed by the edge: another edge list is a topology difference, not a sigma one
            **{f"parameters.{k}": dict(zip(sc.edges, getattr(p, k))) for k in ("sigma", "nu")},
@@ -84,7 +86,8 @@ def paper_differences(scenario: Scenario) -> tuple[Difference, ...]:
     base = paper_scenario()
     horizon = min(scenario.t_final, base.t_final)
     mine, paper = _fields(scenario, horizon), _fields(base, horizon)
-    out = [Difference(k, _short(mine[k]), _short(paper[k])) for k in mine if mine[k] != paper[k]]
+    out = [Difference(k, _short(mine[k]), _short(paper[k]) if k in paper else "-") for k in mine
+           if mine[k] != paper.get(k)]
     if any(d.key == "seed" for d in out):
         out = [d for d in out if not d.key.startswith("initial.")]
     return tuple(out)

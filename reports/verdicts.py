@@ -36,6 +36,8 @@ class Verdict(enum.Enum):
     HOLDS = "holds"
     OPEN = "open"
     NOT_CHECKED = "not checked"
+    #: the claim is not a statement about the run's mechanism (its defining check is "not applicable")
+    NOT_APPLICABLE = "not applicable"
 
 
 @dataclass(frozen=True)
@@ -136,6 +138,9 @@ class TheoremVerdict:
 def _outcome(cid: str, runs: Sequence[EvidenceRun]) -> CheckOutcome:
     seen = [(r.report.get_or_none(cid), r.horizon) for r in runs]
     seen = [(c.status, h) for c, h in seen if c is not None]
+    if seen and all(s is Status.NOT_APPLICABLE for s, _ in seen):
+        return CheckOutcome(cid, Status.NOT_APPLICABLE, (), ())
+    seen = [(s, h) for s, h in seen if s is not Status.NOT_APPLICABLE]
     failing = tuple(h for s, h in seen if s is Status.FAIL)
     passing = tuple(h for s, h in seen if s is Status.PASS)
     # a limit inconclusive on the 20 s run ("too short") and passed on the long run passes
@@ -148,11 +153,13 @@ def judge(runs: Sequence[EvidenceRun]) -> tuple[TheoremVerdict, ...]:
     claims = []
     for claim in CLAIMS:
         outs = tuple(_outcome(cid, runs) for cid in claim.checks)
-        ran = [o for o in outs if o.status is not None]
-        if not ran:
-            v = Verdict.NOT_CHECKED
-        elif any(o.status is Status.FAIL for o in ran):
+        ran = [o for o in outs if o.status not in (None, Status.NOT_APPLICABLE)]
+        if any(o.status is Status.FAIL for o in ran):   # a failing check that applies is never hidden
             v = Verdict.CONTRADICTED
+        elif outs[0].status is Status.NOT_APPLICABLE:   # the claim's own check: about another law than the run's
+            v = Verdict.NOT_APPLICABLE
+        elif not ran:
+            v = Verdict.NOT_CHECKED
         elif all(o.status is Status.PASS for o in ran):
             v = Verdict.HOLDS
         else:
@@ -161,8 +168,8 @@ def judge(runs: Sequence[EvidenceRun]) -> tuple[TheoremVerdict, ...]:
     out = []
     for k in sorted({c.theorem for c in CLAIMS}):
         mine = tuple(c for c in claims if c.claim.theorem == k)
-        vs = {c.verdict for c in mine}
-        v = (Verdict.CONTRADICTED if Verdict.CONTRADICTED in vs else Verdict.NOT_CHECKED if vs == {Verdict.NOT_CHECKED}
+        vs = {c.verdict for c in mine} - {Verdict.NOT_APPLICABLE}
+        v = (Verdict.NOT_APPLICABLE if not vs else Verdict.CONTRADICTED if Verdict.CONTRADICTED in vs else Verdict.NOT_CHECKED if vs == {Verdict.NOT_CHECKED}
              else Verdict.HOLDS if vs == {Verdict.HOLDS} else Verdict.OPEN)
         out.append(TheoremVerdict(k, v, mine))
     return tuple(out)
@@ -216,7 +223,7 @@ def _evidence(cv: ClaimVerdict) -> Tex:
                 where = " (" + _runs([h for o in outs for h in o.failing]) + ")"
             groups.append(Tex(f"{_ids(outs)} {'is ' if verb == 'inconclusive' and len(outs) == 1 else ''}"
                               f"{'are ' if verb == 'inconclusive' and len(outs) > 1 else ''}{verb}{where}"))
-    missing = [o for o in cv.outcomes if o.status is None]
+    missing = [o for o in cv.outcomes if o.status is None and cv.verdict is not Verdict.NOT_APPLICABLE]
     if missing:
         groups.append(Tex(f"{_ids(missing)} not run"))
     return Tex("; ".join(groups))
@@ -227,7 +234,14 @@ def _theorem_line(tv: TheoremVerdict) -> Tex:
     bad = [c for c in tv.claims if c.verdict is Verdict.CONTRADICTED]
     good = [c.claim.name for c in tv.claims if c.verdict is Verdict.HOLDS]
     open_ = [c.claim.name for c in tv.claims if c.verdict in (Verdict.OPEN, Verdict.NOT_CHECKED)]
+    na = [c.claim.name for c in tv.claims if c.verdict is Verdict.NOT_APPLICABLE]
     tail = (f"; {_join(open_)} open" if open_ else "")
+    if tv.verdict is Verdict.NOT_APPLICABLE:
+        return Tex(f"\\textbf{{Theorem~{k}: not applicable}} to the run's triggering mechanism (its "
+                   f"{escape(_join(na))}: see below).")
+    if na:   # said once, after the verdict on the claims that apply
+        return Tex(f"{_theorem_line(TheoremVerdict(k, tv.verdict, tuple(c for c in tv.claims if c.verdict is not Verdict.NOT_APPLICABLE)))} "
+                   f"Its {escape(_join(na))}: not applicable to the run's mechanism (see below).")
     if tv.verdict is Verdict.NOT_CHECKED:
         return Tex(f"\\textbf{{Theorem~{k}: not checked.}}")
     if bad and good:
@@ -269,7 +283,14 @@ def verdict_lines(runs: Sequence[EvidenceRun], anchors: Sequence[str]) -> list[d
                 else None
             where = f" (Table~\\ref{{{anchor}}}, p.~\\pageref{{{anchor}}})" if anchor else ""
             word = {Verdict.CONTRADICTED: r"\textbf{contradicted}", Verdict.HOLDS: "holds",
-                    Verdict.OPEN: "open", Verdict.NOT_CHECKED: "not checked"}[cv.verdict]
+                    Verdict.OPEN: "open", Verdict.NOT_CHECKED: "not checked",
+                    Verdict.NOT_APPLICABLE: "not applicable"}[cv.verdict]
+            if cv.verdict is Verdict.NOT_APPLICABLE:
+                why = next(c.reason for r in runs if (c := r.report.get_or_none(cv.claim.checks[0])) is not None)
+                evidence = _evidence(cv)
+                claims.append(Tex(f"{cv.claim.title}: not applicable: {escape(why)}"
+                                  + (f". Checked instead: {evidence}{where}." if evidence else ".")))
+                continue
             claims.append(Tex(f"{cv.claim.title}: {word}. Evidence: {_evidence(cv)}{where}."))
         out.append({"theorem": _theorem_line(tv), "claims": claims, "verdict": tv})
     return out

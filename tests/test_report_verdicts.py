@@ -83,19 +83,27 @@ def test_changing_one_status_changes_the_line():
 @given(st.lists(st.dictionaries(st.sampled_from(CLAIM_IDS), st.sampled_from(list(Status))), min_size=1,
                 max_size=3))
 def test_verdicts_follow_the_statuses(runs):
-    """A claim is contradicted iff one of its checks fails on some run; it holds iff every check that ran passes
-    somewhere and none fails; a theorem is contradicted iff one of its claims is."""
+    """A claim is contradicted iff one of its checks fails on some run; else it is not applicable iff its own
+    (first) check is "not applicable" on every run that has it; else it holds iff every check that applies on
+    some run passes somewhere; a theorem is contradicted iff one of its claims is."""
     evid = [V.EvidenceRun(_report(r), str(10 * (k + 1))) for k, r in enumerate(runs)]
+    na = Status.NOT_APPLICABLE
     for tv in V.judge(evid):
         for cv in tv.claims:
             seen = [r[c] for r in runs for c in cv.claim.checks if c in r]
             fails = Status.FAIL in seen
             assert (cv.verdict is V.Verdict.CONTRADICTED) == fails
-            if not seen:
+            own = [r[cv.claim.checks[0]] for r in runs if cv.claim.checks[0] in r]
+            if fails:
+                continue
+            assert (cv.verdict is V.Verdict.NOT_APPLICABLE) == (bool(own) and all(s is na for s in own))
+            if cv.verdict is V.Verdict.NOT_APPLICABLE:
+                continue
+            applies = [c for c in cv.claim.checks if any(r.get(c) not in (None, na) for r in runs)]
+            if not applies:
                 assert cv.verdict is V.Verdict.NOT_CHECKED
-            elif not fails:
-                holds = all(any(r.get(c) is Status.PASS for r in runs)
-                            for c in cv.claim.checks if any(c in r for r in runs))
+            else:
+                holds = all(any(r.get(c) is Status.PASS for r in runs) for c in applies)
                 assert (cv.verdict is V.Verdict.HOLDS) == holds
         assert (tv.verdict is V.Verdict.CONTRADICTED) == any(c.verdict is V.Verdict.CONTRADICTED for c in tv.claims)
     assert set(CLAIM_IDS) <= set(CHECK_IDS)

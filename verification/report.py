@@ -182,6 +182,10 @@ class VerificationReport:
         if bad:
             raise AssertionError("; ".join(_describe(c) for c in bad))
 
+    def applicable(self, cids) -> tuple:
+        """Ids among ``cids`` that apply to the run's mechanism (not reported "not applicable")."""
+        return tuple(c for c in cids if self.get(c).status is not Status.NOT_APPLICABLE)
+
     def failed(self, cids) -> tuple:
         """Ids among ``cids`` that did not pass (unknown ids raise KeyError)."""
         return tuple(c for c in cids if self.get(c).status is not Status.PASS)

@@ -82,8 +82,24 @@ def _out_path(args) -> Path:
     return out
 
 
-def _panel(ax, traj, name: str, agents: list[int], lo: float, hi: float) -> None:
+def state_label(mech) -> tuple[str, str]:
+    """The y label and unit of the ``f`` slot: the paper's ``f_i`` [-] or the mechanism's state (name, unit).
+
+    InputError when the slot holds nothing (a mechanism without a state; ``static``: the unused fbar_i)."""
+    from .model.mechanism import Law, Trigger
+    if mech.law is Law.PAPER and mech.trigger is Trigger.DYNAMIC:
+        return r"$f_i(t)$", "-"
+    if mech.state is None:
+        raise InputError("f", f"mechanism {mech.id} has no state: the f_i slot of its trajectory holds nothing "
+                         "(a constant)", "plot x, xtilde, e, c or events")
+    return rf"${mech.state.name}_i(t)$", mech.state.unit
+
+
+def _panel(ax, traj, name: str, agents: list[int], lo: float, hi: float, mech=None) -> None:
     key, label, per_pair = QUANTITIES[name]
+    unit = "-"
+    if name == "f" and mech is not None:
+        label, unit = state_label(mech)
     if key not in traj:
         raise InputError(name, "is not in this run's trajectory.npz", "simulate with --trajectory full")
     if name == "events":
@@ -105,7 +121,7 @@ def _panel(ax, traj, name: str, agents: list[int], lo: float, hi: float) -> None
     else:
         for a in agents:
             ax.plot(t[sel], Y[sel, a - 1], linewidth=0.8, label=f"{a}")
-    ax.set_ylabel(f"{label} [-]")
+    ax.set_ylabel(f"{label} [{unit}]")
     if len(agents) <= 12:
         ax.legend(fontsize=6, ncol=2, loc="upper left", bbox_to_anchor=(1.01, 1.0), frameon=False)
 
@@ -122,7 +138,7 @@ def run_plot(args: argparse.Namespace) -> int:
     fig = Figure(figsize=(7.0, 1.2 + 1.6 * len(args.quantities)), layout="constrained")
     axes = fig.subplots(len(args.quantities), 1, sharex=True, squeeze=False)[:, 0]
     for ax, name in zip(axes, args.quantities):
-        _panel(ax, traj, name, agents, lo, hi)
+        _panel(ax, traj, name, agents, lo, hi, run.scenario.mechanism)
         ax.grid(True, linewidth=0.3)
     axes[-1].set_xlabel("time $t$ [s]")
     axes[-1].set_xlim(lo, hi)
@@ -169,6 +185,9 @@ def compare_runs(r1, r2) -> list[str]:
     diff = _diff_keys(s1, s2)
     lines.append("same scenario" if not diff else f"different scenarios: {', '.join(diff[:12])}"
                  + (" ..." if len(diff) > 12 else ""))
+    m1, m2 = r1.scenario.mechanism, r2.scenario.mechanism
+    lines.append(f"mechanism: {m1.id}" + ("" if m1.digest == m2.digest else f" vs {m2.id} (different triggering laws: "
+                                          "the event counts and intervals below are of two different mechanisms)"))
     b1, b2 = r1.summary.solver, r2.summary.solver
     lines.append(f"solver: {b1.backend.value}/{b1.recording.record.value} rtol {b1.steps.rtol:g} vs "
                  f"{b2.backend.value}/{b2.recording.record.value} rtol {b2.steps.rtol:g}")
@@ -197,6 +216,9 @@ def compare_runs(r1, r2) -> list[str]:
     lines.append(f"largest differences on the {t.size} common sample times in [{t[0]:g}, {t[-1]:g}] s:")
     for name in ("x", "xtilde", "f", "c", "c_hat"):
         if name not in r1.trajectory or name not in r2.trajectory:
+            continue
+        if name == "f" and m1.digest != m2.digest:   # the f_i slot holds each mechanism's own state
+            lines.append(f"  f       not compared: the f_i slot holds {m1.id}'s and {m2.id}'s own states")
             continue
         A, B = r1.trajectory[name][i1], r2.trajectory[name][i2]
         if A.shape != B.shape:

@@ -95,11 +95,12 @@ def _verify(run, out: Path) -> int | None:
     report = verify(run.solution, run.closed_loop)
     atomic_write(out / "verification.json", (report.to_json() + "\n").encode())
     add_derived(out, [out / "verification.json"])
-    failed = report.failed(DEFAULT_REQUIRED)
+    required = report.applicable(DEFAULT_REQUIRED)   # those that apply to the run's mechanism
+    failed = report.failed(required)
     if failed:
         print(f"etdac: required checks not passed: {', '.join(failed)}", file=sys.stderr)
         return EXIT_REQUIRED
-    print(f"verified: required checks passed ({', '.join(DEFAULT_REQUIRED)}); wrote {out}/verification.json")
+    print(f"verified: required checks passed ({', '.join(required)}); wrote {out}/verification.json")
     return EXIT_OK
 
 

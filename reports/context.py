@@ -411,7 +411,8 @@ def verification_section(inputs: RunInputs) -> dict:
         return {"available": False, "why": why, "fix": Tex(fix), "checks": [], "columns": [],
                 "constants": [], "verdict": Tex(""), "notes": []}
     rows = [_check_row(c) for c in v.checks]
-    columns, constants = _constant_table(v)
+    # the proofs' constants belong to the paper's law: not shown when its checks do not apply
+    columns, constants = _constant_table(v) if v.paper_bounds else ([], [])
     return {"available": True, "why": Tex(""), "fix": Tex(""), "checks": rows, "columns": columns,
             "constants": constants, "verdict": _verdict(rows, v), "notes": [prose_tex(n) for n in v.notes]}
 

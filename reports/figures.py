@@ -410,7 +410,7 @@ def triggering_figure(t: np.ndarray, f: np.ndarray, event_agent: np.ndarray, eve
         ax.vlines(te, -0.2 * top, -0.04 * top, color="black", linewidth=0.4, zorder=3)
         if fbar is not None:  # on top of the trace, which touches it at every reset
             ax.axhline(fbar[a - 1], color="black", linewidth=0.9, linestyle=(0, (1, 1.5)), zorder=4)
-        ax.set_ylabel(f"${sym}_{{{a}}}(t)$ [{unit}]")
+        ax.set_ylabel(f"${sym}_{{{a}}}(t)$ [{unit.replace('^2', '$^2$')}]")
         # above the panel, right-aligned: inside it the label covered the traces
         ax.set_title(f"agent {a}: {te.size} events in the window", loc="right", fontsize=7.5, pad=1.5)
         ax.set_ylim(-0.22 * top, 1.08 * top)

@@ -20,7 +20,9 @@ Axes
 The runs are the product grid x design x seeds.  Axis names are the
 scenario's parameters (``gamma mu1 mu2 fbar delta alpha beta sigma nu``) and
 the ends of the random initial values' ranges (``z.lo z.hi c.lo c.hi c_hat.lo
-c_hat.hi``: the base must draw that quantity, ``{uniform = [lo, hi]}``).
+c_hat.hi``: the base must draw that quantity, ``{uniform = [lo, hi]}``) and
+the parameters of the base scenario's mechanism (``mechanism.parameters.h``
+for a base with ``[mechanism] name = "periodic"``; a list is per agent).
 """
 
 from __future__ import annotations
@@ -136,9 +138,42 @@ class Axis:
         return self.lo + u * (self.hi - self.lo)
 
 
+#: Axes over a mechanism's parameters: ``mechanism.parameters.NAME`` (the base scenario's [mechanism] has NAME).
+MECHANISM_AXIS = "mechanism.parameters."
+
+
+def _mechanism_axes(axes: object, base: dict, n: int) -> dict:
+    """The axes table with ``mechanism.parameters.NAME`` flattened (TOML reads the unquoted dotted key as nested
+    tables) and each such NAME checked against the base scenario's mechanism."""
+    if not isinstance(axes, dict):
+        return axes
+    out = {k: v for k, v in axes.items() if k != "mechanism"}
+    nested = axes.get("mechanism")
+    if nested is not None:
+        params = nested.get("parameters") if isinstance(nested, dict) and set(nested) == {"parameters"} else None
+        if not isinstance(params, dict):
+            raise SweepError("axes.mechanism", "only the mechanism's parameters can be swept",
+                             "write mechanism.parameters.NAME = [v1, v2] (the mechanism is the base scenario's)")
+        out.update({MECHANISM_AXIS + k: v for k, v in params.items()})
+    names = [k for k in out if isinstance(k, str) and k.startswith(MECHANISM_AXIS)]
+    if names:
+        from ..model.mechanisms import resolve
+        try:
+            mech = resolve(base.get("mechanism"), max(n, 1))[0]
+        except InputError as err:
+            raise SweepError(f"base: {err.field}", err.problem, err.fix) from None
+        known = [p.name for p in mech.parameters]
+        for k in names:
+            if k[len(MECHANISM_AXIS):] not in known:
+                raise SweepError(f"axes.{k}", f"is not a parameter of the base scenario's mechanism {mech.id}",
+                                 f"use one of: {', '.join(known)}" if known else
+                                 "give the base scenario a [mechanism] with parameters (etdac mechanisms lists them)")
+    return out
+
+
 def _grid_value(v: object, field: str, name: str, n: int) -> float | tuple:
     if isinstance(v, list):
-        if name not in AGENT_AXES:
+        if name not in AGENT_AXES and not name.startswith(MECHANISM_AXIS):
             raise SweepError(field, f"a list value is per agent, and {name} is not a per-agent parameter",
                              "give one number")
         if len(v) != n:
@@ -149,7 +184,7 @@ def _grid_value(v: object, field: str, name: str, n: int) -> float | tuple:
 
 def _axis(name: object, spec: object, n: int) -> Axis:
     field = f"axes.{name}"
-    if name not in PARAMETER_AXES + RANGE_AXES:
+    if name not in PARAMETER_AXES + RANGE_AXES and not str(name).startswith(MECHANISM_AXIS):
         close = difflib.get_close_matches(str(name), PARAMETER_AXES + RANGE_AXES, n=1)
         hint = f" (did you mean {close[0]!r}?)" if close else ""
         raise SweepError(field, f"not a sweepable quantity{hint}; allowed: {', '.join(PARAMETER_AXES + RANGE_AXES)}",
@@ -282,6 +317,12 @@ def _apply(base: dict, name: str, value) -> None:
     if name in PARAMETER_AXES:
         base.setdefault("parameters", {})[name] = list(value) if isinstance(value, tuple) else value
         return
+    if name.startswith(MECHANISM_AXIS):   # the scenario's --set path (it makes [mechanism.parameters])
+        from ..model.variants import apply_overrides
+        new, _ = apply_overrides(base, {name: list(value) if isinstance(value, tuple) else value})
+        base.clear()
+        base.update(new)
+        return
     qty, end = name.split(".")
     spec = base.get("initial", {}).get(qty)
     if not (isinstance(spec, Mapping) and "uniform" in spec):
@@ -341,7 +382,9 @@ def sweep_from_dict(data: object, *, source: str = "<dict>", path: Path | None =
     name = _name(top["name"])
     base = _base_dict(top.get("base", "paper"), path)
     n = base.get("agents") if isinstance(base.get("agents"), int) else 0
-    axes_t = _table(top["axes"], "axes", PARAMETER_AXES + RANGE_AXES)
+    raw_axes = _mechanism_axes(top["axes"], base, n)
+    axes_t = _table(raw_axes, "axes", PARAMETER_AXES + RANGE_AXES + tuple(
+        k for k in (raw_axes if isinstance(raw_axes, dict) else ()) if str(k).startswith(MECHANISM_AXIS)))
     if not axes_t:
         raise SweepError("axes", "has no axis", "add e.g. fbar = [5.0, 10.0]")
     axes = tuple(_axis(k, v, n) for k, v in axes_t.items())

@@ -178,7 +178,8 @@ def execute(spec: RunSpec) -> dict:
     }
     if sol.termination.success:
         if report is not None:
-            row["low_i"] = [float(r.low) for r in report.table2]
+            if report.paper_bounds:   # low_i is the paper's law's bound (33): NaN for another mechanism
+                row["low_i"] = [float(r.low) for r in report.table2]
             row["verified"] = True
             row.update(_checks(report))
         row.update(trend_columns(report if report is not None else window_evidence(run, spec.window_s)))

@@ -262,6 +262,21 @@ def _group_edges_of(base: dict, groups: tuple) -> tuple | None:
     return tuple(tuple(sorted(e for e in edges if e[0] in g and e[1] in g)) for g in groups)
 
 
+def _paper_law(base: dict, n: int) -> None:
+    """Refuse a base scenario whose mechanism is not the paper's law: the target is the paper's Table 2,
+    the totals, minima and low_i (eq. 33) of that law, so a fit of another mechanism to it measures nothing."""
+    if base.get("mechanism") is None:
+        return
+    from ..model.mechanisms import resolve
+    try:
+        mech = resolve(base["mechanism"], max(n, 1))[0]
+    except InputError as err:
+        raise SweepError(f"base: {err.field}", err.problem, err.fix) from None
+    if not mech.is_paper:
+        raise SweepError("base", f"the base scenario's mechanism is {mech.id}: identify fits the paper's Table 2, "
+                         "which its law (xu-dynamic) produced", "drop [mechanism] from the base scenario")
+
+
 def identify_from_dict(data: object, *, source: str = "<dict>", path: Path | None = None,
                        max_candidates: int | None = None, seeds: int | None = None) -> Identify:
     """Validate an identify mapping and enumerate its candidates (the first ``max_candidates``).
@@ -272,6 +287,7 @@ def identify_from_dict(data: object, *, source: str = "<dict>", path: Path | Non
     name = _name(top["name"])
     base = _base_dict(top.get("base", "paper"), path)
     n = base.get("agents") if isinstance(base.get("agents"), int) else 0
+    _paper_law(base, n)
     if n < 1:
         raise SweepError("base", "the base scenario has no agents", "give a valid scenario")
     c = _table(top["candidates"], "candidates", _CAND, ("groups",))

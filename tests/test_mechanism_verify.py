@@ -247,3 +247,28 @@ def test_identify_refuses_another_mechanism(tmp_path):
     base.write_text(paper_scenario().to_toml() + '\n[mechanism]\nname = "periodic"\n', encoding="utf-8")
     with pytest.raises(SweepError, match="identify fits the paper's Table 2"):
         identify_from_dict(dict(spec, base="periodic.toml"), path=tmp_path / "id.toml")
+
+
+def test_first_page_says_not_applicable(periodic):
+    """Page 1: Theorem 1's and 2's bounds are not applicable to periodic, with the reason; its limits are judged
+    on their own checks, and the declared invariants are named as what was checked instead."""
+    from etdac.reports import verdicts as V
+    lines = V.verdict_lines([V.EvidenceRun(periodic, "1")], ["tab:checks"])
+    by = {tv["verdict"].theorem: tv for tv in lines}
+    claims = {cv.claim.name + str(cv.claim.theorem): cv.verdict for tv in by.values() for cv in tv["verdict"].claims}
+    assert claims["bound1"] is V.Verdict.NOT_APPLICABLE and claims["bound2"] is V.Verdict.NOT_APPLICABLE
+    assert claims["limits1"] is not V.Verdict.NOT_APPLICABLE
+    reason = builtins()["periodic"].not_applicable("thm2.min_interval_bound")
+    assert any(reason in c for c in by[2]["claims"])
+    assert any("not applicable" in c and "Checked instead" in c and "invariants" in c for c in by[1]["claims"])
+    assert "not applicable" in by[1]["theorem"] and "not applicable" in by[2]["theorem"]
+
+
+def test_another_mechanism_is_a_difference_from_the_paper():
+    """Table 2 is compared with the paper's only for the paper's law: another mechanism blocks the comparison."""
+    from etdac.reports.paper_diff import paper_differences
+    assert paper_differences(paper_scenario()) == ()
+    diffs = {d.key: d for d in paper_differences(_mechanism("periodic", 12.0))}
+    assert diffs["mechanism"].value == "periodic" and diffs["mechanism"].paper == "xu-dynamic"
+    assert diffs["mechanism"].blocks_comparison
+    assert diffs["mechanism.parameters.h"].value == "0.02"

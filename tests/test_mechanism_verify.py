@@ -219,7 +219,7 @@ def test_mechanisms_command_checks_a_file(tmp_path, capsys):
     bad.write_text(BROKEN.replace('flow = "-1"', 'flow = "-1 + nope"'), encoding="utf-8")
     assert main(["mechanisms", str(bad)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and "mechanism.states.tau.flow" in err[0] and "nope" in err[0]
+    assert len(err) == 1 and "states.tau.flow" in err[0] and "bad.toml" in err[0] and "nope" in err[0]
 
 
 def test_sweep_over_a_mechanism_parameter(tmp_path):

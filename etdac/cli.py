@@ -170,13 +170,14 @@ def build_parser() -> argparse.ArgumentParser:
                    help="replace the complete run already in --out (its verification and report are deleted)")
     add_set_option(s)
     s.set_defaults(func=cmd_simulate)
-    from . import cli_identify, cli_plot, cli_report, cli_scenario, cli_sweep, cli_verify
+    from . import cli_identify, cli_plot, cli_report, cli_scenario, cli_sweep, cli_table1, cli_verify
     cli_verify.add_parser(sub)
     cli_report.add_parser(sub)
     cli_plot.add_parser(sub)
     cli_scenario.add_parser(sub)
     cli_sweep.add_parser(sub)
     cli_identify.add_parser(sub)
+    cli_table1.add_parser(sub)
     return p
 
 

@@ -63,7 +63,7 @@ def _check_out(out: str, force: bool) -> Path:
     from .model.errors import InputError
     from .run import prepare_out_dir
     p = prepare_out_dir(out)
-    if p.is_dir() and not force and any(os.scandir(p)):
+    if p.is_dir() and not force and os.listdir(p):
         raise InputError("--out", f"{str(p)!r} is not empty", "choose a new or empty folder, or add --force to "
                          "write into it (its runs with equal keys are reused)")
     return p

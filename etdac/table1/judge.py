@@ -15,7 +15,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .plan import C_HAT_RANGE, C_RATIO, STORM_EVENTS, STORM_WINDOW, WINDOW_S, ZERO_ERROR_MIN_T, Z_RANGE, Kind
+from .plan import (C_HAT_RANGE, C_RATIO, DRAW_KINDS, STORM_EVENTS, STORM_WINDOW, WINDOW_S, ZERO_ERROR_MIN_T,
+                   Z_RANGE, Kind)
 
 #: The initialization band: a draw's final-window max |x_tilde| within this factor of the default's worst.
 INIT_FACTOR = 2.0
@@ -47,7 +48,7 @@ class Property:
         return {"verdict": self.verdict.value, "evidence": self.evidence}
 
 
-def _band() -> float:
+def convergence_band() -> float:
     from ..verification import VerifySettings
     return VerifySettings().convergence_band
 
@@ -116,7 +117,7 @@ def no_global_information(closed_loop, mechanism) -> Property:
 
 def zero_error(rows: list, t_final: float) -> Property:
     """``thm1.convergence``'s rule per seed on the windows after the last switch (``T >= 200 s`` only)."""
-    band = _band()
+    band = convergence_band()
     if t_final < ZERO_ERROR_MIN_T:
         seen = "; ".join(f"seed {r['seed']}: {r['conv_status']}" for r in rows)
         return Property(Verdict.INCONCLUSIVE, f"horizon T = {t_final:g} s is shorter than the {ZERO_ERROR_MIN_T:g} s "
@@ -193,7 +194,9 @@ def initialization(refs: list, draws: list, init_t_final: float) -> Property:
     """Do the draws' final-window max |x_tilde| reach the band of the default initialization's?
 
     holds: every draw within ``max(INIT_FACTOR x the default's worst, band)``;
-    contradicted: a draw outside it; inconclusive: a run ended early.
+    contradicted: a draw outside it whose max |x_tilde| per judged window is not
+    significantly decreasing; inconclusive: every draw outside it still decaying
+    (the trend rule's "decaying", :func:`decaying`), or a run ended early.
     """
     early = _early(refs + draws)
     if early:
@@ -202,29 +205,43 @@ def initialization(refs: list, draws: list, init_t_final: float) -> Property:
                         f"is not reached: " + "; ".join(_early_text(r) for r in early[:3])
                         + ("; ..." if n > 3 else ""))
     ref = max(final_xt(r) for r in refs)
-    band = max(INIT_FACTOR * ref, _band())
+    band = max(INIT_FACTOR * ref, convergence_band())
     k = final_index(refs[0])
     t0 = refs[0]["w_start"][k]
-    by = {kind: [r for r in draws if r["kind"] == kind.value] for kind in (Kind.INIT_NONZERO, Kind.INIT_ZERO)}
     desc = []
-    for kind, rr in by.items():
+    for kind, what in DRAW_KINDS.items():
+        rr = [r for r in draws if r["kind"] == kind.value]
         if rr:
             sums = [abs(r["z0_sum"]) for r in rr]
-            desc.append(f"{len(rr)} with {'sum z(0) != 0' if kind is Kind.INIT_NONZERO else 'sum z(0) = 0'} "
-                        f"(|sum z_i(0)| {min(sums):.3g}-{max(sums):.3g} x): quantiles 0/25/50/75/100 % "
+            desc.append(f"{len(rr)} with {what} (|sum z_i(0)| {min(sums):.3g}-{max(sums):.3g} x, min c(0) "
+                        f"{min(r['c0_min'] for r in rr):.3g}): quantiles 0/25/50/75/100 % "
                         f"{_quantiles([final_xt(r) for r in rr])} x")
     head = (f"final window [{t0:g}, {t0 + WINDOW_S:g}) s of {init_t_final:g} s runs, max |x~| over the agents: "
             f"default initialization {', '.join(f'{final_xt(r):.3g}' for r in refs)} x ({len(refs)} seeds), band "
-            f"max({INIT_FACTOR:g} x {ref:.3g}, {_band():g}) = {band:.3g} x; draws z_i(0) ~ U[-{Z_RANGE:g}, {Z_RANGE:g}], "
+            f"max({INIT_FACTOR:g} x {ref:.3g}, {convergence_band():g}) = {band:.3g} x; draws z_i(0) ~ U[-{Z_RANGE:g}, {Z_RANGE:g}], "
             f"c_hat(0) log-uniform on [{C_HAT_RANGE[0]:g}, {C_HAT_RANGE[1]:g}], c(0)/c_hat(0) log-uniform on "
             f"[1, {C_RATIO:g}]: " + "; ".join(desc))
     out = [r for r in draws if final_xt(r) > band]
-    if out:
-        worst = max(out, key=final_xt)
-        return Property(Verdict.CONTRADICTED, f"{head}; {len(out)} of {len(draws)} draws outside the band, the worst "
-                        f"({worst['kind']} draw {worst['draw']}, min c(0) {worst['c0_min']:.3g}, min c_hat(0) "
-                        f"{worst['c_hat0_min']:.3g}) at {final_xt(worst):.3g} x")
-    return Property(Verdict.HOLDS, f"{head}; every draw within the band")
+    if not out:
+        return Property(Verdict.HOLDS, f"{head}; every draw within the band")
+    stuck = [r for r in out if not decaying(r)]
+    worst = max(stuck or out, key=final_xt)
+    text = (f"{head}; {len(out)} of {len(draws)} draws outside the band, the worst ({worst['kind']} draw "
+            f"{worst['draw']}, min c(0) {worst['c0_min']:.3g}, min c_hat(0) {worst['c_hat0_min']:.3g}) at "
+            f"{final_xt(worst):.3g} x")
+    if stuck:
+        return Property(Verdict.CONTRADICTED, f"{text}; {len(stuck)} of them not decaying (Theil-Sen slope of max "
+                        f"|x~| per judged window not significantly negative)")
+    return Property(Verdict.INCONCLUSIVE, f"{text}; every one of them still decaying (max |x~| per judged window "
+                    f"decreases significantly): a longer --init-t-final decides")
+
+
+def decaying(row: dict) -> bool:
+    """Max |x_tilde| per judged window significantly decreasing (the trend rule's "decaying", 95 % CI < 0)."""
+    from ..verification.trend import Trend, fit
+    sel = np.asarray(row["w_judged"], dtype=int)
+    t = (_arr(row["w_start"]) + _arr(row["w_covered"]) / 2)[sel]
+    return fit(t, _arr(row["w_xt_max"])[sel])[0] is Trend.DECREASING
 
 
 def measured(rows: list) -> dict:
@@ -246,7 +263,7 @@ def entry(mechanism, rows: list, closed_loop, t_final: float, init_t_final: floa
     """One mechanism's entry of ``table1.json`` from its rows (every kind) and its closed loop."""
     main = sorted((r for r in rows if r["kind"] == Kind.MAIN.value), key=lambda r: r["seed"])
     refs = sorted((r for r in rows if r["kind"] == Kind.INIT_DEFAULT.value), key=lambda r: r["seed"])
-    draws = sorted((r for r in rows if r["kind"] in (Kind.INIT_NONZERO.value, Kind.INIT_ZERO.value)),
+    draws = sorted((r for r in rows if r["kind"] in {k.value for k in DRAW_KINDS}),
                    key=lambda r: (r["kind"], r["draw"]))
     props = {"initialization": initialization(refs, draws, init_t_final),
              "no_global_information": no_global_information(closed_loop, mechanism),

@@ -12,8 +12,9 @@ Per mechanism (a built-in of :func:`etdac.model.mechanisms.builtins`):
   ``z(0) ~ U[-Z, Z]^n`` (:data:`Z_RANGE`, ten times the paper's range),
   ``c_hat_ij(0)`` log-uniform on ``[1, 100]`` and
   ``c_ij(0) = c_hat_ij(0) * 10^U[0, 1]`` (so ``c(0) >= c_hat(0) >= 1``,
-  Section III-C), each run twice: as drawn (``sum_i z_i(0) != 0``) and with
-  ``z(0)`` projected onto ``sum_i z_i(0) = 0`` (:func:`zero_sum`).  The draws
+  Section III-C), each run four times: ``z(0)`` as drawn (``sum_i z_i(0) !=
+  0``) and projected onto ``sum_i z_i(0) = 0`` (:func:`zero_sum`), each with
+  the scenario's own gains (only ``z(0)`` changes) and with the drawn ones.  The draws
   come from ``numpy.random.default_rng((INIT_ENTROPY, k))``: the same draws
   for every mechanism (common random numbers), so mechanisms are compared on
   equal initial values.
@@ -50,7 +51,7 @@ STORM_WINDOW, STORM_EVENTS = 1e-3, 1000
 #: zero_error is judged only on runs at least this long [s] (2 / mu2 of the paper; the issue's T >= 200 s).
 ZERO_ERROR_MIN_T = 200.0
 #: Defaults of the initialization Monte Carlo: horizon [s] and draws per kind.
-INIT_T_FINAL, INIT_DRAWS = 60.0, 4
+INIT_T_FINAL, INIT_DRAWS = 60.0, 3
 #: z_i(0) ~ U[-Z_RANGE, Z_RANGE] [x]; c_hat(0) log-uniform on C_HAT_RANGE; c(0)/c_hat(0) log-uniform on [1, C_RATIO].
 Z_RANGE, C_HAT_RANGE, C_RATIO = 50.0, (1.0, 100.0), 10.0
 #: Entropy of the initialization draws (fixed: a rerun draws the same values).
@@ -64,8 +65,17 @@ class Kind(enum.Enum):
 
     MAIN = "main"                       # a seed to t_final: zero_error, uniform_miet, the measured columns
     INIT_DEFAULT = "init-default"       # the scenario's own initialization on the Monte Carlo horizon
-    INIT_NONZERO = "init-sum-nonzero"   # a draw as drawn: sum_i z_i(0) != 0
-    INIT_ZERO = "init-sum-zero"         # the same draw projected onto sum_i z_i(0) = 0
+    INIT_Z_NONZERO = "init-z-sum-nonzero"   # z(0) drawn (sum_i z_i(0) != 0), the scenario's c(0), c_hat(0)
+    INIT_Z_ZERO = "init-z-sum-zero"         # the same z(0) projected onto sum_i z_i(0) = 0
+    INIT_NONZERO = "init-sum-nonzero"       # z(0), c(0), c_hat(0) drawn: sum_i z_i(0) != 0
+    INIT_ZERO = "init-sum-zero"             # the same draw with z(0) projected onto sum_i z_i(0) = 0
+
+
+#: The kinds of the Monte Carlo draws, and what each draws.
+DRAW_KINDS = {Kind.INIT_Z_NONZERO: "z(0) drawn, sum z(0) != 0, the scenario's gains",
+              Kind.INIT_Z_ZERO: "z(0) drawn and projected, sum z(0) = 0, the scenario's gains",
+              Kind.INIT_NONZERO: "z(0), c(0), c_hat(0) drawn, sum z(0) != 0",
+              Kind.INIT_ZERO: "z(0), c(0), c_hat(0) drawn, z(0) projected, sum z(0) = 0"}
 
 
 @dataclass(frozen=True)
@@ -175,8 +185,9 @@ def make_plan(data: dict, source: str, mechanisms: tuple, seeds: int, t_final: f
         for k in range(init_draws):
             z, c, c_hat = init_draw(k, n, len(labels))
             gains = {"initial.c": dict(zip(labels, c.tolist())), "initial.c_hat": dict(zip(labels, c_hat.tolist()))}
-            cases.append((Kind.INIT_NONZERO, k, k, with_overrides(short, {"initial.z": z.tolist(), **gains})))
-            cases.append((Kind.INIT_ZERO, k, k, with_overrides(short, {"initial.z": zero_sum(z).tolist(), **gains})))
+            for kind, zk, gk in ((Kind.INIT_Z_NONZERO, z, {}), (Kind.INIT_Z_ZERO, zero_sum(z), {}),
+                                 (Kind.INIT_NONZERO, z, gains), (Kind.INIT_ZERO, zero_sum(z), gains)):
+                cases.append((kind, k, k, with_overrides(short, {"initial.z": zk.tolist(), **gk})))
         for kind, seed, draw, sc in cases:
             point = m * len(Kind) + list(Kind).index(kind)
             runs.append(Table1Run(_key(sc, sd, mech, kind, code), point, seed, mech, kind.value, draw, sc.to_dict(),

@@ -72,7 +72,7 @@ def _measured_table(ax, doc: dict) -> None:
 def _page_tables(pdf, doc: dict, meta: dict) -> None:
     import matplotlib.pyplot as plt
     fig = plt.figure(figsize=(8.27, 11.69))
-    _paper_table(fig.add_axes([0.34, 0.70, 0.62, 0.22]))
+    _paper_table(fig.add_axes([0.40, 0.70, 0.57, 0.22]))
     _measured_table(fig.add_axes([0.22, 0.40, 0.74, 0.24]), doc)
     lines = ["Rows of the measured table are our mechanism ids (etdac mechanisms). The cited algorithms were "
              "available only as abstracts: no row is a cited author's law. What each id stands for in the paper's "
@@ -92,12 +92,38 @@ def _page_tables(pdf, doc: dict, meta: dict) -> None:
     plt.close(fig)
 
 
-def _main(rows: list) -> dict:
+def _by_mechanism(rows: list, kinds: tuple) -> dict:
     out: dict = {}
     for r in rows:
-        if r.get("kind") == Kind.MAIN.value and r.get("status") != "error":
+        if r.get("kind") in kinds and r.get("status") != "error":
             out.setdefault(r["mechanism"], []).append(r)
-    return {k: sorted(v, key=lambda r: r["seed"]) for k, v in out.items()}
+    return {k: sorted(v, key=lambda r: (r["kind"], r["seed"])) for k, v in out.items()}
+
+
+def _init_panel(ax, rows: list) -> None:
+    """Final-window max |x~| of every initialization run, by kind, with the band of the verdict."""
+    from .judge import INIT_FACTOR, convergence_band
+    kinds = (Kind.INIT_DEFAULT, Kind.INIT_Z_NONZERO, Kind.INIT_Z_ZERO, Kind.INIT_NONZERO, Kind.INIT_ZERO)
+    labels = ("default", "z(0) drawn\nsum != 0", "z(0) drawn\nsum = 0", "z, c, c_hat drawn\nsum z != 0",
+              "z, c, c_hat drawn\nsum z = 0")
+    done = [r for r in rows if r["status"] == "ok"]
+    for k, kind in enumerate(kinds):
+        y = [final_xt(r) for r in done if r["kind"] == kind.value]
+        if y:
+            ax.plot(k + np.linspace(-0.15, 0.15, len(y)), y, "o", ms=5)
+    refs = [final_xt(r) for r in done if r["kind"] == Kind.INIT_DEFAULT.value]
+    if refs:
+        ax.axhline(max(INIT_FACTOR * max(refs), convergence_band()), color="k", ls="--", lw=1, label="band of the verdict")
+        ax.legend(fontsize=7)
+    ax.set_xticks(range(len(kinds)), labels, fontsize=7)
+    ax.set_xlim(-0.6, len(kinds) - 0.4)
+    ax.set_yscale("log")
+    ax.set_ylabel("final-window max |x~| [x]")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.set_title("initialization Monte Carlo (one point per run)", fontsize=9)
+    if len(done) < len(rows):
+        ax.text(0.5, 0.5, f"{len(rows) - len(done)} of {len(rows)} runs ended early: no final window",
+                ha="center", transform=ax.transAxes, fontsize=8)
 
 
 def _page_tradeoff(pdf, doc: dict, main: dict) -> None:
@@ -155,10 +181,11 @@ def _series(r: dict, name: str) -> tuple:
     return start + cov / 2, y
 
 
-def _page_mechanism(pdf, e: dict, rows: list) -> None:
+def _page_mechanism(pdf, e: dict, rows: list, init: list) -> None:
     import matplotlib.pyplot as plt
     fig = plt.figure(figsize=(8.27, 11.69))
-    a1, a2 = fig.add_axes([0.1, 0.70, 0.37, 0.22]), fig.add_axes([0.59, 0.70, 0.37, 0.22])
+    a1, a2 = fig.add_axes([0.12, 0.71, 0.35, 0.21]), fig.add_axes([0.61, 0.71, 0.35, 0.21])
+    _init_panel(fig.add_axes([0.12, 0.45, 0.84, 0.15]), init)
     for r in rows:
         t, y = _series(r, "w_xt_max")
         ok = np.isfinite(y) & (y > 0)
@@ -179,9 +206,9 @@ def _page_mechanism(pdf, e: dict, rows: list) -> None:
     blocks = []
     for p in PROPERTIES:
         v = e["properties"][p]
-        text = v["evidence"] if len(v["evidence"]) <= 1100 else v["evidence"][:1100] + " ... (in full: table1.json)"
-        blocks.append(textwrap.fill(f"{p}: {v['verdict'].upper()}. {text}", 118))
-    fig.text(0.06, 0.63, "\n\n".join(blocks), fontsize=6.8, va="top", family="monospace")
+        text = v["evidence"] if len(v["evidence"]) <= 900 else v["evidence"][:900] + " ... (in full: table1.json)"
+        blocks.append(textwrap.fill(f"{p}: {v['verdict'].upper()}. {text}", 122))
+    fig.text(0.06, 0.39, "\n\n".join(blocks), fontsize=6.5, va="top", family="monospace")
     fig.suptitle(f"{e['id']}: windows of the main runs and the evidence", fontsize=12, y=0.97)
     pdf.savefig(fig)
     plt.close(fig)
@@ -196,13 +223,15 @@ def build_table1_report(plan, out: Path) -> Path:
     doc = json.loads((out / TABLE).read_text(encoding="utf-8"))
     meta = json.loads((out / META).read_text(encoding="utf-8"))
     keys = {r.key for r in plan.runs}
-    main = _main([r for r in _rows(out) if r["key"] in keys])
+    mine = [r for r in _rows(out) if r["key"] in keys]
+    main = _by_mechanism(mine, (Kind.MAIN.value,))
+    init = _by_mechanism(mine, tuple(k.value for k in Kind if k is not Kind.MAIN))
     path = out / "table1.pdf"
     tmp = out / ".table1.pdf.tmp"
     with PdfPages(tmp) as pdf:
         _page_tables(pdf, doc, meta)
         _page_tradeoff(pdf, doc, main)
         for e in doc["mechanisms"]:
-            _page_mechanism(pdf, e, main.get(e["id"], []))
+            _page_mechanism(pdf, e, main.get(e["id"], []), init.get(e["id"], []))
     tmp.replace(path)
     return path

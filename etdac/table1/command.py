@@ -94,5 +94,11 @@ def run_table1(plan: Table1Plan, out: Path, *, scheduler: str | None = None, wor
             "workers": res.workers, "wall_s": wall, "load_1min_at_end": os.getloadavg()[0],
             "cpu_s_of_rows": float(sum(r.get("cpu_s") or 0.0 for r in rows)),
             "at": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
+    try:   # a rerun (--force) keeps what the earlier invocations computed and how long they took
+        earlier = json.loads((out / META).read_text(encoding="utf-8")).get("invocations", [])
+    except (OSError, ValueError, AttributeError):
+        earlier = []
+    this = {k: meta[k] for k in ("computed", "errors", "workers", "wall_s", "load_1min_at_end", "at")}
+    meta["invocations"] = (earlier if isinstance(earlier, list) else [])[-50:] + [this]
     atomic_write(out / META, json.dumps(meta, indent=1, allow_nan=False) + "\n")
     return Outcome(doc, len(plan.runs), res.computed, res.errors, wall, res.workers)

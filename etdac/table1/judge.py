@@ -215,7 +215,8 @@ def initialization(refs: list, draws: list, init_t_final: float) -> Property:
             sums = [abs(r["z0_sum"]) for r in rr]
             desc.append(f"{len(rr)} with {what} (|sum z_i(0)| {min(sums):.3g}-{max(sums):.3g} x, min c(0) "
                         f"{min(r['c0_min'] for r in rr):.3g}): quantiles 0/25/50/75/100 % "
-                        f"{_quantiles([final_xt(r) for r in rr])} x")
+                        f"{_quantiles([final_xt(r) for r in rr])} x, {sum(final_xt(r) > band for r in rr)} "
+                        "outside the band")
     head = (f"final window [{t0:g}, {t0 + WINDOW_S:g}) s of {init_t_final:g} s runs, max |x~| over the agents: "
             f"default initialization {', '.join(f'{final_xt(r):.3g}' for r in refs)} x ({len(refs)} seeds), band "
             f"max({INIT_FACTOR:g} x {ref:.3g}, {convergence_band():g}) = {band:.3g} x; draws z_i(0) ~ U[-{Z_RANGE:g}, {Z_RANGE:g}], "

@@ -82,9 +82,11 @@ def _page_tables(pdf, doc: dict, meta: dict) -> None:
     lines += ["", f"Main runs: {meta['seeds']} seed(s) x {meta['t_final_s']:g} s; initialization Monte Carlo: "
               f"{meta['init_draws_per_kind']} draws per kind x {meta['init_t_final_s']:g} s; windows of "
               f"{meta['window_s']:g} s; {meta['storm_rule']}.",
-              f"{meta['runs']} runs, {meta['computed']} computed in {meta['wall_s']:.0f} s wall on {meta['workers']} "
-              f"workers (1-min load {meta['load_1min_at_end']:.2f} at the end). Verdicts and evidence: table1.json; "
-              "the rules: docs/table1.md."]
+              f"{meta['runs']} runs; " + "; ".join(
+                  f"{v['computed']} computed in {v['wall_s']:.0f} s wall on {v['workers']} workers at {v['at']} "
+                  f"(1-min load {v['load_1min_at_end']:.2f} at the end)"
+                  for v in [x for x in meta.get("invocations", []) if x.get("computed")][-2:] or [meta])
+              + ". Verdicts and evidence: table1.json; the rules: docs/table1.md."]
     fig.text(0.06, 0.36, "\n".join(textwrap.fill(x, 110, subsequent_indent="    ") if x else "" for x in lines),
              fontsize=7.5, va="top", family="monospace")
     fig.suptitle(f"Table 1 measured on scenario {meta['scenario']}", fontsize=13, y=0.97)
@@ -141,8 +143,8 @@ def _page_tradeoff(pdf, doc: dict, main: dict) -> None:
         if pos:
             ax.scatter(*zip(*pos), color=cmap(k), label=e["id"], s=40, zorder=3)
         elif done:
-            for b in err:
-                ax.axhline(b, color=cmap(k), ls="--", lw=1, label=f"{e['id']} (no events)")
+            for m, b in enumerate(err):
+                ax.axhline(b, color=cmap(k), ls="--", lw=1, label=f"{e['id']} (no events)" if m == 0 else None)
             notes.append(f"{e['id']}: no broadcasts (rate 0 has no place on a log axis): dashed line at its error")
         if len(done) < len(rows):
             notes.append(f"{e['id']}: {len(rows) - len(done)} run(s) ended early "
@@ -206,9 +208,9 @@ def _page_mechanism(pdf, e: dict, rows: list, init: list) -> None:
     blocks = []
     for p in PROPERTIES:
         v = e["properties"][p]
-        text = v["evidence"] if len(v["evidence"]) <= 900 else v["evidence"][:900] + " ... (in full: table1.json)"
-        blocks.append(textwrap.fill(f"{p}: {v['verdict'].upper()}. {text}", 122))
-    fig.text(0.06, 0.39, "\n\n".join(blocks), fontsize=6.5, va="top", family="monospace")
+        text = v["evidence"] if len(v["evidence"]) <= 1500 else v["evidence"][:1500] + " ... (in full: table1.json)"
+        blocks.append(textwrap.fill(f"{p}: {v['verdict'].upper()}. {text}", 128))
+    fig.text(0.06, 0.39, "\n\n".join(blocks), fontsize=6.2, va="top", family="monospace")
     fig.suptitle(f"{e['id']}: windows of the main runs and the evidence", fontsize=12, y=0.97)
     pdf.savefig(fig)
     plt.close(fig)

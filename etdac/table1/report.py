@@ -197,7 +197,8 @@ def _page_mechanism(pdf, e: dict, rows: list, init: list) -> None:
         a2.plot(t[ok], y[ok] * 1e3, "o-", ms=3, label=f"seed {r['seed']}")
     for ax, what in ((a1, "max |x~| per window [x]"), (a2, "min interval per window [ms]")):
         ax.set_yscale("log")
-        ax.set_xlabel(f"t [s] (window midpoints, W = {WINDOW_S:g} s)")
+        ax.set_xlabel("t [s] (window midpoints)")
+        ax.set_title(f"windows of W = {WINDOW_S:g} s", fontsize=8)
         ax.set_ylabel(what)
         ax.grid(True, which="both", alpha=0.3)
         if ax.has_data():

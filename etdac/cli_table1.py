@@ -46,7 +46,8 @@ def add_parser(subparsers) -> None:
     s.add_argument("--init-t-final", type=_horizon("--init-t-final"), default=None,
                    help="horizon of the initialization Monte Carlo [s] (default 60, at most --t-final)")
     s.add_argument("--init-draws", type=whole_number("--init-draws", 1, 1000), default=None,
-                   help="initialization draws per kind (sum z(0) != 0 and = 0; default 4)")
+                   help="initialization draws (default 3), each run with z(0) as drawn and projected to sum 0, with the "
+                        "scenario's gains and with drawn ones")
     s.add_argument("--scheduler", help="address of a running Dask scheduler, tcp://HOST:PORT (default: a LocalCluster)")
     s.add_argument("--workers", type=whole_number("--workers", 1, 1024),
                    help="LocalCluster worker processes (default: one per core)")

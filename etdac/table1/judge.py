@@ -129,7 +129,8 @@ def zero_error(rows: list, t_final: float) -> Property:
     verdict = _combine([r["conv_status"] for r in rows])
     finals = [float(np.nanmax(_arr(r["w_xt_max"])[np.asarray(r["w_judged"], dtype=int)[-2:]])) if r["w_judged"]
               else math.nan for r in rows]
-    head = (f"thm1.convergence rule, band {band:g} x, windows of {WINDOW_S:g} s after the last switch, T = {t_final:g} s: "
+    head = (f"thm1.convergence rule, band {band:g} x, windows of {WINDOW_S:g} s after the last switch, "
+            f"T = {t_final:g} s: "
             f"max |x~| over the final 2 windows {', '.join(f'{v:.3g}' for v in finals)} x (seeds "
             f"{', '.join(str(r['seed']) for r in rows)})")
     if verdict is Verdict.HOLDS:
@@ -219,7 +220,8 @@ def initialization(refs: list, draws: list, init_t_final: float) -> Property:
                         "outside the band")
     head = (f"final window [{t0:g}, {t0 + WINDOW_S:g}) s of {init_t_final:g} s runs, max |x~| over the agents: "
             f"default initialization {', '.join(f'{final_xt(r):.3g}' for r in refs)} x ({len(refs)} seeds), band "
-            f"max({INIT_FACTOR:g} x {ref:.3g}, {convergence_band():g}) = {band:.3g} x; draws z_i(0) ~ U[-{Z_RANGE:g}, {Z_RANGE:g}], "
+            f"max({INIT_FACTOR:g} x {ref:.3g}, {convergence_band():g}) = {band:.3g} x; draws "
+            f"z_i(0) ~ U[-{Z_RANGE:g}, {Z_RANGE:g}], "
             f"c_hat(0) log-uniform on [{C_HAT_RANGE[0]:g}, {C_HAT_RANGE[1]:g}], c(0)/c_hat(0) log-uniform on "
             f"[1, {C_RATIO:g}]: " + "; ".join(desc))
     out = [r for r in draws if final_xt(r) > band]

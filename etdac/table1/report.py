@@ -115,7 +115,8 @@ def _init_panel(ax, rows: list) -> None:
             ax.plot(k + np.linspace(-0.15, 0.15, len(y)), y, "o", ms=5)
     refs = [final_xt(r) for r in done if r["kind"] == Kind.INIT_DEFAULT.value]
     if refs:
-        ax.axhline(max(INIT_FACTOR * max(refs), convergence_band()), color="k", ls="--", lw=1, label="band of the verdict")
+        ax.axhline(max(INIT_FACTOR * max(refs), convergence_band()), color="k", ls="--", lw=1,
+                   label="band of the verdict")
         ax.legend(fontsize=7)
     ax.set_xticks(range(len(kinds)), labels, fontsize=7)
     ax.set_xlim(-0.6, len(kinds) - 0.4)

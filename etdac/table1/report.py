@@ -198,6 +198,9 @@ def _page_mechanism(pdf, e: dict, rows: list, init: list) -> None:
         a2.plot(t[ok], y[ok] * 1e3, "o-", ms=3, label=f"seed {r['seed']}")
     for ax, what in ((a1, "max |x~| per window [x]"), (a2, "min interval per window [ms]")):
         ax.set_yscale("log")
+        ys = np.concatenate([ln.get_ydata() for ln in ax.get_lines()] or [np.zeros(0)])
+        if ys.size and ys.max() <= ys.min() * (1 + 1e-6):   # constant to round-off (periodic's h): show it flat
+            ax.set_ylim(ys.min() / 1.5, ys.max() * 1.5)
         ax.set_xlabel("t [s] (window midpoints)")
         ax.set_title(f"windows of W = {WINDOW_S:g} s", fontsize=8)
         ax.set_ylabel(what)

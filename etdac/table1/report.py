@@ -195,7 +195,8 @@ def _page_mechanism(pdf, e: dict, rows: list, init: list) -> None:
         a1.plot(t[ok], y[ok], "o-", ms=3, label=f"seed {r['seed']}")
         t, y = _series(r, "w_min_interval")
         ok = np.isfinite(y) & (y > 0)
-        a2.plot(t[ok], y[ok] * 1e3, "o-", ms=3, label=f"seed {r['seed']}")
+        if ok.any():   # continuous communication has no intervals: the panel says so instead
+            a2.plot(t[ok], y[ok] * 1e3, "o-", ms=3, label=f"seed {r['seed']}")
     for ax, what in ((a1, "max |x~| per window [x]"), (a2, "min interval per window [ms]")):
         ax.set_yscale("log")
         ys = np.concatenate([ln.get_ydata() for ln in ax.get_lines()] or [np.zeros(0)])

@@ -20,6 +20,27 @@ F_ATOL_RULE = ("|df_i/dt| at the point x max(root_tol, the jump's root bracket):
                "(the bracket's right end) may be that far below 0")
 
 
+def gain_links(lay, xs, phase: int | None, ordered: bool = True) -> list:
+    """``c_ij = c_ji``, ``c_hat_ij = c_hat_ji`` and, when ``ordered`` (adaptive gains), ``c >= c_hat >= 1``.
+
+    Section III-C: every mechanism with the paper's input and gains keeps them; with the
+    sigma-modification switched off (fixed gains) only the symmetry is a statement.
+    """
+    c, ch = xs[lay.c], xs[lay.c_hat]
+    links = []
+    for name, g in (("c", c), ("c_hat", ch)):
+        for e in range(lay.n_edges):
+            a, b = g[2 * e], g[2 * e + 1]
+            links.append(LinkSpec(f"{name}_ij = {name}_ji", -ca.fabs(a - b), ca.fabs(a) + ca.fabs(b), phase,
+                                  edge=2 * e, kind=LinkKind.EQUALITY))
+    if ordered:
+        for p in range(2 * lay.n_edges):
+            links.append(LinkSpec("c_ij >= c_hat_ij", c[p] - ch[p], ca.fabs(c[p]) + ca.fabs(ch[p]), phase, edge=p))
+        for p in range(2 * lay.n_edges):
+            links.append(LinkSpec("c_hat_ij >= 1", ch[p] - 1.0, ca.fabs(ch[p]) + 1.0, phase, edge=p))
+    return links
+
+
 def state_links(cl, fdot, phase: int | None) -> list:
     """Links on the state alone (gains, resources), at sample points of ``phase`` or (None) at jumps.
 
@@ -27,18 +48,9 @@ def state_links(cl, fdot, phase: int | None) -> list:
     """
     lay = cl.layout
     xs = cl.xs
-    c, ch, f = xs[lay.c], xs[lay.c_hat], xs[lay.f]
+    f = xs[lay.f]
     fbar = Params(cl).fbar
-    links = []
-    for name, g in (("c", c), ("c_hat", ch)):
-        for e in range(lay.n_edges):
-            a, b = g[2 * e], g[2 * e + 1]
-            links.append(LinkSpec(f"{name}_ij = {name}_ji", -ca.fabs(a - b), ca.fabs(a) + ca.fabs(b), phase,
-                                  edge=2 * e, kind=LinkKind.EQUALITY))
-    for p in range(2 * lay.n_edges):
-        links.append(LinkSpec("c_ij >= c_hat_ij", c[p] - ch[p], ca.fabs(c[p]) + ca.fabs(ch[p]), phase, edge=p))
-    for p in range(2 * lay.n_edges):
-        links.append(LinkSpec("c_hat_ij >= 1", ch[p] - 1.0, ca.fabs(ch[p]) + 1.0, phase, edge=p))
+    links = gain_links(lay, xs, phase)
     for i in range(lay.n_agents):
         links.append(LinkSpec("f_i >= 0", f[i], ca.fabs(f[i]), phase, agent=i, extra=ca.fabs(fdot[i])))
     for i in range(lay.n_agents):

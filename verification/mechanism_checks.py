@@ -28,7 +28,7 @@ from __future__ import annotations
 import casadi as ca
 import numpy as np
 
-from .invariants import monotone_links
+from .invariants import gain_links, monotone_links
 from .links import LinkSpec, kernel_function
 from .result import CheckResult, Link, LinkKind, Status
 
@@ -51,18 +51,7 @@ def _gains(mech) -> bool:
 def _state_links(cl, phase: int | None, names: list, flow) -> list:
     """Links on the state (gains) and the declared invariants, at the points of ``phase`` or (None) at jumps."""
     lay, xs, mech = cl.layout, cl.xs, cl.scenario.mechanism
-    c, ch = xs[lay.c], xs[lay.c_hat]
-    links = []
-    for name, g in (("c", c), ("c_hat", ch)):
-        for e in range(lay.n_edges):
-            a, b = g[2 * e], g[2 * e + 1]
-            links.append(LinkSpec(f"{name}_ij = {name}_ji", -ca.fabs(a - b), ca.fabs(a) + ca.fabs(b), phase,
-                                  edge=2 * e, kind=LinkKind.EQUALITY))
-    if _gains(mech):
-        for p in range(2 * lay.n_edges):
-            links.append(LinkSpec("c_ij >= c_hat_ij", c[p] - ch[p], ca.fabs(c[p]) + ca.fabs(ch[p]), phase, edge=p))
-        for p in range(2 * lay.n_edges):
-            links.append(LinkSpec("c_hat_ij >= 1", ch[p] - 1.0, ca.fabs(ch[p]) + 1.0, phase, edge=p))
+    links = gain_links(lay, xs, phase, ordered=_gains(mech))
     for inv in mech.invariants:
         for i in range(lay.n_agents):
             g = ca.SX(inv.expression.to_casadi(cl.t, variables=names[i]))

@@ -36,15 +36,9 @@ OK, ENDED_EARLY = "ok", "ended_early"
 
 def identify_execute(run) -> dict:
     """Simulate one candidate on one seed and return its row (raises on internal failures, for Dask to retry)."""
-    from ..integrators.settings import SolverSettings
-    from ..model.scenario import scenario_from_dict
-    from ..run import run_scenario
-    if run.code != identify_code():
-        raise RuntimeError(f"this worker runs other etdac code (source digest {identify_code()}) than the client "
-                           f"({run.code or 'none'}): start the workers from the same etdac checkout")
-    w0, c0 = time.perf_counter(), time.process_time()
-    sc = scenario_from_dict(run.scenario)
-    res = run_scenario(sc, SolverSettings.from_dict(run.solver))
+    from ..sweep.worker import check_code, simulate_task
+    check_code(run.code, identify_code())
+    sc, res, w0, c0 = simulate_task(run.scenario, run.solver)
     sol = res.solution
     row = {"key": run.key, "point": run.point, "seed": run.seed, "cid": run.cid,
            "status": OK if sol.termination.success else ENDED_EARLY, "termination": sol.termination.name,

@@ -138,16 +138,30 @@ def trend_columns(report) -> dict:
     return out
 
 
+def check_code(expected: str, here: str) -> None:
+    """Refuse a run keyed by other code than this worker runs: its row would be reused by every rerun."""
+    if expected != here:
+        raise RuntimeError(f"this worker runs other etdac code (source digest {here}) than the client "
+                           f"({expected or 'none'}): start the workers from the same etdac checkout")
+
+
+def simulate_task(scenario: dict, solver: dict):
+    """``(scenario, Run, wall0, cpu0)`` of one task's run (identify's candidates, table1's runs)."""
+    from ..integrators.settings import SolverSettings
+    from ..model.scenario import scenario_from_dict
+    from ..run import run_scenario
+    w0, c0 = time.perf_counter(), time.process_time()
+    sc = scenario_from_dict(scenario)
+    return sc, run_scenario(sc, SolverSettings.from_dict(solver)), w0, c0
+
+
 def execute(spec: RunSpec) -> dict:
     """Run one sweep point on this process and return its row (raises on internal failures, for Dask to retry)."""
     from ..integrators.settings import SolverSettings
     from ..model.scenario import scenario_from_dict
     from ..run import run_scenario
     from .codeid import code_digest
-    if spec.code != code_digest():
-        # a row computed by other code than the key names would be reused by every rerun
-        raise RuntimeError(f"this worker runs other etdac code (source digest {code_digest()}) than the client "
-                           f"({spec.code or 'none'}): start the workers from the same etdac checkout")
+    check_code(spec.code, code_digest())
     w0, c0 = time.perf_counter(), time.process_time()
     sc = scenario_from_dict(spec.scenario)
     settings = SolverSettings.from_dict(spec.solver)

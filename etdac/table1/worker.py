@@ -66,16 +66,10 @@ def storm_tail(sol, jumps: int) -> tuple[int, float]:
 def table1_execute(run) -> dict:
     """Simulate one run and return its row (raises on internal failures, for Dask to retry)."""
     from ..integrators.budget import ended
-    from ..integrators.settings import SolverSettings
-    from ..model.scenario import scenario_from_dict
-    from ..run import broadcasts, run_scenario
-    from ..sweep.worker import window_evidence
-    if run.code != table1_code():
-        raise RuntimeError(f"this worker runs other etdac code (source digest {table1_code()}) than the client "
-                           f"({run.code or 'none'}): start the workers from the same etdac checkout")
-    w0, c0 = time.perf_counter(), time.process_time()
-    sc = scenario_from_dict(run.scenario)
-    res = run_scenario(sc, SolverSettings.from_dict(run.solver))
+    from ..run import broadcasts
+    from ..sweep.worker import check_code, simulate_task, window_evidence
+    check_code(run.code, table1_code())
+    sc, res, w0, c0 = simulate_task(run.scenario, run.solver)
     sol = res.solution
     n = sc.n_agents
     agents, _ = broadcasts(sol, n)

@@ -128,6 +128,41 @@ def test_the_kernel_in_two_threads_folds_as_one_pass(monkeypatch, rtol):
         assert len(failed) >= 3
 
 
+@pytest.mark.parametrize("rtol", [1e-9, 0.0])
+def test_preparing_the_next_piece_in_a_worker_thread_changes_nothing(monkeypatch, rtol):
+    """feed_pieces evaluates the kernel over piece k + 1 in a worker thread (fresh accumulator rows) while
+    piece k is reduced, and merges the rows in feeding order: every check (status, worst point, margin,
+    violation count), Table 2 and the windows equal the inline fold's, bit for bit, with and without
+    violating links (rtol = 0), with the kernel also split in two threads and on a run with a topology switch."""
+    from etdac.integrators.hybrid import simulate
+    from etdac.integrators.segments import chunks
+    from etdac.verification import VerifySettings, kernel
+    from etdac.verification.result import Tolerance
+    from etdac.verification.stream import StreamVerifier, feed_pieces
+    sc = paper_scenario()
+    switch = float(sc.phases[-1].start)
+    cl = build_closed_loop(sc.with_t_final(switch + 0.3))   # both phases, so both phases' accumulators merge
+    sol = simulate(cl.system, SolverSettings(recording=Recording(Record.DENSE)))
+    monkeypatch.setattr(kernel, "_CORES", 2)
+    monkeypatch.setattr(kernel, "SPLIT_POINTS", 257)
+    settings = VerifySettings(tolerance=Tolerance(rtol=rtol), window_s=0.5)
+    reports = []
+    for ahead in (False, True):
+        v = StreamVerifier(cl, settings)
+        seen = []
+        feed_pieces(v, chunks(sol, 900), seen.append, ahead=ahead)
+        assert [p.t_end for p in seen] == [p.t_end for p in chunks(sol, 900)]   # on_piece: every piece, in order
+        reports.append(v.report())
+    inline, ahead = reports
+    assert inline.run.pieces > 3
+    assert [c.to_dict() for c in inline.checks] == [c.to_dict() for c in ahead.checks]
+    assert inline.table2 == ahead.table2
+    for name in ("xt_max", "xt_rms", "e_max", "min_interval", "low", "gap_max", "c_hat_max", "events"):
+        np.testing.assert_array_equal(getattr(inline.windows, name), getattr(ahead.windows, name))
+    if rtol == 0.0:
+        assert sum(c.status is Status.FAIL and c.points > 0 for c in inline.checks) >= 3
+
+
 @pytest.mark.parametrize("sig, rc", [("SIGINT", 130), ("SIGTERM", 143)])
 def test_a_signal_stops_simulate_verify_with_the_loop_in_its_thread(tmp_path, sig, rc):
     """The signal reaches the verifying main thread; the loop's thread, polling its stop flag without the

@@ -6,7 +6,7 @@ import dataclasses
 
 from .context import VerifySettings
 from .report import VerificationReport
-from .stream import StreamVerifier, verify_stream
+from .stream import StreamVerifier, feed_pieces, verify_stream
 
 __all__ = ["verify", "verify_stream", "StreamVerifier"]
 
@@ -50,8 +50,7 @@ def verify(solution, closed_loop, *, settings: VerifySettings | None = None, **o
     v = StreamVerifier(closed_loop, settings)
     if solution.has_dense:
         from ..integrators.segments import chunks
-        for piece in chunks(solution, settings.chunk_steps):
-            v.feed(piece)
+        feed_pieces(v, chunks(solution, settings.chunk_steps))   # the next chunk's kernel in a worker thread
     else:
         v.feed(solution)
     return v.report()

@@ -20,6 +20,8 @@ need V at every step's nodes, or the sups of ``|e_i|`` along every interval
 
 from __future__ import annotations
 
+import threading
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import numpy as np
@@ -32,6 +34,7 @@ from .context import VerifySettings, build_context
 from .ids import PROOF_STEP_IDS
 from .invariants import Invariants
 from .kernel import check_kernel
+from .links import merge_rows
 from .proof import PROOF_STEPS
 from .report import RunCoverage, VerificationReport
 from .result import CheckResult, Link, LinkKind, LinkPool, Status
@@ -113,6 +116,7 @@ class StreamVerifier:
         self.consts = proof_constants(cl.scenario, cl.components, theta1=s.theta1, theta2=s.theta2)
         t0 = float(cl.scenario.phases[0].start)
         self.flow_links, self.jump_links = [], None   # the generated kernel's, built at the first dense piece
+        self._lock = threading.Lock()
         self.flow = ProofStep(None, s)
         self.jumps = JumpNonincrease(s)
         self.integrated = IntegratedBound(s, self.consts)
@@ -127,8 +131,38 @@ class StreamVerifier:
         self.end_reason = ""
         self.run = {"t_end": t0, "termination": None, "complete": False, "steps": 0, "jumps": 0, "pieces": 0}
 
-    def feed(self, piece) -> None:
-        """Add the next piece of the run (a HybridSolution covering the next time span)."""
+    def _kernel(self):
+        """The check kernel of the closed loop and this verifier's accumulators (made once, under a lock:
+        :meth:`prepare` may run in another thread)."""
+        with self._lock:
+            kernel = check_kernel(self.cl)
+            if self.jump_links is None:
+                self.flow_links, self.jump_links = kernel.accumulators()
+        return kernel
+
+    def prepare(self, piece):
+        """What :meth:`feed` computes from ``piece`` alone, or None: safe to call in another thread.
+
+        The generated kernel's evaluation of every node and jump state
+        (:func:`~.context.build_context`, most of a piece's cost, without the
+        interpreter lock) folded into fresh accumulator rows, and the piece's
+        firings.  :meth:`feed` merges the rows into the running ones in feeding
+        order (:func:`~.links.merge_rows`, the same rows as one pass, bit for
+        bit), so the results do not depend on whether, or where, a piece was
+        prepared.  None for pieces without dense output and for the CasADi-VM
+        kernel (its summaries are merged inline by :meth:`feed`).
+        """
+        if not piece.has_dense or isinstance(self.cl, ScenarioLoop):
+            return None
+        kernel = self._kernel()
+        if kernel.lib is None:
+            return None
+        ctx = build_context(piece, self.cl, self.settings, self.consts, kernel.accumulators())
+        return ctx, firings(piece)
+
+    def feed(self, piece, prepared=None) -> None:
+        """Add the next piece of the run (a HybridSolution covering the next time span); ``prepared`` is
+        :meth:`prepare` of the same piece (computed inline when None)."""
         dense = bool(piece.has_dense)
         if self.dense is None:
             self.dense = dense
@@ -137,7 +171,7 @@ class StreamVerifier:
         if dense:
             if isinstance(self.cl, ScenarioLoop):
                 raise ValueError("a run with dense output is verified against its ClosedLoop (build_closed_loop)")
-            self._feed_dense(piece)
+            self._feed_dense(piece, prepared)
         else:
             self._feed_events(piece)
         r = self.run
@@ -148,14 +182,19 @@ class StreamVerifier:
         r["jumps"] += len(piece.jumps)
         r["pieces"] += 1
 
-    def _feed_dense(self, piece) -> None:
-        if self.jump_links is None:
-            self.flow_links, self.jump_links = check_kernel(self.cl).accumulators()
-        ctx = build_context(piece, self.cl, self.settings, self.consts, (self.flow_links, self.jump_links))
+    def _feed_dense(self, piece, prepared) -> None:
+        self._kernel()
+        if prepared is None:
+            ctx = build_context(piece, self.cl, self.settings, self.consts, (self.flow_links, self.jump_links))
+            fired = firings(piece)
+        else:
+            ctx, fired = prepared
+            for mine, fresh in zip([*self.flow_links, self.jump_links], [*ctx.links, ctx.jump_links]):
+                merge_rows(mine.rows, fresh.rows)   # the piece's points come after all fed so far
+                mine.points += fresh.points
         self.jumps.update(ctx)
         self.integrated.update(ctx)
         self.monotone.add(jump_monotone_links(ctx), int(ctx.jumps.jt.size))
-        fired = firings(piece)
         self.min_interval.update(ctx, fired)
         feed_context(self.windows, ctx, self.act)
         self.windows.add_events(fired[0], fired[1])
@@ -301,9 +340,35 @@ def verify_stream(closed_loop, solver_settings=None, settings: VerifySettings | 
     from ..integrators.segments import simulate_segments
     from ..integrators.settings import SolverSettings
     v = StreamVerifier(closed_loop, settings)
-    for piece in simulate_segments(closed_loop.system, solver_settings or SolverSettings(), segment,
-                                   progress=progress):
-        v.feed(piece)
+    feed_pieces(v, simulate_segments(closed_loop.system, solver_settings or SolverSettings(), segment,
+                                     progress=progress), on_piece)
+    return v.report()
+
+
+def feed_pieces(verifier: StreamVerifier, pieces, on_piece=None, *, ahead: bool = True) -> None:
+    """Feed ``pieces`` in order, each one's :meth:`~StreamVerifier.prepare` a piece ahead in a worker thread.
+
+    While the main thread runs the checks' reductions of piece k (Python,
+    holding the interpreter lock), the worker evaluates the kernel over
+    piece k + 1 (C, without it), so both cores work even when the loop's own
+    thread waits.  The results equal feeding each piece inline, bit for bit
+    (``ahead=False``; tests/test_stream_exact.py compares the two).  ``on_piece``
+    is called with every piece after it was fed.
+    """
+    def fed(piece, prepared) -> None:
+        verifier.feed(piece, prepared)
         if on_piece is not None:
             on_piece(piece)
-    return v.report()
+    if not ahead:
+        for piece in pieces:
+            fed(piece, None)
+        return
+    with ThreadPoolExecutor(1, thread_name_prefix="etdac-prepare") as pool:
+        waiting = None
+        for piece in pieces:
+            job = pool.submit(verifier.prepare, piece)
+            if waiting is not None:
+                fed(waiting[0], waiting[1].result())
+            waiting = (piece, job)
+        if waiting is not None:
+            fed(waiting[0], waiting[1].result())

@@ -59,7 +59,7 @@ def add_parser(subparsers) -> None:
     p.set_defaults(func=run_paper)
 
 
-def _report(run_dir: Path, out: Path | None, args: argparse.Namespace) -> int:
+def _report(run_dir: Path, out: Path | None, args: argparse.Namespace, before_long_horizon=None) -> int:
     import contextlib
     from .model.safefs import folder_lock
     from .reports import Outcome, ReportBuildError, ReportRequest, build_report
@@ -67,7 +67,7 @@ def _report(run_dir: Path, out: Path | None, args: argparse.Namespace) -> int:
     into_run = run_dir.is_dir() and request.out.parent.resolve() == run_dir.resolve()
     try:   # a report into the run folder writes it (and its manifest): one writer per folder
         with folder_lock(run_dir, "DIR") if into_run else contextlib.nullcontext():
-            result = build_report(request)
+            result = build_report(request, before_long_horizon=before_long_horizon)
     except ReportBuildError as err:
         print(f"etdac: internal error: report: {err}", file=sys.stderr)
         return EXIT_INTERNAL
@@ -103,38 +103,56 @@ def _verify(run, out: Path) -> int | None:
     return EXIT_OK
 
 
-def _long_horizon(sc, out: Path, args: argparse.Namespace) -> None:
-    """The streaming-verified long run of ``etdac paper`` into ``out/long_horizon`` (skipped for T = 0).
+def long_run(sc, T: float):
+    """The long run of ``etdac paper``: ``sc`` over ``T`` s, verified in streaming mode (1 s segments, events
+    and a 0.1 s grid kept); returns ``(run, report, wall seconds)`` with the closed loop dropped (what
+    :func:`_write_long_horizon` writes needs only the scenario, the solution and the settings)."""
+    import dataclasses
+    import time
+    from .integrators.settings import Record, Recording, SolverSettings
+    from . import streaming
+    w0 = time.perf_counter()
+    run, report = streaming.simulate_verified(sc.with_t_final(T),
+                                              SolverSettings(recording=Recording(Record.EVENTS, sample_dt=0.1)))
+    return dataclasses.replace(run, closed_loop=None), report, time.perf_counter() - w0
+
+
+def _start_long_horizon(sc, args: argparse.Namespace):
+    """Start the long run (:func:`long_run`) in a background process (None for T = 0): it runs beside the
+    12 s run, its verification and its figures, which need nothing of it (:mod:`etdac.background`)."""
+    from .background import BackgroundJob
+    return BackgroundJob(long_run, sc, args.long_horizon) if args.long_horizon else None
+
+
+def _long_horizon(job, out: Path, args: argparse.Namespace) -> None:
+    """Wait for the long run of ``etdac paper`` and write it into ``out/long_horizon`` (nothing for T = 0).
 
     Its files are recorded as derived in ``out``'s manifest too, so the report
     shows only the long run of this paper run, and a new run in ``out`` removes
     it (an older long run left in the folder is never reported: it is not
     recorded in the new manifest).
     """
-    import time
-    from .integrators.settings import Record, Recording, SolverSettings
     from .model.runfolder import MANIFEST, RUN_FILES
     from .model.safefs import real_subdir
     from .reports.long_horizon import LONG_DIR
     from .run import add_derived, write_outputs
-    from .streaming import simulate_verified, write_verification
-    T = args.long_horizon
-    if not T:
+    from .streaming import write_verification
+    if job is None:
         return
-    w0 = time.perf_counter()
+    T = args.long_horizon
     try:
-        run, report = simulate_verified(sc.with_t_final(T), SolverSettings(recording=Recording(Record.EVENTS, sample_dt=0.1)))
+        run, report, wall = job.result()
     except Exception as err:  # noqa: BLE001 - the long run must not cost the main report
         print(f"etdac: long-horizon run failed ({type(err).__name__}: {err}); the report omits it", file=sys.stderr)
         return
-    wall = time.perf_counter() - w0
     target = real_subdir(out, LONG_DIR)   # a real folder: never written through a planted link
     write_outputs(run, target, wall, sample_dt=0.1)
     written = write_verification(target, report)
     add_derived(target, written)   # the report shows it only when recorded, here and in out's manifest
     add_derived(out, [*written, *(target / n for n in RUN_FILES), target / MANIFEST])
     c = report.get("thm1.convergence")
-    print(f"long horizon: {T:g} s simulated and verified in streaming mode in {wall:.1f} s; thm1.convergence "
+    where = " (in a background process, beside the main run)" if job.forked else ""
+    print(f"long horizon: {T:g} s simulated and verified in streaming mode in {wall:.1f} s{where}; thm1.convergence "
           f"{c.status.value}; wrote {target}/")
 
 
@@ -167,6 +185,16 @@ def run_paper(args: argparse.Namespace) -> int:
 
 
 def _paper_into(sc, out: Path, args: argparse.Namespace) -> int:
+    job = _start_long_horizon(sc, args)
+    try:
+        return _paper_with(sc, out, args, job)
+    finally:   # a long run still going when anything failed or was interrupted is stopped
+        if job is not None:
+            job.close()
+
+
+def _paper_with(sc, out: Path, args: argparse.Namespace, job) -> int:
+    import time
     from .cli_common import simulate_and_write
     from .integrators.hybrid import SolverSettings
     from .progress import Stages, interactive
@@ -183,10 +211,22 @@ def _paper_into(sc, out: Path, args: argparse.Namespace) -> int:
             print(f"etdac: verification failed internally ({type(err).__name__}: {err}); "
                   "the report says 'not verified'", file=sys.stderr)
             verified = EXIT_INTERNAL
-    with stages.stage("long horizon"):
-        _long_horizon(sc, out, args)
+    waited = []
+
+    def long_horizon() -> None:   # after the run's own figures: they were drawn while the long run ran
+        w0 = time.perf_counter()
+        _long_horizon(job, out, args)
+        waited.append(time.perf_counter() - w0)
     with stages.stage("report"):
-        code = _report(out, out / "report.pdf", args)
+        try:
+            code = _report(out, out / "report.pdf", args, long_horizon)
+        except Exception:
+            if not waited:   # the report failed before it asked for the long run: it is still written
+                long_horizon()
+            raise
+    if job is not None and waited:   # the report stage held the wait for the long run: shown on its own
+        stages.times["report"] -= waited[0]
+        stages.times["long horizon (waited)"] = waited[0]
     print(stages.line())
     if code != EXIT_OK:
         return code

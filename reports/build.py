@@ -8,7 +8,7 @@ This module draws the run's figures and renders the document; placing it
 from __future__ import annotations
 
 import os
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -197,7 +197,8 @@ def long_horizon_context(inputs: RunInputs, folder: Path, extra_sections=()) -> 
             "extra_sections": [*extra_sections, *([LH.TEMPLATE] if rep is not None else [])]}
 
 
-def build_report(request: ReportRequest, environ: Mapping[str, str] | None = None) -> BuildResult:
+def build_report(request: ReportRequest, environ: Mapping[str, str] | None = None, *,
+                 before_long_horizon: Callable[[], None] | None = None) -> BuildResult:
     """Render, compile and place a report.
 
     Parameters
@@ -205,6 +206,10 @@ def build_report(request: ReportRequest, environ: Mapping[str, str] | None = Non
     request : ReportRequest
     environ : mapping, optional
         Environment (``SOURCE_DATE_EPOCH``, ``PATH`` for TeX); default ``os.environ``.
+    before_long_horizon : callable, optional
+        Called once the run's own figures are drawn, before the "Long horizon"
+        section is read from the run folder: ``etdac paper`` writes its long run
+        there, which ran in a background process while the figures were drawn.
 
     Returns
     -------
@@ -225,6 +230,8 @@ def build_report(request: ReportRequest, environ: Mapping[str, str] | None = Non
 
     def compose(figdir: Path) -> tuple[str, list[str]]:
         refs = write_figures(inputs, figdir, request.window)
+        if before_long_horizon is not None:
+            before_long_horizon()
         context = build_context(inputs, refs, fig_name, environ)
         context.update(long_horizon_context(inputs, figdir, context.get("extra_sections", ())))
         return render(context), [r.file for r in refs]

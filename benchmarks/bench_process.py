@@ -19,6 +19,15 @@ load, so compare CPU against the targets when the load is above the core
 count.  ``paper`` also gives CPU and wall time per stage (simulate, write,
 verify, report), measured in one process by timing the CLI's own stages.
 
+Byte code: every process (this tree's and ``--ref``'s) runs with
+``PYTHONPYCACHEPREFIX`` set to a folder of the scratch directory and without
+``PYTHONDONTWRITEBYTECODE``, so the warm-up run compiles each module once, as
+``pip install`` does for a user (it writes the ``.pyc`` files at install time)
+and nothing is written into either tree.  A shell with
+``PYTHONDONTWRITEBYTECODE=1`` and an editable install compiles every imported
+module of etdac on every start instead (~0.2 s of ``simulate``'s CPU);
+``--no-pyc`` measures that (the environment as it is).
+
 No timed assertions anywhere: the numbers go to ``benchmarks/RESULTS.md``.
 """
 
@@ -75,6 +84,10 @@ def load() -> str:
     return f"{one:.1f}/{five:.1f}"
 
 
+#: Environment of the measured processes (:func:`main` sets the byte-code cache, unless --no-pyc).
+ENV: dict = dict(os.environ)
+
+
 def run_once(argv: list[str], python: str = sys.executable) -> dict:
     """Wall, CPU (self + waited-for children) and peak RSS of one process."""
     if python != sys.executable:
@@ -88,7 +101,7 @@ def run_once(argv: list[str], python: str = sys.executable) -> dict:
     w0 = time.perf_counter()
     # -P: not the working directory first on sys.path, or both trees would import the etdac found there
     proc = subprocess.Popen([python, "-P", "-m", "etdac.cli", *argv],
-                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, env=ENV)
     _, status, ru = os.wait4(proc.pid, 0)
     wall = time.perf_counter() - w0
     err = proc.stderr.read().decode(errors="replace")
@@ -133,7 +146,7 @@ def paper_stages(tmp: str) -> dict:
     """CPU and wall seconds per stage of ``etdac paper``, the imports included in the total."""
     out = subprocess.run([sys.executable, "-c", _STAGE_PROBE, "paper", "--out", f"{tmp}/paper-stages", "--long-horizon", "0", "--quiet",
                           "--force"],
-                         capture_output=True, text=True, check=False)
+                         capture_output=True, text=True, check=False, env=ENV)
     if out.returncode not in (0, 3):
         raise RuntimeError(f"paper exited {out.returncode}: {out.stderr.strip()[-400:]}")
     return json.loads(out.stdout.strip().splitlines()[-1])
@@ -157,6 +170,8 @@ def main() -> int:
     ap.add_argument("--only", nargs="+", choices=[c.name for c in CASES], help="a subset of the commands")
     ap.add_argument("--ref", metavar="DIR", help="also run every command with the tree in DIR (DIR/.venv/bin/python), "
                                                  "alternating with this one, e.g. /work/main")
+    ap.add_argument("--no-pyc", action="store_true", help="keep the environment's byte-code setting "
+                                                            "(PYTHONDONTWRITEBYTECODE=1: every module compiled on every start)")
     args = ap.parse_args()
     ref = None
     if args.ref:
@@ -168,6 +183,12 @@ def main() -> int:
     print(f"{'command':<13} {'target':>14} {'wall best':>10} {'wall med':>9} {'CPU med':>8} {'peak RSS':>9}  "
           f"{'load 1/5 min':>12}  met (wall | CPU)")
     with tempfile.TemporaryDirectory(prefix="etdac-bench-") as tmp:
+        if not args.no_pyc:
+            ENV.pop("PYTHONDONTWRITEBYTECODE", None)
+            ENV["PYTHONPYCACHEPREFIX"] = str(Path(tmp, "pycache"))
+        said = os.environ.get("PYTHONDONTWRITEBYTECODE", "")
+        print("byte code: " + (f"as the environment says (PYTHONDONTWRITEBYTECODE={said!r})" if args.no_pyc
+                               else "compiled by the warm-up run (PYTHONPYCACHEPREFIX in the scratch folder)"))
         prepare(tmp, {c.name for c in cases})
         for c in cases:
             argv = [a.replace("{tmp}", tmp) for a in c.argv]

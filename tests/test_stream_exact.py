@@ -163,6 +163,17 @@ def test_preparing_the_next_piece_in_a_worker_thread_changes_nothing(monkeypatch
         assert sum(c.status is Status.FAIL and c.points > 0 for c in inline.checks) >= 3
 
 
+def test_the_phase_of_many_times_at_once_is_phase_at_of_each():
+    """The jumps' phases come from one sorted search (verification.context.phases_at): the layout's rule,
+    right-continuous at every switch, also exactly at it, just before it and before the first start."""
+    from etdac.verification.context import phases_at
+    lay = paper_scenario().layout
+    starts = np.asarray(lay.phase_starts, dtype=float)
+    t = np.concatenate([starts, np.nextafter(starts, -np.inf), np.nextafter(starts, np.inf), [-1.0, 1e9],
+                        np.linspace(-1.0, float(starts[-1]) + 5.0, 997)])
+    assert len(starts) >= 2 and np.array_equal(phases_at(lay, t), [lay.phase_at(v) for v in t])
+
+
 @pytest.mark.parametrize("sig, rc", [("SIGINT", 130), ("SIGTERM", 143)])
 def test_a_signal_stops_simulate_verify_with_the_loop_in_its_thread(tmp_path, sig, rc):
     """The signal reaches the verifying main thread; the loop's thread, polling its stop flag without the

@@ -141,6 +141,16 @@ def build_context(sol, cl, settings: VerifySettings, consts: tuple | None = None
     return Context(sol, cl, settings, consts, samples, rows, flows, jumps)
 
 
+def phases_at(layout, t) -> np.ndarray:
+    """``layout.phase_at`` of every time in ``t`` at once: one sorted search instead of a call per jump.
+
+    The rule of :func:`etdac.model.layout.phase_index` (right-continuous
+    phases, times before the first start in phase 0) on an array.
+    """
+    starts = np.asarray(layout.phase_starts, dtype=float)
+    return np.maximum(np.searchsorted(starts, np.asarray(t, dtype=float), side="right") - 1, 0).astype(np.int64)
+
+
 def _jump_rows(sol, cl, consts, kernel, acc, tol) -> JumpRows:
     """Evaluate the states on both sides of every jump (V; the invariants folded into ``acc``)."""
     lay = cl.layout
@@ -153,7 +163,7 @@ def _jump_rows(sol, cl, consts, kernel, acc, tol) -> JumpRows:
     from ..integrators.jumpstates import jump_states
     xb, xa = jump_states(sol)
     br = np.maximum(np.array([r.bracket for r in sol.jumps], dtype=float), root_tol)
-    phase = np.array([lay.phase_at(t) for t in jt], dtype=np.int64)
+    phase = phases_at(lay, jt)
     ncomp = max(len(c) for c in cl.components)
     Vb, Va = np.zeros((m, ncomp)), np.zeros((m, ncomp))
     comp_of = np.zeros((len(cl.components), lay.n_agents), dtype=np.int64)

@@ -180,8 +180,6 @@ def main() -> int:
             ap.error(f"--ref: {ref} is not an executable interpreter (the tree needs its own .venv)")
     cases = [c for c in CASES if not args.only or c.name in args.only]
     print(f"{os.cpu_count()} cores; python {sys.version.split()[0]}; ETDAC_CACHE={os.environ.get('ETDAC_CACHE', '~/.cache/etdac')}")
-    print(f"{'command':<13} {'target':>14} {'wall best':>10} {'wall med':>9} {'CPU med':>8} {'peak RSS':>9}  "
-          f"{'load 1/5 min':>12}  met (wall | CPU)")
     with tempfile.TemporaryDirectory(prefix="etdac-bench-") as tmp:
         if not args.no_pyc:
             ENV.pop("PYTHONDONTWRITEBYTECODE", None)
@@ -189,6 +187,8 @@ def main() -> int:
         said = os.environ.get("PYTHONDONTWRITEBYTECODE", "")
         print("byte code: " + (f"as the environment says (PYTHONDONTWRITEBYTECODE={said!r})" if args.no_pyc
                                else "compiled by the warm-up run (PYTHONPYCACHEPREFIX in the scratch folder)"))
+        print(f"{'command':<13} {'target':>14} {'wall best':>10} {'wall med':>9} {'CPU med':>8} {'peak RSS':>9}  "
+              f"{'load 1/5 min':>12}  met (wall | CPU)")
         prepare(tmp, {c.name for c in cases})
         for c in cases:
             argv = [a.replace("{tmp}", tmp) for a in c.argv]

@@ -119,9 +119,17 @@ def long_run(sc, T: float):
 
 def _start_long_horizon(sc, args: argparse.Namespace):
     """Start the long run (:func:`long_run`) in a background process (None for T = 0): it runs beside the
-    12 s run, its verification and its figures, which need nothing of it (:mod:`etdac.background`)."""
-    from .background import BackgroundJob
-    return BackgroundJob(long_run, sc, args.long_horizon) if args.long_horizon else None
+    12 s run, its verification and its figures, which need nothing of it (:mod:`etdac.background`).
+
+    What both runs use is built first, once (:func:`etdac.streaming.build_shared`): the forked child
+    inherits it instead of building it again beside the parent."""
+    from .background import BackgroundJob, can_fork
+    if not args.long_horizon:
+        return None
+    if can_fork():
+        from .streaming import build_shared
+        build_shared(sc)
+    return BackgroundJob(long_run, sc, args.long_horizon)
 
 
 def _long_horizon(job, out: Path, args: argparse.Namespace) -> None:
@@ -185,20 +193,21 @@ def run_paper(args: argparse.Namespace) -> int:
 
 
 def _paper_into(sc, out: Path, args: argparse.Namespace) -> int:
-    job = _start_long_horizon(sc, args)
+    from .progress import Stages, interactive
+    stages = Stages(interactive(args.quiet))
+    with stages.stage("prepare"):
+        job = _start_long_horizon(sc, args)
     try:
-        return _paper_with(sc, out, args, job)
+        return _paper_with(sc, out, args, job, stages)
     finally:   # a long run still going when anything failed or was interrupted is stopped
         if job is not None:
             job.close()
 
 
-def _paper_with(sc, out: Path, args: argparse.Namespace, job) -> int:
+def _paper_with(sc, out: Path, args: argparse.Namespace, job, stages) -> int:
     import time
     from .cli_common import simulate_and_write
     from .integrators.hybrid import SolverSettings
-    from .progress import Stages, interactive
-    stages = Stages(interactive(args.quiet))
     run, _ = simulate_and_write(  # write_outputs removes what etdac derived from a previous run in out
         sc, SolverSettings(), out, stages, args.quiet, True, 1e-3)
     if not run.solution.termination.success:

@@ -125,6 +125,30 @@ def simulate_verified(scenario, settings, verify_settings=None, *, segment: floa
     return Run(scenario, cl, keep.solution(cl.system, settings, cl.system.x0), settings), report
 
 
+def build_shared(scenario, settings=None) -> None:
+    """Build what every run of ``scenario``'s structure shares, once per process, before forking another run.
+
+    The closed loop's expressions, the compiled loop and the verification
+    kernel are kept per structure (whatever the horizon or the values), and
+    the trend rule's SciPy is imported once: ``etdac paper`` builds them
+    before it forks its long run (:mod:`etdac.background`), which then finds
+    them (the main run needs the same, so nothing is built that would not be).
+    Only for the compiled loop: the asynchronous kernel builds none of it.
+    """
+    from .integrators.compiled import compile_system
+    from .integrators.native import native_model
+    from .integrators.settings import SolverSettings
+    from .model.closed_loop import build_closed_loop
+    from .verification.kernel import check_kernel
+    settings = settings or SolverSettings()
+    cl = build_closed_loop(scenario)
+    if resolve_backend(settings.backend, cl.system, settings.tableau) is not Backend.NATIVE:
+        return
+    native_model(compile_system(cl.system, settings.tableau, settings.events.n_samples))
+    check_kernel(cl)
+    import scipy.stats  # noqa: F401 - the trend rule's Theil-Sen slope, 0.3-1 s to import
+
+
 def simulate_and_verify(sc, settings, out: Path, stages, args, dense: bool | None):
     """``etdac simulate --verify``: the run folder plus ``verification.json`` and ``windows.npz``.
 

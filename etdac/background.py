@@ -37,7 +37,7 @@ def _die_with_parent(parent: int) -> None:
     """Linux: SIGKILL this process when the parent dies (prctl PR_SET_PDEATHSIG), however it dies."""
     try:
         import ctypes
-        libc = ctypes.CDLL(None, use_errno=True)
+        libc = ctypes.CDLL(None)   # libc itself
         libc.prctl(1, int(signal.SIGKILL), 0, 0, 0)   # PR_SET_PDEATHSIG = 1
     except (OSError, AttributeError):
         return

@@ -44,16 +44,21 @@ def jump_states(sol) -> tuple[np.ndarray, np.ndarray]:
     if not sol.has_dense or (isinstance(jumps, EventLog) and jumps.value_offsets is None) \
             or (not isinstance(jumps, EventLog) and jumps[0].where is None):
         raise ValueError("the states at the jumps need the dense output and the jumps' changes (Record.DENSE)")
-    jb = np.array([r.j for r in jumps], dtype=np.int64) - 1        # hybrid index just before each jump
+    jb = np.fromiter((r.j for r in jumps), dtype=np.int64, count=K) - 1   # hybrid index just before each jump
     last = np.searchsorted(sol.j, jb, side="right") - 1           # the last step of that index
     ok = (last >= 0) & (sol.j[np.maximum(last, 0)] == jb)
-    xb = np.empty((K, nx))
+    xb = np.zeros((K, nx))
     s = last[ok]
     xb[ok] = sol.y0[s] + sol.G[s].sum(axis=2)                     # the dense output at theta = 1
-    xa = np.empty((K, nx))
-    for k, r in enumerate(jumps):
-        if not ok[k]:                                             # no step since the previous jump
-            xb[k] = xa[k - 1] if k else sol.x_start
+    # every jump's changes in one scatter (not a row assignment per jump: 10^5 jumps in 300 s)
+    records = [jumps[k] for k in range(K)] if isinstance(jumps, EventLog) else jumps
+    sizes = np.fromiter((r.where.size for r in records), dtype=np.int64, count=K)
+    xa = xb.copy()
+    if sizes.sum():
+        xa[np.repeat(np.arange(K), sizes), np.concatenate([r.where for r in records])] = \
+            np.concatenate([r.values for r in records])
+    for k in np.flatnonzero(~ok):   # no step since the previous jump (rare): its after-state, in order
+        xb[k] = xa[k - 1] if k else sol.x_start
         xa[k] = xb[k]
-        xa[k, r.where] = r.values
+        xa[k, records[k].where] = records[k].values
     return xb, xa

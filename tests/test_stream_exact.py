@@ -163,6 +163,40 @@ def test_preparing_the_next_piece_in_a_worker_thread_changes_nothing(monkeypatch
         assert sum(c.status is Status.FAIL and c.points > 0 for c in inline.checks) >= 3
 
 
+def _jump_states_by_definition(sol):
+    """Both sides of every jump, one jump at a time, as the definition in integrators/jumpstates.py reads."""
+    xb, xa = [], []
+    for k, r in enumerate(sol.jumps):
+        steps = np.flatnonzero(sol.j == r.j - 1)
+        if steps.size:   # the dense output at the end of the last step of index j - 1
+            s = int(steps[-1])
+            before = sol.y0[s] + sol.G[s].sum(axis=1)
+        else:            # no step since the previous jump (or since the start)
+            before = xa[-1] if k else sol.x_start
+        after = before.copy()
+        after[r.where] = r.values
+        xb.append(before)
+        xa.append(after)
+    return np.array(xb), np.array(xa)
+
+
+def test_the_jump_states_are_those_of_the_definition_also_without_a_step_between_jumps():
+    """jump_states scatters every jump's changes at once, then walks the jumps with no step before them
+    (simultaneous jumps, a chunk that starts with a jump) in order: on chunks of 300 steps, many of which
+    start with such jumps, both sides of every jump equal the one-jump-at-a-time definition bit for bit."""
+    from etdac.integrators.hybrid import simulate
+    from etdac.integrators.jumpstates import jump_states
+    from etdac.integrators.segments import chunks
+    sol = simulate(build_closed_loop(paper_scenario().with_t_final(3.0)).system)
+    without_step = 0
+    for piece in [sol, *chunks(sol, 300)]:
+        xb, xa = jump_states(piece)
+        rb, ra = _jump_states_by_definition(piece)
+        assert np.array_equal(xb, rb) and np.array_equal(xa, ra)
+        without_step += sum(not np.any(piece.j == r.j - 1) for r in piece.jumps)
+    assert without_step >= 3
+
+
 def test_the_phase_of_many_times_at_once_is_phase_at_of_each():
     """The jumps' phases come from one sorted search (verification.context.phases_at): the layout's rule,
     right-continuous at every switch, also exactly at it, just before it and before the first start."""

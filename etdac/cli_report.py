@@ -106,7 +106,7 @@ def _verify(run, out: Path) -> int | None:
 def long_run(sc, T: float):
     """The long run of ``etdac paper``: ``sc`` over ``T`` s, verified in streaming mode (1 s segments, events
     and a 0.1 s grid kept); returns ``(run, report, wall seconds)`` with the closed loop dropped (what
-    :func:`_write_long_horizon` writes needs only the scenario, the solution and the settings)."""
+    :func:`_long_horizon` writes needs only the scenario, the solution and the settings)."""
     import dataclasses
     import time
     from .integrators.settings import Record, Recording, SolverSettings
@@ -128,7 +128,10 @@ def _start_long_horizon(sc, args: argparse.Namespace):
         return None
     if can_fork():
         from .streaming import build_shared
-        build_shared(sc)
+        try:
+            build_shared(sc)
+        except Exception:  # noqa: BLE001 - only a head start: the runs build (and report) it themselves
+            pass
     return BackgroundJob(long_run, sc, args.long_horizon)
 
 

@@ -128,6 +128,86 @@ def test_the_kernel_in_two_threads_folds_as_one_pass(monkeypatch, rtol):
         assert len(failed) >= 3
 
 
+@pytest.mark.parametrize("rtol", [1e-9, 0.0])
+def test_preparing_the_next_piece_in_a_worker_thread_changes_nothing(monkeypatch, rtol):
+    """feed_pieces evaluates the kernel over piece k + 1 in a worker thread (fresh accumulator rows) while
+    piece k is reduced, and merges the rows in feeding order: every check (status, worst point, margin,
+    violation count), Table 2 and the windows equal the inline fold's, bit for bit, with and without
+    violating links (rtol = 0), with the kernel also split in two threads and on a run with a topology switch."""
+    from etdac.integrators.hybrid import simulate
+    from etdac.integrators.segments import chunks
+    from etdac.verification import VerifySettings, kernel
+    from etdac.verification.result import Tolerance
+    from etdac.verification.stream import StreamVerifier, feed_pieces
+    sc = paper_scenario()
+    switch = float(sc.phases[-1].start)
+    cl = build_closed_loop(sc.with_t_final(switch + 0.3))   # both phases, so both phases' accumulators merge
+    sol = simulate(cl.system, SolverSettings(recording=Recording(Record.DENSE)))
+    monkeypatch.setattr(kernel, "_CORES", 2)
+    monkeypatch.setattr(kernel, "SPLIT_POINTS", 257)
+    settings = VerifySettings(tolerance=Tolerance(rtol=rtol), window_s=0.5)
+    reports = []
+    for ahead in (False, True):
+        v = StreamVerifier(cl, settings)
+        seen = []
+        feed_pieces(v, chunks(sol, 900), seen.append, ahead=ahead)
+        assert [p.t_end for p in seen] == [p.t_end for p in chunks(sol, 900)]   # on_piece: every piece, in order
+        reports.append(v.report())
+    inline, ahead = reports
+    assert inline.run.pieces > 3
+    assert [c.to_dict() for c in inline.checks] == [c.to_dict() for c in ahead.checks]
+    assert inline.table2 == ahead.table2
+    for name in ("xt_max", "xt_rms", "e_max", "min_interval", "low", "gap_max", "c_hat_max", "events"):
+        np.testing.assert_array_equal(getattr(inline.windows, name), getattr(ahead.windows, name))
+    if rtol == 0.0:
+        assert sum(c.status is Status.FAIL and c.points > 0 for c in inline.checks) >= 3
+
+
+def _jump_states_by_definition(sol):
+    """Both sides of every jump, one jump at a time, as the definition in integrators/jumpstates.py reads."""
+    xb, xa = [], []
+    for k, r in enumerate(sol.jumps):
+        steps = np.flatnonzero(sol.j == r.j - 1)
+        if steps.size:   # the dense output at the end of the last step of index j - 1
+            s = int(steps[-1])
+            before = sol.y0[s] + sol.G[s].sum(axis=1)
+        else:            # no step since the previous jump (or since the start)
+            before = xa[-1] if k else sol.x_start
+        after = before.copy()
+        after[r.where] = r.values
+        xb.append(before)
+        xa.append(after)
+    return np.array(xb), np.array(xa)
+
+
+def test_the_jump_states_are_those_of_the_definition_also_without_a_step_between_jumps():
+    """jump_states scatters every jump's changes at once, then walks the jumps with no step before them
+    (simultaneous jumps, a chunk that starts with a jump) in order: on chunks of 300 steps, many of which
+    start with such jumps, both sides of every jump equal the one-jump-at-a-time definition bit for bit."""
+    from etdac.integrators.hybrid import simulate
+    from etdac.integrators.jumpstates import jump_states
+    from etdac.integrators.segments import chunks
+    sol = simulate(build_closed_loop(paper_scenario().with_t_final(3.0)).system)
+    without_step = 0
+    for piece in [sol, *chunks(sol, 300)]:
+        xb, xa = jump_states(piece)
+        rb, ra = _jump_states_by_definition(piece)
+        assert np.array_equal(xb, rb) and np.array_equal(xa, ra)
+        without_step += sum(not np.any(piece.j == r.j - 1) for r in piece.jumps)
+    assert without_step >= 3
+
+
+def test_the_phase_of_many_times_at_once_is_phase_at_of_each():
+    """The jumps' phases come from one sorted search (verification.context.phases_at): the layout's rule,
+    right-continuous at every switch, also exactly at it, just before it and before the first start."""
+    from etdac.verification.context import phases_at
+    lay = paper_scenario().layout
+    starts = np.asarray(lay.phase_starts, dtype=float)
+    t = np.concatenate([starts, np.nextafter(starts, -np.inf), np.nextafter(starts, np.inf), [-1.0, 1e9],
+                        np.linspace(-1.0, float(starts[-1]) + 5.0, 997)])
+    assert len(starts) >= 2 and np.array_equal(phases_at(lay, t), [lay.phase_at(v) for v in t])
+
+
 @pytest.mark.parametrize("sig, rc", [("SIGINT", 130), ("SIGTERM", 143)])
 def test_a_signal_stops_simulate_verify_with_the_loop_in_its_thread(tmp_path, sig, rc):
     """The signal reaches the verifying main thread; the loop's thread, polling its stop flag without the

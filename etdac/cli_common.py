@@ -14,14 +14,16 @@ from pathlib import Path
 from .console import print_table2
 from .model.errors import InputError
 
-def _positive(name: str):
+def _positive(name: str, hi: float = math.inf, unit: str = ""):
+    """An ``argparse`` type: a finite number in ``(0, hi]`` (``unit`` for the message, e.g. ``"s"``)."""
     def parse(text: str) -> float:
         try:
             v = float(text)
         except ValueError:
             raise argparse.ArgumentTypeError(f"{name} must be a number, got {text!r}") from None
-        if not (v > 0 and math.isfinite(v)):
-            raise argparse.ArgumentTypeError(f"{name} must be a positive finite number, got {text!r}")
+        if not (v > 0 and math.isfinite(v) and v <= hi):
+            within = "a positive finite number" if hi == math.inf else f"in (0, {hi:g}] {unit}".rstrip()
+            raise argparse.ArgumentTypeError(f"{name} must be {within}, got {text!r}")
         return v
     return parse
 

@@ -9,24 +9,11 @@ inconclusive, with the reason.
 from __future__ import annotations
 
 import argparse
-import math
 import sys
 from pathlib import Path
 
-from .cli_common import whole_number
+from .cli_common import _positive, whole_number
 from .exitcodes import EXIT_INTERNAL, EXIT_OK
-
-
-def _horizon(name: str):
-    def parse(text: str) -> float:
-        try:
-            v = float(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"{name} must be a number of seconds, got {text!r}") from None
-        if not (math.isfinite(v) and 0 < v <= 1e5):
-            raise argparse.ArgumentTypeError(f"{name} must be in (0, 1e5] s, got {text!r}")
-        return v
-    return parse
 
 
 def add_parser(subparsers) -> None:
@@ -39,11 +26,11 @@ def add_parser(subparsers) -> None:
                     "uniform_miet; write DIR/table1.json and DIR/table1.pdf.")
     s.add_argument("scenario", nargs="?", metavar="SCENARIO", help="a scenario file (default: the paper's)")
     s.add_argument("--out", required=True, help="output folder (new or empty; --force to write into another)")
-    s.add_argument("--t-final", type=_horizon("--t-final"), default=250.0,
+    s.add_argument("--t-final", type=_positive("--t-final", 1e5, "s"), default=250.0,
                    help="horizon of the main runs [s] (default 250; zero_error is judged on >= 200 s only)")
     s.add_argument("--seeds", type=whole_number("--seeds", 1, 1000), default=2, help="seeds per mechanism (default 2)")
     s.add_argument("--mechanisms", metavar="ID,...", help="built-in ids (default: all; etdac mechanisms lists them)")
-    s.add_argument("--init-t-final", type=_horizon("--init-t-final"), default=None,
+    s.add_argument("--init-t-final", type=_positive("--init-t-final", 1e5, "s"), default=None,
                    help="horizon of the initialization Monte Carlo [s] (default 60, at most --t-final)")
     s.add_argument("--init-draws", type=whole_number("--init-draws", 1, 1000), default=None,
                    help="initialization draws (default 3), each run with z(0) as drawn and projected to sum 0, with the "

@@ -11,6 +11,8 @@ verification kernel and the locality analysis all see one set of expressions.
 
 from __future__ import annotations
 
+import functools
+
 import casadi as ca
 
 from .mechanism import Broadcast, Mechanism, Scope
@@ -24,7 +26,7 @@ def agent_names(i: int, xs: ca.SX, lay, tm, t: ca.SX, mu: ca.SX, a_pairs, P, mec
     with a superset).
     """
     xh, c = xs[lay.x_hat], xs[lay.c]
-    own = [k for k, (a, _) in enumerate(lay.pairs) if a == i]
+    own = _owned(lay)[i]
     q = ca.SX(0)
     d2 = ca.SX(0)
     csum = ca.SX(0)
@@ -41,6 +43,15 @@ def agent_names(i: int, xs: ca.SX, lay, tm, t: ca.SX, mu: ca.SX, a_pairs, P, mec
     if mech.state is not None:
         names[mech.state.name] = xs[lay.f.start + i]
     return names
+
+
+@functools.lru_cache(maxsize=8)
+def _owned(lay) -> tuple:
+    """The directed pairs each agent owns (``(i, j)`` for agent ``i``), once per layout: not a scan per agent."""
+    out = [[] for _ in range(lay.n_agents)]
+    for k, (a, _) in enumerate(lay.pairs):
+        out[a].append(k)
+    return tuple(tuple(o) for o in out)
 
 
 def _fold(expr, t: ca.SX, names: dict) -> ca.SX:

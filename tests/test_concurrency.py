@@ -21,16 +21,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from cli_checks import one_line
 
 from etdac.model.errors import InputError
 from etdac.model.safefs import LOCK_NAME, folder_lock
 
 
-def _one_line(stderr: str) -> str:
-    lines = [ln for ln in stderr.splitlines() if ln.strip()]
-    assert len(lines) == 1, stderr
-    assert "Traceback" not in stderr and "internal error" not in stderr
-    return lines[0]
+_one_line = one_line
 
 
 #: Writer A: simulate, pausing after trajectory.npz until the file argv[3] appears.

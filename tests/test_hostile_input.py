@@ -12,13 +12,10 @@ import resource
 from pathlib import Path
 
 import pytest
+from cli_checks import one_line
 
 
-def _one_line(stderr: str) -> str:
-    lines = [ln for ln in stderr.splitlines() if ln.strip()]
-    assert len(lines) == 1, stderr
-    assert "Traceback" not in stderr and "internal error" not in stderr
-    return lines[0]
+_one_line = one_line
 
 
 def _sweep_toml(base: str | None = None, axes: str = "fbar = [5.0, 10.0]") -> str:

@@ -13,15 +13,12 @@ import os
 from pathlib import Path
 
 import pytest
+from cli_checks import one_line
 
 T_RUN = 0.05
 
 
-def _one_line(stderr: str) -> str:
-    lines = [ln for ln in stderr.splitlines() if ln.strip()]
-    assert len(lines) == 1, stderr
-    assert "Traceback" not in stderr and "internal error" not in stderr
-    return lines[0]
+_one_line = one_line
 
 
 @pytest.fixture(scope="module")

@@ -18,6 +18,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from cli_checks import one_line
 
 GB = 1 << 30
 #: Runs the etdac command given in argv and prints its exit code, stderr and peak RSS [KiB] as JSON.
@@ -34,11 +35,7 @@ def _measured(*argv: str) -> tuple[int, str, int]:
     return rc, err, kib * 1024
 
 
-def _one_line(stderr: str) -> str:
-    lines = [ln for ln in stderr.splitlines() if ln.strip()]
-    assert len(lines) == 1, stderr
-    assert "Traceback" not in stderr and "internal error" not in stderr
-    return lines[0]
+_one_line = one_line
 
 
 @pytest.fixture(scope="module")

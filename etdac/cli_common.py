@@ -28,6 +28,21 @@ def _positive(name: str, hi: float = math.inf, unit: str = ""):
     return parse
 
 
+def write_pdf(label: str, build) -> bool:
+    """``build()`` a command's PDF after its data are written, printing ``report PATH``; False on failure.
+
+    The data files stand on their own, so a figure or LaTeX failure is an internal error of the report
+    (one line on stderr, EXIT_INTERNAL from the caller), not bad input and not a reason to delete them.
+    """
+    try:
+        pdf = build()
+    except Exception as err:  # noqa: BLE001 - see above
+        print(f"etdac: internal error: {label} report: {type(err).__name__}: {err}", file=sys.stderr)
+        return False
+    print(f"report {pdf}")
+    return True
+
+
 def whole_number(name: str, lo: int, hi: int):
     """An ``argparse`` type: an integer in ``lo..hi`` (range-checked here, before it reaches a worker or C)."""
     def parse(text: str) -> int:

@@ -8,10 +8,9 @@ Exit codes: 0 every run has a row (``ok`` or ended early), 2 bad input
 from __future__ import annotations
 
 import argparse
-import sys
 from pathlib import Path
 
-from .cli_common import whole_number
+from .cli_common import whole_number, write_pdf
 from .cli_sweep import _workers
 from .exitcodes import EXIT_INPUT, EXIT_INTERNAL, EXIT_OK
 
@@ -69,10 +68,6 @@ def run(args: argparse.Namespace) -> int:
               + "; ".join(doc["conclusions"]))
     if not args.no_report:
         from .identify.report import build_identify_report
-        try:
-            pdf = build_identify_report(ident, out)
-        except Exception as err:  # noqa: BLE001 - the ranking is written; a figure failure is not bad input
-            print(f"etdac: internal error: identify report: {type(err).__name__}: {err}", file=sys.stderr)
+        if not write_pdf("identify", lambda: build_identify_report(ident, out)):
             return EXIT_INTERNAL
-        print(f"report {pdf}")
     return code if code is not None else EXIT_INPUT

@@ -9,10 +9,9 @@ inconclusive, with the reason.
 from __future__ import annotations
 
 import argparse
-import sys
 from pathlib import Path
 
-from .cli_common import _positive, whole_number
+from .cli_common import _positive, whole_number, write_pdf
 from .exitcodes import EXIT_INTERNAL, EXIT_OK
 
 
@@ -90,10 +89,6 @@ def run(args: argparse.Namespace) -> int:
     code = EXIT_INTERNAL if res.errors else EXIT_OK
     if not args.no_report:
         from .table1.report import build_table1_report
-        try:
-            pdf = build_table1_report(plan, out)
-        except Exception as err:  # noqa: BLE001 - the table is written; a figure failure is not bad input
-            print(f"etdac: internal error: table1 report: {type(err).__name__}: {err}", file=sys.stderr)
+        if not write_pdf("table1", lambda: build_table1_report(plan, out)):
             return EXIT_INTERNAL
-        print(f"report {pdf}")
     return code

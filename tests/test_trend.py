@@ -108,3 +108,43 @@ def test_equal_reasons_are_named_once_and_different_ones_each():
     # the same component twice with one reason (two signals judged alike) is one label
     assert join_reasons([("{1,2}", "too short"), ("{1,2}", "too short"), ("{3}", "too short")], "component") \
         == "components {1,2}, {3}: too short"
+
+
+# -- the slope and its interval: etdac's Theil-Sen against SciPy's, an independent implementation ------------
+from hypothesis import given, settings, strategies as st  # noqa: E402
+
+
+def _scipy_theil_sen(x, y, confidence):
+    import warnings
+    from scipy.stats import theilslopes
+    with warnings.catch_warnings():   # its sqrt of a negative variance under many ties (then NaN bounds)
+        warnings.simplefilter("ignore", RuntimeWarning)
+        r = theilslopes(y, x, alpha=confidence)
+    return r.slope, r.low_slope, r.high_slope
+
+
+@settings(max_examples=150, deadline=None)
+@given(st.lists(st.tuples(st.integers(0, 12), st.integers(-6, 6)), min_size=3, max_size=40),
+       st.sampled_from([0.8, 0.9, 0.95, 0.99]))
+def test_theil_sen_equals_scipy_with_ties_in_both_coordinates(points, confidence):
+    """Small integers make ties in x and in y (Sen's variance correction) and repeated slopes the rule: the
+    slope and both bounds are the same order statistics of the same sorted slopes as scipy.stats.theilslopes."""
+    from etdac.verification.trend import theil_sen
+    x, y = (np.array(v, dtype=float) for v in zip(*points))
+    if np.unique(x).size < 2:
+        return   # no pair with distinct x: scipy warns and returns NaN; ours returns NaN (tested below)
+    np.testing.assert_array_equal(theil_sen(x, y, confidence), _scipy_theil_sen(x, y, confidence))   # NaN == NaN
+
+
+def test_theil_sen_equals_scipy_on_a_noisy_window_sequence_and_recovers_the_slope():
+    from etdac.verification.trend import theil_sen
+    rng = np.random.default_rng(7)
+    y = 0.2 + 3e-4 * T + 0.01 * rng.standard_normal(T.size)
+    got = theil_sen(T, y, 0.95)
+    assert got == _scipy_theil_sen(T, y, 0.95)
+    assert got[1] < 3e-4 < got[2] and got[0] == pytest.approx(3e-4, rel=0.3)
+
+
+def test_theil_sen_of_identical_x_is_nan():
+    from etdac.verification.trend import theil_sen
+    assert all(np.isnan(theil_sen(np.ones(5), np.arange(5.0))))

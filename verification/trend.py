@@ -6,7 +6,7 @@ contradict them, or be too short.  The rule, applied to one window sequence
 the last topology switch and its transient:
 
 * Theil-Sen slope of ``y`` against ``t`` with its two-sided confidence
-  interval (``scipy.stats.theilslopes``, level ``confidence``): *increasing*
+  interval (Sen 1968, :func:`theil_sen`, level ``confidence``): *increasing*
   when the interval lies above 0, *decreasing* when below, *flat* otherwise.
 * **pass**: the maximum over the final ``final_windows`` windows is inside
   the band.
@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import enum
 import math
+import statistics
 from dataclasses import dataclass
 
 import numpy as np
@@ -90,10 +91,45 @@ def fit(t: np.ndarray, y: np.ndarray, confidence: float = 0.95) -> tuple:
     ok = np.isfinite(y)
     if ok.sum() < 3:
         return Trend.UNKNOWN, None, None
-    from scipy.stats import theilslopes
-    res = theilslopes(y[ok], t[ok], alpha=confidence)
-    lo, hi = float(res.low_slope), float(res.high_slope)
-    return (Trend.INCREASING if lo > 0 else Trend.DECREASING if hi < 0 else Trend.FLAT), float(res.slope), (lo, hi)
+    slope, lo, hi = theil_sen(t[ok], y[ok], confidence)
+    return (Trend.INCREASING if lo > 0 else Trend.DECREASING if hi < 0 else Trend.FLAT), slope, (lo, hi)
+
+
+def _tie_term(v: np.ndarray) -> float:
+    """``sum k (k - 1) (2 k + 5)`` over the sizes ``k`` of the groups of equal values in ``v`` (Sen's ties)."""
+    k = np.unique(v, return_counts=True)[1].astype(float)
+    return float(np.sum(k * (k - 1) * (2 * k + 5)))
+
+
+def theil_sen(x: np.ndarray, y: np.ndarray, confidence: float = 0.95) -> tuple[float, float, float]:
+    """Theil-Sen slope of ``y`` against ``x`` and its two-sided confidence interval, ``(slope, low, high)``.
+
+    The slope is the median of the pairwise slopes over ``x_i < x_j``; the
+    interval is Sen's (1968, eq. 2.6): the order statistics of the sorted
+    slopes at ``(N -/+ z sigma) / 2``, ``z`` the normal quantile of the level
+    and ``sigma^2`` the variance of Kendall's statistic with ties in ``x`` and
+    ``y``.  The same computation as ``scipy.stats.theilslopes`` (tested to
+    give the same numbers), written here because importing ``scipy.stats``
+    costs ~1 s of every verifying process's start, more than all its
+    windows' fits.  NaN bounds when there are no pairs with distinct ``x``, or
+    when the ties make Sen's variance negative.
+    """
+    x, y = np.asarray(x, dtype=float), np.asarray(y, dtype=float)
+    dx, dy = x[:, None] - x, y[:, None] - y
+    up = dx > 0
+    slopes = np.sort(dy[up] / dx[up])
+    if not slopes.size:
+        return float("nan"), float("nan"), float("nan")
+    alpha = 1.0 - confidence if confidence > 0.5 else confidence
+    z = statistics.NormalDist().inv_cdf(alpha / 2.0)
+    n = y.size
+    var = (n * (n - 1) * (2 * n + 5) - _tie_term(x) - _tie_term(y)) / 18.0
+    if not var >= 0:   # so many ties that the variance formula goes negative: no interval (as SciPy)
+        return float(np.median(slopes)), float("nan"), float("nan")
+    sigma = math.sqrt(var)
+    hi = min(int(np.round((slopes.size - z * sigma) / 2.0)), slopes.size - 1)
+    lo = max(int(np.round((slopes.size + z * sigma) / 2.0)) - 1, 0)
+    return float(np.median(slopes)), float(slopes[lo]), float(slopes[hi])
 
 
 def judge(t: np.ndarray, y: np.ndarray, rule: TrendRule, what: str, unit: str = "", scale: float = 1.0) -> Verdict:

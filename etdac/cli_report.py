@@ -22,7 +22,7 @@ from .exitcodes import EXIT_INPUT, EXIT_INTERNAL, EXIT_OK, EXIT_REQUIRED
 
 
 def _window(args: argparse.Namespace):
-    from .reports import TimeWindow
+    from .reports.inputs import TimeWindow   # not the builder: paper checks it before it forks its long run
     start, end = args.window
     return TimeWindow(start, end)
 
@@ -144,9 +144,8 @@ def _long_horizon(job, out: Path, args: argparse.Namespace) -> None:
     it (an older long run left in the folder is never reported: it is not
     recorded in the new manifest).
     """
-    from .model.runfolder import MANIFEST, RUN_FILES
+    from .model.runfolder import LONG_DIR, MANIFEST, RUN_FILES
     from .model.safefs import real_subdir
-    from .reports.long_horizon import LONG_DIR
     from .run import add_derived, write_outputs
     from .streaming import write_verification
     if job is None:
@@ -172,7 +171,7 @@ def _check_paper_out(out: Path) -> None:
     """What ``paper`` will write into ``out``, checked before anything is simulated (InputError otherwise)."""
     from .model.safefs import real_subdir
     from .reports import DocumentTarget
-    from .reports.long_horizon import LONG_DIR
+    from .model.runfolder import LONG_DIR
     real_subdir(out, LONG_DIR, create=False)   # a planted long_horizon -> ../victim is refused
     target = DocumentTarget(out / "report.pdf")
     target.check_replaceable()   # a report the builder did not write fails now, not after the simulation

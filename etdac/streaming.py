@@ -129,8 +129,8 @@ def build_shared(scenario, settings=None) -> None:
     """Build what every run of ``scenario``'s structure shares, once per process, before forking another run.
 
     The closed loop's expressions, the compiled loop and the verification
-    kernel are kept per structure (whatever the horizon or the values), and
-    the trend rule's SciPy is imported once: ``etdac paper`` builds them
+    kernel are kept per structure (whatever the horizon or the values):
+    ``etdac paper`` builds them
     before it forks its long run (:mod:`etdac.background`), which then finds
     them (the main run needs the same, so nothing is built that would not be).
     Only for the compiled loop: the asynchronous kernel builds none of it.
@@ -146,7 +146,6 @@ def build_shared(scenario, settings=None) -> None:
         return
     native_model(compile_system(cl.system, settings.tableau, settings.events.n_samples))
     check_kernel(cl)
-    import scipy.stats  # noqa: F401 - the trend rule's Theil-Sen slope, 0.3-1 s to import
 
 
 def simulate_and_verify(sc, settings, out: Path, stages, args, dense: bool | None):

@@ -44,6 +44,9 @@ __all__ = ["MANIFEST", "RUN_FILES", "atomic_write", "file_sha256", "begin_run", 
 
 MANIFEST = "manifest.json"
 RUN_FILES = ("summary.json", "events.csv", "trajectory.npz")
+#: Folder of the long-horizon run inside a paper run folder (``etdac paper``): a name of the folder layout,
+#: here so that the commands can check it without importing the report builder (matplotlib, sympy: ~1.5 s).
+LONG_DIR = "long_horizon"
 #: The run folder's format.  2: summary.json's ``solver`` is the grouped settings form
 #: (``SolverSettings.as_dict``, settings schema 2).  A folder of an older format is
 #: refused by :func:`check_run` naming both versions (re-simulating takes seconds;

@@ -6,9 +6,24 @@ matplotlib), :mod:`.equations` and :mod:`.context` (what is printed),
 :mod:`.document` (build any LaTeX document into a folder safely: latexmk, owner record).
 """
 
-from .build import ReportRequest, build_report
-from .document import BuildResult, DocumentTarget, Outcome, ReportBuildError, build_document
-from .inputs import TimeWindow, load_run
+import importlib
 
-__all__ = ["BuildResult", "DocumentTarget", "Outcome", "ReportBuildError", "ReportRequest", "TimeWindow",
-           "build_document", "build_report", "load_run"]
+#: Where each name lives.  Loaded on first use (PEP 562): the builder imports matplotlib and sympy
+#: (~1.5 s), which ``etdac paper`` must not pay before it forks its long run, only to check --window.
+_WHERE = {"ReportRequest": ".build", "build_report": ".build", "BuildResult": ".document",
+          "DocumentTarget": ".document", "Outcome": ".document", "ReportBuildError": ".document",
+          "build_document": ".document", "TimeWindow": ".inputs", "load_run": ".inputs"}
+
+__all__ = sorted(_WHERE)
+
+
+def __getattr__(name: str):
+    if name not in _WHERE:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    value = getattr(importlib.import_module(_WHERE[name], __name__), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(_WHERE))

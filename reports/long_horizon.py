@@ -15,15 +15,12 @@ import numpy as np
 from matplotlib.figure import Figure
 from matplotlib.ticker import FuncFormatter, LogLocator, NullFormatter
 
-from ..model.runfolder import is_derived
+from ..model.runfolder import LONG_DIR, is_derived
 from ..model.safefs import read_limited
 from ..verification import Status, VerificationReport
 from .figures import WIDTH, Plot, Series, save_pdf
 from .latex import Tex, escape, escape_code
 from .prose import prose_tex
-
-#: Folder of the long-horizon run inside a paper run folder (``etdac paper``).
-LONG_DIR = "long_horizon"
 
 #: The section's template (an ``extra_sections`` entry of the report template).
 TEMPLATE = "long_horizon.tex.j2"

@@ -159,3 +159,20 @@ def _children(pid: int) -> list[int]:
     except OSError:
         return []
     return [int(c) for c in text.split()]
+
+
+def test_what_paper_does_before_it_forks_imports_no_report_builder_and_no_scipy_stats():
+    """Everything ``etdac paper`` runs before the fork (--window check, the out-folder check, the shared
+    build) delays the long run, the job's critical path: it must not import the report builder's
+    matplotlib and sympy (~1.5 s) or scipy.stats (~1 s; the trend rule's Theil-Sen is etdac's own)."""
+    code = ("import argparse, sys, pathlib, tempfile\n"
+            "from etdac import cli_report as c\n"
+            "from etdac.model.scenario import paper_scenario\n"
+            "from etdac.streaming import build_shared\n"
+            "c._window(argparse.Namespace(window=(11.0, 12.0)))\n"
+            "c._check_paper_out(pathlib.Path(tempfile.mkdtemp()))\n"
+            "build_shared(paper_scenario())\n"
+            "print(sorted(m for m in ('matplotlib', 'sympy', 'scipy.stats', 'etdac.reports.build') "
+            "if m in sys.modules))\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=600, check=True)
+    assert out.stdout.strip() == "[]", out.stdout + out.stderr

@@ -136,8 +136,9 @@ def _start_long_horizon(sc, args: argparse.Namespace):
     return BackgroundJob(long_run, sc, args.long_horizon)
 
 
-def _long_horizon(job, out: Path, args: argparse.Namespace) -> None:
-    """Wait for the long run of ``etdac paper`` and write it into ``out/long_horizon`` (nothing for T = 0).
+def _long_horizon(job, out: Path, args: argparse.Namespace):
+    """Wait for the long run of ``etdac paper``, write it into ``out/long_horizon`` (nothing for T = 0) and
+    return its verification report (None when there is none: T = 0 or the run failed).
 
     Its files are recorded as derived in ``out``'s manifest too, so the report
     shows only the long run of this paper run, and a new run in ``out`` removes
@@ -149,13 +150,13 @@ def _long_horizon(job, out: Path, args: argparse.Namespace) -> None:
     from .run import add_derived, write_outputs
     from .streaming import write_verification
     if job is None:
-        return
+        return None
     T = args.long_horizon
     try:
         run, report, wall = job.result()
     except Exception as err:  # noqa: BLE001 - the long run must not cost the main report
         print(f"etdac: long-horizon run failed ({type(err).__name__}: {err}); the report omits it", file=sys.stderr)
-        return
+        return None
     target = real_subdir(out, LONG_DIR)   # a real folder: never written through a planted link
     write_outputs(run, target, wall, sample_dt=0.1)
     written = write_verification(target, report)
@@ -165,6 +166,7 @@ def _long_horizon(job, out: Path, args: argparse.Namespace) -> None:
     where = " (in a background process, beside the main run)" if job.forked else ""
     print(f"long horizon: {T:g} s simulated and verified in streaming mode in {wall:.1f} s{where}; thm1.convergence "
           f"{c.status.value}; wrote {target}/")
+    return report
 
 
 def _check_paper_out(out: Path) -> None:
@@ -225,10 +227,11 @@ def _paper_with(sc, out: Path, args: argparse.Namespace, job, stages) -> int:
             verified = EXIT_INTERNAL
     waited = []
 
-    def long_horizon() -> None:   # after the run's own figures: they were drawn while the long run ran
+    def long_horizon():   # after the run's own figures: they were drawn while the long run ran
         w0 = time.perf_counter()
-        _long_horizon(job, out, args)
+        report = _long_horizon(job, out, args)
         waited.append(time.perf_counter() - w0)
+        return report
     with stages.stage("report"):
         try:
             code = _report(out, out / "report.pdf", args, long_horizon)

@@ -11,6 +11,7 @@ import os
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -23,6 +24,9 @@ from .document import (TEX_PACKAGES, BuildResult, DocumentTarget, Outcome, Repor
 from .inputs import RunInputs, TimeWindow, load_run
 from .latex import Tex, escape, math_num, render
 from .verdicts import EvidenceRun, verdict_lines
+
+if TYPE_CHECKING:
+    from ..verification import VerificationReport
 
 __all__ = ["TEX_PACKAGES", "Outcome", "ReportRequest", "BuildResult", "ReportBuildError", "DocumentTarget",
            "build_document", "tex_available", "tex_available_in",
@@ -220,10 +224,15 @@ def write_figures(inputs: RunInputs, folder: Path, window: TimeWindow) -> list[F
     return refs
 
 
-def long_horizon_context(inputs: RunInputs, folder: Path, extra_sections=()) -> dict:
-    """The "Long horizon" section (its values, figures and template) and the first page's verdicts."""
+def long_horizon_context(inputs: RunInputs, folder: Path, extra_sections=(), long_report=None) -> dict:
+    """The "Long horizon" section (its values, figures and template) and the first page's verdicts.
+
+    ``long_report``: the long run's report as its writer just wrote it into the run folder (``etdac
+    paper``), used as it is instead of being parsed back (~0.5 s for 300 s of windows); without it the
+    section reads the folder (:func:`.long_horizon.load_long_report`)."""
     from . import long_horizon as LH
-    rep = LH.load_long_report(inputs.folder)
+    rep = long_report if long_report is not None and long_report.windows is not None \
+        and long_report.windows.size >= 4 else LH.load_long_report(inputs.folder)
     files, m = LH.write_figures(rep, folder) if rep is not None else ((), None)
     own = inputs.verification
     others = [rep] if rep is not None and (own is None or rep.run != own.run) else []
@@ -234,7 +243,7 @@ def long_horizon_context(inputs: RunInputs, folder: Path, extra_sections=()) -> 
 
 
 def build_report(request: ReportRequest, environ: Mapping[str, str] | None = None, *,
-                 before_long_horizon: Callable[[], None] | None = None) -> BuildResult:
+                 before_long_horizon: Callable[[], VerificationReport | None] | None = None) -> BuildResult:
     """Render, compile and place a report.
 
     Parameters
@@ -246,6 +255,8 @@ def build_report(request: ReportRequest, environ: Mapping[str, str] | None = Non
         Called once the run's own figures are drawn, before the "Long horizon"
         section is read from the run folder: ``etdac paper`` writes its long run
         there, which ran in a background process while the figures were drawn.
+        It returns the long run's report it wrote (used as it is), or None
+        (the section reads the folder).
 
     Returns
     -------
@@ -266,10 +277,9 @@ def build_report(request: ReportRequest, environ: Mapping[str, str] | None = Non
 
     def compose(figdir: Path) -> tuple[str, list[str]]:
         refs = write_figures(inputs, figdir, request.window)
-        if before_long_horizon is not None:
-            before_long_horizon()
+        long_report = before_long_horizon() if before_long_horizon is not None else None
         context = build_context(inputs, refs, fig_name, environ)
-        context.update(long_horizon_context(inputs, figdir, context.get("extra_sections", ())))
+        context.update(long_horizon_context(inputs, figdir, context.get("extra_sections", ()), long_report))
         return render(context), [r.file for r in refs]
 
     result = build_document(request.target, compose, tex_only=request.tex_only, environ=environ)

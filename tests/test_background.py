@@ -176,3 +176,22 @@ def test_what_paper_does_before_it_forks_imports_no_report_builder_and_no_scipy_
             "if m in sys.modules))\n")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=600, check=True)
     assert out.stdout.strip() == "[]", out.stdout + out.stderr
+
+
+@pytest.mark.slow   # a 40 s long run and two reports with figures: ~30 s idle
+@needs_native
+@needs_fork
+def test_paper_reports_the_long_run_it_holds_as_report_reads_it_back_from_the_folder(tmp_path):
+    """``etdac paper`` hands the long run's report to the builder as it wrote it (no parse back); ``etdac
+    report`` of the same folder reads it from long_horizon/verification.json: the same .tex and the same
+    long-horizon figures, byte for byte (40 s: the four 10 s windows the section needs)."""
+    from etdac.cli import main
+    assert main(["paper", "--out", str(tmp_path / "run"), "--t-final", T_RUN, "--long-horizon", "40", "--tex-only",
+                 "--quiet"]) == 0
+    (tmp_path / "again").mkdir()
+    assert main(["report", str(tmp_path / "run"), "--out", str(tmp_path / "again" / "report.pdf"), "--tex-only"]) == 0
+    tex = (tmp_path / "run" / "report.tex").read_text()
+    assert "Long horizon" in tex and tex == (tmp_path / "again" / "report.tex").read_text()
+    for name in ("long_horizon.pdf", "mechanism.pdf"):
+        assert (tmp_path / "run" / "report-figures" / name).read_bytes() == \
+            (tmp_path / "again" / "report-figures" / name).read_bytes()

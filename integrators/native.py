@@ -355,22 +355,30 @@ def _source(fns: list[ca.Function], header: str, loop: str) -> str:
 OPTIMISE_MAX_SOURCE = 1_600_000
 
 
+#: Added to every default flag set.  CasADi's generated helpers (``casadi_fabs``, ``casadi_sq``,
+#: ``casadi_fmin``, hundreds of calls per point of the verification kernel) are global functions, and
+#: in position-independent code gcc may not inline a global function that another library could
+#: interpose: each stayed a call through the PLT, even at -O2.  Nothing in these libraries is meant
+#: to be interposed.  Measured on the paper's kernel (flow, phase 1, real node states, loaded by
+#: ctypes as etdac does, 8 alternating runs): 1.88 us/point at -O1 (the old policy), 1.76 at -O2,
+#: 1.66 at -O1 with this flag, 1.19 at -O2 with it.  Inlining changes no result (no fast-math).
+NO_INTERPOSITION = "-fno-semantic-interposition"
+
 #: Changes whenever :func:`_cflags` chooses differently, so cached builds are not reused across policies.
-_CFLAGS_POLICY = f"-O1 up to {OPTIMISE_MAX_SOURCE} bytes, else -O0"
+_CFLAGS_POLICY = f"-O1 up to {OPTIMISE_MAX_SOURCE} bytes, else -O0; {NO_INTERPOSITION}"
 
 
 def _cflags(source_size: int = 0) -> list[str]:
-    """``$ETDAC_CFLAGS``, else ``-O1``, or ``-O0`` for a source above OPTIMISE_MAX_SOURCE.
-
-    The verification kernel's flags, and the compiled loop's beyond
-    LOOP_O2_MAX_SOURCE (:func:`_loop_cflags`)."""
+    """``$ETDAC_CFLAGS``, else ``-O1``, or ``-O0`` for a source above OPTIMISE_MAX_SOURCE (with
+    :data:`NO_INTERPOSITION`): the flags of a source beyond LOOP_O2_MAX_SOURCE (:func:`_loop_cflags`)."""
     if os.environ.get("ETDAC_CFLAGS"):
         return os.environ["ETDAC_CFLAGS"].split()
-    return ["-O1"] if source_size <= OPTIMISE_MAX_SOURCE else ["-O0"]
+    return ["-O1" if source_size <= OPTIMISE_MAX_SOURCE else "-O0", NO_INTERPOSITION]
 
 
-#: Loop sources up to this size are compiled at -O2 (measured on the paper model, 0.7 MB with DP5,
-#: warm loop on 100 s: 1.2 s of CPU against 1.45 s at -O1; the build 4.6 s of CPU against 3.3 s).
+#: Sources up to this size are compiled at -O2 (measured on the paper model, 0.7 MB with DP5,
+#: warm loop on 100 s: 1.2 s of CPU against 1.45 s at -O1; the build 4.6 s of CPU against 3.3 s;
+#: the paper's verification kernel, 0.19 MB, builds in 2.2 s at -O2 against 2.0 s at -O1).
 #: Beyond it -O2's build time grows faster than the source (DOP853 paper model, 1.4 MB: 17 s
 #: against 7 s at -O1), so :func:`_cflags` decides.  No ``-march``: a cached library must run on
 #: every machine of the same kind, not only on the CPU that built it.
@@ -380,9 +388,10 @@ _LOOP_CFLAGS_POLICY = f"-O2 up to {LOOP_O2_MAX_SOURCE} bytes, then {_CFLAGS_POLI
 
 
 def _loop_cflags(source_size: int) -> list[str]:
-    """Flags of the compiled loop: ``$ETDAC_CFLAGS``, else -O2 up to LOOP_O2_MAX_SOURCE, else :func:`_cflags`."""
+    """Flags of the compiled loop and of the verification kernel: ``$ETDAC_CFLAGS``, else -O2 (with
+    :data:`NO_INTERPOSITION`) up to LOOP_O2_MAX_SOURCE, else :func:`_cflags`."""
     if not os.environ.get("ETDAC_CFLAGS") and source_size <= LOOP_O2_MAX_SOURCE:
-        return ["-O2"]
+        return ["-O2", NO_INTERPOSITION]
     return _cflags(source_size)
 
 

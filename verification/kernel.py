@@ -134,9 +134,9 @@ class CheckKernel:
         self.nx, self.np = cl.layout.size, cl.p_layout.size
         self.pairs = cl.layout.pairs
         self.fns = [(build or phase_functions)(cl, k) for k in range(len(cl.components))]
-        self.lib = None
+        self.lib = self.so_path = None
         if compiled:
-            from ..integrators.native import _cflags, build_library, load_library
+            from ..integrators.native import _loop_cflags, build_library, load_library
             with tempfile.TemporaryDirectory() as tmp:
                 cg = ca.CodeGenerator("ck.c", {"with_header": False, "casadi_real": "double",
                                                "casadi_int": "long long"})
@@ -147,7 +147,10 @@ class CheckKernel:
                 source = (Path(tmp, "ck.c").read_text() + _REDUCE
                           + "\n".join(_driver(f, self.nx) for pair in self.fns for f in pair))
             # from the checked descriptor, as every cached library (a bare CDLL(path) loaded whatever was there)
-            self.lib = load_library(build_library(source, "etdac_checks", _cflags(len(source))))
+            # -O2 as the loop (the kernel runs at every node of every step: 4.8 million points over
+            # etdac paper's 300 s long run), without interposition (native.NO_INTERPOSITION): 1.5x faster
+            self.so_path = build_library(source, "etdac_checks", _loop_cflags(len(source)))
+            self.lib = load_library(self.so_path)
             self.c_fns = {}
             for pair in self.fns:
                 for f in pair:

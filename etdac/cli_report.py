@@ -4,7 +4,7 @@
 simulate -> verify -> report for the embedded paper scenario in one go.
 
 Exit codes: 0 success (also ``--tex-only`` without TeX), 2 bad input or TeX
-missing without ``--tex-only``, 1 internal failure (including a latexmk
+missing without ``--tex-only``, 1 internal failure (including a pdflatex
 error on the generated document), and for ``paper`` 3 when a required check
 of the verification fails (the report is still written).
 """

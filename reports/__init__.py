@@ -3,7 +3,7 @@
 Layers: :mod:`.inputs` (read a run folder), :mod:`.figures` (data ->
 matplotlib), :mod:`.equations` and :mod:`.context` (what is printed),
 :mod:`.latex` (escaping and rendering only), :mod:`.build` (a run's report),
-:mod:`.document` (build any LaTeX document into a folder safely: latexmk, owner record).
+:mod:`.document` (build any LaTeX document into a folder safely: pdflatex, owner record).
 """
 
 import importlib

@@ -1,7 +1,7 @@
-"""Build a report: run folder -> figures + ``.tex`` -> PDF with ``latexmk``.
+"""Build a report: run folder -> figures + ``.tex`` -> PDF with ``pdflatex``.
 
 This module draws the run's figures and renders the document; placing it
-(private build folder, latexmk, replacing only files this builder wrote) is
+(private build folder, pdflatex, replacing only files this builder wrote) is
 :func:`.document.build_document`, shared with ``etdac sweep report``.
 """
 
@@ -268,7 +268,7 @@ def build_report(request: ReportRequest, environ: Mapping[str, str] | None = Non
         Bad run folder, or an existing ``.tex``, PDF or figure folder at the
         target that this builder did not write (before anything is written).
     ReportBuildError
-        latexmk failed; nothing is moved into place.
+        pdflatex failed; nothing is moved into place.
     """
     environ = dict(os.environ if environ is None else environ)
     inputs = load_run(request.run_dir)

@@ -1,4 +1,4 @@
-"""Build a LaTeX document into a folder safely: the one place that runs ``latexmk`` and replaces files.
+"""Build a LaTeX document into a folder safely: the one place that runs ``pdflatex`` and replaces files.
 
 :func:`build_document` is what ``etdac report`` (:mod:`.build`) and ``etdac
 sweep report`` (:mod:`etdac.sweep.report`) share.  A document is a PDF path
@@ -8,10 +8,10 @@ The protections against hostile names and folders (issue 12) live here:
 * everything is produced in a private ``mkdtemp`` folder next to the target
   and moved into place only when complete, so a failed build leaves no
   partial document;
-* latexmk always compiles the fixed name ``./report.tex`` in that folder,
+* pdflatex always compiles the fixed name ``./report.tex`` in that folder,
   with ``-no-shell-escape``: the user's file name never reaches its command
-  line, and a ``texmf.cnf`` or ``latexmkrc`` that enables ``\\write18``
-  cannot make a document run commands;
+  line, and a ``texmf.cnf`` that enables ``\\write18`` cannot make a document
+  run commands (pdflatex is run directly, so no ``latexmkrc`` is read either);
 * a file or folder at the target is replaced only if its SHA-256 is the one
   this builder recorded when it wrote it (``<stem>-figures/.etdac-report.json``),
   so a user's own ``thesis.tex`` or ``thesis-figures/myfig.png`` is never
@@ -41,12 +41,17 @@ __all__ = ["TEX_PACKAGES", "Outcome", "BuildResult", "ReportBuildError", "Docume
            "tex_available", "tex_available_in"]
 
 TEX_PACKAGES = "texlive-latex-base texlive-latex-recommended texlive-science texlive-pictures latexmk"
-#: ``-no-shell-escape`` explicitly: a texmf.cnf or latexmkrc that enables
-#: ``\write18`` must not let a report run commands.
-_LATEXMK = ("latexmk", "-pdf", "-no-shell-escape", "-interaction=nonstopmode", "-halt-on-error",
-            "-file-line-error")
+#: ``-no-shell-escape`` explicitly: a texmf.cnf that enables ``\write18`` must not let a report run
+#: commands.  pdflatex itself, not latexmk: latexmk's Perl start and file scan cost ~0.5 s of every
+#: report (the end of ``etdac paper``'s critical path), and it would read a ``latexmkrc``.
+_PDFLATEX = ("pdflatex", "-no-shell-escape", "-interaction=nonstopmode", "-halt-on-error", "-file-line-error")
+#: Files through which one pass hands cross-references (labels, pages, contents, longtable widths,
+#: PDF outlines) to the next: passes repeat until a pass leaves them as it found them, as latexmk's
+#: rule does (two passes for etdac's documents), at most MAX_PASSES.
+_HANDOVER = (".aux", ".toc", ".out", ".lof", ".lot")
+MAX_PASSES = 5
 #: The job name inside the private build folder.  The user's file name never
-#: reaches latexmk's command line (a name such as ``-pdflatex=cmd;.pdf``
+#: reaches pdflatex's command line (a name such as ``-output-directory=x.pdf``
 #: would be read as an option); the result is renamed to it afterwards.
 _JOB = "report"
 #: The record left in every figure folder this builder writes: the SHA-256 of
@@ -63,7 +68,7 @@ class Outcome(enum.Enum):
 
 
 class ReportBuildError(RuntimeError):
-    """latexmk failed on a generated document (an internal error, not bad input)."""
+    """pdflatex failed on a generated document (an internal error, not bad input)."""
 
 
 @dataclass(frozen=True)
@@ -167,7 +172,7 @@ def build_document(target: DocumentTarget, compose: Compose, *, tex_only: bool =
     tex_only : bool
         Do not compile.
     environ : mapping, optional
-        Environment of latexmk (``PATH``, ``SOURCE_DATE_EPOCH``); default ``os.environ``.
+        Environment of pdflatex (``PATH``, ``SOURCE_DATE_EPOCH``); default ``os.environ``.
 
     Returns
     -------
@@ -179,7 +184,7 @@ def build_document(target: DocumentTarget, compose: Compose, *, tex_only: bool =
         The target's folder is missing, or a ``.tex``, PDF or figure folder at
         the target was not written by this builder (nothing is written).
     ReportBuildError
-        latexmk failed; nothing is moved into place.
+        pdflatex failed; nothing is moved into place.
     """
     environ = dict(os.environ if environ is None else environ)
     target.check_replaceable()
@@ -205,19 +210,19 @@ def build_document(target: DocumentTarget, compose: Compose, *, tex_only: bool =
         return BuildResult(Outcome.TEX_ONLY, target.tex, figures, None,
                            f"wrote {target.tex} and {target.figure_dir}/ (not compiled: --tex-only)")
     return BuildResult(Outcome.NO_TEX, target.tex, figures, None,
-                       f"TeX not found (latexmk, pdflatex): wrote {target.tex}; to build the PDF install "
+                       f"TeX not found (pdflatex): wrote {target.tex}; to build the PDF install "
                        f"the Debian packages {TEX_PACKAGES}")
 
 
 def tex_available() -> bool:
-    """True when ``latexmk`` and ``pdflatex`` are on PATH."""
+    """True when ``pdflatex`` is on PATH."""
     return tex_available_in(os.environ)
 
 
 def tex_available_in(environ: Mapping[str, str]) -> bool:
     """:func:`tex_available` for the PATH of ``environ``."""
     path = environ.get("PATH", os.defpath)
-    return shutil.which("latexmk", path=path) is not None and shutil.which("pdflatex", path=path) is not None
+    return shutil.which("pdflatex", path=path) is not None
 
 
 # --------------------------------------------------------------------------
@@ -241,16 +246,28 @@ def _first_error(log: Path) -> str:
     return "see the log"
 
 
+def _handover(build: Path) -> tuple:
+    return tuple(file_sha256(p) if p.is_file() else None for p in (build / f"{_JOB}{e}" for e in _HANDOVER))
+
+
 def _compile(build: Path, environ: Mapping[str, str]) -> Path:
-    cmd = [*_LATEXMK, f"./{_JOB}.tex"]
-    try:
-        proc = subprocess.run(cmd, cwd=build, env=_latex_env(environ), capture_output=True, text=True,
-                              timeout=600, stdin=subprocess.DEVNULL)
-    except subprocess.TimeoutExpired:
-        raise ReportBuildError("latexmk did not finish within 600 s") from None
+    """pdflatex passes until the cross-references settle (:data:`_HANDOVER`); the PDF."""
+    cmd, env, before = [*_PDFLATEX, f"./{_JOB}.tex"], _latex_env(environ), None
+    for _ in range(MAX_PASSES):
+        try:
+            proc = subprocess.run(cmd, cwd=build, env=env, capture_output=True, text=True, timeout=600,
+                                  stdin=subprocess.DEVNULL)
+        except subprocess.TimeoutExpired:
+            raise ReportBuildError("pdflatex did not finish within 600 s") from None
+        if proc.returncode != 0:
+            raise ReportBuildError(f"pdflatex failed ({_first_error(build / f'{_JOB}.log')})")
+        after = _handover(build)
+        if after == before:
+            break
+        before = after
     pdf = build / f"{_JOB}.pdf"
-    if proc.returncode != 0 or not pdf.exists():
-        raise ReportBuildError(f"latexmk failed ({_first_error(build / f'{_JOB}.log')})")
+    if not pdf.exists():
+        raise ReportBuildError(f"pdflatex wrote no PDF ({_first_error(build / f'{_JOB}.log')})")
     return pdf
 
 

@@ -388,3 +388,21 @@ def test_report_has_no_overfull_boxes(verified_run, tmp_path):
     assert "Table A4: Checks" in _pdftext(tmp_path / "report.pdf")  # the check tables are there
     overfull = [line for line in log.splitlines() if line.startswith("Overfull")]
     assert overfull == []
+
+
+@pytest.mark.latex
+@needs_tex
+def test_pdflatex_passes_repeat_until_cross_references_settle(tmp_path):
+    """The builder's own pass rule: a forward reference, a page reference moved by a table of contents that
+    only appears from the second pass, and a longtable resolve to their final values (no "??")."""
+    from etdac.reports import DocumentTarget, Outcome, build_document
+    body = "".join(f"\\section{{S{k}}}\\label{{s{k}}} Text {k}. \\newpage\n" for k in range(1, 5))
+    tex = ("\\documentclass{article}\\usepackage{longtable}\\begin{document}\\tableofcontents\\newpage\n"
+           "Forward: section \\ref{s4} on page \\pageref{s4}.\n"
+           "\\begin{longtable}{ll}a & bbbbbbbbbbbbbbbbbbbb\\\\\\end{longtable}\n" + body + "\\end{document}\n")
+    res = build_document(DocumentTarget(tmp_path / "doc.pdf"), lambda figdir: (tex, []))
+    assert res.outcome is Outcome.PDF
+    text = _pdftext(tmp_path / "doc.pdf")
+    assert "??" not in text
+    # contents page 1, sections S1..S4 start on pages 2..5 (the contents shifted them by one page in pass 2)
+    assert "section 4 on page 5" in " ".join(text.split())

@@ -78,7 +78,9 @@ def _native_size(scenario: Scenario, system: Callable[[], HybridSystem], setting
     if estimate > 2 * NATIVE_MAX_INSTRUCTIONS:
         return estimate, "about "
     from .compiled import compile_system
-    return compile_system(system(), settings.tableau).steps[0].n_instructions(), ""
+    from .native import step_instructions
+    # constructing the CompiledSystem builds no Function; on a warm cache neither does the size
+    return step_instructions(compile_system(system(), settings.tableau)), ""
 
 
 def choose_backend(scenario: Scenario, system: HybridSystem | Callable[[], HybridSystem], settings: SolverSettings,

@@ -331,3 +331,98 @@ def _compile(source: str, cflags: list[str], so: Path) -> None:
         # matching pair or a mismatch, which only costs a rebuild
         os.replace(Path(tmp, "library.sha256"), so.with_suffix(".sha256"))
         os.replace(tmp_so, so)
+
+
+# --- warm-start aliases ----------------------------------------------------------------------------------------
+# A library's content key (the serialised CasADi Functions, NativeModel) costs building every Function of the
+# model; an alias maps a cheap key of what determines those Functions (native.structure_digest) to the library
+# built under the content key, plus one number measured while building it.  It is trusted no more than the
+# digest files beside the libraries: read only from a private folder, from a regular file of this user's
+# (never through a symlink), bounded and parsed strictly; it is bound to the very build it names (the SHA-256
+# recorded beside the library, so a rebuilt or replaced library orphans it); and the library still goes through
+# load_library.  Anything else -- garbage, a foreign name, a value out of range, a stale binding -- is a miss.
+
+#: An alias is five short lines (~200 bytes); a larger file is not one.
+_ALIAS_MAX_BYTES = 512
+_ALIAS_FORMAT = re.compile(r"etdac-alias 1\n([a-z]+_[0-9a-f]{20}\.so)\n([0-9a-f]{64})\n([0-9]{1,12})\n([0-9a-f]{64})\n")
+_DIGEST = re.compile(r"[0-9a-f]{64}")
+
+
+def _alias_path(prefix: str, digest: str, folder: Path) -> Path:
+    return folder / f"{prefix}_warm_{digest[:32]}.alias"
+
+
+def _read_small(path: Path, limit: int) -> str | None:
+    """The ASCII text of ``path`` if it is this user's regular file of at most ``limit`` bytes, else None.
+
+    No symlink is followed (``O_NOFOLLOW``) and a planted FIFO or device does not block the open (``O_NONBLOCK``).
+    """
+    try:
+        fd = os.open(path, os.O_RDONLY | os.O_NOFOLLOW | os.O_NONBLOCK | os.O_CLOEXEC)
+    except OSError:
+        return None
+    try:
+        st = os.fstat(fd)
+        if not (stat.S_ISREG(st.st_mode) and st.st_uid == os.getuid() and not st.st_mode & 0o022
+                and st.st_size <= limit):
+            return None
+        data = os.read(fd, limit + 1)
+    except OSError:
+        return None
+    finally:
+        os.close(fd)
+    try:
+        return data.decode("ascii") if len(data) <= limit else None
+    except UnicodeDecodeError:
+        return None
+
+
+def _recorded_digest(so: Path) -> str | None:
+    """The SHA-256 recorded beside ``so`` when it was built (:func:`_compile`), or None."""
+    text = _read_small(so.with_suffix(".sha256"), 128)
+    digest = text.strip() if text is not None else ""
+    return digest if _DIGEST.fullmatch(digest) else None
+
+
+def read_alias(prefix: str, digest: str, max_value: int) -> tuple[Path, int] | None:
+    """The library and the value :func:`write_alias` recorded under ``digest``, or None (a miss).
+
+    A hit names a library of ``prefix`` in the private cache folder whose recorded SHA-256 is the one the alias
+    was written for, and a value in ``1..max_value``.  The library's own content is not hashed here: the caller
+    loads it with :func:`load_library`, which does, and treats a refusal as a miss too.
+    """
+    if not _DIGEST.fullmatch(digest):
+        return None
+    path = _alias_path(prefix, digest, private_cache_dir())
+    text = _read_small(path, _ALIAS_MAX_BYTES)
+    m = _ALIAS_FORMAT.fullmatch(text) if text is not None else None
+    if m is None or not hmac.compare_digest(m.group(4), digest) or not m.group(1).startswith(prefix + "_"):
+        return None
+    so, value = path.parent / m.group(1), int(m.group(3))
+    recorded = _recorded_digest(so)
+    if not 1 <= value <= max_value or recorded is None or not hmac.compare_digest(recorded, m.group(2)):
+        return None
+    return so, value
+
+
+def write_alias(prefix: str, digest: str, so: Path, value: int) -> None:
+    """Record ``digest -> (so, value)`` beside ``so`` (an authentic library), atomically; never fails.
+
+    A folder that cannot be written only costs the next process the full key again.
+    """
+    recorded = _recorded_digest(so)
+    if recorded is None or not _DIGEST.fullmatch(digest) or not re.fullmatch(r"[a-z]+_[0-9a-f]{20}\.so", so.name):
+        return
+    text = f"etdac-alias 1\n{so.name}\n{recorded}\n{int(value)}\n{digest}\n"
+    try:
+        fd, tmp = tempfile.mkstemp(dir=so.parent, prefix=".alias-")
+        try:
+            with os.fdopen(fd, "w", encoding="ascii") as fh:
+                fh.write(text)
+            os.replace(tmp, _alias_path(prefix, digest, so.parent))
+        except BaseException:
+            with contextlib.suppress(OSError):
+                os.unlink(tmp)
+            raise
+    except OSError:
+        return

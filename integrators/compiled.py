@@ -48,25 +48,53 @@ class CompiledSystem:
         self.system = system
         self.tableau = tableau
         self.n_samples = int(n_samples)
-        sx = system
-        t, x, m, p = sx.t, sx.x, sx.m, sx.p
-        self.n_guards = sx.n_guards
-        self.n_modes = sx.n_modes
+        self.n_guards = system.n_guards
+        self.n_modes = system.n_modes
+        # Every Function below is built on first use: a warm start of the compiled loop loads its
+        # library through the warm-start alias (native.structure_digest) and builds none of them
+        # (on the paper model they cost 0.14 s, the step's common subexpressions most of it).
+
+    @functools.cached_property
+    def _ind_exprs(self) -> tuple[ca.SX, ...]:
+        """Per phase: the indicators, guards then switching functions."""
+        sx = self.system
         sw = [ph.switches if ph.switches is not None else ca.SX(0, 1) for ph in sx.phases]
-        ind = [ca.vertcat(sx.phase_guards(k), s) for k, s in enumerate(sw)]
-        self._ind_exprs = tuple(ind)
-        self.steps = tuple(self._build_step(ph.rhs, ind[k], k) for k, ph in enumerate(sx.phases))
-        self.indicators = tuple(ca.Function(f"indicators_{k}", [t, x, m, p], [ind[k]])
-                                for k in range(len(sx.phases)))
-        self.rhs = tuple(ca.Function(f"rhs_{k}", [t, x, m, p], [ph.rhs]) for k, ph in enumerate(sx.phases))
-        # d s / dt along the flow, to decide a mode when a switching function sits on zero.
-        self.switch_rates = tuple(
-            ca.Function(f"switch_rate_{k}", [t, x, m, p],
-                        [ca.jtimes(sw[k], x, ph.rhs) + ca.jacobian(sw[k], t)])
-            for k, ph in enumerate(sx.phases))
-        # per phase: a guard may read the phase's edges (a mechanism's q_i, d2_i)
-        self.guard_fns = tuple(ca.Function(f"guards_{k}", [t, x, p], [sx.phase_guards(k)])
-                               for k in range(len(sx.phases)))
+        return tuple(ca.vertcat(sx.phase_guards(k), s) for k, s in enumerate(sw))
+
+    @functools.cached_property
+    def steps(self) -> tuple[ca.Function, ...]:
+        """Per phase: one accepted step ``(t, y, m, h, p) -> (y1, err, G, S)`` (:meth:`_build_step`)."""
+        return tuple(self._build_step(ph.rhs, self._ind_exprs[k], k) for k, ph in enumerate(self.system.phases))
+
+    @functools.cached_property
+    def indicators(self) -> tuple[ca.Function, ...]:
+        """Per phase: the indicators (guards, then switching functions) as a Function of ``(t, x, m, p)``."""
+        sx = self.system
+        return tuple(ca.Function(f"indicators_{k}", [sx.t, sx.x, sx.m, sx.p], [ind])
+                     for k, ind in enumerate(self._ind_exprs))
+
+    @functools.cached_property
+    def rhs(self) -> tuple[ca.Function, ...]:
+        """Per phase: the mode-locked flow map as a Function of ``(t, x, m, p)``."""
+        sx = self.system
+        return tuple(ca.Function(f"rhs_{k}", [sx.t, sx.x, sx.m, sx.p], [ph.rhs]) for k, ph in enumerate(sx.phases))
+
+    @functools.cached_property
+    def switch_rates(self) -> tuple[ca.Function, ...]:
+        """Per phase: d s / dt along the flow, to decide a mode when a switching function sits on zero."""
+        sx = self.system
+        t, x = sx.t, sx.x
+        sw = [ph.switches if ph.switches is not None else ca.SX(0, 1) for ph in sx.phases]
+        return tuple(ca.Function(f"switch_rate_{k}", [t, x, sx.m, sx.p],
+                                 [ca.jtimes(sw[k], x, ph.rhs) + ca.jacobian(sw[k], t)])
+                     for k, ph in enumerate(sx.phases))
+
+    @functools.cached_property
+    def guard_fns(self) -> tuple[ca.Function, ...]:
+        """Per phase: the guards as a Function of ``(t, x, p)`` (a guard may read the phase's edges)."""
+        sx = self.system
+        return tuple(ca.Function(f"guards_{k}", [sx.t, sx.x, sx.p], [sx.phase_guards(k)])
+                     for k in range(len(sx.phases)))
 
     def _build_step(self, rhs: ca.SX, ind_expr: ca.SX, k: int) -> ca.Function:
         sx, tab = self.system, self.tableau

@@ -50,7 +50,7 @@ def resolve_backend(backend: Backend, system: HybridSystem | None = None,
     if native.compiler() is None:
         return Backend.PYTHON
     if system is not None:
-        size = compile_system(system, tableau).steps[0].n_instructions()
+        size = native.step_instructions(compile_system(system, tableau))
         if size > NATIVE_MAX_INSTRUCTIONS:
             return Backend.PYTHON
     return Backend.NATIVE

@@ -11,6 +11,8 @@ from __future__ import annotations
 
 import ctypes
 import dataclasses
+import functools
+import hashlib
 import os
 import signal
 import tempfile
@@ -24,7 +26,8 @@ import numpy as np
 
 # the compile cache lives in .cache; these names are re-exported (the verification kernel builds through them)
 from .cache import (_authentic, _file_digest, build_library, cache_dir, cached_library,  # noqa: F401
-                    compiler, expand_includes, load_library, obtain_library, private_cache_dir)
+                    compiler, expand_includes, load_library, obtain_library, private_cache_dir, read_alias,
+                    write_alias)
 from .codes import termination_of
 from .compiled import CompiledSystem
 from .solution import EventLog, HybridSolution, JumpRecord, SolverStats
@@ -130,31 +133,56 @@ class Poll:
 
 
 class NativeModel:
-    """A compiled event loop for one :class:`CompiledSystem`."""
+    """A compiled event loop for one :class:`CompiledSystem`.
+
+    A warm start (the structure's library built before) goes through the
+    warm-start alias (:func:`structure_digest`) and builds no CasADi Function;
+    otherwise the library is found, or built, under its content key.
+    """
 
     def __init__(self, cs: CompiledSystem) -> None:
         self.cs = cs
+        self.Result = _result_type(cs.system.n_state)
+        digest = structure_digest(cs)
+        warm = read_alias("etdac", digest, MAX_ALIAS_INSTRUCTIONS) if digest is not None else None
+        self.lib = None
+        if warm is not None:
+            try:
+                self.so_path, self.lib = warm[0], self._attach(warm[0])
+            except (RuntimeError, OSError):  # refused (not authentic, not this layout): only a miss
+                self.lib = None
+        if self.lib is None:
+            self.so_path = self._obtain(cs)
+            self.lib = self._attach(self.so_path)
+            if digest is not None:
+                write_alias("etdac", digest, self.so_path, cs.steps[0].n_instructions())
+
+    @staticmethod
+    def _obtain(cs: CompiledSystem) -> Path:
+        """The library under its content key: found in the cache, or generated and compiled."""
         fns = _functions(cs)
-        head, loop = _header(cs), resources.files("etdac.integrators").joinpath("native_loop.c").read_text()
+        head, loop = _header(cs), _loop_text()
         # The library's name hashes what determines its content (the serialised
         # Functions, the loop and the flag policy: the flags follow from the
         # source, hence from the key, unless $ETDAC_CFLAGS sets them), so a
         # cached build is found without running CasADi's code generator
         # (0.1-0.3 s per run on the paper model).
         key = "\0".join([ca.__version__, os.environ.get("ETDAC_CFLAGS", ""), _LOOP_CFLAGS_POLICY, head,
-                         expand_includes(loop)] + [f.serialize() for f in fns])
+                         _expanded_loop()] + [f.serialize() for f in fns])
         def make() -> tuple[str, list[str]]:  # only when no authentic build exists, under the build lock
             source = _source(fns, head, loop)
             return source, _loop_cflags(len(source))
-        self.so_path = obtain_library("etdac", key, make)
-        self.lib = load_library(self.so_path)
-        nx = cs.system.n_state
-        self.Result = _result_type(nx)
-        self.lib.etdac_result_size.restype = ctypes.c_longlong
-        if self.lib.etdac_result_size() != ctypes.sizeof(self.Result):
+        return obtain_library("etdac", key, make)
+
+    def _attach(self, so: Path) -> ctypes.CDLL:
+        """Load ``so`` (authenticated by :func:`load_library`) and check its result layout is this model's."""
+        lib = load_library(so)
+        lib.etdac_result_size.restype = ctypes.c_longlong
+        if lib.etdac_result_size() != ctypes.sizeof(self.Result):
             raise RuntimeError("native result layout mismatch (rebuild the cache)")
-        self.lib.etdac_simulate.restype = ctypes.c_int
-        self.lib.etdac_free.restype = None
+        lib.etdac_simulate.restype = ctypes.c_int
+        lib.etdac_free.restype = None
+        return lib
 
     def run(self, system, settings, time_events: np.ndarray, progress=None, start=None, *,
             chunk_dt: float = 0.0, on_chunk=None, stop: ctypes.c_int | None = None) -> HybridSolution:
@@ -278,6 +306,107 @@ def native_model(cs: CompiledSystem) -> NativeModel:
     if key not in _MODELS or _MODELS[key].cs is not cs:
         _MODELS[key] = NativeModel(cs)
     return _MODELS[key]
+
+
+#: Range an alias's step size must lie in (the largest model ever compiled was ~3 x 10^5 instructions).
+MAX_ALIAS_INSTRUCTIONS = 10**9
+
+
+def step_instructions(cs: CompiledSystem) -> int:
+    """Phase 0's step Function's size in CasADi instructions (what AUTO compares with its limit).
+
+    Read from the warm-start alias when the library of ``cs`` was built
+    before (no Function built); otherwise measured on the step Function.
+    """
+    digest = structure_digest(cs)
+    warm = read_alias("etdac", digest, MAX_ALIAS_INSTRUCTIONS) if digest is not None else None
+    return warm[1] if warm is not None else cs.steps[0].n_instructions()
+
+
+#: The packages whose code shapes the loop's Functions: the model layer writes the expressions
+#: (closed loop, laws, mechanisms, references, the parameter layout), the integrator layer turns
+#: them into Functions (compiled, tableau, this module).  Whole packages, not a list of modules:
+#: a list goes stale silently when code moves between modules, and a change elsewhere in them
+#: costs one run the content key (the library itself is content-keyed: gcc does not run again).
+#: The verification layer is not among them: its kernel is a library of its own, under its own key.
+_SHAPING_PACKAGES = ("etdac.model", "etdac.integrators")
+
+
+def _process_start() -> float | None:
+    """When this process started (seconds since the epoch, from ``/proc``), or None where that is not known."""
+    try:
+        ticks = int(Path("/proc/self/stat").read_text().rsplit(")", 1)[1].split()[19])
+        boot = next(int(line.split()[1]) for line in Path("/proc/stat").read_text().splitlines()
+                    if line.startswith("btime "))
+        return boot + ticks / os.sysconf("SC_CLK_TCK")
+    except (OSError, ValueError, IndexError, StopIteration):
+        return None
+
+
+@functools.cache
+def _code_digest() -> str | None:
+    """SHA-256 of the names and sources of the ``.py`` files of :data:`_SHAPING_PACKAGES` (~0.4 MB, ~3 ms).
+
+    Once per process.  None (no warm start in this process) when a file
+    changed after the process started, or the start is not known: the
+    modules it imported may then be older than the files, and an alias
+    written from them would give the next process a library of old code.
+    """
+    start = _process_start()
+    if start is None:
+        return None
+    h = hashlib.sha256()
+    for pkg in _SHAPING_PACKAGES:
+        for entry in sorted((e for e in resources.files(pkg).iterdir() if e.name.endswith(".py")),
+                            key=lambda e: e.name):
+            if Path(str(entry)).stat().st_mtime >= start - 1.0:  # 1 s: the start is known to a clock tick
+                return None
+            data = entry.read_bytes()
+            h.update(f"{pkg}/{entry.name}\0{len(data)}\0".encode())
+            h.update(data)
+    return h.hexdigest()
+
+
+@functools.cache
+def _loop_text() -> str:
+    """``native_loop.c`` as shipped (its headers are inserted by :func:`expand_includes`)."""
+    return resources.files("etdac.integrators").joinpath("native_loop.c").read_text()
+
+
+@functools.cache
+def _expanded_loop() -> str:
+    """``native_loop.c`` with its headers inserted: what both keys hash (once per process, ~6 ms)."""
+    return expand_includes(_loop_text())
+
+
+def _floats(a) -> str:
+    arr = np.asarray(a, dtype=float)
+    return f"{arr.shape}:{arr.tobytes().hex()}"
+
+
+def structure_digest(cs: CompiledSystem) -> str | None:
+    """The warm-start key of ``cs``'s library: SHA-256 of what its content key is a function of.
+
+    The content key (:meth:`NativeModel._obtain`) hashes the serialised
+    Functions, which needs every Function built (0.2 s on the paper model).
+    They are determined by the system's expressions, hence by its
+    :attr:`~.system.HybridSystem.structure` and the code that writes them
+    (:func:`_code_digest`), and by the tableau and ``n_samples``; the rest of
+    the content key (CasADi's version, ``$ETDAC_CFLAGS``, the flag policy, the
+    sizes and dispatch tables, the loop) is hashed here as it is there.  None
+    for a system without a structure key, or when the code's digest is not
+    known (:func:`_code_digest`): then only the content key is used.
+    """
+    sysm, tab = cs.system, cs.tableau
+    code = _code_digest() if sysm.structure else None
+    if code is None:
+        return None
+    parts = ["etdac warm-start key 1", sysm.structure, tab.name, str(tab.order), str(tab.error_order),
+             str(tab.n_stages), tab.error_norm.value, str(tab.dense_order), _floats(tab.a), _floats(tab.c),
+             *(_floats(e) for e in tab.errors), _floats(tab.dense), str(cs.n_samples), ca.__version__,
+             np.__version__, os.environ.get("ETDAC_CFLAGS", ""), _LOOP_CFLAGS_POLICY, _header(cs),
+             _expanded_loop(), code]
+    return hashlib.sha256("\0".join(parts).encode()).hexdigest()
 
 
 def _dense_fn(f: ca.Function, name: str) -> ca.Function:

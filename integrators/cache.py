@@ -389,7 +389,9 @@ def read_alias(prefix: str, digest: str, max_value: int) -> tuple[Path, int] | N
 
     A hit names a library of ``prefix`` in the private cache folder whose recorded SHA-256 is the one the alias
     was written for, and a value in ``1..max_value``.  The library's own content is not hashed here: the caller
-    loads it with :func:`load_library`, which does, and treats a refusal as a miss too.
+    loads it with :func:`load_library`, which does, and treats a refusal as a miss too.  Only the private
+    cache folder is looked in: an alias written beside a library that a read-only cache sent to
+    :func:`fallback_dir` is not found (those runs take the content key, as before aliases).
     """
     if not _DIGEST.fullmatch(digest):
         return None

@@ -29,12 +29,26 @@ from importlib import resources
 from pathlib import Path
 
 
+#: ``compiler()``'s answer per ``($CC, $PATH, working folder)``: the kernel and backend checks ask for every
+#: segment of a streamed run, and each search stats every PATH entry (5 400 stats per 100 s segments).
+_COMPILERS: dict = {}
+
+
 def compiler() -> str | None:
-    """The C compiler to use (``$CC`` or gcc/cc on PATH), or None."""
-    for cand in (os.environ.get("CC"), "gcc", "cc"):
-        if cand and shutil.which(cand):
-            return shutil.which(cand)
-    return None
+    """The C compiler to use (``$CC`` or gcc/cc on PATH), or None.
+
+    Looked up once per environment: a changed ``$CC`` or ``$PATH`` (or, for a
+    relative ``$CC``, working folder) is looked up again; a compiler installed
+    into an unchanged ``$PATH`` while the process runs is not seen.
+    """
+    try:
+        here = os.getcwd()
+    except OSError:   # a removed working folder: relative names resolve nowhere, as shutil.which finds
+        here = None
+    key = (os.environ.get("CC"), os.environ.get("PATH"), here)
+    if key not in _COMPILERS:
+        _COMPILERS[key] = next((shutil.which(c) for c in key[:1] + ("gcc", "cc") if c and shutil.which(c)), None)
+    return _COMPILERS[key]
 
 
 def cache_dir() -> Path:

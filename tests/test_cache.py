@@ -179,3 +179,23 @@ def test_every_compiled_library_is_loaded_through_the_checked_loader():
             if m.group(1).strip() != "None":  # libc itself, not a built library
                 offenders.append(f"{path.relative_to(root)}: {m.group(0)}")
     assert not offenders
+
+
+def test_the_compiler_is_looked_up_again_when_the_environment_changes(monkeypatch, tmp_path):
+    """compiler() is remembered per ($CC, $PATH): a CC or PATH set later is still obeyed, and a lookup
+    that was made is not repeated (it stats every PATH entry, once per segment of a streamed run)."""
+    bindir = tmp_path / "bin"
+    bindir.mkdir()
+    mine = bindir / "mycc"
+    mine.write_text("#!/bin/sh\nexit 0\n")
+    mine.chmod(0o755)
+    monkeypatch.setenv("PATH", str(bindir))
+    monkeypatch.delenv("CC", raising=False)
+    assert cache.compiler() is None                       # neither gcc nor cc in this PATH
+    monkeypatch.setenv("CC", "mycc")
+    assert cache.compiler() == str(mine)                  # found in PATH as $CC
+    calls = []
+    monkeypatch.setattr(cache.shutil, "which", lambda *a, **k: calls.append(a) or None)
+    assert cache.compiler() == str(mine) and calls == []  # the same environment: no new search
+    monkeypatch.setenv("CC", str(tmp_path / "missing"))
+    assert cache.compiler() is None and calls             # a new $CC is looked up (and not found)

@@ -20,7 +20,7 @@ import numpy as np
 
 from .integrators.hybrid import resolve_backend
 from .integrators.settings import Backend, Record
-from .integrators.solution import EventLog, HybridSolution, SolverStats
+from .integrators.solution import EventLog, HybridSolution, SolverStats, event_log
 from .run import Run, atomic_write
 
 
@@ -34,11 +34,11 @@ class _Collector:
         self.last = None
 
     def __call__(self, seg: HybridSolution) -> None:
-        recs = seg.jumps
-        self.t.append(np.array([r.t for r in recs], dtype=float))
-        self.br.append(np.array([r.bracket for r in recs], dtype=float))
-        self.count.append(np.array([len(r.guards) for r in recs], dtype=np.int64))
-        self.guards.append(np.array([g for r in recs for g in r.guards], dtype=np.int64))
+        log = event_log(seg.jumps)     # a streamed segment's jumps are arrays already
+        self.t.append(np.asarray(log.t, dtype=float))
+        self.br.append(np.asarray(log.bracket, dtype=float))
+        self.count.append(np.diff(log.offsets).astype(np.int64))
+        self.guards.append(np.asarray(log.guards[log.offsets[0]:log.offsets[-1]], dtype=np.int64))
         self.st.append(seg.samples_t)
         self.sj.append(seg.samples_j)
         self.sx.append(seg.samples_x)

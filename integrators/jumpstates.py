@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .solution import EventLog
+from .jumps import event_log
 
 
 def changes(before: np.ndarray, after: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -27,8 +27,9 @@ def changes(before: np.ndarray, after: np.ndarray) -> tuple[np.ndarray, np.ndarr
     return where.astype(np.int64), np.asarray(after, dtype=float)[where]
 
 
-def jump_states(sol) -> tuple[np.ndarray, np.ndarray]:
-    """``(x_before, x_after)``, each ``(K, n)``: the state just before and just after every jump of ``sol``.
+def jump_states(sol, log=None) -> tuple[np.ndarray, np.ndarray]:
+    """``(x_before, x_after)``, each ``(K, n)``: the state just before and just after every jump of ``sol``
+    (``log``: ``event_log(sol.jumps)`` when the caller has it).
 
     Raises
     ------
@@ -37,28 +38,26 @@ def jump_states(sol) -> tuple[np.ndarray, np.ndarray]:
         (``Record.EVENTS``, the asynchronous integrator): there is no state
         at the jump times to rebuild from.
     """
-    jumps = sol.jumps
-    K, nx = len(jumps), int(sol.x_start.size)
+    log = event_log(sol.jumps) if log is None else log
+    K, nx = len(log), int(sol.x_start.size)
     if K == 0:
         return np.zeros((0, nx)), np.zeros((0, nx))
-    if not sol.has_dense or (isinstance(jumps, EventLog) and jumps.value_offsets is None) \
-            or (not isinstance(jumps, EventLog) and jumps[0].where is None):
+    if not sol.has_dense or log.value_offsets is None:
         raise ValueError("the states at the jumps need the dense output and the jumps' changes (Record.DENSE)")
-    jb = np.fromiter((r.j for r in jumps), dtype=np.int64, count=K) - 1   # hybrid index just before each jump
+    jb = log.hybrid_j() - 1                                        # hybrid index just before each jump
     last = np.searchsorted(sol.j, jb, side="right") - 1           # the last step of that index
     ok = (last >= 0) & (sol.j[np.maximum(last, 0)] == jb)
     xb = np.zeros((K, nx))
     s = last[ok]
     xb[ok] = sol.y0[s] + sol.G[s].sum(axis=2)                     # the dense output at theta = 1
     # every jump's changes in one scatter (not a row assignment per jump: 10^5 jumps in 300 s)
-    records = [jumps[k] for k in range(K)] if isinstance(jumps, EventLog) else jumps
-    sizes = np.fromiter((r.where.size for r in records), dtype=np.int64, count=K)
+    vo = log.value_offsets
+    sizes = np.diff(vo)
     xa = xb.copy()
     if sizes.sum():
-        xa[np.repeat(np.arange(K), sizes), np.concatenate([r.where for r in records])] = \
-            np.concatenate([r.values for r in records])
+        xa[np.repeat(np.arange(K), sizes), log.where[vo[0]:vo[-1]]] = log.values[vo[0]:vo[-1]]
     for k in np.flatnonzero(~ok):   # no step since the previous jump (rare): its after-state, in order
         xb[k] = xa[k - 1] if k else sol.x_start
         xa[k] = xb[k]
-        xa[k, records[k].where] = records[k].values
+        xa[k, log.where[vo[k]:vo[k + 1]]] = log.values[vo[k]:vo[k + 1]]
     return xb, xa

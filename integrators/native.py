@@ -194,7 +194,8 @@ class NativeModel:
 
         def piece() -> HybridSolution:
             now = time.perf_counter()
-            sol = self._solution(sysm, res, settings, now - at["wall"], at["t"], at["x"], at["j"])
+            sol = self._solution(sysm, res, settings, now - at["wall"], at["t"], at["x"], at["j"],
+                                 as_arrays=on_chunk is not None)
             total = sol.stats
             sol = dataclasses.replace(sol, stats=_since(total, at["stats"]))
             at.update(t=sol.t_end, x=sol.x_end, j=at["j"] + len(sol.jumps), stats=total, wall=now)
@@ -212,7 +213,10 @@ class NativeModel:
             self.lib.etdac_free(ctypes.byref(res))
 
     def _solution(self, sysm, res, settings, wall: float, t_start: float, x_start: np.ndarray,
-                  j0: int = 0) -> HybridSolution:
+                  j0: int = 0, as_arrays: bool = False) -> HybridSolution:
+        """What the loop recorded as a solution; ``as_arrays``: a streamed segment's jumps as an EventLog (the
+        readers' form: one JumpRecord per jump, 3 us each in this thread that holds the interpreter lock, is
+        what a stored dense run keeps)."""
         termination = termination_of(res.termination, "the native event loop")
         nx, nm, d = sysm.n_state, sysm.n_modes, settings.tableau.dense.shape[1]
         N, K = res.n_steps, res.n_jumps
@@ -221,16 +225,22 @@ class NativeModel:
         fired = arr(res.fired, (res.n_fired,), np.int64)
         jstart, jcount = arr(res.jstart, (K,), np.int64), arr(res.jcount, (K,), np.int64)
         jt, jbr = arr(res.jt, (K,)), arr(res.jbracket, (K,))
-        if settings.recording.dense:
+        offsets = np.append(jstart, res.n_fired).astype(np.int64)
+        if not settings.recording.dense:
+            jumps = EventLog(jt, jbr, offsets, fired)
+        else:
             # what each jump changed (jumpstates.jump_states rebuilds both sides from the dense output)
             V = res.n_vals
             vals, where = arr(res.jvals, (V,)), arr(res.jwhere, (V,), np.int64)
-            vo = np.append(arr(res.jvstart, (K,), np.int64), V).tolist()
-            jumps = tuple(JumpRecord(float(jt[k]), j0 + k + 1,
-                                     tuple(int(g) for g in fired[jstart[k]:jstart[k] + jcount[k]]),
-                                     where[vo[k]:vo[k + 1]], vals[vo[k]:vo[k + 1]], float(jbr[k])) for k in range(K))
-        else:
-            jumps = EventLog(jt, jbr, np.append(jstart, res.n_fired).astype(np.int64), fired)
+            vo = np.append(arr(res.jvstart, (K,), np.int64), V)
+            if as_arrays:
+                jumps = EventLog(jt, jbr, offsets, fired, where, vals, vo, np.arange(j0 + 1, j0 + K + 1))
+            else:
+                vo = vo.tolist()
+                jumps = tuple(JumpRecord(float(jt[k]), j0 + k + 1,
+                                         tuple(int(g) for g in fired[jstart[k]:jstart[k] + jcount[k]]),
+                                         where[vo[k]:vo[k + 1]], vals[vo[k]:vo[k + 1]], float(jbr[k]))
+                              for k in range(K))
         M = res.n_samples
         st = res.stats
         stats = SolverStats(**{f: getattr(st, f) for f, _ in _Stats._fields_})

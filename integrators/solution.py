@@ -19,6 +19,7 @@ import numpy as np
 
 from ..model.errors import InputError
 from ..model.npzread import member_start
+from .jumps import EventLog, JumpRecord, event_log  # noqa: F401 - re-exported: the solution's jump types
 from .settings import Record, SolverSettings
 
 
@@ -35,92 +36,6 @@ class Termination(enum.Enum):
     @property
     def success(self) -> bool:
         return self is Termination.REACHED_T_FINAL
-
-
-@dataclass(frozen=True, eq=False)
-class JumpRecord:
-    """One jump: the guards that fired together at time ``t``, and what the jump changed.
-
-    Attributes
-    ----------
-    t : float
-        Event time (right end of the root bracket, so every firing guard is <= 0).
-    j : int
-        Hybrid time index *after* the jump (the first jump has ``j = 1``).
-    guards : tuple of int
-        Firing guards (0-based), ascending: the order the jump maps were applied.
-    where, values : ndarray or None
-        The state entries the jump changed (indices, ascending) and their
-        values after it -- for this closed loop the firing agents' ``x_hat_i``
-        and ``f_i`` (eq. 7), not the whole state: memory grows with events x
-        (what changed), not events x n.  The state before the jump is the
-        dense output at ``t`` (:func:`.jumpstates.jump_states` rebuilds both
-        sides).  None when the run kept only its event log (``Record.EVENTS``).
-    bracket : float
-        Width in seconds of the root bracket that located ``t`` (0 for a guard
-        that was already non-positive at the start of a flow).
-    """
-
-    t: float
-    j: int
-    guards: tuple
-    where: np.ndarray | None
-    values: np.ndarray | None
-    bracket: float
-
-    def after(self, before: np.ndarray) -> np.ndarray:
-        """The state after the jump from the state before it."""
-        x = np.array(before, dtype=float)
-        x[self.where] = self.values
-        return x
-
-
-@dataclass(frozen=True, eq=False)
-class EventLog:
-    """The jumps of a run kept as arrays: a sequence of JumpRecord.
-
-    A million jumps as Python objects cost about a gigabyte; as arrays, 30 MB.
-    Records are built on access.
-
-    Attributes
-    ----------
-    t, bracket : ndarray, shape (K,)
-    offsets : ndarray, shape (K + 1,)
-        Jump ``k`` fired ``guards[offsets[k]:offsets[k + 1]]``.
-    guards : ndarray of int
-    where, values, value_offsets : ndarray or None
-        Jump ``k`` changed the entries ``where[value_offsets[k]:value_offsets[k + 1]]`` to
-        ``values[...]`` (:attr:`JumpRecord.where`); None when only the event log was kept.
-    """
-
-    t: np.ndarray
-    bracket: np.ndarray
-    offsets: np.ndarray
-    guards: np.ndarray
-    where: np.ndarray | None = None
-    values: np.ndarray | None = None
-    value_offsets: np.ndarray | None = None
-
-    def __len__(self) -> int:
-        return int(self.t.size)
-
-    def __getitem__(self, k):
-        if isinstance(k, slice):
-            return [self[i] for i in range(*k.indices(len(self)))]
-        k = range(len(self))[k]
-        g = tuple(int(v) for v in self.guards[self.offsets[k]:self.offsets[k + 1]])
-        if self.value_offsets is None:
-            return JumpRecord(float(self.t[k]), k + 1, g, None, None, float(self.bracket[k]))
-        lo, hi = self.value_offsets[k], self.value_offsets[k + 1]
-        return JumpRecord(float(self.t[k]), k + 1, g, self.where[lo:hi], self.values[lo:hi], float(self.bracket[k]))
-
-    def __iter__(self):
-        return (self[k] for k in range(len(self)))
-
-    def times_of(self, guard: int) -> np.ndarray:
-        """Times at which ``guard`` fired, vectorised."""
-        owner = np.repeat(np.arange(len(self)), np.diff(self.offsets))
-        return self.t[owner[self.guards == guard]]
 
 
 @dataclass
@@ -369,21 +284,10 @@ def _atomic(path: Path, write) -> str:
 
 
 def _jump_arrays(jumps) -> dict:
-    if isinstance(jumps, EventLog):
-        out = {"jump_t": jumps.t, "jump_bracket": jumps.bracket, "jump_offsets": jumps.offsets,
-               "jump_guards": jumps.guards}
-        if jumps.value_offsets is not None:
-            out.update(jump_where=jumps.where, jump_values=jumps.values, jump_value_offsets=jumps.value_offsets)
-        return out
-    counts = [len(r.guards) for r in jumps]
-    out = {"jump_t": np.array([r.t for r in jumps], dtype=float),
-           "jump_bracket": np.array([r.bracket for r in jumps], dtype=float),
-           "jump_offsets": np.concatenate([[0], np.cumsum(counts)]).astype(np.int64),
-           "jump_guards": np.array([g for r in jumps for g in r.guards], dtype=np.int64)}
-    if jumps and jumps[0].where is not None:
-        out["jump_where"] = np.concatenate([r.where for r in jumps]).astype(np.int64)
-        out["jump_values"] = np.concatenate([r.values for r in jumps]).astype(float)
-        out["jump_value_offsets"] = np.concatenate([[0], np.cumsum([r.where.size for r in jumps])]).astype(np.int64)
+    log = event_log(jumps)
+    out = {"jump_t": log.t, "jump_bracket": log.bracket, "jump_offsets": log.offsets, "jump_guards": log.guards}
+    if log.value_offsets is not None:
+        out.update(jump_where=log.where, jump_values=log.values, jump_value_offsets=log.value_offsets)
     return out
 
 

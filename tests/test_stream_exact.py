@@ -233,3 +233,49 @@ def test_a_signal_stops_simulate_verify_with_the_loop_in_its_thread(tmp_path, si
     assert proc.returncode == rc, err
     assert waited < 15.0, waited   # the run needs many minutes; a lost signal or a hung thread fails
     assert not out.exists() or not list(out.rglob("*.tmp"))
+
+
+def _same(a, b) -> bool:
+    a, b = np.asarray(a), np.asarray(b)
+    return a.dtype == b.dtype and a.shape == b.shape and np.array_equal(a, b)
+
+
+def test_a_segments_jumps_as_arrays_read_as_its_records():
+    """A streamed segment carries its jumps as arrays (EventLog, hybrid index continued from the run's).
+    Its records are the one-piece run's, bit for bit, and every reader of a segment -- the event log
+    simulate --verify keeps, the firings of Table 2, the states on both sides of every jump, V at the
+    jumps -- gets from the arrays exactly what it gets from the same jumps as records.  On 8 s of the
+    paper scenario (both phases: the link failure at 6 s) with a 2 ms simultaneity window, so that
+    hundreds of jumps fire several agents at once."""
+    import dataclasses
+    from etdac.integrators.hybrid import simulate
+    from etdac.integrators.jumpstates import jump_states
+    from etdac.integrators.solution import EventLog
+    from etdac.streaming import _Collector
+    from etdac.verification.context import JumpRows, VerifySettings, build_context
+    from etdac.verification.theorem2 import firings
+    base = SolverSettings()
+    s = dataclasses.replace(base, events=dataclasses.replace(base.events, simultaneity=2e-3))
+    cl = build_closed_loop(paper_scenario().with_t_final(8.0))
+    whole = simulate(cl.system, s)
+    pieces = list(simulate_segments(cl.system, s, 0.5))
+    assert all(isinstance(p.jumps, EventLog) for p in pieces)
+    records = [r for p in pieces for r in p.jumps]
+    assert len(records) == len(whole.jumps) > 1000
+    for a, b in zip(records, whole.jumps):
+        assert (a.t, a.j, a.guards, a.bracket) == (b.t, b.j, b.guards, b.bracket)
+        assert _same(a.where, b.where) and _same(a.values, b.values)
+    kept, kept_records, several, phases = _Collector(), _Collector(), 0, set()
+    for p in pieces:
+        as_records = dataclasses.replace(p, jumps=tuple(p.jumps))
+        assert all(_same(x, y) for x, y in zip(firings(p), firings(as_records)))
+        assert all(_same(x, y) for x, y in zip(jump_states(p), jump_states(as_records)))
+        rows, rows_records = (build_context(q, cl, VerifySettings()).jumps for q in (p, as_records))
+        assert all(_same(getattr(rows, f.name), getattr(rows_records, f.name)) for f in dataclasses.fields(JumpRows))
+        kept(p)
+        kept_records(as_records)
+        several += int((np.diff(p.jumps.offsets) > 1).sum())
+        phases |= set(p.phase.tolist())
+    log, log_records = (k.solution(cl.system, s, cl.system.x0).jumps for k in (kept, kept_records))
+    assert all(_same(getattr(log, f), getattr(log_records, f)) for f in ("t", "bracket", "offsets", "guards"))
+    assert several > 100 and phases == {0, 1}

@@ -7,6 +7,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ..integrators.jumps import event_log
 from .constants import proof_constants
 from .result import Tolerance
 from .samples import sample_phases
@@ -154,15 +155,15 @@ def phases_at(layout, t) -> np.ndarray:
 def _jump_rows(sol, cl, consts, kernel, acc, tol) -> JumpRows:
     """Evaluate the states on both sides of every jump (V; the invariants folded into ``acc``)."""
     lay = cl.layout
-    m = len(sol.jumps)
+    log = event_log(sol.jumps)
+    m = len(log)
     fbar = np.asarray(cl.scenario.parameters.fbar)
     root_tol = float(sol.settings.events.root_tol)
-    jt = np.array([r.t for r in sol.jumps], dtype=float)
-    jj = np.array([r.j for r in sol.jumps], dtype=np.int64)
+    jt, jj = np.asarray(log.t, dtype=float), log.hybrid_j()
     # the loops keep what a jump changed; both sides come from the dense output at t plus that change
     from ..integrators.jumpstates import jump_states
-    xb, xa = jump_states(sol)
-    br = np.maximum(np.array([r.bracket for r in sol.jumps], dtype=float), root_tol)
+    xb, xa = jump_states(sol, log)
+    br = np.maximum(np.asarray(log.bracket, dtype=float), root_tol)
     phase = phases_at(lay, jt)
     ncomp = max(len(c) for c in cl.components)
     Vb, Va = np.zeros((m, ncomp)), np.zeros((m, ncomp))
@@ -181,8 +182,8 @@ def _jump_rows(sol, cl, consts, kernel, acc, tol) -> JumpRows:
         if "V" in before:
             Vb[s, :nc], Va[s, :nc] = before["V"], after["V"]
     # one row per (jump, component of a firing agent), in jump order then component order
-    n_g = np.array([len(r.guards) for r in sol.jumps], dtype=np.int64)
-    g = np.fromiter((a for r in sol.jumps for a in r.guards), dtype=np.int64, count=int(n_g.sum()))
+    n_g = np.diff(log.offsets).astype(np.int64)
+    g = np.asarray(log.guards[log.offsets[0]:log.offsets[-1]], dtype=np.int64)
     rec = np.repeat(np.arange(m), n_g)
     ci = comp_of[phase[rec], g]
     order = np.lexsort((ci, rec))                     # stable: agents keep their guard order inside a row

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..integrators.jumps import event_log
 from .context import Context
 from .report import Table2Row
 from .result import CheckResult, Link, LinkPool, Location, Status, per_label
@@ -42,11 +43,13 @@ def active_pairs(cl) -> np.ndarray:
 
 def firings(sol) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Every broadcast after t = 0 of a run or chunk: ``(agent, t, j, bracket)`` arrays in time order."""
-    g = [(a, r.t, r.j, r.bracket) for r in sol.jumps for a in r.guards]
-    if not g:
+    log = event_log(sol.jumps)
+    off = log.offsets
+    if off[-1] == off[0]:
         return np.zeros(0, dtype=int), np.zeros(0), np.zeros(0, dtype=int), np.zeros(0)
-    a, t, j, b = map(np.array, zip(*g))
-    return a.astype(int), t.astype(float), j.astype(int), b.astype(float)
+    owner = np.repeat(np.arange(len(log)), np.diff(off))   # the jump of every firing
+    return (log.guards[off[0]:off[-1]].astype(int), np.asarray(log.t, dtype=float)[owner],
+            log.hybrid_j()[owner].astype(int), np.asarray(log.bracket, dtype=float)[owner])
 
 
 class _AgentState:
@@ -83,7 +86,8 @@ class MinInterval:
         :func:`firings`, when the caller has them)."""
         sol = ctx.sol
         e_sup, c_sup = step_sups(ctx)
-        j_max = max(int(sol.j.max()) if sol.n_steps else 0, max((r.j for r in sol.jumps), default=0))
+        last_jump = sol.jumps[-1].j if len(sol.jumps) else 0     # hybrid indices ascend: the last is the largest
+        j_max = max(int(sol.j.max()) if sol.n_steps else 0, int(last_jump))
         self.update_arrays(sol.t0 + sol.h / 2, sol.phase, e_sup, c_sup, fired if fired is not None else firings(sol),
                            float(sol.t_end), j_max)
 

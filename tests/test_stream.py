@@ -230,3 +230,21 @@ def test_window_events_and_minimum_intervals_fed_in_chunks():
             assert ws.events[w, i] == np.sum(k == w)
             want = tau[k == w].min() if np.any(k == w) else np.nan
             np.testing.assert_equal(ws.min_interval[w, i], want)
+
+
+def test_the_heap_is_trimmed_only_after_the_resident_size_grew_by_the_margin(monkeypatch):
+    """HeapTrimmer trims at its first segment, then only when the resident size exceeds its level after
+    the last trim by the margin; without a resident size to read (no /proc) it trims every segment."""
+    import etdac.streaming as streaming
+    sizes, trims = iter([100, 90, 95, 106, 80, 89, 91, 70]), []
+    monkeypatch.setattr(streaming, "_resident_bytes", lambda: next(sizes))
+    monkeypatch.setattr(streaming, "release_freed_memory", lambda: trims.append(True))
+    trim = streaming.HeapTrimmer(margin=10)
+    # 100: trim, 90 after (limit 100); 95 kept; 106: trim, 80 after (limit 90); 89 kept; 91: trim
+    for expected in (1, 1, 2, 2, 3):
+        trim()
+        assert len(trims) == expected
+    monkeypatch.setattr(streaming, "_resident_bytes", lambda: None)
+    for expected in (4, 5):
+        trim()
+        assert len(trims) == expected

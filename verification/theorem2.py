@@ -98,23 +98,26 @@ class MinInterval:
         n_steps = int(np.size(mid))
         sc_all = c_sup * self.act[np.asarray(phase, dtype=int)].reshape(n_steps, self.act.shape[1])
         fa, ft, fj, fb = fired
+        cat = lambda first, rest: np.concatenate(([first], rest))  # noqa: E731 - np.r_, without its parsing
+        e_cols = np.ascontiguousarray(np.transpose(e_sup))          # agent i's sups, contiguous
+        intervals = []                                              # per agent, added to the pool at once
         for i, st in enumerate(self.agents):
             own = self.own[i]
             sel = fa == i
-            ev, evj, evb = np.r_[st.last_t, ft[sel]], np.r_[st.last_j, fj[sel]], np.r_[st.last_br, fb[sel]]
+            ev, evj, evb = cat(st.last_t, ft[sel]), cat(st.last_j, fj[sel]), cat(st.last_br, fb[sel])
             sc = sc_all[:, own]
             n_iv = ev.size - 1                       # intervals completed in this chunk
             e_q, c_q, has = np.zeros(ev.size), np.zeros((ev.size, len(own))), np.zeros(ev.size, dtype=bool)
             e_q[0], c_q[0], has[0] = st.open_e, st.open_c, st.open_has
             if n_steps:
                 k_step = np.searchsorted(ev, mid, side="right") - 1
-                starts = np.flatnonzero(np.r_[True, np.diff(k_step) != 0])
+                starts = np.flatnonzero(cat(True, np.diff(k_step) != 0))
                 k_of = k_step[starts]
-                e_q[k_of] = np.maximum(e_q[k_of], np.maximum.reduceat(e_sup[:, i], starts))
+                e_q[k_of] = np.maximum(e_q[k_of], np.maximum.reduceat(e_cols[i], starts))
                 if own:
                     c_q[k_of] = np.maximum(c_q[k_of], np.maximum.reduceat(sc, starts, axis=0))
                 has[k_of] = True
-                st.e_bar = max(st.e_bar, float(e_sup[:, i].max()))
+                st.e_bar = max(st.e_bar, float(e_cols[i].max()))
                 if own:
                     st.c_bar = np.maximum(st.c_bar, sc.max(0))
             fbar, delta, beta = par.fbar[i], par.delta[i], par.beta[i]
@@ -123,12 +126,7 @@ class MinInterval:
                 tau, t_e, j_e, br = np.diff(ev), ev[1:], evj[1:], evb[:-1] + evb[1:]
                 low_q = fbar / (beta * c_q[:-1].sum(1) * e_q[:-1] + delta)
                 ok = has[:-1]
-                self.pool.add([
-                    Link("(33) interval k >= fbar_i/(eta_bar_i^k + delta_i), sups inside interval k",
-                         (tau - low_q)[ok], (tau + low_q)[ok], t_e[ok], j_e[ok], agent=np.full(int(ok.sum()), i),
-                         tolerance=tol, extra_allowed=br[ok]),
-                    Link("interval <= fbar_i/delta_i (df_i/dt <= -delta_i)", upper - tau, upper + tau, t_e, j_e,
-                         agent=np.full(n_iv, i), tolerance=tol, extra_allowed=br)], n_iv)
+                intervals.append((i, ok, tau, low_q, t_e, j_e, br, upper))
                 if ok.any():
                     m = float((tau - low_q)[ok].min())
                     st.pim = m if st.pim is None else min(st.pim, m)
@@ -138,8 +136,34 @@ class MinInterval:
                 st.count += n_iv
             st.last_t, st.last_j, st.last_br = float(ev[-1]), int(evj[-1]), float(evb[-1])
             st.open_e, st.open_c, st.open_has = float(e_q[-1]), c_q[-1].copy(), bool(has[-1])
+        self._add_intervals(intervals, tol)
         self.t_end = max(self.t_end, t_end)
         self.j_end = max(self.j_end, j_max)
+
+    def _add_intervals(self, intervals: list, tol) -> None:
+        """The links of (33) and of the upper bound over the intervals of every agent completed in a chunk.
+
+        One link per label over all agents (agent order) gives the summaries one link per agent gives,
+        bit for bit: a summary keeps the first worst point, :func:`~.result.merge` the earlier of two
+        equal ones.  A NaN slack (a summary takes the first NaN as the worst point, merge never prefers
+        one) takes the agents one by one."""
+        def links(i, ok, tau, low_q, t_e, j_e, br, upper):
+            return [Link("(33) interval k >= fbar_i/(eta_bar_i^k + delta_i), sups inside interval k",
+                         (tau - low_q)[ok], (tau + low_q)[ok], t_e[ok], j_e[ok], agent=np.full(int(ok.sum()), i),
+                         tolerance=tol, extra_allowed=br[ok]),
+                    Link("interval <= fbar_i/delta_i (df_i/dt <= -delta_i)", upper - tau, upper + tau, t_e, j_e,
+                         agent=np.full(tau.size, i), tolerance=tol, extra_allowed=br)]
+        per_agent = [links(*iv) for iv in intervals]
+        if not per_agent:
+            return
+        if any(not np.isfinite(lk.slack).all() for pair in per_agent for lk in pair):
+            for pair, iv in zip(per_agent, intervals):
+                self.pool.add(pair, iv[2].size)
+            return
+        cat = lambda k, name: np.concatenate([getattr(pair[k], name) for pair in per_agent])  # noqa: E731
+        self.pool.add([Link(per_agent[0][k].label, cat(k, "slack"), cat(k, "scale"), cat(k, "t"), cat(k, "j"),
+                            agent=cat(k, "agent"), tolerance=tol, extra_allowed=cat(k, "extra_allowed"))
+                       for k in (0, 1)], sum(iv[2].size for iv in intervals))
 
     def rows(self) -> tuple:
         par, out = self.cl.scenario.parameters, []

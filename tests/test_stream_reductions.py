@@ -53,3 +53,22 @@ def test_the_intervals_of_all_agents_reduce_as_one_agent_at_a_time(nan_agent):
     assert [repr(x.to_dict()) for x in a] == [repr(y.to_dict()) for y in b]   # repr: exact, and nan == nan
     assert together.pool.points == one_by_one.pool.points > 0
     assert sum(x.violations for x in a) > 0           # both bounds are violated somewhere
+
+
+@pytest.mark.parametrize("columns", [1, 8, 30])
+def test_the_column_and_node_maxima_are_numpys_maxima(columns):
+    """column_max and node_max reorder a maximum; they return NumPy's a.max(0) / a.max(1) exactly,
+    NaN included, for any number of columns."""
+    from etdac.verification.theorem2 import node_max
+    from etdac.verification.windows import column_max
+    rng = np.random.default_rng(columns)
+    a = np.abs(rng.standard_normal((5 * 301, columns))).round(1)    # rounded: many ties
+    a[17, 0] = np.nan
+    assert _same_with_nan(column_max(a), a.max(0)) and _same_with_nan(column_max(a[:, ::-1]), a[:, ::-1].max(0))
+    cube = a.reshape(301, 5, columns)
+    assert _same_with_nan(node_max(cube), cube.max(1))
+    assert np.isnan(column_max(a)[0]) and np.isnan(node_max(cube)[3, 0])
+
+
+def _same_with_nan(x, y) -> bool:
+    return x.dtype == y.dtype and x.shape == y.shape and np.array_equal(x, y, equal_nan=True)

@@ -149,13 +149,16 @@ class WindowAccumulator:
         a = np.asarray(act) > 0
         for lo, hi in zip(cuts[:-1], cuts[1:]):
             r = self._row(int(k[lo]))
-            r["xt_max"] = np.maximum(r["xt_max"], np.abs(xt[lo:hi]).max(0))
-            # elementwise, not a BLAS gemv: OpenBLAS threads spin on the second core for this size
-            r["xt_int"] += (weight[lo:hi, None] * xt[lo:hi] ** 2).sum(0)
+            r["xt_max"] = np.maximum(r["xt_max"], column_max(np.abs(xt[lo:hi])))
+            # elementwise, not a BLAS gemv: OpenBLAS threads spin on the second core for this size; the
+            # weights repeated per column, not broadcast (a broadcast runs an n-element loop per point)
+            wq = np.repeat(weight[lo:hi], xt.shape[1]).reshape(hi - lo, xt.shape[1])
+            r["xt_int"] += (wq * xt[lo:hi] ** 2).sum(0)
             r["w"] += float(weight[lo:hi].sum())
-            r["e_max"] = np.maximum(r["e_max"], np.abs(e[lo:hi]).max(0))
+            r["e_max"] = np.maximum(r["e_max"], column_max(np.abs(e[lo:hi])))
             cc, ch = c[lo:hi], c_hat[lo:hi]
-            for name, v in (("c_sup", cc.max(0)), ("gap_max", (cc - ch).max(0)), ("c_hat_max", ch.max(0))):
+            for name, v in (("c_sup", column_max(cc)), ("gap_max", column_max(cc - ch)),
+                            ("c_hat_max", column_max(ch))):
                 # fmax ignores NaN: a pair whose link is inactive in the whole window stays NaN
                 r[name] = np.fmax(r[name], np.where(a, v, np.nan))
         self.t_end = max(self.t_end, float(t.max()))
@@ -205,6 +208,14 @@ class WindowAccumulator:
                             np.sqrt(stack("xt_int") / w[:, None]), stack("e_max"),
                             stack("events") / covered[:, None], stack("min_interval"), low, stack("events"),
                             stack("gap_max"), stack("c_hat_max"), stack("c_sup"), tuple(pairs))
+
+
+def column_max(a) -> np.ndarray:
+    """``a.max(0)`` of an ``(N, m)`` array, taken along the rows of its transpose: the same numbers (a
+    maximum is exact in any order, NaN wins either way; only the sign of a zero among equal zeros could
+    differ, and the callers' values are magnitudes and gains), without NumPy's m-element inner loop per row
+    (3x faster for a network's few columns)."""
+    return np.ascontiguousarray(np.transpose(a)).max(1)
 
 
 def feed_context(acc: WindowAccumulator, ctx, act_per_phase: np.ndarray) -> None:

@@ -66,15 +66,37 @@ class _Collector:
             samples_j=cat(self.sj, np.int64), samples_x=sx)
 
 
-def _malloc_trim():
+def _glibc(name: str):
     try:
         import ctypes
-        return ctypes.CDLL(None).malloc_trim  # glibc; elsewhere there is nothing to call
+        return getattr(ctypes.CDLL(None), name)  # glibc; elsewhere there is nothing to call
     except (OSError, AttributeError):
         return None
 
 
-_TRIM = _malloc_trim()
+_TRIM, _MALLOPT = _glibc("malloc_trim"), _glibc("mallopt")
+
+#: glibc's trim and mmap thresholds while streamed runs trim the heap themselves (:func:`hold_freed_memory`).
+HOLD_BYTES = 64 * 2 ** 20
+
+
+def hold_freed_memory() -> None:
+    """Let glibc keep up to :data:`HOLD_BYTES` of freed memory (``mallopt``), which :class:`HeapTrimmer`
+    gives back.
+
+    By default glibc maps a large array afresh and unmaps it when it is freed
+    (above its adaptive mmap threshold), and returns the free top of an arena
+    at every free above its trim threshold; a segment's arrays (~10 MB each)
+    then fault their pages in again in every segment.  Measured over the 300 s
+    paper run: 790 000 minor faults and 3.8 s of system time by default,
+    395 000 and 1.9 s with both thresholds at 64 MB.  Process-wide (a
+    streamed run's process: a command, a sweep worker, the forked long run of
+    ``etdac paper``); :func:`simulate_verified` trims once more at its end, so
+    what a worker holds between runs stays small.
+    """
+    if _MALLOPT is not None:
+        _MALLOPT(-1, HOLD_BYTES)   # M_TRIM_THRESHOLD
+        _MALLOPT(-3, HOLD_BYTES)   # M_MMAP_THRESHOLD
 
 
 def release_freed_memory() -> None:
@@ -109,12 +131,12 @@ class HeapTrimmer:
     """:func:`release_freed_memory` after a segment only once the resident size grew by :data:`TRIM_MARGIN`.
 
     A trim returns every free page, and the next segment's arrays fault them
-    in again: trimming after every segment cost 1.2 ms of trim and ~4 ms of
-    page faults per 1 s segment (300 s paper run: 800 000 minor faults, 3.6 s
-    of system time).  Trimming when the resident size is 16 MB above its
-    level after the last trim halves the faults and keeps the peak within
-    5 % (measured: 308 MB against 295 MB peak over 300 s; never trimming,
-    340 MB and growing with the horizon).  Without ``/proc`` every segment trims.
+    in again; a trim itself took 1.2 ms per 1 s segment (0.36 s over the
+    300 s paper run).  Trimming when the resident size is 16 MB above its
+    level after the last trim trims 5 times in 60 s and keeps the peak within
+    a few % of trimming after every segment (300 s: 300-312 MB against
+    299-309 MB; never trimming, 340 MB and growing with the horizon).  Without
+    ``/proc`` every segment trims.
     """
 
     def __init__(self, margin: int = TRIM_MARGIN) -> None:
@@ -152,12 +174,14 @@ def simulate_verified(scenario, settings, verify_settings=None, *, segment: floa
                          "install gcc, or simulate with --record dense and verify the stored run")
     settings = dataclasses.replace(settings, backend=backend).with_recording(Record.EVENTS)
     keep, trim = _Collector(), HeapTrimmer()
+    hold_freed_memory()
 
     def on_piece(seg: HybridSolution) -> None:
         keep(seg)
         trim()
 
     report = verify_stream(cl, settings, verify_settings, segment=segment, on_piece=on_piece, progress=progress)
+    release_freed_memory()
     keep.stats.wall_time = time.perf_counter() - w0
     return Run(scenario, cl, keep.solution(cl.system, settings, cl.system.x0), settings), report
 

@@ -13,6 +13,7 @@ does not grow with the horizon beyond the event log.
 from __future__ import annotations
 
 import dataclasses
+import os
 import time
 from pathlib import Path
 
@@ -20,7 +21,7 @@ import numpy as np
 
 from .integrators.hybrid import resolve_backend
 from .integrators.settings import Backend, Record
-from .integrators.solution import EventLog, HybridSolution, SolverStats
+from .integrators.solution import EventLog, HybridSolution, SolverStats, event_log
 from .run import Run, atomic_write
 
 
@@ -34,11 +35,11 @@ class _Collector:
         self.last = None
 
     def __call__(self, seg: HybridSolution) -> None:
-        recs = seg.jumps
-        self.t.append(np.array([r.t for r in recs], dtype=float))
-        self.br.append(np.array([r.bracket for r in recs], dtype=float))
-        self.count.append(np.array([len(r.guards) for r in recs], dtype=np.int64))
-        self.guards.append(np.array([g for r in recs for g in r.guards], dtype=np.int64))
+        log = event_log(seg.jumps)     # a streamed segment's jumps are arrays already
+        self.t.append(np.asarray(log.t, dtype=float))
+        self.br.append(np.asarray(log.bracket, dtype=float))
+        self.count.append(np.diff(log.offsets).astype(np.int64))
+        self.guards.append(np.asarray(log.guards[log.offsets[0]:log.offsets[-1]], dtype=np.int64))
         self.st.append(seg.samples_t)
         self.sj.append(seg.samples_j)
         self.sx.append(seg.samples_x)
@@ -65,15 +66,37 @@ class _Collector:
             samples_j=cat(self.sj, np.int64), samples_x=sx)
 
 
-def _malloc_trim():
+def _glibc(name: str):
     try:
         import ctypes
-        return ctypes.CDLL(None).malloc_trim  # glibc; elsewhere there is nothing to call
+        return getattr(ctypes.CDLL(None), name)  # glibc; elsewhere there is nothing to call
     except (OSError, AttributeError):
         return None
 
 
-_TRIM = _malloc_trim()
+_TRIM, _MALLOPT = _glibc("malloc_trim"), _glibc("mallopt")
+
+#: glibc's trim and mmap thresholds while streamed runs trim the heap themselves (:func:`hold_freed_memory`).
+HOLD_BYTES = 64 * 2 ** 20
+
+
+def hold_freed_memory() -> None:
+    """Let glibc keep up to :data:`HOLD_BYTES` of freed memory (``mallopt``), which :class:`HeapTrimmer`
+    gives back.
+
+    By default glibc maps a large array afresh and unmaps it when it is freed
+    (above its adaptive mmap threshold), and returns the free top of an arena
+    at every free above its trim threshold; a segment's arrays (~10 MB each)
+    then fault their pages in again in every segment.  Measured over the 300 s
+    paper run: 790 000 minor faults and 3.8 s of system time by default,
+    395 000 and 1.9 s with both thresholds at 64 MB.  Process-wide (a
+    streamed run's process: a command, a sweep worker, the forked long run of
+    ``etdac paper``); :func:`simulate_verified` trims once more at its end, so
+    what a worker holds between runs stays small.
+    """
+    if _MALLOPT is not None:
+        _MALLOPT(-1, HOLD_BYTES)   # M_TRIM_THRESHOLD
+        _MALLOPT(-3, HOLD_BYTES)   # M_MMAP_THRESHOLD
 
 
 def release_freed_memory() -> None:
@@ -89,6 +112,42 @@ def release_freed_memory() -> None:
     """
     if _TRIM is not None:
         _TRIM(0)
+
+
+#: A streamed run trims its heap when its resident size exceeds the size after the last trim by this.
+TRIM_MARGIN = 16 * 2 ** 20
+
+
+def _resident_bytes() -> int | None:
+    """This process's resident set size (Linux ``/proc/self/statm``; None elsewhere)."""
+    try:
+        with open("/proc/self/statm", "rb") as f:
+            return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE")
+    except (OSError, ValueError, IndexError):
+        return None
+
+
+class HeapTrimmer:
+    """:func:`release_freed_memory` after a segment only once the resident size grew by :data:`TRIM_MARGIN`.
+
+    A trim returns every free page, and the next segment's arrays fault them
+    in again; a trim itself took 1.2 ms per 1 s segment (0.36 s over the
+    300 s paper run).  Trimming when the resident size is 16 MB above its
+    level after the last trim trims 5 times in 60 s and keeps the peak within
+    a few % of trimming after every segment (300 s: 300-312 MB against
+    299-309 MB; never trimming, 340 MB and growing with the horizon).  Without
+    ``/proc`` every segment trims.
+    """
+
+    def __init__(self, margin: int = TRIM_MARGIN) -> None:
+        self.margin, self.limit = margin, -1
+
+    def __call__(self) -> None:
+        rss = _resident_bytes()
+        if rss is None or rss > self.limit:
+            release_freed_memory()
+            after = _resident_bytes()
+            self.limit = -1 if after is None else after + self.margin
 
 
 def simulate_verified(scenario, settings, verify_settings=None, *, segment: float = 1.0, progress=None):
@@ -114,13 +173,15 @@ def simulate_verified(scenario, settings, verify_settings=None, *, segment: floa
         raise InputError("--backend", "streaming verification needs the compiled loop (a C compiler)",
                          "install gcc, or simulate with --record dense and verify the stored run")
     settings = dataclasses.replace(settings, backend=backend).with_recording(Record.EVENTS)
-    keep = _Collector()
+    keep, trim = _Collector(), HeapTrimmer()
+    hold_freed_memory()
 
     def on_piece(seg: HybridSolution) -> None:
         keep(seg)
-        release_freed_memory()
+        trim()
 
     report = verify_stream(cl, settings, verify_settings, segment=segment, on_piece=on_piece, progress=progress)
+    release_freed_memory()
     keep.stats.wall_time = time.perf_counter() - w0
     return Run(scenario, cl, keep.solution(cl.system, settings, cl.system.x0), settings), report
 

@@ -498,9 +498,10 @@ OPTIMISE_MAX_SOURCE = 1_600_000
 #: ``casadi_fmin``, hundreds of calls per point of the verification kernel) are global functions, and
 #: in position-independent code gcc may not inline a global function that another library could
 #: interpose: each stayed a call through the PLT, even at -O2.  Nothing in these libraries is meant
-#: to be interposed.  Measured on the paper's kernel (flow, phase 1, real node states, loaded by
-#: ctypes as etdac does, 8 alternating runs): 1.88 us/point at -O1 (the old policy), 1.76 at -O2,
-#: 1.66 at -O1 with this flag, 1.19 at -O2 with it.  Inlining changes no result (no fast-math).
+#: to be interposed.  Measured on the paper's kernel (the flow Function of the first topology phase,
+#: real step states, loaded by ctypes as etdac does, 8 alternating runs): 1.88 us/point at -O1 (the
+#: old policy), 1.76 at -O2, 1.66 at -O1 with this flag, 1.19 at -O2 with it.  Inlining changes no
+#: result (no fast-math).
 NO_INTERPOSITION = "-fno-semantic-interposition"
 
 #: Changes whenever :func:`_cflags` chooses differently, so cached builds are not reused across policies.

@@ -88,8 +88,9 @@ def hold_freed_memory() -> None:
     (above its adaptive mmap threshold), and returns the free top of an arena
     at every free above its trim threshold; a segment's arrays (~10 MB each)
     then fault their pages in again in every segment.  Measured over the 300 s
-    paper run: 790 000 minor faults and 3.8 s of system time by default,
-    395 000 and 1.9 s with both thresholds at 64 MB.  Process-wide (a
+    paper run (benchmarks/RESULTS.md, the long run's Python side): 766 000-818 000
+    minor faults by default, 478 000-578 000 with both thresholds at 64 MB,
+    about 1.1 s less system time.  Process-wide (a
     streamed run's process: a command, a sweep worker, the forked long run of
     ``etdac paper``); :func:`simulate_verified` trims once more at its end, so
     what a worker holds between runs stays small.
@@ -180,8 +181,10 @@ def simulate_verified(scenario, settings, verify_settings=None, *, segment: floa
         keep(seg)
         trim()
 
-    report = verify_stream(cl, settings, verify_settings, segment=segment, on_piece=on_piece, progress=progress)
-    release_freed_memory()
+    try:
+        report = verify_stream(cl, settings, verify_settings, segment=segment, on_piece=on_piece, progress=progress)
+    finally:   # also after a failed or stopped run: what a sweep worker keeps between runs stays small
+        release_freed_memory()
     keep.stats.wall_time = time.perf_counter() - w0
     return Run(scenario, cl, keep.solution(cl.system, settings, cl.system.x0), settings), report
 

@@ -80,7 +80,7 @@ def _native_size(scenario: Scenario, system: Callable[[], HybridSystem], setting
     from .compiled import compile_system
     from .native import step_instructions
     # constructing the CompiledSystem builds no Function; on a warm cache neither does the size
-    return step_instructions(compile_system(system(), settings.tableau)), ""
+    return step_instructions(compile_system(system(), settings.tableau, settings.events.n_samples)), ""
 
 
 def choose_backend(scenario: Scenario, system: HybridSystem | Callable[[], HybridSystem], settings: SolverSettings,

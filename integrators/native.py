@@ -503,17 +503,23 @@ OPTIMISE_MAX_SOURCE = 1_600_000
 #: old policy), 1.76 at -O2, 1.66 at -O1 with this flag, 1.19 at -O2 with it.  Inlining changes no
 #: result (no fast-math).
 NO_INTERPOSITION = "-fno-semantic-interposition"
+#: Also in every default flag set: no fused multiply-add unless the source asks for one.  x86-64
+#: without ``-march`` has no FMA instruction, but gcc's default ``-ffp-contract=fast`` fuses
+#: ``a * b + c`` wherever the target has one (aarch64), and the newly inlined helpers give it more
+#: such pairs: the loop's events and the kernel's margins must not depend on the machine's kind.
+NO_CONTRACTION = "-ffp-contract=off"
 
 #: Changes whenever :func:`_cflags` chooses differently, so cached builds are not reused across policies.
-_CFLAGS_POLICY = f"-O1 up to {OPTIMISE_MAX_SOURCE} bytes, else -O0; {NO_INTERPOSITION}"
+_CFLAGS_POLICY = f"-O1 up to {OPTIMISE_MAX_SOURCE} bytes, else -O0; {NO_INTERPOSITION} {NO_CONTRACTION}"
 
 
 def _cflags(source_size: int = 0) -> list[str]:
     """``$ETDAC_CFLAGS``, else ``-O1``, or ``-O0`` for a source above OPTIMISE_MAX_SOURCE (with
-    :data:`NO_INTERPOSITION`): the flags of a source beyond LOOP_O2_MAX_SOURCE (:func:`_loop_cflags`)."""
+    :data:`NO_INTERPOSITION`, :data:`NO_CONTRACTION`): the flags of a source beyond
+    LOOP_O2_MAX_SOURCE (:func:`_loop_cflags`)."""
     if os.environ.get("ETDAC_CFLAGS"):
         return os.environ["ETDAC_CFLAGS"].split()
-    return ["-O1" if source_size <= OPTIMISE_MAX_SOURCE else "-O0", NO_INTERPOSITION]
+    return ["-O1" if source_size <= OPTIMISE_MAX_SOURCE else "-O0", NO_INTERPOSITION, NO_CONTRACTION]
 
 
 #: Sources up to this size are compiled at -O2 (measured on the paper model, 0.7 MB with DP5,
@@ -529,9 +535,9 @@ _LOOP_CFLAGS_POLICY = f"-O2 up to {LOOP_O2_MAX_SOURCE} bytes, then {_CFLAGS_POLI
 
 def _loop_cflags(source_size: int) -> list[str]:
     """Flags of the compiled loop and of the verification kernel: ``$ETDAC_CFLAGS``, else -O2 (with
-    :data:`NO_INTERPOSITION`) up to LOOP_O2_MAX_SOURCE, else :func:`_cflags`."""
+    :data:`NO_INTERPOSITION`, :data:`NO_CONTRACTION`) up to LOOP_O2_MAX_SOURCE, else :func:`_cflags`."""
     if not os.environ.get("ETDAC_CFLAGS") and source_size <= LOOP_O2_MAX_SOURCE:
-        return ["-O2", NO_INTERPOSITION]
+        return ["-O2", NO_INTERPOSITION, NO_CONTRACTION]
     return _cflags(source_size)
 
 

@@ -30,6 +30,7 @@ import re
 import shutil
 import subprocess
 import tempfile
+import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -253,10 +254,11 @@ def _handover(build: Path) -> tuple:
 def _compile(build: Path, environ: Mapping[str, str]) -> Path:
     """pdflatex passes until the cross-references settle (:data:`_HANDOVER`); the PDF."""
     cmd, env, before = [*_PDFLATEX, f"./{_JOB}.tex"], _latex_env(environ), None
+    deadline = time.monotonic() + 600.0   # for all passes together
     for _ in range(MAX_PASSES):
         try:
-            proc = subprocess.run(cmd, cwd=build, env=env, capture_output=True, text=True, timeout=600,
-                                  stdin=subprocess.DEVNULL)
+            proc = subprocess.run(cmd, cwd=build, env=env, capture_output=True, text=True,
+                                  timeout=max(deadline - time.monotonic(), 1.0), stdin=subprocess.DEVNULL)
         except subprocess.TimeoutExpired:
             raise ReportBuildError("pdflatex did not finish within 600 s") from None
         if proc.returncode != 0:
@@ -265,6 +267,8 @@ def _compile(build: Path, environ: Mapping[str, str]) -> Path:
         if after == before:
             break
         before = after
+    else:   # as latexmk: a document whose cross-references never settle is not a finished document
+        raise ReportBuildError(f"the cross-references did not settle in {MAX_PASSES} pdflatex passes")
     pdf = build / f"{_JOB}.pdf"
     if not pdf.exists():
         raise ReportBuildError(f"pdflatex wrote no PDF ({_first_error(build / f'{_JOB}.log')})")

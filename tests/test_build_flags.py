@@ -60,6 +60,14 @@ def test_the_compiled_loop_calls_its_own_functions_directly(monkeypatch):
     assert _self_calls_through_plt(model.so_path) == set()
 
 
+def _is_gcc() -> bool:
+    if cache.compiler() is None:
+        return False
+    out = subprocess.run([cache.compiler(), "--version"], capture_output=True, text=True).stdout
+    return "gcc" in out.lower() or "free software foundation" in out.lower()
+
+
+@pytest.mark.skipif(not _is_gcc(), reason="gcc's rule: clang may inline an interposable function anyway")
 def test_the_check_finds_plt_calls_in_a_library_built_with_interposition(tmp_path):
     """The detector itself: the same kind of source built without the flag has its helper in the PLT."""
     src = tmp_path / "s.c"

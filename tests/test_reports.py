@@ -393,16 +393,29 @@ def test_report_has_no_overfull_boxes(verified_run, tmp_path):
 @pytest.mark.latex
 @needs_tex
 def test_pdflatex_passes_repeat_until_cross_references_settle(tmp_path):
-    """The builder's own pass rule: a forward reference, a page reference moved by a table of contents that
-    only appears from the second pass, and a longtable resolve to their final values (no "??")."""
+    """The builder's own pass rule: page references moved by a table of contents that only appears from the
+    second pass and runs over two pages (so the third pass moves them again), a forward reference and a
+    longtable resolve to their final values (no "??"); a document whose cross-references never settle
+    is an error after MAX_PASSES passes, not a PDF."""
     from etdac.reports import DocumentTarget, Outcome, build_document
-    body = "".join(f"\\section{{S{k}}}\\label{{s{k}}} Text {k}. \\newpage\n" for k in range(1, 5))
+    from etdac.reports.document import MAX_PASSES, ReportBuildError
+    n = 70   # 70 contents lines: more than a page
+    body = "".join(f"\\section{{S{k}}}\\label{{s{k}}} Text {k}.\n" for k in range(1, n + 1))
     tex = ("\\documentclass{article}\\usepackage{longtable}\\begin{document}\\tableofcontents\\newpage\n"
-           "Forward: section \\ref{s4} on page \\pageref{s4}.\n"
+           f"Forward: section \\ref{{s{n}}} on page \\pageref{{s{n}}}.\n"
            "\\begin{longtable}{ll}a & bbbbbbbbbbbbbbbbbbbb\\\\\\end{longtable}\n" + body + "\\end{document}\n")
     res = build_document(DocumentTarget(tmp_path / "doc.pdf"), lambda figdir: (tex, []))
     assert res.outcome is Outcome.PDF
-    text = _pdftext(tmp_path / "doc.pdf")
+    text = " ".join(_pdftext(tmp_path / "doc.pdf").split())
     assert "??" not in text
-    # contents page 1, sections S1..S4 start on pages 2..5 (the contents shifted them by one page in pass 2)
-    assert "section 4 on page 5" in " ".join(text.split())
+    # the page the last section is on, read from the PDF itself: its heading's page
+    pages = _pdftext(tmp_path / "doc.pdf").split("\f")
+    on = next(k + 1 for k, p in enumerate(pages) if f"{n} S{n}" in " ".join(p.split()) and "Text" in p)
+    assert on >= 3 and f"section {n} on page {on}." in text
+    # never settles: each pass writes one more than it read
+    restless = ("\\documentclass{article}\\makeatletter\\providecommand\\passes{0}\\begin{document}"
+                "\\newcount\\n\\n=\\passes\\advance\\n by 1"
+                "\\immediate\\write\\@auxout{\\gdef\\string\\passes{\\the\\n}}x\\end{document}\n")
+    with pytest.raises(ReportBuildError, match=f"did not settle in {MAX_PASSES}"):
+        build_document(DocumentTarget(tmp_path / "restless.pdf"), lambda figdir: (restless, []))
+    assert not (tmp_path / "restless.pdf").exists()

@@ -9,13 +9,28 @@ written here in NumPy and given to etdac as formula strings, so neither
 side reads the other's.
 
 Also the small scenarios (2-4 agents, a path graph) the tests run, as
-scenario mappings (the TOML schema).
+scenario mappings (the TOML schema), and the body of a periodic mechanism file
+the mechanism-file tests vary.
 """
 
 from __future__ import annotations
 
 import numpy as np
 from scipy.integrate import solve_ivp
+
+#: A periodic trigger as a mechanism file, without its ``id`` line: a broadcast every ``h`` seconds.
+PERIODIC_BODY = '''guard = "tau"
+[parameters.h]
+unit = "s"
+default = 0.02
+rules = ["h > 0"]
+[states.tau]
+unit = "s"
+initial = "h"
+flow = "-1"
+[reset]
+tau = "h"
+'''
 
 AMPS = (1.0, 2.0, 3.0, 4.0)
 FREQS = (0.1, 0.2, 0.3, 0.4)

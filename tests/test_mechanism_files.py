@@ -14,25 +14,12 @@ import sys
 from pathlib import Path
 
 import pytest
-from mechanism_reference import small
+from mechanism_reference import PERIODIC_BODY, small
 
 from etdac.cli import main
 from etdac.model.toml_write import dumps
 
-GOOD_PERIODIC = '''
-id = "my-periodic"
-guard = "tau"
-[parameters.h]
-unit = "s"
-default = 0.02
-rules = ["h > 0"]
-[states.tau]
-unit = "s"
-initial = "h"
-flow = "-1"
-[reset]
-tau = "h"
-'''
+GOOD_PERIODIC = '\nid = "my-periodic"\n' + PERIODIC_BODY
 
 #: (case, the file's text, text the error line must contain: the field, and what is wrong)
 CASES = [

@@ -16,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from mechanism_reference import PERIODIC_BODY
 
 from etdac import cli_verify
 from etdac.integrators.hybrid import SolverSettings, simulate
@@ -34,23 +35,8 @@ H = 0.02                      # periodic's default period [s]
 PAPER_ONLY = {"thm1.flow_inequality", "thm1.jump_nonincrease", "thm1.integrated_bound", "thm2.min_interval_bound",
               *PROOF_STEP_IDS}
 
-BROKEN = """id = "periodic-broken"
-summary = "periodic, declaring an invariant its dynamics break"
-guard = "tau"
-[parameters.h]
-unit = "s"
-default = 0.02
-rules = ["h > 0"]
-[states.tau]
-unit = "s"
-initial = "h"
-flow = "-1"
-[reset]
-tau = "h"
-[[invariants]]
-label = "tau_i >= h_i/2 (false)"
-expression = "tau - 0.5*h"
-"""
+BROKEN = ('id = "periodic-broken"\nsummary = "periodic, declaring an invariant its dynamics break"\n'
+          + PERIODIC_BODY + '[[invariants]]\nlabel = "tau_i >= h_i/2 (false)"\nexpression = "tau - 0.5*h"\n')
 
 
 def _mechanism(name: str, t_final: float = T_FINAL):
